@@ -1,0 +1,113 @@
+"""The contract every method plug-in fulfils.
+
+At each control step the simulation hands a method one `StepProblem`: the
+QP (9) of SPEC §1,
+
+    min ½ θ̈ᵀHθ̈ + bᵀθ̈   s.t.  J θ̈ = r̈_d,   ξ⁻ ≤ θ̈ ≤ ξ⁺   (bounds optional),
+
+and the method returns a `StepSolution` with θ̈. A stateful method (the dual
+network) keeps its state between calls: `dt` is the real time elapsed since
+the state it holds was committed, and `commit=False` asks for the solution
+after that time without keeping the evolved state (used by the rk4 stages).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+
+@dataclass
+class StepProblem:
+    """One control step's optimisation problem.
+
+    Attributes:
+        inertia: Joint-space inertia H, shape (n, n), symmetric positive definite.
+        bias: b = c + g in [N·m], shape (n,).
+        jacobian: Task Jacobian J, shape (m, n).
+        rdd: Required task acceleration r̈_d = r̈_desired − J̇θ̇ (+ feedback), shape (m,).
+        lower: Joint-acceleration lower bounds ξ⁻ in [rad/s²], shape (n,), or None.
+        upper: Joint-acceleration upper bounds ξ⁺ in [rad/s²], shape (n,), or None.
+        t: Time of the step in [s].
+        dt: Time elapsed since the method's last committed state in [s].
+    """
+
+    inertia: np.ndarray
+    bias: np.ndarray
+    jacobian: np.ndarray
+    rdd: np.ndarray
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+    t: float = 0.0
+    dt: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return self.inertia.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.jacobian.shape[0]
+
+    @property
+    def bounded(self) -> bool:
+        return self.lower is not None
+
+
+@dataclass
+class StepSolution:
+    """What a method returns for one step.
+
+    Attributes:
+        qdd: Joint accelerations θ̈ in [rad/s²], shape (n,).
+        solve_time_ns: Time of the solve alone, in [ns].
+        iterations: Solver iterations, or linear pieces for the dual network.
+        residual: Method-specific residual (e.g. the network's ‖P(y) − y‖).
+        state: Method state to record in the time series (e.g. dual variables u).
+    """
+
+    qdd: np.ndarray
+    solve_time_ns: int = 0
+    iterations: int = 0
+    residual: float = 0.0
+    state: np.ndarray | None = None
+
+
+class MethodSettings(BaseModel):
+    """Settings of a method; subclasses add fields. Unknown fields are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+@dataclass
+class Method(ABC):
+    """A joint-torque optimisation method.
+
+    Subclasses set `name`, `Settings` and implement `solve`. Failures raise
+    `torqueopt_cli.exceptions.StepFailure` with a status.
+    """
+
+    settings: MethodSettings = field(default_factory=MethodSettings)
+    name: ClassVar[str] = "method"
+    Settings: ClassVar[type[MethodSettings]] = MethodSettings
+    #: True when the method keeps state across steps (time series then record it).
+    stateful: ClassVar[bool] = False
+    #: True when the method honours the joint-acceleration bounds.
+    uses_bounds: ClassVar[bool] = True
+    #: Short description shown by ``torqueopt list``.
+    description: ClassVar[str] = ""
+
+    def reset(self, n: int, m: int) -> None:  # noqa: B027 - optional hook
+        """Prepare for a new run with n joints and m task coordinates."""
+
+    def state_size(self, n: int, m: int) -> int:
+        """Length of `StepSolution.state` recorded in the time series (0: none)."""
+        return 0
+
+    @abstractmethod
+    def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
+        """Return θ̈ for one step (see the module docstring for `commit`)."""

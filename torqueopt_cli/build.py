@@ -1,0 +1,114 @@
+"""From a validated config to the objects a run needs: robot, trajectories, methods."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from methods import METHODS, Method, get_method_class
+
+from .config import LoadedConfig, Scenario, validation_to_config_error
+from .exceptions import ConfigError
+from .robots import BUILTIN_ROBOTS, Robot, load_robot
+from .trajectories import Circle, Line, Trajectory
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One configured method: its row label, class and validated settings."""
+
+    label: str
+    cls: type[Method]
+    settings: Any
+
+    def instantiate(self) -> Method:
+        return self.cls(self.settings)
+
+
+def build_robot(loaded: LoadedConfig) -> Robot:
+    """Load the configured robot (URDF paths are relative to the config file)."""
+    rc = loaded.config.robot
+    name = rc.name
+    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+        name = str(loaded.base_dir / name)
+    return load_robot(name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia)
+
+
+def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
+    """Validate every method entry; ``qp:*`` expands to every installed backend.
+
+    Raises:
+        ConfigError: Unknown method, missing backend, invalid or duplicate settings.
+    """
+    specs: list[MethodSpec] = []
+    source = str(loaded.path) if loaded.path else loaded.name
+    for i, entry in enumerate(loaded.config.methods):
+        where = f"{source}: methods[{i}]"
+        names = [entry.name]
+        if entry.name == "qp:*":
+            names = [n for n in METHODS if n.startswith("qp:")]
+            if entry.label:
+                raise ConfigError(f"{where}.label", "cannot label 'qp:*' (it expands to many rows)")
+        for name in names:
+            cls = get_method_class(name, f"{where}.name")
+            try:
+                settings = cls.Settings.model_validate(entry.settings)
+            except ValidationError as exc:
+                raise validation_to_config_error(exc, where) from None
+            specs.append(MethodSpec(entry.label or name, cls, settings))
+    labels = [s.label for s in specs]
+    dup = sorted({x for x in labels if labels.count(x) > 1})
+    if dup:
+        raise ConfigError(
+            f"{source}: methods", f"method rows must be unique; give a 'label' to repeats of {dup}"
+        )
+    return specs
+
+
+def initial_state(robot: Robot, scenario: Scenario, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """θ(0) and θ̇(0) of a scenario, checked against the robot."""
+    sim = scenario.simulation
+    where = f"{source}: scenarios.{scenario.name}.simulation"
+    q0 = np.zeros(robot.n) if sim.q0 is None else np.asarray(sim.q0, dtype=float)
+    qd0 = np.zeros(robot.n) if sim.qd0 is None else np.asarray(sim.qd0, dtype=float)
+    if q0.shape != (robot.n,):
+        raise ConfigError(f"{where}.q0", f"needs {robot.n} values for {robot.name}", sim.q0)
+    if qd0.shape != (robot.n,):
+        raise ConfigError(f"{where}.qd0", f"needs {robot.n} values for {robot.name}", sim.qd0)
+    outside = np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))
+    if outside.size:
+        j = int(outside[0])
+        raise ConfigError(
+            f"{where}.q0[{j}]",
+            f"outside the joint range [{robot.lower[j]:.4g}, {robot.upper[j]:.4g}] rad",
+            float(q0[j]),
+        )
+    return q0, qd0
+
+
+def check_limit_reference(robot: Robot, scenario: Scenario, source: str) -> None:
+    """The paper's bound conversion needs θ⁻ < 0 < θ⁺ for every joint."""
+    lim = scenario.joint_limits
+    if lim.reference != "zero":
+        return
+    bad = np.flatnonzero(~((robot.lower < 0) & (robot.upper > 0)))
+    if bad.size:
+        j = int(bad[0])
+        raise ConfigError(
+            f"{source}: scenarios.{scenario.name}.joint_limits.reference",
+            f"joint {j + 1} range [{robot.lower[j]:.4g}, {robot.upper[j]:.4g}] does not straddle 0,"
+            " so ξ = μ(ηθ± − θ) is meaningless; set reference = 'midpoint'",
+            "zero",
+        )
+
+
+def build_trajectory(scenario: Scenario, start: np.ndarray) -> Trajectory:
+    """The scenario's trajectory starting at the tool-tip position `start` [m]."""
+    tc = scenario.trajectory
+    if tc.kind == "line":
+        return Line(start, tc.duration, tc.timing, tc.length, tuple(tc.direction))
+    return Circle(start, tc.duration, tc.timing, tc.radius, tc.tilt, tc.turns)

@@ -1,0 +1,236 @@
+"""The `torqueopt` command line."""
+
+from __future__ import annotations
+
+import functools
+import math
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .exceptions import ResultsError, TorqueoptError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Benchmark joint-torque optimization methods for redundant manipulators.",
+    pretty_exceptions_enable=False,
+)
+out = Console()
+err = Console(stderr=True)
+_state = {"debug": False}
+
+
+def guarded(func):
+    """Turn a `TorqueoptError` raised by a command into one line on stderr and exit 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except TorqueoptError as exc:
+            if _state["debug"]:
+                traceback.print_exc()
+            fail(str(exc))
+
+    return wrapper
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print one line on stderr and exit."""
+    err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False,
+) -> None:
+    _state["debug"] = debug
+
+
+def _fmt(value: float, scale: float = 1.0, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value * scale:.{digits}g}"
+
+
+def print_summary(summary, console: Console = out) -> None:
+    """The end-of-run table: errors in mm, torque, limits and solve time."""
+    table = Table(title="torqueopt summary", show_lines=False)
+    for col, justify in [
+        ("scenario", "left"),
+        ("method", "left"),
+        ("status", "left"),
+        ("max pos err [mm]", "right"),
+        ("max acc err [mm/s²]", "right"),
+        ("peak τ [N·m]", "right"),
+        ("∫½τᵀH⁻¹τ [J·s]", "right"),
+        ("limit viol. [rad]", "right"),
+        ("min margin [rad]", "right"),
+        ("solve med [µs]", "right"),
+    ]:
+        table.add_column(col, justify=justify)
+    for row in summary.to_dict("records"):
+        status = row["status"]
+        if status != "ok":
+            status = f"{status} @ {row['failure_time_s']:.3f} s"
+        table.add_row(
+            row["scenario"],
+            row["method"],
+            status,
+            _fmt(row["max_position_error_m"], 1e3),
+            _fmt(row["max_acceleration_error_m_s2"], 1e3),
+            _fmt(row["peak_torque_Nm"]),
+            _fmt(row["torque_cost"]),
+            _fmt(row["limit_violation_rad"]),
+            _fmt(row["min_limit_margin_rad"]),
+            _fmt(row["solve_time_median_us"]),
+        )
+    console.print(table)
+
+
+@app.command()
+@guarded
+def run(
+    configs: Annotated[list[Path], typer.Argument(help="TOML config files.")],
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Results directory (default results/<config name>)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+    strict: Annotated[bool, typer.Option("--strict", help="Exit 1 if any run failed.")] = False,
+    no_timeseries: Annotated[
+        bool, typer.Option("--no-timeseries", help="Do not write per-run time series.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no table.")] = False,
+) -> None:
+    """Run every scenario × method of each CONFIG and write the results."""
+    from .config import load_config
+    from .runner import make_plan, run_plan
+
+    plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
+    targets = []
+    for plan in plans:
+        if out_dir is None:
+            target = Path("results") / plan.loaded.name
+        elif len(plans) == 1:
+            target = out_dir
+        else:
+            target = out_dir / plan.loaded.name
+        if target.exists() and not force:
+            raise ResultsError(str(target), "results directory exists; use --force to replace it")
+        targets.append(target)
+    if len(set(targets)) != len(targets):
+        fail("two configs would write the same results directory; give them distinct names")
+    any_failed = False
+    for plan, target in zip(plans, targets, strict=True):
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("{task.fields[last]}"),
+            console=err,
+            disable=quiet,
+            transient=True,
+        ) as progress:
+            task = progress.add_task(plan.loaded.name, total=len(plan.cases), last="")
+
+            def tick(res, task=task, progress=progress):
+                progress.update(task, advance=1, last=f"{res.scenario} / {res.method}")
+
+            summary, _ = run_plan(
+                plan, target, force=force, on_case=tick, timeseries=False if no_timeseries else None
+            )
+        any_failed |= bool((summary["status"] != "ok").any())
+        if not quiet:
+            print_summary(summary)
+            err.print(f"results written to {target}", highlight=False)
+    if strict and any_failed:
+        raise typer.Exit(1)
+
+
+@app.command()
+@guarded
+def validate(
+    configs: Annotated[list[Path], typer.Argument(help="TOML config files.")],
+) -> None:
+    """Check CONFIG files without running them."""
+    from .config import load_config
+    from .runner import make_plan
+
+    for c in configs:
+        plan = make_plan(load_config(c))
+        out.print(
+            f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
+            f"= {len(plan.cases)} runs on {plan.robot.name})",
+            highlight=False,
+        )
+
+
+@app.command("list")
+@guarded
+def list_cmd() -> None:
+    """Show robots, methods and installed QP backends."""
+    from methods import METHODS
+    from methods.qp import KNOWN_BACKENDS, installed_backends
+
+    from .robots import BUILTIN_ROBOTS
+
+    table = Table(title="robots")
+    table.add_column("name")
+    table.add_column("description")
+    for name, desc in BUILTIN_ROBOTS.items():
+        table.add_row(name, desc)
+    table.add_row("<path>.urdf", "any URDF (set robot.tip_frame)")
+    out.print(table)
+    table = Table(title="methods")
+    table.add_column("name")
+    table.add_column("joint limits")
+    table.add_column("description")
+    for name, cls in METHODS.items():
+        table.add_row(name, "yes" if cls.uses_bounds else "ignored", cls.description)
+    out.print(table)
+    installed = set(installed_backends())
+    table = Table(title="QP backends")
+    table.add_column("backend")
+    table.add_column("installed")
+    table.add_column("how to install")
+    for name, how in KNOWN_BACKENDS.items():
+        table.add_row(name, "yes" if name in installed else "no", "" if name in installed else how)
+    out.print(table)
+
+
+def main() -> None:
+    """Console entry point: one-line errors, exit code 2, no tracebacks."""
+    try:
+        app(standalone_mode=False)
+    except TorqueoptError as exc:
+        if _state["debug"]:
+            traceback.print_exc()
+        err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(2)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        err.print("interrupted", highlight=False)
+        sys.exit(130)
+    except Exception as exc:  # click usage errors and the unexpected
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            err.print(f"error: {exc.format_message()}", markup=False, highlight=False)
+            sys.exit(exc.exit_code)
+        if isinstance(exc, click.exceptions.Abort):
+            sys.exit(130)
+        if _state["debug"]:
+            traceback.print_exc()
+        err.print(f"error: internal error: {type(exc).__name__}: {exc}", markup=False)
+        sys.exit(1)

@@ -1,0 +1,292 @@
+"""Configuration files: TOML validated by pydantic, errors turned into one line.
+
+A config names the robot, one or more scenarios (a trajectory plus simulation
+settings) and one or more methods; a run is their cross product. Top-level
+`simulation`, `joint_limits` and `feedback` tables are defaults that each
+scenario may override field by field.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from .exceptions import ConfigError
+from .trajectories import TIMING_LAWS
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotConfig(Strict):
+    name: str = Field("puma560", description="'puma560', 'panda' or a URDF path (relative to the config)")
+    tip_frame: str | None = None
+    task: Literal["position", "pose"] = "position"
+    rotor_inertia: bool = True
+
+
+class SimulationConfig(Strict):
+    dt: PositiveFinite = 1e-3
+    duration: PositiveFinite | None = Field(None, description="[s]; default: trajectory duration")
+    integrator: Literal["euler", "rk4"] = "euler"
+    q0: list[Finite] | None = Field(None, description="Initial joint positions [rad]; default 0")
+    qd0: list[Finite] | None = Field(None, description="Initial joint velocities [rad/s]; default 0")
+    timeseries: bool = True
+
+    @model_validator(mode="after")
+    def _steps(self):
+        if self.duration is not None and self.duration / self.dt > 5e7:
+            raise ValueError("duration/dt exceeds 5e7 steps")
+        return self
+
+
+class JointLimitsConfig(Strict):
+    enabled: bool = True
+    mu: PositiveFinite = 20.0
+    eta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.9
+    reference: Literal["zero", "midpoint"] = Field(
+        "zero",
+        description="'zero': the paper's ξ = μ(ηθ± − θ), needs θ⁻ < 0 < θ⁺; "
+        "'midpoint': the same measured from the middle of each joint's range",
+    )
+
+
+class FeedbackConfig(Strict):
+    kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+
+
+class LineConfig(Strict):
+    kind: Literal["line"]
+    length: PositiveFinite = 0.30
+    direction: tuple[Finite, Finite, Finite] = (1.0, 1.0, 1.0)
+    duration: PositiveFinite = 10.0
+    timing: Literal[TIMING_LAWS] = "sin2"  # type: ignore[valid-type]
+
+    @field_validator("direction")
+    @classmethod
+    def _nonzero(cls, v):
+        if math.hypot(*v) < 1e-12:
+            raise ValueError("direction must be a non-zero vector")
+        return v
+
+
+class CircleConfig(Strict):
+    kind: Literal["circle"]
+    radius: PositiveFinite = 0.10
+    tilt: Finite = math.pi / 6
+    turns: PositiveFinite = 1.0
+    duration: PositiveFinite = 10.0
+    timing: Literal[TIMING_LAWS] = "sin2"  # type: ignore[valid-type]
+
+
+TrajectoryConfig = Annotated[LineConfig | CircleConfig, Field(discriminator="kind")]
+
+
+class ScenarioConfig(Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
+    trajectory: TrajectoryConfig
+    simulation: dict[str, Any] = Field(default_factory=dict)
+    joint_limits: dict[str, Any] = Field(default_factory=dict)
+    feedback: dict[str, Any] = Field(default_factory=dict)
+
+
+class MethodConfig(BaseModel):
+    """A method entry: `name`, optional `label`, the rest are the method's settings."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    name: Annotated[str, Field(min_length=1)]
+    label: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_:.\-]+$")] | None = None
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        return dict(self.model_extra or {})
+
+
+class BenchmarkConfig(Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")] | None = None
+    description: str = ""
+    robot: RobotConfig = RobotConfig()
+    simulation: SimulationConfig = SimulationConfig()
+    joint_limits: JointLimitsConfig = JointLimitsConfig()
+    feedback: FeedbackConfig = FeedbackConfig()
+    scenarios: Annotated[list[ScenarioConfig], Field(min_length=1)]
+    methods: Annotated[list[MethodConfig], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _unique(self):
+        names = [s.name for s in self.scenarios]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"scenario names must be unique; repeated: {sorted(dup)}")
+        return self
+
+
+class Scenario(BaseModel):
+    """A scenario with its overrides merged into the defaults."""
+
+    model_config = ConfigDict(frozen=True)
+    name: str
+    trajectory: LineConfig | CircleConfig
+    simulation: SimulationConfig
+    joint_limits: JointLimitsConfig
+    feedback: FeedbackConfig
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("line", "circle") and out.endswith("trajectory"):
+            continue  # the discriminator tag pydantic inserts
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _did_you_mean(field: str, model: type[BaseModel] | None) -> str:
+    if model is None:
+        return ""
+    close = difflib.get_close_matches(field, list(model.model_fields), n=1)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+_SECTION_MODELS: dict[str, type[BaseModel]] = {
+    "robot": RobotConfig,
+    "simulation": SimulationConfig,
+    "joint_limits": JointLimitsConfig,
+    "feedback": FeedbackConfig,
+    "scenarios": ScenarioConfig,
+    "line": LineConfig,
+    "circle": CircleConfig,
+    "trajectory": LineConfig,
+}
+
+
+def _model_for(loc: tuple) -> type[BaseModel] | None:
+    parent = [p for p in loc[:-1] if isinstance(p, str)]
+    if not parent:
+        return BenchmarkConfig
+    if parent[-1] == "trajectory":
+        return LineConfig
+    return _SECTION_MODELS.get(parent[-1])
+
+
+def validation_to_config_error(exc: ValidationError, source: str) -> ConfigError:
+    """The first pydantic error as a one-line `ConfigError`."""
+    err = exc.errors()[0]
+    loc = err["loc"]
+    where = f"{source}: {_format_loc(loc) or '(top level)'}"
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        field = str(loc[-1])
+        return ConfigError(where, "unknown field" + _did_you_mean(field, _model_for(loc)))
+    msg = err["msg"]
+    if kind == "missing":
+        return ConfigError(where, "required field is missing")
+    value = err.get("input")
+    if isinstance(value, dict | list) and len(repr(value)) > 60:
+        value = None
+    return ConfigError(where, msg[0].lower() + msg[1:], value)
+
+
+def _merge(section: type[Strict], base: Strict, override: dict[str, Any], where: str) -> Strict:
+    try:
+        return section.model_validate({**base.model_dump(), **override})
+    except ValidationError as exc:
+        err = validation_to_config_error(exc, where)
+        raise err from None
+
+
+class LoadedConfig(BaseModel):
+    """A validated config with its scenarios resolved and where it came from."""
+
+    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+    name: str
+    path: Path | None
+    raw: dict[str, Any]
+    config: BenchmarkConfig
+    scenarios: list[Scenario]
+
+    @property
+    def base_dir(self) -> Path:
+        return self.path.parent if self.path else Path.cwd()
+
+    def resolved(self) -> dict[str, Any]:
+        """The resolved config as plain data (written next to the results)."""
+        data = self.config.model_dump(mode="json", exclude_none=True)
+        data["name"] = self.name
+        data["scenarios"] = [s.model_dump(mode="json", exclude_none=True) for s in self.scenarios]
+        return data
+
+    def digest(self) -> str:
+        """SHA-256 of the resolved config (stable across runs)."""
+        blob = json.dumps(self.resolved(), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> LoadedConfig:
+    """Validate a config given as data.
+
+    Args:
+        raw: The parsed TOML.
+        source: Name used in error messages (usually the file path).
+        path: The file it came from, to resolve relative URDF paths.
+
+    Raises:
+        ConfigError: The first problem found, naming the field.
+    """
+    try:
+        cfg = BenchmarkConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise validation_to_config_error(exc, source) from None
+    scenarios = []
+    for i, sc in enumerate(cfg.scenarios):
+        where = f"{source}: scenarios[{i}]"
+        sim = _merge(SimulationConfig, cfg.simulation, sc.simulation, f"{where}.simulation")
+        lim = _merge(JointLimitsConfig, cfg.joint_limits, sc.joint_limits, f"{where}.joint_limits")
+        fb = _merge(FeedbackConfig, cfg.feedback, sc.feedback, f"{where}.feedback")
+        scenarios.append(
+            Scenario(
+                name=sc.name, trajectory=sc.trajectory, simulation=sim, joint_limits=lim, feedback=fb
+            )
+        )
+    name = cfg.name or (path.stem if path else "benchmark")
+    return LoadedConfig(name=name, path=path, raw=raw, config=cfg, scenarios=scenarios)
+
+
+def load_config(path: str | Path) -> LoadedConfig:
+    """Read and validate a TOML config file.
+
+    Raises:
+        ConfigError: Missing file, malformed TOML (with its line) or an invalid field.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(str(path), "config file does not exist")
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), f"malformed TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), "not a UTF-8 text file") from None
+    return parse_config(raw, str(path), path)

@@ -1,0 +1,60 @@
+"""Exceptions raised by torqueopt, all derived from one base class.
+
+Each exception carries the data that caused it, so that the CLI can print a
+one-line message and a run can record a precise status.
+"""
+
+from __future__ import annotations
+
+
+class TorqueoptError(Exception):
+    """Base class of every error raised on purpose by torqueopt."""
+
+
+class ConfigError(TorqueoptError):
+    """A configuration value is invalid.
+
+    Attributes:
+        where: Where the value comes from (file, field path, line when known).
+        value: The offending value (repr), or None.
+        reason: What is wrong and what is allowed.
+    """
+
+    def __init__(self, where: str, reason: str, value: object = None):
+        self.where = where
+        self.reason = reason
+        self.value = value
+        shown = f" (got {value!r})" if value is not None else ""
+        super().__init__(f"{where}: {reason}{shown}")
+
+
+class RobotError(ConfigError):
+    """A robot could not be loaded or does not fit the requested task."""
+
+
+class UnknownMethodError(ConfigError):
+    """A method name is not registered or its backend is not installed."""
+
+
+class ResultsError(TorqueoptError):
+    """A results directory or file is missing, malformed or would be overwritten."""
+
+    def __init__(self, path: str, reason: str):
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")
+
+
+class StepFailure(TorqueoptError):
+    """A control step could not be computed; ends only the run it happens in.
+
+    Attributes:
+        status: Short machine-readable status (``infeasible``, ``singular``,
+            ``unreachable``, ``no_equilibrium``, ``diverged``, ``error``).
+        message: Human-readable detail.
+    """
+
+    def __init__(self, status: str, message: str):
+        self.status = status
+        self.message = message
+        super().__init__(f"{status}: {message}")

@@ -1,0 +1,139 @@
+"""Metrics of one run: the summary row and the critical-area events.
+
+Integrals use the trapezoidal rule over the recorded control instants.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import JointLimitsConfig
+from .simulation import RunRecord, critical_boundaries
+
+
+def _finite_max(x: np.ndarray) -> float:
+    return float(np.max(x)) if x.size else float("nan")
+
+
+def _integral(y: np.ndarray, dt: float) -> float:
+    if y.size < 2:
+        return 0.0
+    return float(dt * (y.sum() - 0.5 * (y[0] + y[-1])))
+
+
+def summarize(
+    rec: RunRecord, lower: np.ndarray, upper: np.ndarray, warmup: int = 10
+) -> dict[str, float | int | str]:
+    """The metrics of one run (the columns of `results.SUMMARY_COLUMNS` after the keys).
+
+    Args:
+        rec: Per-step records.
+        lower: Joint lower limits θ⁻ in [rad].
+        upper: Joint upper limits θ⁺ in [rad].
+        warmup: Steps left out of the solve-time statistics (caches, allocations).
+    """
+    pos = np.linalg.norm(rec.position_error[:, :3], axis=1)
+    acc = np.linalg.norm(rec.acceleration_error[:, :3], axis=1)
+    tau = rec.tau
+    # ½τᵀH⁻¹τ per step, from one batched solve.
+    if len(tau):
+        hinv_tau = np.linalg.solve(rec.inertia, tau[..., None])[..., 0]
+        cost = 0.5 * np.einsum("ki,ki->k", tau, hinv_tau)
+        kin = 0.5 * np.einsum("ki,kij,kj->k", rec.qd, rec.inertia, rec.qd)
+        excess = np.maximum(np.maximum(lower - rec.q, rec.q - upper), 0.0)
+        margin = np.minimum(rec.q - lower, upper - rec.q)
+    else:
+        cost = kin = excess = margin = np.zeros(0)
+    solve = rec.solve_time_ns[warmup:] if len(rec.solve_time_ns) > warmup else rec.solve_time_ns
+    return {
+        "status": rec.status,
+        "failure_time_s": rec.failure_time,
+        "message": rec.message,
+        "steps": rec.steps,
+        "dt_s": rec.dt,
+        "max_position_error_m": _finite_max(pos),
+        "rms_position_error_m": float(np.sqrt(np.mean(pos**2))) if pos.size else float("nan"),
+        "final_position_error_m": float(pos[-1]) if pos.size else float("nan"),
+        "max_acceleration_error_m_s2": _finite_max(acc),
+        "peak_torque_Nm": _finite_max(np.abs(tau)),
+        "rms_torque_Nm": float(np.sqrt(np.mean(tau**2))) if tau.size else float("nan"),
+        "torque_cost": _integral(cost, rec.dt),
+        "kinetic_energy_integral": _integral(kin, rec.dt),
+        "max_joint_speed_rad_s": _finite_max(np.abs(rec.qd)),
+        "limit_violation_rad": _finite_max(excess),
+        "min_limit_margin_rad": float(np.min(margin)) if margin.size else float("nan"),
+        "solve_time_median_us": float(np.median(solve) / 1e3) if solve.size else float("nan"),
+        "solve_time_p99_us": float(np.percentile(solve, 99) / 1e3) if solve.size else float("nan"),
+        "wall_time_s": rec.wall_time,
+    }
+
+
+def _crossing(t0: float, t1: float, y0: float, y1: float) -> float:
+    """Linear interpolation of the instant y crosses 0 between two samples."""
+    if y1 == y0:
+        return t1
+    return t0 + (t1 - t0) * (y0 / (y0 - y1))
+
+
+def critical_events(
+    rec: RunRecord, lower: np.ndarray, upper: np.ndarray, limits: JointLimitsConfig
+) -> list[dict[str, float | int | str]]:
+    """Critical-area episodes: enter, velocity reversal, leave, deepest point.
+
+    A joint is in its critical area when θᵢ ≤ ηθᵢ⁻ or θᵢ ≥ ηθᵢ⁺ (SPEC §1).
+    Instants are interpolated linearly between control steps. Episodes are
+    detected whether or not the bounds were enforced in the run.
+
+    Returns:
+        One dict per episode: ``joint`` (1-based), ``side`` (lower/upper),
+        ``enter_s``, ``reverse_s`` (first sign change of θ̇ᵢ inside; NaN if
+        none), ``leave_s`` (NaN if still inside at the end), ``deepest_rad``
+        (the extreme θᵢ reached inside) and ``margin_rad`` (its distance to the
+        physical limit; negative beyond it).
+    """
+    events = []
+    if len(rec.t) < 2:
+        return events
+    lo_edge, hi_edge = critical_boundaries(lower, upper, limits)
+    t = rec.t
+    for j in range(rec.q.shape[1]):
+        for side, depth in (
+            ("lower", lo_edge[j] - rec.q[:, j]),  # > 0 inside the lower area
+            ("upper", rec.q[:, j] - hi_edge[j]),
+        ):
+            inside = depth >= 0
+            if not inside.any():
+                continue
+            edges = np.flatnonzero(np.diff(inside.astype(np.int8)))
+            starts = [0] if inside[0] else []
+            starts += [int(e) + 1 for e in edges if not inside[e]]
+            for s in starts:
+                rest = np.flatnonzero(~inside[s:])
+                e = s + int(rest[0]) if rest.size else len(t)  # first index outside
+                enter = t[0] if s == 0 else _crossing(t[s - 1], t[s], depth[s - 1], depth[s])
+                leave = (
+                    _crossing(t[e - 1], t[e], depth[e - 1], depth[e]) if e < len(t) else np.nan
+                )
+                v = rec.qd[s:e, j]
+                flips = np.flatnonzero(np.sign(v[1:]) != np.sign(v[:-1]))
+                flips = [f for f in flips if v[f] != 0 or f > 0]
+                if flips:
+                    f = s + int(flips[0])
+                    reverse = _crossing(t[f], t[f + 1], rec.qd[f, j], rec.qd[f + 1, j])
+                else:
+                    reverse = np.nan
+                seg = rec.q[s:e, j]
+                deepest = float(seg.min() if side == "lower" else seg.max())
+                margin = deepest - lower[j] if side == "lower" else upper[j] - deepest
+                events.append(
+                    {
+                        "joint": j + 1,
+                        "side": side,
+                        "enter_s": float(enter),
+                        "reverse_s": float(reverse),
+                        "leave_s": float(leave),
+                        "deepest_rad": deepest,
+                        "margin_rad": float(margin),
+                    }
+                )
+    return events

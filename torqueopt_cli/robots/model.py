@@ -1,0 +1,124 @@
+"""The robot object: a Pinocchio model with a tool-tip frame and a task.
+
+`Robot.terms` runs the Pinocchio computations once per control step and
+returns every quantity the methods need (in the style of pink's
+`Configuration`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ..exceptions import RobotError
+
+TASKS = {"position": 3, "pose": 6}
+
+
+@dataclass(frozen=True)
+class RobotTerms:
+    """Kinematic and dynamic terms of one robot state.
+
+    Attributes:
+        position: Task coordinates, shape (m,): tool-tip position in [m]
+            (and, for a pose task, the rotation vector log3(R) in [rad]).
+        rotation: Tool-tip orientation in the base frame, shape (3, 3).
+        jacobian: Task Jacobian J, shape (m, n), base-frame axes.
+        jdot_qd: Drift acceleration J̇θ̇, shape (m,), in [m/s²] (and [rad/s²]).
+        inertia: Joint-space inertia H including rotor inertia, shape (n, n).
+        bias: Coriolis, centrifugal and gravity torques b = c + g, shape (n,), [N·m].
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    jacobian: np.ndarray
+    jdot_qd: np.ndarray
+    inertia: np.ndarray
+    bias: np.ndarray
+
+
+class Robot:
+    """A serial manipulator with a tool-tip frame and a task.
+
+    Args:
+        model: Pinocchio model (revolute or prismatic joints, nq == nv).
+        tip_frame: Name of the operational frame whose motion is the task.
+        task: ``"position"`` (m = 3) or ``"pose"`` (m = 6).
+        name: Display name.
+    """
+
+    def __init__(self, model: pin.Model, tip_frame: str, task: str = "position", name: str = ""):
+        if task not in TASKS:
+            raise RobotError("robot.task", f"must be one of {sorted(TASKS)}", task)
+        if model.nq != model.nv:
+            raise RobotError(
+                "robot", "only robots with nq == nv (revolute/prismatic joints) are supported"
+            )
+        if not model.existFrame(tip_frame):
+            frames = [f.name for f in model.frames if f.name != "universe"]
+            raise RobotError(
+                "robot.tip_frame",
+                f"frame not in the model; available: {', '.join(frames[-8:])}",
+                tip_frame,
+            )
+        self.model = model
+        self.data = model.createData()
+        self.name = name or model.name
+        self.task = task
+        self.tip_frame = tip_frame
+        self.tip_id = model.getFrameId(tip_frame)
+        self.n = model.nv
+        self.m = TASKS[task]
+        self.lower = np.array(model.lowerPositionLimit, dtype=float)
+        self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self._zero = np.zeros(self.n)
+        self._frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the n actuated joints, in order."""
+        return [self.model.names[j] for j in range(1, self.model.njoints)]
+
+    def terms(self, q: np.ndarray, qd: np.ndarray) -> RobotTerms:
+        """Compute all terms at one state, with one Pinocchio pass each.
+
+        Args:
+            q: Joint positions θ in [rad] (or [m]), shape (n,).
+            qd: Joint velocities θ̇ in [rad/s], shape (n,).
+
+        Returns:
+            The terms at (q, qd).
+        """
+        model, data, fid = self.model, self.data, self.tip_id
+        # Forward kinematics with zero acceleration gives the drift J̇θ̇.
+        pin.forwardKinematics(model, data, q, qd, self._zero)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, fid)
+        inertia = pin.crba(model, data, q)
+        inertia = np.triu(inertia) + np.triu(inertia, 1).T
+        bias = pin.nonLinearEffects(model, data, q, qd).copy()
+        oMf = data.oMf[fid]
+        jac = pin.getFrameJacobian(model, data, fid, self._frame)
+        acc = pin.getFrameClassicalAcceleration(model, data, fid, self._frame)
+        rotation = oMf.rotation.copy()
+        if self.m == 3:
+            position = oMf.translation.copy()
+            jacobian = jac[:3].copy()
+            jdot_qd = acc.linear.copy()
+        else:
+            position = np.concatenate([oMf.translation, pin.log3(rotation)])
+            jacobian = jac.copy()
+            jdot_qd = np.concatenate([acc.linear, acc.angular])
+        return RobotTerms(position, rotation, jacobian, jdot_qd, inertia, bias)
+
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        """Tool-tip position in the base frame, in [m], shape (3,)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tip_id].translation.copy()
+
+    def tip_rotation(self, q: np.ndarray) -> np.ndarray:
+        """Tool-tip orientation in the base frame, shape (3, 3)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tip_id].rotation.copy()

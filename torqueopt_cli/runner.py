@@ -1,0 +1,182 @@
+"""Run a config: every scenario × method, then metrics and files."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import tomli_w
+
+from .build import (
+    MethodSpec,
+    build_methods,
+    build_robot,
+    build_trajectory,
+    check_limit_reference,
+    initial_state,
+)
+from .config import LoadedConfig
+from .metrics import critical_events, summarize
+from .results import (
+    EVENT_COLUMNS,
+    SUMMARY_COLUMNS,
+    atomic_write_text,
+    metadata,
+    staging_dir,
+    timeseries_frame,
+    timeseries_name,
+    write_csv,
+)
+from .robots import Robot
+from .simulation import RunRecord, simulate
+
+
+@dataclass
+class Plan:
+    """A validated config turned into runnable pieces (nothing simulated yet)."""
+
+    loaded: LoadedConfig
+    robot: Robot
+    methods: list[MethodSpec]
+    initial: dict[str, tuple[np.ndarray, np.ndarray]]
+
+    @property
+    def cases(self) -> list[tuple[str, MethodSpec]]:
+        return [(s.name, m) for s in self.loaded.scenarios for m in self.methods]
+
+
+def make_plan(loaded: LoadedConfig) -> Plan:
+    """Check everything that can be checked without simulating.
+
+    Raises:
+        ConfigError: Robot, methods, initial states or limit conversion invalid.
+    """
+    source = str(loaded.path) if loaded.path else loaded.name
+    robot = build_robot(loaded)
+    methods = build_methods(loaded)
+    initial = {}
+    for sc in loaded.scenarios:
+        initial[sc.name] = initial_state(robot, sc, source)
+        # Checked even with limits off: the critical-area events use the same edges.
+        check_limit_reference(robot, sc, source)
+    for spec in methods:
+        spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+    return Plan(loaded, robot, methods, initial)
+
+
+@dataclass
+class CaseResult:
+    scenario: str
+    method: str
+    record: RunRecord
+    row: dict
+    events: list[dict] = field(default_factory=list)
+
+
+def run_case(plan: Plan, scenario_name: str, spec: MethodSpec) -> CaseResult:
+    """Simulate one (scenario, method) and compute its metrics."""
+    sc = next(s for s in plan.loaded.scenarios if s.name == scenario_name)
+    robot = plan.robot
+    q0, qd0 = plan.initial[sc.name]
+    traj = build_trajectory(sc, robot.tip_position(q0))
+    duration = sc.simulation.duration or sc.trajectory.duration
+    rec = simulate(
+        robot,
+        traj,
+        spec.instantiate(),
+        dt=sc.simulation.dt,
+        duration=duration,
+        q0=q0,
+        qd0=qd0,
+        limits=sc.joint_limits,
+        feedback=sc.feedback,
+        integrator=sc.simulation.integrator,
+    )
+    row = {"scenario": sc.name, "method": spec.label, **summarize(rec, robot.lower, robot.upper)}
+    events = [
+        {"scenario": sc.name, "method": spec.label, **e}
+        for e in critical_events(rec, robot.lower, robot.upper, sc.joint_limits)
+    ]
+    return CaseResult(sc.name, spec.label, rec, row, events)
+
+
+def summary_frame(results: list[CaseResult]) -> pd.DataFrame:
+    frame = pd.DataFrame([r.row for r in results], columns=list(SUMMARY_COLUMNS))
+    return frame
+
+
+def events_frame(results: list[CaseResult]) -> pd.DataFrame:
+    rows = [e for r in results for e in r.events]
+    return pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
+
+
+def state_names(spec: MethodSpec, n: int, m: int) -> list[str] | None:
+    method = spec.instantiate()
+    k = method.state_size(n, m)
+    if not k:
+        return None
+    names = getattr(method, "state_names", None)
+    return list(names(n, m)) if callable(names) else [f"u{i + 1}" for i in range(k)]
+
+
+def run_plan(
+    plan: Plan,
+    out: Path | None,
+    force: bool = False,
+    on_case: Callable[[CaseResult], None] | None = None,
+    timeseries: bool | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Run every case; write the results directory when `out` is given.
+
+    Args:
+        plan: From `make_plan`.
+        out: Results directory, or None to keep results in memory only.
+        force: Replace an existing results directory.
+        on_case: Called after each case (progress).
+        timeseries: Write per-run time series (default: the scenario's setting).
+
+    Returns:
+        The summary and events frames.
+    """
+
+    def execute(stage: Path | None) -> list[CaseResult]:
+        results = []
+        n, m = plan.robot.n, plan.robot.m
+        for scenario, spec in plan.cases:
+            res = run_case(plan, scenario, spec)
+            sc = next(s for s in plan.loaded.scenarios if s.name == scenario)
+            keep = sc.simulation.timeseries if timeseries is None else timeseries
+            if stage is not None and keep:
+                frame = timeseries_frame(res.record, plan.robot.joint_names, state_names(spec, n, m))
+                write_csv(stage / "timeseries" / timeseries_name(scenario, spec.label), frame)
+            res.record = None  # type: ignore[assignment]  # free the arrays early
+            results.append(res)
+            if on_case:
+                on_case(res)
+        return results
+
+    if out is None:
+        results = execute(None)
+        return summary_frame(results), events_frame(results)
+    with staging_dir(out, force) as stage:
+        results = execute(stage)
+        summary, events = summary_frame(results), events_frame(results)
+        write_csv(stage / "summary.csv", summary)
+        write_csv(stage / "events.csv", events)
+        atomic_write_text(stage / "config.toml", tomli_w.dumps(plan.loaded.resolved()))
+        meta = metadata(
+            plan.loaded.digest(),
+            {
+                "config_name": plan.loaded.name,
+                "config_path": str(plan.loaded.path) if plan.loaded.path else None,
+                "robot": plan.robot.name,
+                "cases": len(results),
+                "failed": int((summary["status"] != "ok").sum()),
+            },
+        )
+        atomic_write_text(stage / "metadata.json", json.dumps(meta, indent=2) + "\n")
+    return summary, events
