@@ -16,9 +16,7 @@ def check_conditioning(matrix: np.ndarray, what: str) -> None:
     """Raise `StepFailure("singular")` when `matrix` is numerically singular."""
     s = np.linalg.svd(matrix, compute_uv=False)
     if not np.all(np.isfinite(s)) or s[-1] <= RCOND_SINGULAR * max(s[0], 1e-300):
-        raise StepFailure(
-            "singular", f"{what} is singular (rcond {s[-1] / max(s[0], 1e-300):.1e})"
-        )
+        raise StepFailure("singular", f"{what} is singular (rcond {s[-1] / max(s[0], 1e-300):.1e})")
 
 
 def cholesky(inertia: np.ndarray) -> np.ndarray:

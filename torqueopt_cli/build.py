@@ -73,7 +73,12 @@ def initial_state(robot: Robot, scenario: Scenario, source: str) -> tuple[np.nda
     """θ(0) and θ̇(0) of a scenario, checked against the robot."""
     sim = scenario.simulation
     where = f"{source}: scenarios.{scenario.name}.simulation"
-    q0 = np.zeros(robot.n) if sim.q0 is None else np.asarray(sim.q0, dtype=float)
+    if sim.q0 is None:
+        # θ = 0 (the paper's start) where it is inside the range, else the range's midpoint.
+        inside = (robot.lower <= 0) & (robot.upper >= 0)
+        q0 = np.where(inside, 0.0, 0.5 * (robot.lower + robot.upper))
+    else:
+        q0 = np.asarray(sim.q0, dtype=float)
     qd0 = np.zeros(robot.n) if sim.qd0 is None else np.asarray(sim.qd0, dtype=float)
     if q0.shape != (robot.n,):
         raise ConfigError(f"{where}.q0", f"needs {robot.n} values for {robot.name}", sim.q0)

@@ -22,8 +22,10 @@ app = typer.Typer(
     help="Benchmark joint-torque optimization methods for redundant manipulators.",
     pretty_exceptions_enable=False,
 )
-out = Console()
-err = Console(stderr=True)
+# Rich wraps at 80 columns when not on a terminal; logs and pipes get wide tables instead.
+_WIDTH = None if sys.stdout.isatty() else 200
+out = Console(width=_WIDTH, soft_wrap=False)
+err = Console(stderr=True, width=None if sys.stderr.isatty() else 200)
 _state = {"debug": False}
 
 
@@ -172,6 +174,7 @@ def validate(
             f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
             f"= {len(plan.cases)} runs on {plan.robot.name})",
             highlight=False,
+            soft_wrap=True,
         )
 
 
@@ -234,3 +237,7 @@ def main() -> None:
             traceback.print_exc()
         err.print(f"error: internal error: {type(exc).__name__}: {exc}", markup=False)
         sys.exit(1)
+
+
+# Commands defined in their own modules register themselves on `app`.
+from . import cli_compare, cli_paper, cli_sweep  # noqa: E402,F401

@@ -37,7 +37,9 @@ class Strict(BaseModel):
 
 
 class RobotConfig(Strict):
-    name: str = Field("puma560", description="'puma560', 'panda' or a URDF path (relative to the config)")
+    name: str = Field(
+        "puma560", description="'puma560', 'panda' or a URDF path (relative to the config)"
+    )
     tip_frame: str | None = None
     task: Literal["position", "pose"] = "position"
     rotor_inertia: bool = True
@@ -48,7 +50,9 @@ class SimulationConfig(Strict):
     duration: PositiveFinite | None = Field(None, description="[s]; default: trajectory duration")
     integrator: Literal["euler", "rk4"] = "euler"
     q0: list[Finite] | None = Field(None, description="Initial joint positions [rad]; default 0")
-    qd0: list[Finite] | None = Field(None, description="Initial joint velocities [rad/s]; default 0")
+    qd0: list[Finite] | None = Field(
+        None, description="Initial joint velocities [rad/s]; default 0"
+    )
     timeseries: bool = True
 
     @model_validator(mode="after")
@@ -267,7 +271,11 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
         fb = _merge(FeedbackConfig, cfg.feedback, sc.feedback, f"{where}.feedback")
         scenarios.append(
             Scenario(
-                name=sc.name, trajectory=sc.trajectory, simulation=sim, joint_limits=lim, feedback=fb
+                name=sc.name,
+                trajectory=sc.trajectory,
+                simulation=sim,
+                joint_limits=lim,
+                feedback=fb,
             )
         )
     name = cfg.name or (path.stem if path else "benchmark")

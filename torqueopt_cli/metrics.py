@@ -111,9 +111,7 @@ def critical_events(
                 rest = np.flatnonzero(~inside[s:])
                 e = s + int(rest[0]) if rest.size else len(t)  # first index outside
                 enter = t[0] if s == 0 else _crossing(t[s - 1], t[s], depth[s - 1], depth[s])
-                leave = (
-                    _crossing(t[e - 1], t[e], depth[e - 1], depth[e]) if e < len(t) else np.nan
-                )
+                leave = _crossing(t[e - 1], t[e], depth[e - 1], depth[e]) if e < len(t) else np.nan
                 v = rec.qd[s:e, j]
                 flips = np.flatnonzero(np.sign(v[1:]) != np.sign(v[:-1]))
                 flips = [f for f in flips if v[f] != 0 or f > 0]

@@ -35,7 +35,11 @@ SCHEMA_VERSION = 1
 SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "scenario": ("", "scenario name"),
     "method": ("", "method row label"),
-    "status": ("", "ok, or why the run stopped: infeasible, singular, unreachable, no_equilibrium, diverged, error"),
+    "status": (
+        "",
+        "ok, or why the run stopped: infeasible, singular, unreachable, no_equilibrium, "
+        "diverged, error",
+    ),
     "failure_time_s": ("s", "simulated time of the failing step (empty when ok)"),
     "message": ("", "detail of the failure"),
     "steps": ("", "control steps completed"),
@@ -51,7 +55,10 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "max_joint_speed_rad_s": ("rad/s", "max |θ̇ᵢ|"),
     "limit_violation_rad": ("rad", "largest excursion beyond [θ⁻, θ⁺] (0 if none)"),
     "min_limit_margin_rad": ("rad", "smallest distance to a joint limit (negative: violated)"),
-    "solve_time_median_us": ("µs", "median per-step solve time (perf_counter_ns around the solve, after warm-up)"),
+    "solve_time_median_us": (
+        "µs",
+        "median per-step solve time (perf_counter_ns around the solve, after warm-up)",
+    ),
     "solve_time_p99_us": ("µs", "99th percentile of the per-step solve time"),
     "wall_time_s": ("s", "wall-clock time of the whole run"),
 }
@@ -234,7 +241,9 @@ def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     try:
         frame = pd.read_csv(summary, keep_default_na=True)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(summary), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+        raise ResultsError(
+            str(summary), f"not a readable CSV ({str(exc).splitlines()[0]})"
+        ) from None
     missing = [c for c in SUMMARY_COLUMNS if c not in frame.columns]
     if missing:
         raise ResultsError(str(summary), f"missing column '{missing[0]}' (not a torqueopt summary)")
@@ -245,7 +254,8 @@ def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
         if bad.any():
             row = int(np.flatnonzero(bad.to_numpy())[0])
             raise ResultsError(
-                str(summary), f"column '{col}' row {row + 1}: not a number ({frame[col].iloc[row]!r})"
+                str(summary),
+                f"column '{col}' row {row + 1}: not a number ({frame[col].iloc[row]!r})",
             )
         frame[col] = converted
     frame["scenario"] = frame["scenario"].astype(str)

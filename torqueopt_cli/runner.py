@@ -151,7 +151,9 @@ def run_plan(
             sc = next(s for s in plan.loaded.scenarios if s.name == scenario)
             keep = sc.simulation.timeseries if timeseries is None else timeseries
             if stage is not None and keep:
-                frame = timeseries_frame(res.record, plan.robot.joint_names, state_names(spec, n, m))
+                frame = timeseries_frame(
+                    res.record, plan.robot.joint_names, state_names(spec, n, m)
+                )
                 write_csv(stage / "timeseries" / timeseries_name(scenario, spec.label), frame)
             res.record = None  # type: ignore[assignment]  # free the arrays early
             results.append(res)

@@ -175,16 +175,20 @@ def simulate(
         lo = hi = None
         if use_limits:
             lo, hi = acceleration_bounds(q, lo_lim, hi_lim, limits)
-        return StepProblem(
-            terms.inertia,
-            terms.bias,
-            terms.jacobian,
-            rdd,
-            lo if bounded else None,
-            hi if bounded else None,
-            k_time,
-            elapsed,
-        ), lo, hi
+        return (
+            StepProblem(
+                terms.inertia,
+                terms.bias,
+                terms.jacobian,
+                rdd,
+                lo if bounded else None,
+                hi if bounded else None,
+                k_time,
+                elapsed,
+            ),
+            lo,
+            hi,
+        )
 
     q, qd = np.array(q0, dtype=float), np.array(qd0, dtype=float)
     status, message, failure_time = "ok", "", float("nan")

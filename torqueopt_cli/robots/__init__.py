@@ -45,7 +45,9 @@ def _load_urdf(path: Path, where: str) -> pin.Model:
     try:
         model = pin.buildModelFromUrdf(str(path))
     except Exception as exc:  # Pinocchio raises plain ValueError/RuntimeError
-        raise RobotError(where, f"cannot parse URDF: {str(exc).splitlines()[0]}", str(path))
+        raise RobotError(
+            where, f"cannot parse URDF: {str(exc).splitlines()[0]}", str(path)
+        ) from None
     return model
 
 

@@ -1,0 +1,140 @@
+"""The CLI through typer.testing.CliRunner: run, validate, list, bad configs."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from torqueopt_cli.cli import app
+from torqueopt_cli.results import EVENT_COLUMNS, SUMMARY_COLUMNS
+
+runner = CliRunner()
+
+SMALL = """
+name = "small"
+[simulation]
+dt = 0.01
+duration = 0.5
+[joint_limits]
+mu = 20.0
+eta = 0.9
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.05, duration = 0.5 }
+[[scenarios]]
+name = "circle"
+trajectory = { kind = "circle", radius = 0.05, duration = 0.5 }
+joint_limits = { enabled = false }
+[[methods]]
+name = "pseudoinverse"
+[[methods]]
+name = "qp:proxqp"
+[[methods]]
+name = "qp:daqp"
+label = "daqp_fast"
+"""
+
+
+@pytest.fixture
+def small_config(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def test_run_writes_every_file(small_config, tmp_path):
+    out = tmp_path / "res"
+    result = runner.invoke(app, ["run", str(small_config), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "torqueopt summary" in result.stdout
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary.columns) == list(SUMMARY_COLUMNS)
+    assert len(summary) == 6 and set(summary["status"]) == {"ok"}
+    assert set(summary["method"]) == {"pseudoinverse", "qp:proxqp", "daqp_fast"}
+    assert (summary["steps"] == 50).all()
+    assert list(pd.read_csv(out / "events.csv").columns) == list(EVENT_COLUMNS)
+    ts = pd.read_csv(out / "timeseries" / "line__qp-proxqp.csv")
+    assert len(ts) == 51 and {"t_s", "q1_rad", "tau6_Nm", "e_x_m"} <= set(ts.columns)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert {"git_commit", "packages", "config_sha256", "created"} <= set(meta)
+    assert "numpy" in meta["packages"]
+    assert "[[scenarios]]" in (out / "config.toml").read_text()
+    # The resolved config runs again and gives the same numbers (timings aside).
+    again = tmp_path / "again"
+    result = runner.invoke(app, ["run", str(out / "config.toml"), "--out", str(again), "-q"])
+    assert result.exit_code == 0, result.output
+    second = pd.read_csv(again / "summary.csv")
+    cols = [c for c in SUMMARY_COLUMNS if c not in ("solve_time_median_us", "solve_time_p99_us",
+                                                     "wall_time_s")]  # fmt: skip
+    pd.testing.assert_frame_equal(summary[cols], second[cols])
+
+
+def test_rerun_never_overwrites(small_config, tmp_path):
+    out = tmp_path / "res"
+    assert runner.invoke(app, ["run", str(small_config), "--out", str(out), "-q"]).exit_code == 0
+    before = (out / "summary.csv").read_bytes()
+    result = runner.invoke(app, ["run", str(small_config), "--out", str(out), "-q"])
+    assert result.exit_code == 2
+    assert "--force" in result.stderr and "Traceback" not in result.output
+    assert (out / "summary.csv").read_bytes() == before
+    result = runner.invoke(app, ["run", str(small_config), "--out", str(out), "-q", "--force"])
+    assert result.exit_code == 0
+    assert not list(tmp_path.glob(".res.*"))  # no staging leftovers
+
+
+def test_validate_and_list(small_config):
+    result = runner.invoke(app, ["validate", str(small_config)])
+    assert result.exit_code == 0 and "2 scenarios × 3 methods = 6 runs" in result.stdout
+    result = runner.invoke(app, ["list"])
+    assert result.exit_code == 0
+    for word in ("puma560", "panda", "pseudoinverse", "null_space", "qp:proxqp", "clarabel"):
+        assert word in result.stdout
+
+
+BAD = [
+    ("[simulation]\ndt = -1", "simulation.dt"),
+    ("[simulation]\ndtt = 1", "did you mean 'dt'"),
+    ("[joint_limits]\neta = 1.5", "joint_limits.eta"),
+    ("[joint_limits]\nmu = nan", "joint_limits.mu"),
+    ("[robot]\nname = 'puma561'", "unknown robot"),
+    ("[robot]\nname = 'missing.urdf'\ntip_frame = 'x'", "does not exist"),
+    ("[robot]\nname = 'panda'\ntip_frame = 'nope'", "frame not in the model"),
+    ("[robot]\nname = 'panda'", "does not straddle 0"),
+    ("[[methods]]\nname = 'magic'", "unknown method"),
+    ("[[methods]]\nname = 'qp:gurobi'", "not installed"),
+    ("[[methods]]\nname = 'null_space'\ntorque_ranges = [1, 2]", "needs 6 values"),
+    ("[[methods]]\nname = 'pseudoinverse'\nfoo = 1", "foo"),
+    ("x = = 1", "malformed TOML"),
+]
+
+
+@pytest.mark.parametrize("snippet,expected", BAD, ids=[b[1] for b in BAD])
+def test_bad_configs_exit_2_with_one_line(tmp_path, snippet, expected):
+    base = textwrap.dedent(
+        """
+        [[scenarios]]
+        name = "line"
+        trajectory = { kind = "line" }
+        """
+    )
+    if "[[methods]]" not in snippet:
+        base += "\n[[methods]]\nname = 'pseudoinverse'\n"
+    path = tmp_path / "bad.toml"
+    path.write_text(snippet + "\n" + base)
+    for command in ("validate", "run"):
+        result = runner.invoke(app, [command, str(path), "--out", str(tmp_path / "o")]
+                               if command == "run" else [command, str(path)])  # fmt: skip
+        assert result.exit_code == 2, (command, result.output)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1, result.stderr
+        assert expected in lines[0] and "Traceback" not in result.output
+        assert not (tmp_path / "o").exists()
+
+
+def test_missing_file(tmp_path):
+    result = runner.invoke(app, ["validate", str(tmp_path / "none.toml")])
+    assert result.exit_code == 2 and "does not exist" in result.stderr

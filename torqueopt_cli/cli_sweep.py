@@ -1,0 +1,1 @@
+"""Placeholder: commands added in their own issue."""
