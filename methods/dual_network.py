@@ -540,10 +540,9 @@ class DualNeuralNetwork(Method):
             return "end", T, 0
         near_thr = -0.125 * delta
         a = 0.0
-        b = T
+        b = T  # first try: is the piece final?
         b_hi = None  # smallest known point where some component is near/past its threshold
-        v_hi = None
-        h = 1.0
+        h = 1.0  # next finite trial step [τ]
         toggle = False
         it = 0
         while True:
@@ -557,15 +556,17 @@ class DualNeuralNetwork(Method):
             if exmax <= 0.0:  # no component can leave its band on [a, b]
                 if b == T:
                     return "end", T, it
-                h = b - a
+                h = 2.0 * (b - a)
                 a = b
                 za = P.z_at(a)
                 if P.viol(za).max() > near_thr:
                     return "switch", a, it
                 if b_hi is not None:
                     b = b_hi
+                elif T == _INF:
+                    b = _INF
                 else:
-                    b = min(a + 2.0 * h, T)
+                    b = min(a + h, T)
                 continue
             if b == _INF:
                 b = a + h
@@ -576,25 +577,22 @@ class DualNeuralNetwork(Method):
             if near.any():
                 if exmax <= delta:
                     return "switch", b, it
-                b_hi, v_hi = b, vb
+                b_hi = b
                 toggle = not toggle
-                va = P.viol(za)
+                p = 0.5 * (a + b)
                 if toggle:
-                    # secant towards v = δ/4 on every near component; earliest wins
-                    vn, an = v_hi[near], va[near]
-                    frac = (0.25 * delta - an) / (vn - an)
-                    p = a + (b_hi - a) * float(frac.min())
-                    if not (a < p < b_hi):
-                        p = 0.5 * (a + b_hi)
-                else:
-                    p = 0.5 * (a + b_hi)
+                    # secant towards v = δ/4 on every near component; the earliest wins
+                    va = P.viol(za)[near]
+                    frac = float(((0.25 * delta - va) / (vb[near] - va)).min())
+                    if 0.0 < frac < 1.0:
+                        p = a + (b - a) * frac
                 b = p
             else:
                 b = a + 0.5 * (b - a)
-            if b <= a:  # interval below the resolution of τ: accept the switch here
-                b = np.nextafter(a, _INF)
-                if b_hi is not None and b >= b_hi:
-                    return "switch", b_hi, it
+            if b <= a:  # below the resolution of τ: accept the switch at the next float
+                if b_hi is None:
+                    raise StepFailure("error", "dual network: event location stalled")
+                return "switch", b_hi, it
 
     # -- the method --------------------------------------------------------------------------
 

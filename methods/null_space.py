@@ -1,20 +1,31 @@
 """Null-space torque minimisation (Hollerbach & Suh 1987), SPEC §2 item 3.
 
 Minimises ‖W τ‖² subject to Jθ̈ = r̈_d only (W = I, or diag(1/range) when
-torque ranges are given); joint limits are ignored.
+torque ranges are given); joint limits are ignored. Hollerbach and Suh's form
 
     θ̈ = J⁺r̈_d + N z,  N = I − J⁺J,  z = −(W H N)⁺ W (H J⁺r̈_d + b)
+
+has the closed form (Kazerounian & Nedungadi 1988), with G = H⁻¹W⁻²H⁻¹,
+
+    θ̈ = G Jᵀ(J G Jᵀ)⁻¹(r̈_d + JH⁻¹b) − H⁻¹b,
+
+the same optimum computed with two Cholesky factorisations instead of two
+SVDs. `formula = "projection"` runs the projection form literally (slower;
+the tests check that both agree).
 """
 
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
+from torqueopt_cli.exceptions import ConfigError
+
 from .base import Method, MethodSettings, StepProblem, StepSolution
-from .closed_form import RCOND_SINGULAR, check_conditioning
+from .closed_form import RCOND_SINGULAR, cho_solve, cholesky, weighted_task_solution
 
 
 class NullSpaceSettings(MethodSettings):
@@ -22,6 +33,7 @@ class NullSpaceSettings(MethodSettings):
         default=None,
         description="Per-joint torque range in [N·m]; weights τ by 1/range (None: unweighted).",
     )
+    formula: Literal["closed_form", "projection"] = "closed_form"
 
     @field_validator("torque_ranges")
     @classmethod
@@ -40,8 +52,6 @@ class NullSpace(Method):
     def reset(self, n: int, m: int) -> None:
         ranges = self.settings.torque_ranges
         if ranges is not None and len(ranges) != n:
-            from torqueopt_cli.exceptions import ConfigError
-
             raise ConfigError(
                 "methods.null_space.torque_ranges", f"needs {n} values, one per joint", ranges
             )
@@ -49,16 +59,31 @@ class NullSpace(Method):
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()
-        H, b, J, rdd = problem.inertia, problem.bias, problem.jacobian, problem.rdd
-        check_conditioning(J @ J.T, "J Jᵀ")
+        if self.settings.formula == "projection":
+            qdd = self._projection(problem)
+        else:
+            qdd = self._closed_form(problem)
+        return StepSolution(qdd, time.perf_counter_ns() - start)
+
+    def _closed_form(self, p: StepProblem) -> np.ndarray:
+        H, b, J = p.inertia, p.bias, p.jacobian
+        m = J.shape[0]
+        L = cholesky(H)
+        sol = cho_solve(L, np.column_stack([J.T, b]))
+        hinv_jt = sol[:, :m]
+        if self._w is not None:
+            hinv_jt = hinv_jt / (self._w**2)[:, None]  # W⁻²H⁻¹Jᵀ
+        g_jt = cho_solve(L, hinv_jt)  # H⁻¹W⁻²H⁻¹Jᵀ
+        return weighted_task_solution(L, g_jt, J, p.rdd, sol[:, m])
+
+    def _projection(self, p: StepProblem) -> np.ndarray:
+        H, b, J, rdd = p.inertia, p.bias, p.jacobian, p.rdd
+        cholesky(J @ J.T, "J Jᵀ (Jacobian rank loss)")
         J_pinv = np.linalg.pinv(J, rcond=RCOND_SINGULAR)
-        N = np.eye(problem.n) - J_pinv @ J
+        N = np.eye(p.n) - J_pinv @ J
         WH = H if self._w is None else self._w[:, None] * H
         Wb = b if self._w is None else self._w * b
         qdd_p = J_pinv @ rdd
-        # N z ranges over the null space; (WHN)⁺ picks the least-norm z, and
-        # N(WHN)⁺ = (WHN)⁺ because the row space of WHN lies in range(N).
-        rcond = 1e-8
-        z = -np.linalg.pinv(WH @ N, rcond=rcond) @ (WH @ qdd_p + Wb)
-        qdd = qdd_p + N @ z
-        return StepSolution(qdd, time.perf_counter_ns() - start)
+        # (WHN) has rank n − m: its pseudoinverse drops the m null directions.
+        z = -np.linalg.pinv(WH @ N, rcond=1e-8) @ (WH @ qdd_p + Wb)
+        return qdd_p + N @ z

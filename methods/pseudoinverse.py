@@ -10,10 +10,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg as sla
 
 from .base import Method, StepProblem, StepSolution
-from .closed_form import check_conditioning, cholesky
+from .closed_form import cho_solve, cholesky, weighted_task_solution
 
 
 class InertiaWeightedPseudoinverse(Method):
@@ -23,13 +22,10 @@ class InertiaWeightedPseudoinverse(Method):
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()
-        H, b, J, rdd = problem.inertia, problem.bias, problem.jacobian, problem.rdd
+        H, b, J = problem.inertia, problem.bias, problem.jacobian
+        m = J.shape[0]
         L = cholesky(H)
-        # H⁻¹Jᵀ and H⁻¹b from one Cholesky factorisation.
-        Hinv_JT = sla.cho_solve((L, True), J.T)
-        Hinv_b = sla.cho_solve((L, True), b)
-        A = J @ Hinv_JT
-        check_conditioning(A, "J H⁻¹ Jᵀ")
-        lam = np.linalg.solve(A, rdd + J @ Hinv_b)
-        qdd = Hinv_JT @ lam - Hinv_b
+        # H⁻¹Jᵀ and H⁻¹b from one factorisation and one multi-RHS solve.
+        sol = cho_solve(L, np.column_stack([J.T, b]))
+        qdd = weighted_task_solution(L, sol[:, :m], J, problem.rdd, sol[:, m])
         return StepSolution(qdd, time.perf_counter_ns() - start)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import qpsolvers
@@ -56,7 +56,12 @@ def installed_backends() -> list[str]:
 
 class QPSettings(MethodSettings):
     solver_options: dict[str, Any] = Field(
-        default_factory=dict, description="Backend options passed to qpsolvers (override defaults)."
+        default_factory=dict, description="Backend options (override the defaults)."
+    )
+    api: Literal["native", "qpsolvers"] = Field(
+        "native",
+        description="'native': the backend's own API where torqueopt has a fast path "
+        "(daqp, proxqp: warm-started, preallocated); 'qpsolvers': the generic path.",
     )
 
 
@@ -71,8 +76,13 @@ class DirectQP(Method):
     def reset(self, n: int, m: int) -> None:
         self._options = {**DEFAULT_OPTIONS.get(self.backend, {}), **self.settings.solver_options}
         self._x0: np.ndarray | None = None
+        self._native = None
+        if self.settings.api == "native" and self.backend in NATIVE:
+            self._native = NATIVE[self.backend](n, m, self._options)
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
+        if self._native is not None:
+            return self._native.solve(problem)
         qp = qpsolvers.Problem(
             P=problem.inertia,
             q=problem.bias,
@@ -110,3 +120,106 @@ def make_variant(backend: str) -> type[DirectQP]:
             "description": f"direct QP of (9) with {backend} (through qpsolvers)",
         },
     )
+
+
+class _DaqpNative:
+    """daqp.solve with preallocated bound and sense arrays (bounds first, then equalities)."""
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import daqp
+
+        self._solve = daqp.solve
+        self.n, self.m = n, m
+        self.options = options
+        self.upper = np.empty(n + m)
+        self.lower = np.empty(n + m)
+        self.sense_bounded = np.zeros(n + m, dtype=np.intc)
+        self.sense_bounded[n:] = 5  # equality rows
+        self.sense_eq = np.full(m, 5, dtype=np.intc)
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        n = self.n
+        if p.lower is not None:
+            up, lo, sense = self.upper, self.lower, self.sense_bounded
+            up[:n], lo[:n] = p.upper, p.lower
+            up[n:], lo[n:] = p.rdd, p.rdd
+        else:
+            up = lo = np.ascontiguousarray(p.rdd, dtype=float)
+            sense = self.sense_eq
+        start = time.perf_counter_ns()
+        x, _, exitflag, info = self._solve(
+            p.inertia, p.bias, p.jacobian, up, lo, sense, **self.options
+        )
+        elapsed = time.perf_counter_ns() - start
+        if exitflag < 1:
+            status = "infeasible" if exitflag in (-1, -2) else "error"
+            raise StepFailure(status, f"daqp exit flag {exitflag}")
+        return StepSolution(np.array(x), elapsed, iterations=int(info["iterations"]),
+                            state=np.asarray(info["lam"], dtype=float))  # fmt: skip
+
+
+class _ProxqpNative:
+    """proxsuite's dense QP object, set up once, updated in place and warm-started."""
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        from proxsuite import proxqp
+
+        self._proxqp = proxqp
+        self.n, self.m = n, m
+        self.options = options
+        self.qp = None
+        self.box = None
+
+    def _setup(self, box: bool):
+        proxqp = self._proxqp
+        qp = proxqp.dense.QP(self.n, self.m, 0, box)
+        for key, value in self.options.items():
+            setattr(qp.settings, key, value)
+        qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self.qp, self.box, self.ready = qp, box, False
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        box = p.lower is not None
+        if self.qp is None or box != self.box:
+            self._setup(box)
+        qp = self.qp
+        args = (p.inertia, p.bias, p.jacobian, p.rdd, None, None, None)
+        if box:
+            args += (p.lower, p.upper)
+        start = time.perf_counter_ns()
+        if self.ready:
+            qp.update(*args)
+        else:
+            qp.init(*args)
+            self.ready = True
+        qp.solve()
+        info = qp.results.info
+        if info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+            # A warm start far from the new optimum can trip the infeasibility
+            # test; a failure counts only once a cold start confirms it.
+            self._setup(box)
+            qp = self.qp
+            qp.init(*args)
+            self.ready = True
+            qp.solve()
+            info = qp.results.info
+        elapsed = time.perf_counter_ns() - start
+        if info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
+            status = (
+                "infeasible"
+                if info.status
+                in (
+                    self._proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
+                    self._proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE,
+                )
+                else "error"
+            )
+            self.ready = False  # the next step starts from a fresh setup
+            raise StepFailure(status, f"proxqp: {info.status.name}")
+        res = qp.results
+        return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter),
+                            state=np.concatenate([res.y, res.z]))  # fmt: skip
+
+
+#: Backends with a native fast path.
+NATIVE: dict[str, type] = {"daqp": _DaqpNative, "proxqp": _ProxqpNative}

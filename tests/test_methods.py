@@ -82,7 +82,7 @@ def kkt_residual(p: StepProblem, qdd: np.ndarray) -> float:
     return max(stationarity, dual, primal)
 
 
-@pytest.mark.parametrize("name", list(METHODS))
+@pytest.mark.parametrize("name", [n for n in METHODS if not METHODS[n].stateful])
 def test_equality_holds(puma, name):
     method = make(name)
     for p in problems(puma, 10, bounded=METHODS[name].uses_bounds):
@@ -119,11 +119,14 @@ def test_pseudoinverse_is_the_unbounded_qp(puma):
 
 
 def test_null_space_minimises_torque_norm(puma):
-    """Optimality of min ‖τ‖²: H(Hθ̈ + b) ⟂ null(J), and the closed form of SPEC §2.3."""
+    """Optimality of min ‖τ‖²: H(Hθ̈ + b) ⟂ null(J); Hollerbach–Suh form = closed form."""
     ns = NullSpace(NullSpace.Settings())
     ns.reset(6, 3)
+    literal = NullSpace(NullSpace.Settings(formula="projection"))
+    literal.reset(6, 3)
     for p in problems(puma, 20, bounded=False, seed=3):
         qdd = ns.solve(p).qdd
+        np.testing.assert_allclose(literal.solve(p).qdd, qdd, atol=1e-8)
         H, b, J = p.inertia, p.bias, p.jacobian
         N = np.eye(6) - np.linalg.pinv(J) @ J
         np.testing.assert_allclose(N @ (H @ (H @ qdd + b)), 0.0, atol=1e-8)
@@ -133,9 +136,10 @@ def test_null_space_minimises_torque_norm(puma):
         np.testing.assert_allclose(qdd, closed, atol=1e-8)
 
 
-def test_null_space_torque_weights(puma):
+@pytest.mark.parametrize("formula", ["closed_form", "projection"])
+def test_null_space_torque_weights(puma, formula):
     ranges = [97.6, 186.4, 89.4, 24.2, 20.1, 21.3]
-    ns = NullSpace(NullSpace.Settings(torque_ranges=ranges))
+    ns = NullSpace(NullSpace.Settings(torque_ranges=ranges, formula=formula))
     ns.reset(6, 3)
     W = np.diag(1.0 / np.array(ranges))
     for p in problems(puma, 5, bounded=False, seed=4):

@@ -1,1 +1,159 @@
-"""Placeholder: commands added in their own issue."""
+"""`torqueopt compare`: tables (Markdown, LaTeX, tidy CSV) and a scatter plot from results."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from .cli import app, err, guarded
+from .reports import CompareError
+
+
+class Format(StrEnum):
+    markdown = "markdown"
+    latex = "latex"
+    csv = "csv"
+
+
+class Layout(StrEnum):
+    scenario = "scenario"
+    method = "method"
+
+
+_PLOT_FORMATS = ("png", "pdf", "svg")
+
+
+def _split(values: list[str] | None) -> list[str] | None:
+    """Repeated options and comma-separated lists alike: ``-m a,b -m c`` → ``[a, b, c]``."""
+    if not values:
+        return None
+    return [part.strip() for v in values for part in v.split(",") if part.strip()]
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Binary sibling of `results.atomic_write_text` (temporary file renamed over `path`)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@app.command()
+@guarded
+def compare(
+    results: Annotated[
+        list[Path], typer.Argument(help="Results directories or summary.csv files.")
+    ],
+    fmt: Annotated[Format, typer.Option("--format", "-f", help="Output format.")] = Format.markdown,
+    metrics: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--metrics",
+            "-m",
+            help="Summary columns to show (repeat or comma-separate). Default: "
+            "max_position_error_m (--by scenario), six key metrics (--by method), "
+            "every numeric column (csv).",
+        ),
+    ] = None,
+    by: Annotated[
+        Layout,
+        typer.Option(
+            "--by",
+            help="scenario: rows = scenarios, columns = methods, one metric; "
+            "method: rows = methods, columns = metrics, one scenario.",
+        ),
+    ] = Layout.scenario,
+    scenario: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--scenario",
+            "-s",
+            help="Only these scenarios (repeat or comma-separate); --by method needs one.",
+        ),
+    ] = None,
+    baseline: Annotated[
+        str | None,
+        typer.Option(
+            "--baseline",
+            help="Add columns relative to this method (ratio for errors and times, "
+            "difference for costs and limits).",
+        ),
+    ] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option("--output", "-o", help="Write to FILE (atomically) instead of stdout."),
+    ] = None,
+    caption: Annotated[
+        str | None, typer.Option("--caption", help="Caption (LaTeX) or title line (Markdown).")
+    ] = None,
+    label: Annotated[str | None, typer.Option("--label", help="LaTeX \\label key.")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            "--plot",
+            help="Also write a scatter of solve time vs max position error (.png, .pdf, .svg).",
+        ),
+    ] = None,
+) -> None:
+    """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
+    from .reports import (
+        combine,
+        figure_bytes,
+        report,
+        scatter_figure,
+        select_scenarios,
+        version_warning,
+    )
+    from .results import atomic_write_text, read_summary
+
+    plot_format = None
+    if plot is not None:
+        plot_format = plot.suffix.lower().lstrip(".")
+        if plot_format not in _PLOT_FORMATS:
+            raise CompareError(
+                f"--plot: {plot}: unsupported file type '{plot.suffix}' "
+                f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
+            )
+    summaries, metas = [], []
+    for path in results:
+        frame, meta = read_summary(path)
+        summaries.append((str(path), frame))
+        metas.append((str(path), meta))
+    frame = combine(summaries)
+    warning = version_warning(metas)
+    if warning:
+        err.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)
+    text = report(
+        frame,
+        fmt=fmt.value,
+        by=by.value,
+        metrics=_split(metrics),
+        scenarios=_split(scenario),
+        baseline=baseline,
+        caption=caption,
+        label=label,
+    )
+    figure = None
+    if plot is not None:
+        shown = select_scenarios(frame, _split(scenario))
+        figure = figure_bytes(scatter_figure(shown), plot_format or "png")
+    if output is not None:
+        atomic_write_text(output, text)
+    else:
+        typer.echo(text, nl=False)
+    if figure is not None:
+        _atomic_write_bytes(plot, figure)  # type: ignore[arg-type]

@@ -8,6 +8,7 @@ status and the time it happened; what was computed up to then is kept.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -117,8 +118,12 @@ def simulate(
     limits: JointLimitsConfig,
     feedback: FeedbackConfig,
     integrator: str = "euler",
+    profile: np.ndarray | None = None,
 ) -> RunRecord:
     """Run one method on one trajectory.
+
+    The loop stores only what cannot be recomputed (θ, θ̇, θ̈, H, b, J, J̇θ̇,
+    task position); torques, errors and bounds are derived in bulk afterwards.
 
     Args:
         robot: The robot.
@@ -131,6 +136,9 @@ def simulate(
         limits: Joint-limit bounds of (8), used when `limits.enabled`.
         feedback: Cartesian feedback gains Kp [1/s²], Kd [1/s] (0: off).
         integrator: ``"euler"`` or ``"rk4"`` (the method evaluated at each stage).
+        profile: Optional int64 array (steps + 1, 5) filled with perf_counter_ns
+            at the start of each step, after the robot terms, after assembly,
+            after the solve and after integration (for ``torqueopt bench``).
 
     Returns:
         The per-step records.
@@ -139,7 +147,8 @@ def simulate(
     steps = int(round(duration / dt))
     t = np.arange(steps + 1) * dt
     pos_d, vel_d, acc_d = trajectory.evaluate(t)
-    if m == 6:  # pose task: orientation held at its initial value
+    pose = m == 6
+    if pose:  # pose task: orientation held at its initial value
         zeros = np.zeros((steps + 1, 3))
         pos_d = np.hstack([pos_d, zeros])
         vel_d = np.hstack([vel_d, zeros])
@@ -147,62 +156,55 @@ def simulate(
     method.reset(n, m)
     k_state = method.state_size(n, m)
     N = steps + 1
-    rec = {
-        "q": np.full((N, n), np.nan),
-        "qd": np.full((N, n), np.nan),
-        "qdd": np.full((N, n), np.nan),
-        "tau": np.full((N, n), np.nan),
-        "inertia": np.full((N, n, n), np.nan),
-        "perr": np.full((N, m), np.nan),
-        "aerr": np.full((N, m), np.nan),
-        "lower": np.full((N, n), np.nan),
-        "upper": np.full((N, n), np.nan),
-        "solve": np.zeros(N, dtype=np.int64),
-        "iters": np.zeros(N, dtype=np.int64),
-        "resid": np.zeros(N),
-    }
+    Q, QD, QDD = np.empty((N, n)), np.empty((N, n)), np.empty((N, n))
+    HH, BB = np.empty((N, n, n)), np.empty((N, n))
+    JJ, JD, POS = np.empty((N, m, n)), np.empty((N, m)), np.empty((N, m))
+    ROT = np.empty((N, 3, 3)) if pose else None
+    SOLVE = np.zeros(N, dtype=np.int64)
+    ITERS = np.zeros(N, dtype=np.int64)
+    RESID = np.zeros(N)
     state = np.full((N, k_state), np.nan) if k_state else None
     task = _Task(robot, robot.tip_rotation(q0))
     kp, kd = feedback.kp, feedback.kd
-    bounded = limits.enabled and method.uses_bounds
+    use_feedback = bool(kp or kd)
     use_limits = limits.enabled
-    lo_lim, hi_lim = robot.lower, robot.upper
+    bounded = use_limits and method.uses_bounds
+    if use_limits:
+        lo_edge, hi_edge = critical_boundaries(robot.lower, robot.upper, limits)
+        mu = limits.mu
+    clock = time.perf_counter_ns
+    solve = method.solve
 
-    def problem_at(q, qd, k_time, terms, elapsed, pd, vd, ad):
+    def assemble(q, qd, ts, terms, elapsed, pd, vd, ad):
         rdd = ad - terms.jdot_qd
-        if kp or kd:
+        if use_feedback:
             rdd = rdd + kp * task.error(pd, terms) + kd * (vd - terms.jacobian @ qd)
-        lo = hi = None
-        if use_limits:
-            lo, hi = acceleration_bounds(q, lo_lim, hi_lim, limits)
-        return (
-            StepProblem(
-                terms.inertia,
-                terms.bias,
-                terms.jacobian,
-                rdd,
-                lo if bounded else None,
-                hi if bounded else None,
-                k_time,
-                elapsed,
-            ),
-            lo,
-            hi,
-        )
+        if bounded:
+            return StepProblem(
+                terms.inertia, terms.bias, terms.jacobian, rdd,
+                mu * (lo_edge - q), mu * (hi_edge - q), ts, elapsed,
+            )  # fmt: skip
+        return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed)
 
     q, qd = np.array(q0, dtype=float), np.array(qd0, dtype=float)
     status, message, failure_time = "ok", "", float("nan")
     last = -1
     wall0 = time.perf_counter()
     for k in range(N):
+        if profile is not None:
+            profile[k, 0] = clock()
         try:
             terms = robot.terms(q, qd)
-            prob, lo, hi = problem_at(
-                q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k]
-            )
-            sol = method.solve(prob, commit=True)
+            if profile is not None:
+                profile[k, 1] = clock()
+            prob = assemble(q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k])
+            if profile is not None:
+                profile[k, 2] = clock()
+            sol = solve(prob, True)
+            if profile is not None:
+                profile[k, 3] = clock()
             qdd = sol.qdd
-            if not np.all(np.isfinite(qdd)):
+            if not math.isfinite(qdd @ qdd):
                 raise StepFailure("diverged", "method returned non-finite accelerations")
         except StepFailure as exc:
             status, message, failure_time = exc.status, exc.message, float(t[k])
@@ -211,53 +213,62 @@ def simulate(
             status, message = "error", f"{type(exc).__name__}: {exc}"
             failure_time = float(t[k])
             break
-        rec["q"][k], rec["qd"][k], rec["qdd"][k] = q, qd, qdd
-        rec["tau"][k] = terms.inertia @ qdd + terms.bias
-        rec["inertia"][k] = terms.inertia
-        rec["perr"][k] = task.error(pos_d[k], terms)
-        rec["aerr"][k] = acc_d[k] - (terms.jacobian @ qdd + terms.jdot_qd)
-        if lo is not None:
-            rec["lower"][k], rec["upper"][k] = lo, hi
-        rec["solve"][k], rec["iters"][k], rec["resid"][k] = (
-            sol.solve_time_ns,
-            sol.iterations,
-            sol.residual,
-        )
+        Q[k], QD[k], QDD[k] = q, qd, qdd
+        HH[k], BB[k], JJ[k], JD[k], POS[k] = (
+            terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
+        )  # fmt: skip
+        if pose:
+            ROT[k] = terms.rotation
+        SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
         if state is not None and sol.state is not None:
             state[k, : len(sol.state)] = sol.state
         last = k
         if k == steps:
             break
         if integrator == "euler":
-            q = q + dt * qd + 0.5 * dt * dt * qdd
+            q = q + dt * qd + (0.5 * dt * dt) * qdd
             qd = qd + dt * qdd
         else:
             try:
-                q, qd = _rk4_step(robot, method, problem_at, q, qd, qdd, t[k], dt, trajectory, m)
+                q, qd = _rk4_step(robot, method, assemble, q, qd, qdd, t[k], dt, trajectory, m)
             except StepFailure as exc:
                 status, message, failure_time = exc.status, exc.message, float(t[k])
                 break
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if profile is not None:
+            profile[k, 4] = clock()
+        if not math.isfinite(q @ q + qd @ qd):
             status, message, failure_time = "diverged", "joint state became non-finite", t[k + 1]
             break
     wall = time.perf_counter() - wall0
-    keep = slice(0, last + 1)
+    L = last + 1
+    Q, QD, QDD, HH, BB, JJ, JD = Q[:L], QD[:L], QDD[:L], HH[:L], BB[:L], JJ[:L], JD[:L]
+    # Everything below is derived in bulk from the stored states.
+    tau = np.einsum("kij,kj->ki", HH, QDD) + BB
+    acc_actual = np.einsum("kij,kj->ki", JJ, QDD) + JD
+    perr = pos_d[:L] - POS[:L]
+    if pose:
+        rot0 = task.rot0
+        perr[:, 3:] = [pin.log3(rot0 @ R.T) for R in ROT[:L]]
+    if use_limits:
+        lower, upper = mu * (lo_edge - Q), mu * (hi_edge - Q)
+    else:
+        lower = upper = np.full((L, n), np.nan)
     return RunRecord(
-        t=t[keep],
-        q=rec["q"][keep],
-        qd=rec["qd"][keep],
-        qdd=rec["qdd"][keep],
-        tau=rec["tau"][keep],
-        inertia=rec["inertia"][keep],
-        desired=pos_d[keep],
-        position_error=rec["perr"][keep],
-        acceleration_error=rec["aerr"][keep],
-        lower=rec["lower"][keep],
-        upper=rec["upper"][keep],
-        solve_time_ns=rec["solve"][keep],
-        iterations=rec["iters"][keep],
-        residual=rec["resid"][keep],
-        state=None if state is None else state[keep],
+        t=t[:L],
+        q=Q,
+        qd=QD,
+        qdd=QDD,
+        tau=tau,
+        inertia=HH,
+        desired=pos_d[:L],
+        position_error=perr,
+        acceleration_error=acc_d[:L] - acc_actual,
+        lower=lower,
+        upper=upper,
+        solve_time_ns=SOLVE[:L],
+        iterations=ITERS[:L],
+        residual=RESID[:L],
+        state=None if state is None else state[:L],
         dt=dt,
         status=status,
         failure_time=failure_time,
@@ -266,7 +277,7 @@ def simulate(
     )
 
 
-def _rk4_step(robot, method, problem_at, q, qd, qdd1, t0, dt, trajectory, m):
+def _rk4_step(robot, method, assemble, q, qd, qdd1, t0, dt, trajectory, m):
     """Classical RK4 on (θ, θ̇); stages 2–4 evaluate the method without committing."""
 
     def accel(qs, qds, ts, elapsed):
@@ -274,9 +285,9 @@ def _rk4_step(robot, method, problem_at, q, qd, qdd1, t0, dt, trajectory, m):
         if m == 6:
             pd, vd, ad = (np.concatenate([x, np.zeros(3)]) for x in (pd, vd, ad))
         terms = robot.terms(qs, qds)
-        prob, _, _ = problem_at(qs, qds, ts, terms, elapsed, pd, vd, ad)
+        prob = assemble(qs, qds, ts, terms, elapsed, pd, vd, ad)
         out = method.solve(prob, commit=False).qdd
-        if not np.all(np.isfinite(out)):
+        if not math.isfinite(out @ out):
             raise StepFailure("diverged", "method returned non-finite accelerations")
         return out
 

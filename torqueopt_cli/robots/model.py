@@ -7,7 +7,7 @@ returns every quantity the methods need (in the style of pink's
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -17,14 +17,14 @@ from ..exceptions import RobotError
 TASKS = {"position": 3, "pose": 6}
 
 
-@dataclass(frozen=True)
-class RobotTerms:
+class RobotTerms(NamedTuple):
     """Kinematic and dynamic terms of one robot state.
 
     Attributes:
         position: Task coordinates, shape (m,): tool-tip position in [m]
             (and, for a pose task, the rotation vector log3(R) in [rad]).
-        rotation: Tool-tip orientation in the base frame, shape (3, 3).
+        rotation: Tool-tip orientation in the base frame, shape (3, 3); pose tasks
+            only (None for a position task, to keep the per-step cost down).
         jacobian: Task Jacobian J, shape (m, n), base-frame axes.
         jdot_qd: Drift acceleration J̇θ̇, shape (m,), in [m/s²] (and [rad/s²]).
         inertia: Joint-space inertia H including rotor inertia, shape (n, n).
@@ -32,7 +32,7 @@ class RobotTerms:
     """
 
     position: np.ndarray
-    rotation: np.ndarray
+    rotation: np.ndarray | None
     jacobian: np.ndarray
     jdot_qd: np.ndarray
     inertia: np.ndarray
@@ -92,26 +92,20 @@ class Robot:
             The terms at (q, qd).
         """
         model, data, fid = self.model, self.data, self.tip_id
-        # Forward kinematics with zero acceleration gives the drift J̇θ̇.
-        pin.forwardKinematics(model, data, q, qd, self._zero)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacement(model, data, fid)
-        inertia = pin.crba(model, data, q)
-        inertia = np.triu(inertia) + np.triu(inertia, 1).T
-        bias = pin.nonLinearEffects(model, data, q, qd).copy()
-        oMf = data.oMf[fid]
+        # One pass: kinematics with zero acceleration (so data.a holds the drift),
+        # the joint Jacobians, H (both triangles) and b = RNEA(q, qd, 0).
+        pin.computeAllTerms(model, data, q, qd)
+        oMf = pin.updateFramePlacement(model, data, fid)
         jac = pin.getFrameJacobian(model, data, fid, self._frame)
         acc = pin.getFrameClassicalAcceleration(model, data, fid, self._frame)
-        rotation = oMf.rotation.copy()
+        inertia = data.M.copy()
+        bias = data.nle.copy()
         if self.m == 3:
-            position = oMf.translation.copy()
-            jacobian = jac[:3].copy()
-            jdot_qd = acc.linear.copy()
-        else:
-            position = np.concatenate([oMf.translation, pin.log3(rotation)])
-            jacobian = jac.copy()
-            jdot_qd = np.concatenate([acc.linear, acc.angular])
-        return RobotTerms(position, rotation, jacobian, jdot_qd, inertia, bias)
+            return RobotTerms(oMf.translation.copy(), None, jac[:3], acc.linear, inertia, bias)
+        rotation = oMf.rotation.copy()
+        position = np.concatenate([oMf.translation, pin.log3(rotation)])
+        jdot_qd = np.concatenate([acc.linear, acc.angular])
+        return RobotTerms(position, rotation, jac, jdot_qd, inertia, bias)
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         """Tool-tip position in the base frame, in [m], shape (3,)."""

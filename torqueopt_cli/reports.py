@@ -1,0 +1,1037 @@
+"""Comparison reports: summary frames in, Markdown, LaTeX or tidy CSV tables out.
+
+Everything here is a pure function of the summary frame(s) read by
+`results.read_summary`; the command line glue lives in `cli_compare`.
+
+Conventions (stated once, used by every format):
+
+* Metric units come from `results.SUMMARY_COLUMNS`; tables show them scaled by
+  `DISPLAY_UNITS` (m → mm, m/s² → mm/s²; µs, N·m, J·s, rad kept) with
+  `SIGNIFICANT` significant figures. The tidy CSV keeps SI units and full
+  precision.
+* Which way is better is declared once per metric in `METRICS`; the best value
+  (lower, or higher for ``min_limit_margin_rad``) is set in bold. Values equal
+  to the best at the displayed precision are all bold (ties).
+* A run whose status is not ``ok`` is shown as its status and failure time,
+  e.g. ``infeasible @ 3.26 s``, never as numbers, and never competes for best.
+* Aggregates per method across scenarios follow qpbenchmark: success rate and
+  shifted geometric means normalised to the best method (see `aggregates`).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from .exceptions import ResultsError, TorqueoptError
+from .results import SUMMARY_COLUMNS
+
+Better = Literal["lower", "higher"] | None
+Relative = Literal["ratio", "difference"]
+
+
+class CompareError(TorqueoptError):
+    """A comparison request does not fit the results (unknown metric, method, scenario…)."""
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    """How a summary column is shown and compared.
+
+    Attributes:
+        label: Short column header (unit appended from `SUMMARY_COLUMNS`).
+        better: ``"lower"`` or ``"higher"`` is better, or None (not ranked).
+        relative: How `--baseline` compares a value with the baseline's:
+            ``"ratio"`` (value / baseline) or ``"difference"`` (value − baseline).
+    """
+
+    label: str
+    better: Better
+    relative: Relative
+
+
+#: Every numeric summary column that can be reported (the direction is declared here only).
+METRICS: dict[str, MetricSpec] = {
+    "max_position_error_m": MetricSpec("max pos. err.", "lower", "ratio"),
+    "rms_position_error_m": MetricSpec("RMS pos. err.", "lower", "ratio"),
+    "final_position_error_m": MetricSpec("final pos. err.", "lower", "ratio"),
+    "max_acceleration_error_m_s2": MetricSpec("max acc. err.", "lower", "ratio"),
+    "peak_torque_Nm": MetricSpec("peak torque", "lower", "ratio"),
+    "rms_torque_Nm": MetricSpec("RMS torque", "lower", "ratio"),
+    "torque_cost": MetricSpec("torque cost", "lower", "difference"),
+    "kinetic_energy_integral": MetricSpec("kinetic energy integral", "lower", "difference"),
+    "max_joint_speed_rad_s": MetricSpec("max joint speed", "lower", "ratio"),
+    "limit_violation_rad": MetricSpec("limit violation", "lower", "difference"),
+    "min_limit_margin_rad": MetricSpec("min limit margin", "higher", "difference"),
+    "solve_time_median_us": MetricSpec("solve time (median)", "lower", "ratio"),
+    "solve_time_p99_us": MetricSpec("solve time (p99)", "lower", "ratio"),
+    "wall_time_s": MetricSpec("wall time", "lower", "ratio"),
+    "steps": MetricSpec("steps", None, "difference"),
+    "dt_s": MetricSpec("control period", None, "ratio"),
+    "failure_time_s": MetricSpec("failure time", None, "difference"),
+}
+assert set(METRICS) <= set(SUMMARY_COLUMNS)
+
+#: SI unit of `SUMMARY_COLUMNS` → (unit shown in tables, factor applied to the value).
+DISPLAY_UNITS: dict[str, tuple[str, float]] = {"m": ("mm", 1e3), "m/s²": ("mm/s²", 1e3)}
+
+#: Significant figures of every number shown in a Markdown or LaTeX table.
+SIGNIFICANT = 3
+
+DEFAULT_SCENARIO_METRIC = "max_position_error_m"
+DEFAULT_METHOD_METRICS = (
+    "max_position_error_m",
+    "max_acceleration_error_m_s2",
+    "torque_cost",
+    "limit_violation_rad",
+    "min_limit_margin_rad",
+    "solve_time_median_us",
+)
+
+#: Shifts of the shifted geometric means (in the column's SI unit) and their wording.
+TIME_SHIFT_US = 10.0
+ERROR_SHIFT_M = 1e-6
+#: A failed run counts as this max position error (or its own value if larger): task lost.
+FAILED_POSITION_ERROR_M = 1.0
+#: Scenario name of the aggregate rows in the tidy CSV (cannot be a scenario name).
+AGGREGATE_SCENARIO = "*"
+
+CSV_COLUMNS = ("scenario", "method", "metric", "value", "unit", "status")
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def combine(summaries: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
+    """Concatenate summary frames, refusing a (scenario, method) run given twice.
+
+    Args:
+        summaries: (source path as given, frame from `read_summary`) pairs.
+
+    Returns:
+        One frame, rows in input order, with a ``source`` column added.
+
+    Raises:
+        ResultsError: Empty summary, or a run present twice (naming both files).
+    """
+    seen: dict[tuple[str, str], str] = {}
+    frames = []
+    for source, frame in summaries:
+        if frame.empty:
+            raise ResultsError(source, "summary has no runs")
+        for key in zip(frame["scenario"], frame["method"], strict=True):
+            if key in seen:
+                where = "twice in this file" if seen[key] == source else f"also in {seen[key]}"
+                raise ResultsError(
+                    source,
+                    f"run '{key[0]} / {key[1]}' is {where}; each scenario × method may appear once",
+                )
+            seen[key] = source
+        frames.append(frame.assign(source=source))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _short_commit(commit: str) -> str:
+    dirty = commit.endswith("-dirty")
+    base = commit.removesuffix("-dirty")
+    return base[:12] + ("-dirty" if dirty else "")
+
+
+def version_warning(metas: list[tuple[str, dict[str, Any]]]) -> str | None:
+    """One line describing mixed package versions or git commits, or None.
+
+    Args:
+        metas: (source, metadata.json contents) pairs; empty metadata is skipped.
+    """
+    known = [(s, m) for s, m in metas if m]
+    if len(known) < 2:
+        return None
+    parts = []
+    versions: dict[str, list[str]] = {}
+    for _, meta in known:
+        packages = meta.get("packages")
+        if not isinstance(packages, dict):
+            continue
+        for name, version in packages.items():
+            seen = versions.setdefault(str(name), [])
+            if str(version) not in seen:
+                seen.append(str(version))
+    mixed = [f"{name} {' vs '.join(v)}" for name, v in versions.items() if len(v) > 1]
+    if mixed:
+        parts.append("package versions (" + ", ".join(mixed) + ")")
+    commits: list[str] = []
+    for _, meta in known:
+        commit = str(meta.get("git_commit", "unknown"))
+        if commit not in commits:
+            commits.append(commit)
+    if len(commits) > 1:
+        parts.append("git commits (" + " vs ".join(_short_commit(c) for c in commits) + ")")
+    if not parts:
+        return None
+    return "results mix " + " and ".join(parts) + "; numbers may not be comparable"
+
+
+def _suggest(name: str, choices: list[str]) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(name, choices, n=1)
+    hint = f"did you mean '{close[0]}'? " if close else ""
+    return f"{hint}choose from: {', '.join(choices)}"
+
+
+def select_scenarios(frame: pd.DataFrame, scenarios: list[str] | None) -> pd.DataFrame:
+    """Keep the rows of the given scenarios (all when None or empty).
+
+    Raises:
+        CompareError: A scenario is not in the results.
+    """
+    if not scenarios:
+        return frame
+    available = list(dict.fromkeys(frame["scenario"]))
+    for name in scenarios:
+        if name not in available:
+            raise CompareError(
+                f"--scenario: no scenario '{name}' in the results; " + _suggest(name, available)
+            )
+    return frame[frame["scenario"].isin(scenarios)].reset_index(drop=True)
+
+
+def check_metrics(metrics: list[str]) -> list[str]:
+    """Check metric names against `METRICS`.
+
+    Raises:
+        CompareError: Unknown or non-numeric column.
+    """
+    for name in metrics:
+        if name not in METRICS:
+            raise CompareError(
+                f"--metrics: '{name}' is not a numeric summary column; "
+                + _suggest(name, list(METRICS))
+            )
+    return list(dict.fromkeys(metrics))
+
+
+def check_baseline(frame: pd.DataFrame, baseline: str | None) -> None:
+    """Raises `CompareError` when `baseline` is given and is not a method of `frame`."""
+    methods = list(dict.fromkeys(frame["method"]))
+    if baseline is not None and baseline not in methods:
+        raise CompareError(
+            f"--baseline: no method '{baseline}' in the results; " + _suggest(baseline, methods)
+        )
+
+
+# --------------------------------------------------------------------------- numbers
+
+
+def display_unit(metric: str) -> tuple[str, float]:
+    """Unit shown for `metric` and the factor from its SI value, e.g. ``("mm", 1e3)``."""
+    unit = SUMMARY_COLUMNS[metric][0]
+    return DISPLAY_UNITS.get(unit, (unit, 1.0))
+
+
+def round_sig(value: float, sig: int = SIGNIFICANT) -> float:
+    """`value` rounded to `sig` significant figures (non-finite and 0 unchanged)."""
+    if not math.isfinite(value) or value == 0:
+        return value
+    return float(f"{value:.{sig - 1}e}")
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def format_number(value: float, style: Literal["markdown", "latex"], sig: int = SIGNIFICANT) -> str:
+    """A number with `sig` significant figures, plain between 1e-3 and 1e5, else ×10ⁿ.
+
+    Args:
+        value: The (already display-scaled) number.
+        style: ``"markdown"`` (Unicode ×10⁻⁴) or ``"latex"`` (math-mode body, no ``$``).
+        sig: Significant figures.
+
+    Returns:
+        The text; ``—`` (``---`` in LaTeX) for NaN or infinite values.
+    """
+    if not math.isfinite(value):
+        return "---" if style == "latex" else "—"
+    if value == 0:
+        return "0"
+    mantissa, exp_text = f"{value:.{sig - 1}e}".split("e")
+    exponent = int(exp_text)
+    if -3 <= exponent < 5:
+        decimals = max(0, sig - 1 - exponent)
+        return f"{float(f'{value:.{sig - 1}e}'):.{decimals}f}"
+    if style == "latex":
+        return f"{mantissa}\\times 10^{{{exponent}}}"
+    return f"{mantissa}×10{str(exponent).translate(_SUPERSCRIPT)}"
+
+
+def status_text(row: dict[str, Any] | pd.Series) -> str:
+    """``ok``, or the failure status with its simulated time, e.g. ``infeasible @ 3.26 s``."""
+    status = str(row["status"])
+    if status == "ok":
+        return status
+    t = row.get("failure_time_s", float("nan"))
+    if t is None or not math.isfinite(float(t)):
+        return status
+    return f"{status} @ {float(t):.4g} s"
+
+
+# --------------------------------------------------------------------------- aggregates
+
+
+def shifted_geometric_mean(values: np.ndarray, shift: float) -> float:
+    """exp(mean(ln(x + shift))) − shift, the shifted geometric mean of qpbenchmark.
+
+    Args:
+        values: Non-negative values, in the unit of `shift`.
+        shift: Shift in the same unit (dampens the weight of tiny values).
+    """
+    values = np.asarray(values, dtype=float)
+    return float(np.exp(np.mean(np.log(values + shift))) - shift)
+
+
+def _penalised(frame: pd.DataFrame, column: str, floor: pd.Series | float) -> np.ndarray:
+    """`column` where the run is ok and finite; else max(value, floor) with NaN → floor."""
+    value = frame[column].to_numpy(dtype=float)
+    floor_arr = np.broadcast_to(np.asarray(floor, dtype=float), value.shape)
+    failed = (frame["status"] != "ok").to_numpy() | ~np.isfinite(value)
+    return np.where(failed, np.fmax(np.nan_to_num(value, nan=-np.inf), floor_arr), value)
+
+
+@dataclass
+class Aggregates:
+    """Per-method aggregates across scenarios (see `aggregates`).
+
+    Attributes:
+        table: One row per method: ``runs``, ``ok``, ``success_rate`` (fraction),
+            ``sgm_solve_time_median_us`` [µs], ``sgm_solve_time_median_us_rel``,
+            ``sgm_max_position_error_m`` [m], ``sgm_max_position_error_m_rel``.
+        scenarios: Scenarios aggregated over (run by every method).
+        left_out: Scenarios left out because some method did not run them.
+    """
+
+    table: pd.DataFrame
+    scenarios: list[str]
+    left_out: list[str] = field(default_factory=list)
+
+
+def aggregates(frame: pd.DataFrame) -> Aggregates:
+    """Success rate and normalised shifted geometric means per method, qpbenchmark style.
+
+    Only scenarios that every method ran are aggregated. For each method:
+
+    * ``success_rate``: fraction of its runs with status ``ok``;
+    * ``sgm_solve_time_median_us``: shifted geometric mean (shift `TIME_SHIFT_US`)
+      of the per-step median solve time; a failed run counts as its control
+      period dt (the real-time budget of a step), or its measured time if larger;
+    * ``sgm_max_position_error_m``: same with shift `ERROR_SHIFT_M` of the max
+      position error; a failed run counts as `FAILED_POSITION_ERROR_M` (1 m,
+      the task is lost), or its measured error if larger;
+    * ``*_rel``: the mean divided by the smallest mean over methods (best = 1.0).
+
+    Args:
+        frame: Combined summary frame.
+    """
+    methods = list(dict.fromkeys(frame["method"]))
+    scenarios = list(dict.fromkeys(frame["scenario"]))
+    per = frame.groupby("scenario")["method"].nunique()
+    common = [s for s in scenarios if per[s] == len(methods)]
+    left_out = [s for s in scenarios if s not in common]
+    sub = frame[frame["scenario"].isin(common)]
+    rows = []
+    for method in methods:
+        m = sub[sub["method"] == method]
+        times = _penalised(m, "solve_time_median_us", m["dt_s"].to_numpy(dtype=float) * 1e6)
+        errors = _penalised(m, "max_position_error_m", FAILED_POSITION_ERROR_M)
+        ok = int((m["status"] == "ok").sum())
+        rows.append(
+            {
+                "method": method,
+                "runs": len(m),
+                "ok": ok,
+                "success_rate": ok / len(m) if len(m) else float("nan"),
+                "sgm_solve_time_median_us": shifted_geometric_mean(times, TIME_SHIFT_US)
+                if len(m)
+                else float("nan"),
+                "sgm_max_position_error_m": shifted_geometric_mean(errors, ERROR_SHIFT_M)
+                if len(m)
+                else float("nan"),
+            }
+        )
+    table = pd.DataFrame(rows)
+    for col in ("sgm_solve_time_median_us", "sgm_max_position_error_m"):
+        best = table[col].min()
+        table[f"{col}_rel"] = table[col] / best if best > 0 else float("nan")
+    return Aggregates(table, common, left_out)
+
+
+def aggregate_note(agg: Aggregates) -> str:
+    """The sentence that states how the aggregates were computed (shown under the table)."""
+    t = agg.table
+    best_time = t.loc[t["sgm_solve_time_median_us"].idxmin()] if len(t) else None
+    best_err = t.loc[t["sgm_max_position_error_m"].idxmin()] if len(t) else None
+    text = (
+        f"Aggregates over the {len(agg.scenarios)} scenarios run by every method "
+        f"({', '.join(agg.scenarios)}): shifted geometric mean exp(mean ln(x + s)) − s, "
+        f"normalised so that the best method is 1.00; s = {TIME_SHIFT_US:g} µs for the median "
+        f"per-step solve time, s = {ERROR_SHIFT_M * 1e6:g} µm for the max position error. "
+        f"A failed run counts as its control period dt for solve time and as "
+        f"{FAILED_POSITION_ERROR_M:g} m for position error (or its measured value if larger)."
+    )
+    if best_time is not None and best_err is not None:
+        text += (
+            f" Best: {format_number(best_time['sgm_solve_time_median_us'], 'markdown')} µs "
+            f"({best_time['method']}), "
+            f"{format_number(best_err['sgm_max_position_error_m'] * 1e3, 'markdown')} mm "
+            f"({best_err['method']})."
+        )
+    if agg.left_out:
+        text += f" Left out (not run by every method): {', '.join(agg.left_out)}."
+    return text
+
+
+# --------------------------------------------------------------------------- table model
+
+
+@dataclass
+class Cell:
+    """One table cell: text, or a display-scaled number rendered per format.
+
+    Attributes:
+        text: Literal text (labels, statuses); used when `value` is None.
+        value: Number already scaled to the displayed unit.
+        bold: Best in its column or row.
+        span: Columns covered (a failed run's status across its metric columns).
+    """
+
+    text: str | None = None
+    value: float | None = None
+    bold: bool = False
+    span: int = 1
+
+
+@dataclass
+class Table:
+    """A rendered-format-independent table.
+
+    Attributes:
+        title: One-line description (Markdown line above the table, LaTeX caption).
+        header: Column headers (units included).
+        rows: Body rows; a row's spans add up to ``len(header)``.
+        align: One of ``l``/``r`` per column.
+        groups: Optional LaTeX spanner row: (text, columns) pairs.
+        corner: Markdown replacement of the first header cell when `groups` is set.
+        notes: Sentences printed under the table.
+    """
+
+    title: str
+    header: list[str]
+    rows: list[list[Cell]]
+    align: str
+    groups: list[tuple[str, int]] | None = None
+    corner: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _best_flags(values: list[float | None], better: Better) -> list[bool]:
+    """Which values equal the best at the displayed precision (None: failed or missing)."""
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    if better is None or not finite:
+        return [False] * len(values)
+    best = round_sig(min(finite) if better == "lower" else max(finite))
+    return [v is not None and math.isfinite(v) and round_sig(v) == best for v in values]
+
+
+def _relative(value: float, base: float, kind: Relative, displayed: bool = False) -> float:
+    """value / base or value − base (NaN when undefined).
+
+    With `displayed`, a difference below half the last shown digit of the
+    larger operand (at `SIGNIFICANT` figures) is returned as 0: it is noise
+    at the precision the table shows the values with.
+    """
+    if not (math.isfinite(value) and math.isfinite(base)):
+        return float("nan")
+    if kind == "difference":
+        diff = value - base
+        ref = max(abs(value), abs(base))
+        if displayed and ref > 0:
+            quantum = 10.0 ** (math.floor(math.log10(ref)) - (SIGNIFICANT - 1))
+            if abs(diff) < 0.5 * quantum:
+                return 0.0
+        return diff
+    if base == 0:
+        return 1.0 if value == 0 else float("nan")
+    return value / base
+
+
+def _header(metric: str) -> str:
+    unit, _ = display_unit(metric)
+    label = METRICS[metric].label
+    return f"{label}\n[{unit}]" if unit else label
+
+
+def _relative_header(prefix: str, metric: str, baseline: str) -> str:
+    spec = METRICS[metric]
+    if spec.relative == "ratio":
+        return f"{prefix}\n÷ {baseline}"
+    unit, _ = display_unit(metric)
+    return f"{prefix}\n− {baseline}" + (f"\n[{unit}]" if unit else "")
+
+
+def _direction_note(metrics: list[str], per: str) -> str:
+    higher = [METRICS[m].label for m in metrics if METRICS[m].better == "higher"]
+    text = f"Best {per} in bold (lower is better"
+    text += f"; higher is better for {', '.join(higher)})" if higher else ")"
+    return text + "; failed runs show their status and the simulated time of the failure."
+
+
+def scenario_table(frame: pd.DataFrame, metric: str, baseline: str | None = None) -> Table:
+    """Rows = scenarios, columns = methods, for one metric; best per row in bold.
+
+    Args:
+        frame: Combined summary frame.
+        metric: A key of `METRICS`.
+        baseline: Method whose value the other methods are compared with (extra columns).
+    """
+    spec = METRICS[metric]
+    unit, scale = display_unit(metric)
+    methods = list(dict.fromkeys(frame["method"]))
+    scenarios = list(dict.fromkeys(frame["scenario"]))
+    others = [m for m in methods if m != baseline] if baseline else []
+    runs = {(r["scenario"], r["method"]): r for r in frame.to_dict("records")}
+    header = ["scenario", *methods]
+    header += [_relative_header(m, metric, baseline) for m in others]
+    rows = []
+    for sc in scenarios:
+        cells = [Cell(text=sc)]
+        values: list[float | None] = []
+        for m in methods:
+            r = runs.get((sc, m))
+            values.append(None if r is None or r["status"] != "ok" else float(r[metric]) * scale)
+        flags = _best_flags(values, spec.better)
+        for m, v, bold in zip(methods, values, flags, strict=True):
+            r = runs.get((sc, m))
+            if r is None:
+                cells.append(Cell(text="—"))
+            elif v is None:
+                cells.append(Cell(text=status_text(r)))
+            else:
+                cells.append(Cell(value=v, bold=bold))
+        base = runs.get((sc, baseline)) if baseline else None
+        for m in others:
+            r = runs.get((sc, m))
+            if r is None or base is None or r["status"] != "ok" or base["status"] != "ok":
+                cells.append(Cell(text="—"))
+                continue
+            rel = _relative(float(r[metric]), float(base[metric]), spec.relative, True)
+            cells.append(Cell(value=rel * (scale if spec.relative == "difference" else 1.0)))
+        rows.append(cells)
+    label = f"{spec.label} [{unit}]" if unit else spec.label
+    groups = [("", 1), (label, len(methods))]
+    if others:
+        groups.append((f"relative to {baseline}", len(others)))
+    notes = [_direction_note([metric], "per scenario")]
+    if others:
+        notes.append(
+            f"Relative columns: method {'÷' if spec.relative == 'ratio' else '−'} {baseline}, "
+            f"— where either run failed."
+        )
+    return Table(
+        title=f"{label} per scenario (rows) and method (columns).",
+        header=header,
+        rows=rows,
+        align="l" + "r" * (len(header) - 1),
+        groups=groups,
+        corner=label,
+        notes=notes,
+    )
+
+
+def method_table(
+    frame: pd.DataFrame, scenario: str, metrics: list[str], baseline: str | None = None
+) -> Table:
+    """Rows = methods, columns = metrics, for one scenario; best per column in bold.
+
+    Args:
+        frame: Combined summary frame.
+        scenario: The scenario shown.
+        metrics: Keys of `METRICS`, in column order.
+        baseline: Method the others are compared with (extra columns, one per metric).
+    """
+    sub = frame[frame["scenario"] == scenario]
+    rows_by_method = {r["method"]: r for r in sub.to_dict("records")}
+    header = ["method", *(_header(m) for m in metrics)]
+    if baseline:
+        header += [_relative_header(METRICS[m].label, m, baseline) for m in metrics]
+    flags: dict[str, list[bool]] = {}
+    for metric in metrics:
+        scale = display_unit(metric)[1]
+        values = [
+            float(r[metric]) * scale if r["status"] == "ok" else None
+            for r in rows_by_method.values()
+        ]
+        flags[metric] = _best_flags(values, METRICS[metric].better)
+    base = rows_by_method.get(baseline) if baseline else None
+    rows = []
+    for i, (method, r) in enumerate(rows_by_method.items()):
+        cells = [Cell(text=method)]
+        if r["status"] != "ok":
+            cells.append(Cell(text=status_text(r), span=len(header) - 1))
+            rows.append(cells)
+            continue
+        for metric in metrics:
+            scale = display_unit(metric)[1]
+            cells.append(Cell(value=float(r[metric]) * scale, bold=flags[metric][i]))
+        if baseline:
+            for metric in metrics:
+                spec = METRICS[metric]
+                if base is None or base["status"] != "ok":
+                    cells.append(Cell(text="—"))
+                    continue
+                rel = _relative(float(r[metric]), float(base[metric]), spec.relative, True)
+                if spec.relative == "difference":
+                    rel *= display_unit(metric)[1]
+                cells.append(Cell(value=rel))
+        rows.append(cells)
+    notes = [_direction_note(metrics, "per column")]
+    if baseline:
+        notes.append(
+            f"Relative columns compare each method with {baseline} (÷: ratio, −: difference)."
+        )
+    return Table(
+        title=f"Scenario {scenario}: metrics (columns) per method (rows).",
+        header=header,
+        rows=rows,
+        align="l" + "r" * (len(header) - 1),
+        notes=notes,
+    )
+
+
+def aggregate_table(agg: Aggregates) -> Table:
+    """The aggregates as a table (success rate and normalised shifted geometric means)."""
+    t = agg.table
+    rate = [float(v) * 100 for v in t["success_rate"]]
+    time_rel = [float(v) for v in t["sgm_solve_time_median_us_rel"]]
+    err_rel = [float(v) for v in t["sgm_max_position_error_m_rel"]]
+    best_rate = _best_flags(rate, "higher")
+    best_time = _best_flags(time_rel, "lower")
+    best_err = _best_flags(err_rel, "lower")
+    rows = []
+    for i, r in enumerate(t.to_dict("records")):
+        rows.append(
+            [
+                Cell(text=r["method"]),
+                Cell(text=f"{r['ok']}/{r['runs']}"),
+                Cell(value=rate[i], bold=best_rate[i]),
+                Cell(value=time_rel[i], bold=best_time[i]),
+                Cell(value=err_rel[i], bold=best_err[i]),
+            ]
+        )
+    return Table(
+        title="Aggregates per method across scenarios.",
+        header=[
+            "method",
+            "runs ok",
+            "success rate\n[%]",
+            "solve time\n(shifted geom.\nmean, rel.)",
+            "max pos. err.\n(shifted geom.\nmean, rel.)",
+        ],
+        rows=rows,
+        align="lrrrr",
+        notes=[aggregate_note(agg)],
+    )
+
+
+# --------------------------------------------------------------------------- Markdown
+
+_MD_SPECIAL = re.compile(r"([\\`*|<>])")
+_MD_UNDERSCORE = re.compile(r"(?<![A-Za-z0-9])_|_(?![A-Za-z0-9])")
+
+
+def markdown_escape(text: str) -> str:
+    """Escape what would break a GitHub Markdown table cell or start emphasis."""
+    text = _MD_SPECIAL.sub(r"\\\1", text)
+    return _MD_UNDERSCORE.sub(r"\\_", text)
+
+
+def _md_cell(cell: Cell) -> str:
+    text = (
+        format_number(cell.value, "markdown")
+        if cell.value is not None
+        else markdown_escape(cell.text or "")
+    )
+    return f"**{text}**" if cell.bold and text else text
+
+
+def render_markdown(table: Table, caption: str | None = None) -> str:
+    """GitHub-flavoured Markdown: a title line, the table, then its notes."""
+    header = list(table.header)
+    if table.groups and table.corner:
+        header[0] = table.corner
+    lines = [f"*{markdown_escape(caption or table.title)}*", ""]
+    lines.append("| " + " | ".join(markdown_escape(h.replace("\n", " ")) for h in header) + " |")
+    lines.append("|" + "|".join(":---" if a == "l" else "---:" for a in table.align) + "|")
+    for row in table.rows:
+        cells = []
+        for cell in row:  # no column spans in Markdown: the text, then dashes
+            cells += [_md_cell(cell)] + ["—"] * (cell.span - 1)
+        lines.append("| " + " | ".join(cells) + " |")
+    if table.notes:
+        lines.append("")
+        lines.append(" ".join(markdown_escape(n) for n in table.notes))
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- LaTeX
+
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    # Unicode that pdflatex's default inputenc does not know, in the textcomp forms.
+    "µ": r"\textmu{}",
+    "²": r"\textsuperscript{2}",
+    "·": r"\textperiodcentered{}",
+    "÷": r"\textdiv{}",
+    "−": r"\textminus{}",
+    "×": r"\texttimes{}",
+    "—": "---",
+    "–": "--",
+    "∫": r"$\int$",
+    "τ": r"$\tau$",
+}
+_SUPERSCRIPT_RUN = "[⁻⁰¹²³⁴⁵⁶⁷⁸⁹]+"
+_LATEX_RE = re.compile("|".join([_SUPERSCRIPT_RUN, *(re.escape(k) for k in _LATEX_SPECIAL)]))
+_FROM_SUPERSCRIPT = str.maketrans("⁻⁰¹²³⁴⁵⁶⁷⁸⁹", "-0123456789")
+
+
+def _latex_sub(match: re.Match[str]) -> str:
+    text = match.group(0)
+    if text in _LATEX_SPECIAL:
+        return _LATEX_SPECIAL[text]
+    ascii_text = text.translate(_FROM_SUPERSCRIPT).replace("-", r"\textminus{}")
+    return f"\\textsuperscript{{{ascii_text}}}"
+
+
+def latex_escape(text: str) -> str:
+    r"""Escape LaTeX specials (\ & % $ # _ { } ~ ^) and map the Unicode used in units."""
+    return _LATEX_RE.sub(_latex_sub, text)
+
+
+def _latex_cell(cell: Cell) -> str:
+    if cell.value is not None:
+        body = format_number(cell.value, "latex")
+        if body == "---":
+            text = body
+        else:
+            text = f"$\\mathbf{{{body}}}$" if cell.bold else f"${body}$"
+    else:
+        text = latex_escape(cell.text or "")
+        if cell.bold:
+            text = f"\\textbf{{{text}}}"
+    if cell.span > 1:
+        return f"\\multicolumn{{{cell.span}}}{{c}}{{{text}}}"
+    return text
+
+
+def _latex_header(text: str) -> str:
+    """A header cell; lines split at ``\\n`` are stacked in a nested tabular."""
+    lines = [latex_escape(line) for line in text.split("\n")]
+    if len(lines) == 1:
+        return lines[0]
+    body = r" \\ ".join("{" + line + "}" for line in lines)  # braces: a line may start with [
+    return f"\\begin{{tabular}}[b]{{@{{}}c@{{}}}}{body}\\end{{tabular}}"
+
+
+def _latex_tabular(table: Table) -> list[str]:
+    lines = [f"  \\begin{{tabular}}{{{table.align}}}", "    \\toprule"]
+    if table.groups:
+        parts, rules, col = [], [], 1
+        for text, width in table.groups:
+            if text:
+                parts.append(f"\\multicolumn{{{width}}}{{c}}{{{latex_escape(text)}}}")
+                rules.append(f"\\cmidrule(lr){{{col}-{col + width - 1}}}")
+            else:
+                parts += [""] * width
+            col += width
+        lines.append("    " + " & ".join(parts) + r" \\")
+        lines.append("    " + " ".join(rules))
+    lines.append("    " + " & ".join(_latex_header(h) for h in table.header) + r" \\")
+    lines.append("    \\midrule")
+    for row in table.rows:
+        lines.append("    " + " & ".join(_latex_cell(c) for c in row) + r" \\")
+    lines.append("    \\bottomrule")
+    lines.append("  \\end{tabular}")
+    return lines
+
+
+_LABEL_RE = re.compile(r"^[A-Za-z0-9:._\-/+]+$")
+
+
+def render_latex(tables: list[Table], caption: str | None = None, label: str | None = None) -> str:
+    r"""A ``table`` float (booktabs) with every tabular of `tables`, notes in small print.
+
+    Args:
+        tables: The main table first; its title is the default caption.
+        caption: Caption text (escaped here).
+        label: ``\label`` key (letters, digits and ``:._-/+``).
+
+    Raises:
+        CompareError: A label with characters LaTeX would misread.
+    """
+    if label is not None and not _LABEL_RE.match(label):
+        raise CompareError(f"--label: {label!r} may only use letters, digits and :._-/+")
+    lines = [
+        r"% torqueopt compare; needs \usepackage{booktabs}",
+        r"\begin{table}[htbp]",
+        r"  \centering",
+        f"  \\caption{{{latex_escape(caption or tables[0].title)}}}",
+    ]
+    if label:
+        lines.append(f"  \\label{{{label}}}")
+    notes: list[str] = []
+    for i, table in enumerate(tables):
+        if i:
+            lines += ["", r"  \medskip"]
+        lines += _latex_tabular(table)
+        notes += table.notes
+    if notes:
+        lines += ["", r"  \smallskip", r"  \begin{minipage}{\linewidth}\footnotesize"]
+        lines += [f"  {latex_escape(n)}" for n in notes]
+        lines.append(r"  \end{minipage}")
+    lines.append(r"\end{table}")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- CSV
+
+
+def tidy_frame(
+    frame: pd.DataFrame,
+    metrics: list[str],
+    baseline: str | None = None,
+    agg: Aggregates | None = None,
+) -> pd.DataFrame:
+    """One row per (scenario, method, metric), SI units, full precision.
+
+    Rows carry the run's ``status`` (``ok`` or e.g. ``infeasible``); the value
+    of a failed run is what was measured up to the failure, so filter on
+    ``status``. With `baseline`, rows ``"<metric> / <baseline>"`` (ratio,
+    unit empty) or ``"<metric> - <baseline>"`` (difference, SI unit) follow;
+    with `agg`, rows of scenario `AGGREGATE_SCENARIO` and status ``aggregate``.
+    """
+    records = []
+    runs = frame.to_dict("records")
+    base = {r["scenario"]: r for r in runs if r["method"] == baseline} if baseline else {}
+    for r in runs:
+        for metric in metrics:
+            records.append(
+                (
+                    r["scenario"],
+                    r["method"],
+                    metric,
+                    float(r[metric]),
+                    SUMMARY_COLUMNS[metric][0],
+                    r["status"],
+                )
+            )
+        if baseline:
+            b = base.get(r["scenario"])
+            for metric in metrics:
+                spec = METRICS[metric]
+                ok = b is not None and b["status"] == "ok" and r["status"] == "ok"
+                value = (
+                    _relative(float(r[metric]), float(b[metric]), spec.relative)  # type: ignore[index]
+                    if ok
+                    else float("nan")
+                )
+                if spec.relative == "ratio":
+                    name, unit = f"{metric} / {baseline}", ""
+                else:
+                    name, unit = f"{metric} - {baseline}", SUMMARY_COLUMNS[metric][0]
+                records.append((r["scenario"], r["method"], name, value, unit, r["status"]))
+    if agg is not None:
+        units = {
+            "runs": "",
+            "ok": "",
+            "success_rate": "",
+            "sgm_solve_time_median_us": "µs",
+            "sgm_solve_time_median_us_rel": "",
+            "sgm_max_position_error_m": "m",
+            "sgm_max_position_error_m_rel": "",
+        }
+        for r in agg.table.to_dict("records"):
+            for name, unit in units.items():
+                records.append(
+                    (AGGREGATE_SCENARIO, r["method"], name, float(r[name]), unit, "aggregate")
+                )
+    return pd.DataFrame.from_records(records, columns=list(CSV_COLUMNS))
+
+
+def render_csv(tidy: pd.DataFrame) -> str:
+    """The tidy frame as CSV text with 17 significant digits (round-trips float64)."""
+    buf = io.StringIO()
+    tidy.to_csv(buf, index=False, float_format="%.17g", lineterminator="\n")
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- report
+
+
+def report(
+    frame: pd.DataFrame,
+    fmt: Literal["markdown", "latex", "csv"] = "markdown",
+    by: Literal["scenario", "method"] = "scenario",
+    metrics: list[str] | None = None,
+    scenarios: list[str] | None = None,
+    baseline: str | None = None,
+    caption: str | None = None,
+    label: str | None = None,
+) -> str:
+    """The whole comparison as text in one format.
+
+    Aggregates (`aggregates`) are added when the selection spans two or more
+    scenarios: a second table under the main one (Markdown, LaTeX) or rows of
+    scenario ``*`` (CSV).
+
+    Args:
+        frame: Combined summary frame (`combine`).
+        fmt: Output format.
+        by: ``scenario``: rows = scenarios, columns = methods, one metric
+            (default ``max_position_error_m``); ``method``: rows = methods,
+            columns = metrics, one scenario. Ignored for CSV (tidy).
+        metrics: Metric columns (default per layout; CSV: every numeric column).
+        scenarios: Restrict to these scenarios (``--by method`` needs exactly one
+            when the results hold several).
+        baseline: Method the others are compared with.
+        caption: Title line (Markdown) or caption (LaTeX).
+        label: LaTeX ``\\label``.
+
+    Raises:
+        CompareError: Unknown metric, scenario or baseline, or a layout that
+            does not fit the selection.
+    """
+    frame = select_scenarios(frame, scenarios)
+    check_baseline(frame, baseline)
+    if metrics:
+        metrics = check_metrics(metrics)
+    selected = list(dict.fromkeys(frame["scenario"]))
+    agg = aggregates(frame) if len(selected) >= 2 else None
+    if agg is not None and not agg.scenarios:
+        agg = None  # no scenario was run by every method: nothing comparable to aggregate
+    if fmt == "csv":
+        every = [c for c in SUMMARY_COLUMNS if c in METRICS]
+        return render_csv(tidy_frame(frame, metrics or every, baseline, agg))
+    if by == "scenario":
+        if metrics and len(metrics) > 1:
+            raise CompareError(
+                f"--by scenario shows one metric, got {len(metrics)} "
+                "(give one --metrics, or use --by method for several)"
+            )
+        main = scenario_table(frame, (metrics or [DEFAULT_SCENARIO_METRIC])[0], baseline)
+    else:
+        if len(selected) != 1:
+            raise CompareError(
+                f"--by method shows one scenario; the selection has {len(selected)} "
+                f"({', '.join(selected)}): choose one with --scenario"
+            )
+        main = method_table(frame, selected[0], metrics or list(DEFAULT_METHOD_METRICS), baseline)
+    tables = [main] if agg is None else [main, aggregate_table(agg)]
+    if fmt == "latex":
+        return render_latex(tables, caption, label)
+    parts = [render_markdown(main, caption)]
+    parts += [render_markdown(t) for t in tables[1:]]
+    return "\n".join(parts)
+
+
+# --------------------------------------------------------------------------- plot
+
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p")
+
+
+def scatter_figure(frame: pd.DataFrame):
+    """Median per-step solve time [µs] (x) vs max position error [mm] (y), log axes.
+
+    One marker per (scenario, method): colour per method, shape per scenario.
+    Failed runs and non-positive values (not drawable on log axes) are left
+    out and listed under the plot.
+
+    Returns:
+        A `matplotlib.figure.Figure` (Agg canvas; no pyplot state involved).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    methods = list(dict.fromkeys(frame["method"]))
+    scenarios = list(dict.fromkeys(frame["scenario"]))
+    fig = Figure(figsize=(7.0, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    colors = {m: f"C{i % 10}" for i, m in enumerate(methods)}
+    markers = {s: _MARKERS[i % len(_MARKERS)] for i, s in enumerate(scenarios)}
+    left_out = []
+    drawn = 0
+    for r in frame.to_dict("records"):
+        x = float(r["solve_time_median_us"])
+        y = float(r["max_position_error_m"]) * 1e3
+        if r["status"] != "ok" or not (x > 0 and y > 0 and math.isfinite(x) and math.isfinite(y)):
+            left_out.append(f"{r['scenario']} / {r['method']} ({status_text(r)})")
+            continue
+        ax.scatter(
+            x,
+            y,
+            color=colors[r["method"]],
+            marker=markers[r["scenario"]],
+            s=48,
+            edgecolors="black",
+            linewidths=0.5,
+            alpha=0.8,
+            zorder=3,
+        )
+        drawn += 1
+    if drawn:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel("median per-step solve time [µs]")
+    ax.set_ylabel("max position error [mm]")
+    ax.grid(True, which="both", alpha=0.3)
+    method_handles = [
+        Line2D([], [], linestyle="", marker="o", color=colors[m], markeredgecolor="black", label=m)
+        for m in methods
+    ]
+    scenario_handles = [
+        Line2D(
+            [], [], linestyle="", marker=markers[s], color="0.6", markeredgecolor="black", label=s
+        )
+        for s in scenarios
+    ]
+    fig.legend(handles=method_handles, title="method", loc="outside right upper", fontsize="small")
+    fig.legend(
+        handles=scenario_handles, title="scenario", loc="outside right lower", fontsize="small"
+    )
+    if left_out:
+        shown = "; ".join(left_out[:4]) + (
+            f"; … ({len(left_out)} in all)" if len(left_out) > 4 else ""
+        )
+        ax.set_title(f"not shown: {shown}", fontsize="x-small", loc="left")
+    return fig
+
+
+def figure_bytes(fig, fmt: str) -> bytes:
+    """The figure encoded as `fmt` (``png``, ``pdf``, ``svg``…), 150 dpi for rasters."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format=fmt, dpi=150)
+    return buf.getvalue()
