@@ -26,9 +26,11 @@ def cholesky(matrix: np.ndarray, what: str = "inertia matrix") -> np.ndarray:
     L, info = _potrf(matrix, lower=1, clean=0)
     if info != 0:
         raise StepFailure("singular", f"{what} is not positive definite")
-    d = np.diag(L)
-    if not np.all(np.isfinite(d)) or (d.min() / d.max()) ** 2 < RCOND_SINGULAR:
-        raise StepFailure("singular", f"{what} is singular (rcond ~{(d.min() / d.max()) ** 2:.1e})")
+    # Python floats: for a 3×3 or 6×6 factor this beats numpy's reductions.
+    d = L.diagonal().tolist()
+    lo, hi = min(d), max(d)
+    if not (lo > 0.0 and (lo / hi) ** 2 >= RCOND_SINGULAR):  # also catches NaN
+        raise StepFailure("singular", f"{what} is singular (rcond ~{(lo / hi) ** 2:.1e})")
     return L
 
 

@@ -26,6 +26,9 @@ class InertiaWeightedPseudoinverse(Method):
         m = J.shape[0]
         L = cholesky(H)
         # H⁻¹Jᵀ and H⁻¹b from one factorisation and one multi-RHS solve.
-        sol = cho_solve(L, np.column_stack([J.T, b]))
+        rhs = np.empty((J.shape[1], m + 1))
+        rhs[:, :m] = J.T
+        rhs[:, m] = b
+        sol = cho_solve(L, rhs)
         qdd = weighted_task_solution(L, sol[:, :m], J, problem.rdd, sol[:, m])
         return StepSolution(qdd, time.perf_counter_ns() - start)

@@ -46,6 +46,7 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
     "ecos": {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10},
+    "highs": {"output_flag": False, "log_to_console": False},
 }
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -209,6 +210,57 @@ def list_cmd() -> None:
     for name, how in KNOWN_BACKENDS.items():
         table.add_row(name, "yes" if name in installed else "no", "" if name in installed else how)
     out.print(table)
+
+
+@app.command()
+@guarded
+def bench(
+    config: Annotated[
+        Path | None, typer.Argument(help="Config (default: the paper's line with limits).")
+    ] = None,
+    steps: Annotated[int | None, typer.Option("--steps", min=1, help="Steps per repeat.")] = None,
+    repeat: Annotated[int, typer.Option("--repeat", min=1, help="Repetitions.")] = 1,
+    smoke: Annotated[bool, typer.Option("--smoke", help="A few hundred steps per method.")] = False,
+    csv: Annotated[Path | None, typer.Option("--csv", help="Also write the table as CSV.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write JSON.")] = None,
+) -> None:
+    """Per-step cost of each method split into parts, beside the kernels' floor."""
+    import json
+    import platform
+
+    import pandas as pd
+
+    from .bench import PARTS, bench_plan
+    from .config import load_config
+    from .results import atomic_write_text
+    from .runner import make_plan
+
+    path = (
+        config or Path(__file__).resolve().parent.parent / "configs" / "paper" / "line_limits.toml"
+    )
+    plan = make_plan(load_config(path))
+    if smoke:
+        steps = steps or 300
+    rows = bench_plan(plan, steps, repeat)
+    table = Table(title=f"torqueopt bench: {plan.loaded.name} ({platform.machine()}, "
+                  f"{os.cpu_count()} cores) — medians (p90) in µs")  # fmt: skip
+    for col in ["method", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
+        table.add_column(col, justify="left" if col == "method" else "right")
+    for r in rows:
+        if "step_median_us" not in r:
+            table.add_row(r["method"], *["—"] * 7, r["status"])
+            continue
+        cells = [f"{r[f'{p}_median_us']:.1f} ({r[f'{p}_p90_us']:.1f})" for p in PARTS]
+        table.add_row(
+            r["method"], *cells, f"{r['step_median_us']:.1f} ({r['step_p90_us']:.1f})",
+            f"{r['floor_median_us']:.1f}", f"{r['step_over_floor']:.2f}",
+            f"{r['real_time_factor']:.1f}",
+        )  # fmt: skip
+    out.print(table)
+    if csv:
+        atomic_write_text(csv, pd.DataFrame(rows).to_csv(index=False))
+    if json_out:
+        atomic_write_text(json_out, json.dumps(rows, indent=2) + "\n")
 
 
 def main() -> None:

@@ -1,0 +1,101 @@
+"""Per-step cost of each method, split into its parts, beside the kernels' floor.
+
+The parts come from perf_counter_ns stamps taken inside the simulation loop
+(`simulate(profile=...)`): robot terms (Pinocchio), problem assembly, method
+solve, integration + bookkeeping. The floor is the bare Pinocchio pass
+(`computeAllTerms` + frame Jacobian and drift, timed here on the run's own
+states) plus the method's own solve time (perf_counter_ns around the backend
+call alone).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from .runner import Plan
+from .simulation import simulate
+from .build import build_trajectory
+
+PARTS = ("terms", "assembly", "solve", "integration")
+
+
+def _floor_terms_ns(robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+    """Bare Pinocchio calls for the same states, one timing per state."""
+    model, data, fid = robot.model, robot.data, robot.tip_id
+    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    out = np.empty(len(q), dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in range(len(q)):
+        a, b = q[k], qd[k]
+        t0 = clock()
+        pin.computeAllTerms(model, data, a, b)
+        pin.updateFramePlacement(model, data, fid)
+        pin.getFrameJacobian(model, data, fid, frame)
+        pin.getFrameClassicalAcceleration(model, data, fid, frame)
+        out[k] = clock() - t0
+    return out
+
+
+def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> list[dict]:
+    """Time every method of the plan's first scenario.
+
+    Args:
+        plan: A validated plan (its first scenario is the task).
+        steps: Control steps per repetition (None: the whole scenario).
+        repeat: Repetitions; the per-step figures pool all of them.
+        warmup: Steps left out at the start of each repetition.
+
+    Returns:
+        One dict per method: medians and p90s in [µs], floor, ratio, real-time factor.
+    """
+    sc = plan.loaded.scenarios[0]
+    robot = plan.robot
+    q0, qd0 = plan.initial[sc.name]
+    dt = sc.simulation.dt
+    full = sc.simulation.duration or sc.trajectory.duration
+    duration = full if steps is None else min(full, steps * dt)
+    rows = []
+    for spec in plan.methods:
+        parts = {p: [] for p in PARTS}
+        full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
+        for _ in range(repeat):
+            n_steps = int(round(duration / dt))
+            prof = np.zeros((n_steps + 1, 5), dtype=np.int64)
+            traj = build_trajectory(sc, robot.tip_position(q0))
+            t0 = time.perf_counter()
+            rec = simulate(
+                robot, traj, spec.instantiate(), dt=dt, duration=duration, q0=q0, qd0=qd0,
+                limits=sc.joint_limits, feedback=sc.feedback,
+                integrator=sc.simulation.integrator, profile=prof,
+            )  # fmt: skip
+            walls.append(time.perf_counter() - t0)
+            simulated += rec.steps * dt
+            status = rec.status
+            k = min(rec.steps, n_steps)
+            if k <= warmup:
+                continue
+            p = prof[warmup:k]
+            d = np.diff(p, axis=1)
+            for i, name in enumerate(PARTS):
+                parts[name].append(d[:, i])
+            full_step.append(p[:, 4] - p[:, 0])
+            bare = _floor_terms_ns(robot, rec.q[warmup:k], rec.qd[warmup:k])
+            floor.append(bare + rec.solve_time_ns[warmup:k])
+        row = {"method": spec.label, "status": status}
+        if full_step:
+            fs = np.concatenate(full_step) / 1e3
+            fl = np.concatenate(floor) / 1e3
+            for name in PARTS:
+                v = np.concatenate(parts[name]) / 1e3
+                row[f"{name}_median_us"] = float(np.median(v))
+                row[f"{name}_p90_us"] = float(np.percentile(v, 90))
+            row["step_median_us"] = float(np.median(fs))
+            row["step_p90_us"] = float(np.percentile(fs, 90))
+            row["floor_median_us"] = float(np.median(fl))
+            row["step_over_floor"] = row["step_median_us"] / row["floor_median_us"]
+        row["real_time_factor"] = simulated / sum(walls) if sum(walls) else float("nan")
+        rows.append(row)
+    return rows
