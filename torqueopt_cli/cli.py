@@ -263,10 +263,22 @@ def bench(
         atomic_write_text(json_out, json.dumps(rows, indent=2) + "\n")
 
 
+def _click_exceptions():
+    """Click's exception classes (typer ≥ 0.26 vendors click as ``typer._click``)."""
+    try:
+        from click.exceptions import Abort, ClickException
+    except ImportError:
+        from typer._click.exceptions import ClickException
+
+        Abort = typer.Abort
+    return ClickException, Abort
+
+
 def main() -> None:
     """Console entry point: one-line errors, exit code 2, no tracebacks."""
+    click_exception, abort = _click_exceptions()
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
     except TorqueoptError as exc:
         if _state["debug"]:
             traceback.print_exc()
@@ -274,21 +286,20 @@ def main() -> None:
         sys.exit(2)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, abort):
         err.print("interrupted", highlight=False)
         sys.exit(130)
-    except Exception as exc:  # click usage errors and the unexpected
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            err.print(f"error: {exc.format_message()}", markup=False, highlight=False)
-            sys.exit(exc.exit_code)
-        if isinstance(exc, click.exceptions.Abort):
-            sys.exit(130)
+    except click_exception as exc:  # usage errors: bad option, missing argument
+        message = exc.format_message()
+        if message:  # empty when help was shown for a bare `torqueopt`
+            err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except Exception as exc:  # a bug: say so in one line; --debug shows where
         if _state["debug"]:
             traceback.print_exc()
         err.print(f"error: internal error: {type(exc).__name__}: {exc}", markup=False)
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 # Commands defined in their own modules register themselves on `app`.

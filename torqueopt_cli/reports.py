@@ -125,14 +125,20 @@ def combine(summaries: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
     for source, frame in summaries:
         if frame.empty:
             raise ResultsError(source, "summary has no runs")
+        dup = frame.duplicated(["scenario", "method"])
+        if dup.any():
+            row = frame[dup].iloc[0]
+            raise ResultsError(
+                source, f"run '{row['scenario']} / {row['method']}' appears twice in this summary"
+            )
         for key in zip(frame["scenario"], frame["method"], strict=True):
             if key in seen:
-                where = "twice in this file" if seen[key] == source else f"also in {seen[key]}"
                 raise ResultsError(
                     source,
-                    f"run '{key[0]} / {key[1]}' is {where}; each scenario × method may appear once",
+                    f"run '{key[0]} / {key[1]}' is also in {seen[key]}; "
+                    "each scenario × method may appear once",
                 )
-            seen[key] = source
+        seen.update(dict.fromkeys(zip(frame["scenario"], frame["method"], strict=True), source))
         frames.append(frame.assign(source=source))
     return pd.concat(frames, ignore_index=True)
 
@@ -295,7 +301,7 @@ def shifted_geometric_mean(values: np.ndarray, shift: float) -> float:
     return float(np.exp(np.mean(np.log(values + shift))) - shift)
 
 
-def _penalised(frame: pd.DataFrame, column: str, floor: pd.Series | float) -> np.ndarray:
+def _penalised(frame: pd.DataFrame, column: str, floor: np.ndarray | float) -> np.ndarray:
     """`column` where the run is ok and finite; else max(value, floor) with NaN → floor."""
     value = frame[column].to_numpy(dtype=float)
     floor_arr = np.broadcast_to(np.asarray(floor, dtype=float), value.shape)

@@ -1,0 +1,554 @@
+"""`torqueopt compare` on results written by a real (tiny) `torqueopt run`."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import re
+import shutil
+import subprocess
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from torqueopt_cli import reports
+from torqueopt_cli.cli import app
+from torqueopt_cli.results import SUMMARY_COLUMNS
+
+# Three scenarios × four methods, 20 steps each (≈ 2 s). In `tight`, joint-limit bounds
+# μ = 1e6, η = 0.01 make the QP infeasible at the third step for both QP backends, while
+# the methods that ignore bounds go on: a real failure, not an edited row.
+CONFIG = """
+name = "tiny"
+[robot]
+name = "puma560"
+[simulation]
+dt = 1e-2
+duration = 0.2
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.30, duration = 10.0 }
+[[scenarios]]
+name = "circle"
+trajectory = { kind = "circle", radius = 0.10, duration = 10.0 }
+[[scenarios]]
+name = "tight"
+trajectory = { kind = "line", length = 0.30, duration = 0.2 }
+joint_limits = { mu = 1e6, eta = 0.01 }
+[[methods]]
+name = "pseudoinverse"
+[[methods]]
+name = "null_space"
+[[methods]]
+name = "qp:proxqp"
+[[methods]]
+name = "qp:daqp"
+"""
+METHODS = ["pseudoinverse", "null_space", "qp:proxqp", "qp:daqp"]
+SCENARIOS = ["line", "circle", "tight"]
+NUMERIC = [c for c in SUMMARY_COLUMNS if c not in ("scenario", "method", "status", "message")]
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("compare")
+    cfg = root / "tiny.toml"
+    cfg.write_text(CONFIG, encoding="utf-8")
+    out = root / "results"
+    res = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--force", "--quiet"])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+@pytest.fixture(scope="module")
+def summary(results):
+    return pd.read_csv(results / "summary.csv")
+
+
+def compare(*args):
+    return runner.invoke(app, ["compare", *map(str, args)])
+
+
+def run_of(summary, scenario, method):
+    return summary[(summary.scenario == scenario) & (summary.method == method)].iloc[0]
+
+
+def status_of(row) -> str:
+    return f"{row.status} @ {row.failure_time_s:.4g} s"
+
+
+def md_tables(text: str) -> list[list[list[str]]]:
+    """Markdown tables of `text`: lists of rows of stripped cells (separator row dropped)."""
+    tables, current = [], []
+    for line in text.splitlines():
+        if line.startswith("|"):
+            current.append(line)
+        elif current:
+            tables.append(current)
+            current = []
+    if current:
+        tables.append(current)
+    parsed = []
+    for lines in tables:
+        rows = [[c.strip() for c in re.split(r"(?<!\\)\|", ln)[1:-1]] for ln in lines]
+        parsed.append([rows[0], *rows[2:]])
+    return parsed
+
+
+def cell_number(text: str) -> float:
+    """A Markdown cell's number: strips bold, reads ×10⁻ⁿ."""
+    text = text.strip("*")
+    sup = str.maketrans("⁻⁰¹²³⁴⁵⁶⁷⁸⁹", "-0123456789")
+    if "×10" in text:
+        mantissa, exponent = text.split("×10")
+        return float(mantissa) * 10.0 ** int(exponent.translate(sup))
+    return float(text)
+
+
+def sgm(values, shift):
+    return math.exp(sum(math.log(v + shift) for v in values) / len(values)) - shift
+
+
+def hand_aggregates(summary):
+    """Aggregates computed here from the summary, independently of `reports`."""
+    out = {}
+    for method in METHODS:
+        rows = summary[summary.method == method]
+        times, errors = [], []
+        for r in rows.itertuples():
+            if r.status == "ok":
+                times.append(r.solve_time_median_us)
+                errors.append(r.max_position_error_m)
+            else:  # documented penalties: the control period, 1 m
+                times.append(max(r.solve_time_median_us, r.dt_s * 1e6))
+                errors.append(max(r.max_position_error_m, 1.0))
+        out[method] = {
+            "success_rate": float((rows.status == "ok").mean()),
+            "time": sgm(times, 10.0),
+            "error": sgm(errors, 1e-6),
+        }
+    best_t = min(v["time"] for v in out.values())
+    best_e = min(v["error"] for v in out.values())
+    for v in out.values():
+        v["time_rel"] = v["time"] / best_t
+        v["error_rel"] = v["error"] / best_e
+    return out
+
+
+# --------------------------------------------------------------------------- the run itself
+
+
+def test_fixture_has_a_real_failure(summary):
+    assert list(dict.fromkeys(summary.scenario)) == SCENARIOS
+    assert list(dict.fromkeys(summary.method)) == METHODS
+    failed = summary[summary.status != "ok"]
+    assert set(failed.scenario) == {"tight"}
+    assert set(failed.method) == {"qp:proxqp", "qp:daqp"}
+    assert set(failed.status) == {"infeasible"}
+
+
+# --------------------------------------------------------------------------- Markdown
+
+
+def test_markdown_default_layout(results, summary):
+    res = compare(results)
+    assert res.exit_code == 0, res.output
+    assert res.stderr == ""
+    tables = md_tables(res.stdout)
+    assert len(tables) == 2  # main table, aggregates (3 scenarios)
+    for lines in re.findall(r"(?:^\|.*\n)+", res.stdout, flags=re.M):
+        counts = {len(re.findall(r"(?<!\\)\|", ln)) for ln in lines.splitlines()}
+        assert len(counts) == 1, lines  # well-formed: same number of | on every row
+    main = tables[0]
+    assert main[0] == ["max pos. err. [mm]", *METHODS]  # unit in the header
+    assert [r[0] for r in main[1:]] == SCENARIOS
+    for row in main[1:]:
+        for method, cell in zip(METHODS, row[1:], strict=True):
+            run = run_of(summary, row[0], method)
+            if run.status != "ok":
+                assert cell == status_of(run)
+                continue
+            # mm, 3 significant figures, never a raw float
+            assert not re.search(r"\d\.\d{5,}[1-9]", cell)
+            value = run.max_position_error_m * 1e3
+            assert cell_number(cell) == pytest.approx(value, rel=5e-3)
+    # best per row (lower is better) in bold, failed cells never bold
+    line = main[1]
+    values = {m: run_of(summary, "line", m).max_position_error_m for m in METHODS}
+    best = min(values.values())
+    for method, cell in zip(METHODS, line[1:], strict=True):
+        is_best = float(f"{values[method]:.2e}") == float(f"{best:.2e}")
+        assert cell.startswith("**") == is_best, (method, cell)
+
+
+def test_failed_runs_show_status_not_numbers(results, summary):
+    tight = {m: run_of(summary, "tight", m) for m in METHODS}
+    res = compare(results, "--by", "method", "--scenario", "tight")
+    assert res.exit_code == 0, res.output
+    (table,) = md_tables(res.stdout)  # one scenario: no aggregates
+    assert table[0][1] == "max pos. err. [mm]"
+    assert table[0][-1] == "solve time (median) [µs]"
+    rows = {r[0]: r[1:] for r in table[1:]}
+    assert set(rows) == set(METHODS)
+    for method in ("qp:proxqp", "qp:daqp"):
+        assert rows[method][0] == status_of(tight[method]) == "infeasible @ 0.02 s"
+        assert all(c == "—" for c in rows[method][1:])
+    for method in ("pseudoinverse", "null_space"):
+        assert all(re.search(r"\d", c) for c in rows[method])
+    # LaTeX: the status spans the row, and the row holds no number in math mode
+    res = compare(results, "--by", "method", "--scenario", "tight", "--format", "latex")
+    assert res.exit_code == 0, res.output
+    row = next(ln for ln in res.stdout.splitlines() if ln.strip().startswith("qp:daqp"))
+    assert "\\multicolumn{6}{c}{infeasible @ 0.02 s}" in row
+    assert "$" not in row
+
+
+def test_higher_is_better_for_margin(results, summary):
+    res = compare(results, "--by", "method", "-s", "tight", "-m", "min_limit_margin_rad")
+    assert res.exit_code == 0, res.output
+    (table,) = md_tables(res.stdout)
+    rows = {r[0]: r[1] for r in table[1:]}
+    margins = {m: run_of(summary, "tight", m).min_limit_margin_rad for m in METHODS[:2]}
+    best = max(margins, key=margins.get)
+    assert rows[best].startswith("**")
+    assert not rows[min(margins, key=margins.get)].startswith("**")
+
+
+# --------------------------------------------------------------------------- CSV
+
+
+def test_csv_round_trips_full_precision(results, summary, tmp_path):
+    target = tmp_path / "sub" / "tidy.csv"
+    res = compare(results, "--format", "csv", "--output", target)
+    assert res.exit_code == 0, res.output
+    assert res.stdout == ""
+    assert [p.name for p in target.parent.iterdir()] == ["tidy.csv"]  # no temporary left
+    tidy = pd.read_csv(target)
+    assert list(tidy.columns) == ["scenario", "method", "metric", "value", "unit", "status"]
+    runs = tidy[tidy.scenario != reports.AGGREGATE_SCENARIO]
+    assert len(runs) == len(summary) * len(NUMERIC)
+    for r in summary.itertuples():
+        mine = runs[(runs.scenario == r.scenario) & (runs.method == r.method)]
+        assert set(mine.status) == {r.status}
+        for metric in NUMERIC:
+            got = mine[mine.metric == metric]
+            assert len(got) == 1
+            expected = getattr(r, metric)
+            value = got.value.iloc[0]
+            assert (math.isnan(value) and math.isnan(expected)) or value == expected, metric
+            assert (got.unit.fillna("").iloc[0]) == SUMMARY_COLUMNS[metric][0]
+
+
+def test_aggregates_match_hand_computation(results, summary):
+    hand = hand_aggregates(summary)
+    res = compare(results, "--format", "csv", "--metrics", "max_position_error_m")
+    assert res.exit_code == 0, res.output
+    tidy = pd.read_csv(io.StringIO(res.stdout))
+    agg = tidy[tidy.scenario == "*"]
+    assert set(agg.status) == {"aggregate"}
+
+    def get(method, metric):
+        return agg[(agg.method == method) & (agg.metric == metric)].value.iloc[0]
+
+    for method, v in hand.items():
+        assert get(method, "success_rate") == pytest.approx(v["success_rate"], rel=1e-12)
+        assert get(method, "sgm_solve_time_median_us") == pytest.approx(v["time"], rel=1e-12)
+        assert get(method, "sgm_solve_time_median_us_rel") == pytest.approx(v["time_rel"])
+        assert get(method, "sgm_max_position_error_m") == pytest.approx(v["error"], rel=1e-12)
+        assert get(method, "sgm_max_position_error_m_rel") == pytest.approx(v["error_rel"])
+    assert min(v["time_rel"] for v in hand.values()) == 1.0
+    # the Markdown aggregate table shows the same, rounded, with its note
+    res = compare(results)
+    main, aggregate = md_tables(res.stdout)
+    assert aggregate[0][0] == "method"
+    for row in aggregate[1:]:
+        v = hand[row[0]]
+        ok = int(round(v["success_rate"] * 3))
+        assert row[1] == f"{ok}/3"
+        assert cell_number(row[2]) == pytest.approx(100 * v["success_rate"], rel=5e-3)
+        assert cell_number(row[3]) == pytest.approx(v["time_rel"], rel=5e-3)
+        assert cell_number(row[4]) == pytest.approx(v["error_rel"], rel=5e-3)
+    assert "s = 10 µs" in res.stdout and "s = 1 µm" in res.stdout
+    assert "control period" in res.stdout and "1 m for position error" in res.stdout
+
+
+# --------------------------------------------------------------------------- baseline
+
+
+def test_baseline_columns(results, summary):
+    res = compare(
+        results, "-f", "csv", "--baseline", "pseudoinverse",
+        "-m", "max_position_error_m,solve_time_median_us", "-m", "torque_cost",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    tidy = pd.read_csv(io.StringIO(res.stdout))
+    for r in summary.itertuples():
+        base = run_of(summary, r.scenario, "pseudoinverse")
+        mine = tidy[(tidy.scenario == r.scenario) & (tidy.method == r.method)]
+        ratio = mine[mine.metric == "max_position_error_m / pseudoinverse"].value.iloc[0]
+        time = mine[mine.metric == "solve_time_median_us / pseudoinverse"].value.iloc[0]
+        diff = mine[mine.metric == "torque_cost - pseudoinverse"].value.iloc[0]
+        if r.status != "ok":
+            assert math.isnan(ratio) and math.isnan(diff)
+            continue
+        assert ratio == r.max_position_error_m / base.max_position_error_m
+        assert time == r.solve_time_median_us / base.solve_time_median_us
+        assert diff == r.torque_cost - base.torque_cost
+    # Markdown, by method: ratio and difference columns, values as computed by hand
+    res = compare(
+        results, "--by", "method", "-s", "line", "--baseline", "pseudoinverse",
+        "-m", "max_position_error_m", "-m", "torque_cost",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    (table,) = md_tables(res.stdout)
+    assert table[0] == [
+        "method",
+        "max pos. err. [mm]",
+        "torque cost [J·s]",
+        "max pos. err. ÷ pseudoinverse",
+        "torque cost − pseudoinverse [J·s]",
+    ]
+    base = run_of(summary, "line", "pseudoinverse")
+    for row in table[1:]:
+        run = run_of(summary, "line", row[0])
+        ratio = run.max_position_error_m / base.max_position_error_m
+        assert cell_number(row[3]) == pytest.approx(ratio, rel=5e-3)
+        diff = run.torque_cost - base.torque_cost
+        if abs(diff) < 0.05:  # below the last digit shown for ~32.5 J·s: shown as 0
+            assert row[4] == "0"
+        else:
+            assert cell_number(row[4]) == pytest.approx(diff, rel=5e-3)
+    # by scenario: one ratio column per other method, — where a run failed
+    res = compare(results, "--baseline", "null_space")
+    main = md_tables(res.stdout)[0]
+    assert main[0][5:] == [f"{m} ÷ null_space" for m in ("pseudoinverse", "qp:proxqp", "qp:daqp")]
+    tight = next(r for r in main if r[0] == "tight")
+    assert tight[6:] == ["—", "—"]
+    ratio = (
+        run_of(summary, "tight", "pseudoinverse").max_position_error_m
+        / run_of(summary, "tight", "null_space").max_position_error_m
+    )
+    assert cell_number(tight[5]) == pytest.approx(ratio, rel=5e-3)
+
+
+# --------------------------------------------------------------------------- LaTeX
+
+
+def test_latex(results, tmp_path):
+    caption = r"Errors_1 at 50% & #2 {x} ~ ^ \ $"
+    res = compare(
+        results, "-f", "latex", "--baseline", "pseudoinverse", "--caption", caption,
+        "--label", "tab:errors",
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    tex = res.stdout
+    for token in (r"\begin{tabular}", r"\end{tabular}", r"\toprule", r"\midrule", r"\bottomrule"):
+        assert token in tex
+    assert tex.count(r"\begin{tabular}{") == tex.count(r"\end{tabular}") - tex.count(
+        r"\begin{tabular}[b]"
+    )
+    assert r"\label{tab:errors}" in tex
+    assert (
+        r"\caption{Errors\_1 at 50\% \& \#2 \{x\} \textasciitilde{} \textasciicircum{} "
+        r"\textbackslash{} \$}" in tex
+    )
+    assert r"null\_space" in tex and r"\mathbf{" in tex
+    body = re.sub(r"\$[^$]*\$", "", tex.replace(r"\$", ""))  # outside math mode
+    assert not re.search(r"(?<!\\)_", body.replace(r"\label{tab:errors}", ""))
+    assert not re.search(r"(?<!\\)[%&#]", "\n".join(
+        ln for ln in body.splitlines() if not ln.startswith("%")
+    ).replace("&", ""))  # fmt: skip
+    for line in tex.splitlines():  # every body row has as many cells as its tabular's columns
+        if line.rstrip().endswith(r"\\") and "&" in line and "tabular}[b]" not in line:
+            cells = re.split(r"(?<!\\)&", line)
+            spans = sum(int(m) - 1 for m in re.findall(r"\\multicolumn\{(\d+)\}", line))
+            assert len(cells) + spans in (8, 5), line  # main (1 + 4 + 3), aggregates (5)
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex not installed: structure checked, not compiled")
+    (tmp_path / "table.tex").write_text(tex, encoding="utf-8")
+    (tmp_path / "doc.tex").write_text(
+        textwrap.dedent(r"""
+        \documentclass{article}
+        \usepackage[T1]{fontenc}
+        \usepackage{booktabs}
+        \begin{document}
+        \input{table.tex}
+        \end{document}
+        """),
+        encoding="utf-8",
+    )
+    done = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stdout[-3000:]
+    assert (tmp_path / "doc.pdf").is_file()
+
+
+# --------------------------------------------------------------------------- plot
+
+
+def test_plot(results, tmp_path):
+    target = tmp_path / "scatter.png"
+    res = compare(results, "--plot", target, "--output", tmp_path / "t.md")
+    assert res.exit_code == 0, res.output
+    assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "t.md").read_text(encoding="utf-8").startswith("*max pos. err.")
+    fig = reports.scatter_figure(pd.read_csv(results / "summary.csv"))
+    ax = fig.axes[0]
+    assert ax.get_xscale() == ax.get_yscale() == "log"
+    assert "[µs]" in ax.get_xlabel() and "[mm]" in ax.get_ylabel()
+    assert len(ax.collections) == 10  # 12 runs, 2 failed ones left out (listed in the title)
+    assert "infeasible" in ax.get_title(loc="left")
+    titles = {lg.get_title().get_text() for lg in fig.legends}
+    assert titles == {"method", "scenario"}
+    res = compare(results, "--plot", tmp_path / "scatter.bmp")
+    assert res.exit_code == 2 and "unsupported file type" in res.stderr
+
+
+# --------------------------------------------------------------------------- errors
+
+
+def assert_one_line_error(res, *fragments):
+    assert res.exit_code == 2, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith("error: ")
+    assert "Traceback" not in res.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+
+
+def copy_results(results, tmp_path, name="copy"):
+    target = tmp_path / name
+    shutil.copytree(results, target)
+    return target
+
+
+def test_missing_column(results, tmp_path):
+    bad = copy_results(results, tmp_path)
+    frame = pd.read_csv(bad / "summary.csv").drop(columns=["torque_cost"])
+    frame.to_csv(bad / "summary.csv", index=False)
+    assert_one_line_error(compare(bad), "summary.csv", "'torque_cost'")
+
+
+def test_non_numeric_value(results, tmp_path):
+    bad = copy_results(results, tmp_path)
+    text = (bad / "summary.csv").read_text(encoding="utf-8").splitlines()
+    header = text[0].split(",")
+    cells = text[2].split(",")
+    cells[header.index("solve_time_median_us")] = "fast"
+    text[2] = ",".join(cells)
+    (bad / "summary.csv").write_text("\n".join(text) + "\n", encoding="utf-8")
+    assert_one_line_error(compare(bad), "summary.csv", "'solve_time_median_us'", "row 2")
+
+
+def test_missing_directory(tmp_path):
+    assert_one_line_error(compare(tmp_path / "nowhere"), "nowhere", "no summary.csv")
+
+
+def test_wrong_schema_version(results, tmp_path):
+    bad = copy_results(results, tmp_path)
+    meta = json.loads((bad / "metadata.json").read_text(encoding="utf-8"))
+    meta["schema_version"] = 99
+    (bad / "metadata.json").write_text(json.dumps(meta), encoding="utf-8")
+    assert_one_line_error(compare(bad), "metadata.json", "schema version 99")
+
+
+def test_same_run_twice(results):
+    assert_one_line_error(compare(results, results), "line / pseudoinverse", "also in")
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["--metrics", "max_position_err"], ["max_position_err", "did you mean"]),
+        (["--metrics", "status"], ["'status' is not a numeric summary column"]),
+        (["--baseline", "qp:osqp"], ["--baseline", "qp:osqp"]),
+        (["--scenario", "square"], ["--scenario", "square"]),
+        (["--by", "method"], ["--by method", "--scenario"]),
+        (["-m", "torque_cost", "-m", "peak_torque_Nm"], ["--by scenario shows one metric"]),
+        (["-f", "latex", "--label", "tab:{x}"], ["--label"]),
+    ],
+)
+def test_bad_requests(results, args, fragments):
+    assert_one_line_error(compare(results, *args), *fragments)
+
+
+def test_mixed_versions_warn_once(results, tmp_path):
+    other = copy_results(results, tmp_path, "other")
+    frame = pd.read_csv(other / "summary.csv")
+    frame["scenario"] = frame["scenario"] + "_b"  # distinct runs
+    frame.to_csv(other / "summary.csv", index=False)
+    meta = json.loads((other / "metadata.json").read_text(encoding="utf-8"))
+    meta["packages"]["numpy"] = "1.0.0"
+    meta["git_commit"] = "0123456789abcdef0123456789abcdef01234567"
+    (other / "metadata.json").write_text(json.dumps(meta), encoding="utf-8")
+    res = compare(results, other / "summary.csv")
+    assert res.exit_code == 0, res.output
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("warning: results mix package versions (numpy ")
+    assert "1.0.0" in lines[0] and "git commits" in lines[0] and "0123456789ab" in lines[0]
+    main = md_tables(res.stdout)[0]
+    assert [r[0] for r in main[1:]] == SCENARIOS + [s + "_b" for s in SCENARIOS]
+    # same versions: no warning
+    res = compare(results)
+    assert res.stderr == ""
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+@pytest.mark.parametrize(
+    ("value", "markdown", "latex"),
+    [
+        (7.8954e-3, "0.00790", "0.00790"),
+        (26.5957, "26.6", "26.6"),
+        (1080.34, "1080", "1080"),
+        (174.477, "174", "174"),
+        (9.996, "10.0", "10.0"),
+        (-0.0316197, "-0.0316", "-0.0316"),
+        (4.9484e-11, "4.95×10⁻¹¹", r"4.95\times 10^{-11}"),
+        (123456.0, "1.23×10⁵", r"1.23\times 10^{5}"),
+        (0.0, "0", "0"),
+        (float("nan"), "—", "---"),
+    ],
+)
+def test_format_number(value, markdown, latex):
+    assert reports.format_number(value, "markdown") == markdown
+    assert reports.format_number(value, "latex") == latex
+
+
+def test_units_scaled_once_from_summary_columns():
+    assert reports.display_unit("max_position_error_m") == ("mm", 1e3)
+    assert reports.display_unit("max_acceleration_error_m_s2") == ("mm/s²", 1e3)
+    assert reports.display_unit("solve_time_median_us") == ("µs", 1.0)
+    assert reports.display_unit("torque_cost") == ("J·s", 1.0)
+    assert {m for m, s in reports.METRICS.items() if s.better == "higher"} == {
+        "min_limit_margin_rad"
+    }
+    numeric = set(NUMERIC)
+    assert set(reports.METRICS) == numeric
+
+
+def test_latex_escape():
+    assert reports.latex_escape("a_b%c&d#e$f{g}h~i^j\\k") == (
+        r"a\_b\%c\&d\#e\$f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
+    )
+    assert reports.latex_escape("µs mm/s²") == r"\textmu{}s mm/s\textsuperscript{2}"
+
+
+def test_shifted_geometric_mean():
+    assert reports.shifted_geometric_mean(np.array([5.0, 5.0]), 10.0) == pytest.approx(5.0)
+    x = np.array([1.0, 100.0])
+    assert reports.shifted_geometric_mean(x, 10.0) == pytest.approx(math.sqrt(11 * 110) - 10)
