@@ -15,9 +15,9 @@ import time
 import numpy as np
 import pinocchio as pin
 
+from .build import build_trajectory
 from .runner import Plan
 from .simulation import simulate
-from .build import build_trajectory
 
 PARTS = ("terms", "assembly", "solve", "integration")
 
@@ -69,7 +69,8 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             rec = simulate(
                 robot, traj, spec.instantiate(), dt=dt, duration=duration, q0=q0, qd0=qd0,
                 limits=sc.joint_limits, feedback=sc.feedback,
-                integrator=sc.simulation.integrator, profile=prof,
+                integrator=sc.simulation.integrator,
+                singularity_threshold=sc.simulation.singularity_threshold, profile=prof,
             )  # fmt: skip
             walls.append(time.perf_counter() - t0)
             simulated += rec.steps * dt

@@ -28,8 +28,9 @@ from pydantic import (
 from .exceptions import ConfigError
 from .trajectories import TIMING_LAWS
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+# strict: a TOML boolean or string is not a number (pydantic would coerce true to 1.0).
+Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
 
 
 class Strict(BaseModel):
@@ -54,6 +55,13 @@ class SimulationConfig(Strict):
         None, description="Initial joint velocities [rad/s]; default 0"
     )
     timeseries: bool = True
+    singularity_threshold: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False, strict=True)] = (
+        Field(
+            1e-3,
+            description="A step whose Jacobian has σ_min/σ_max below this ends the run with "
+            "status 'singular' (0 disables the check)",
+        )
+    )
 
     @model_validator(mode="after")
     def _steps(self):
@@ -65,7 +73,7 @@ class SimulationConfig(Strict):
 class JointLimitsConfig(Strict):
     enabled: bool = True
     mu: PositiveFinite = 20.0
-    eta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = 0.9
+    eta: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False, strict=True)] = 0.9
     reference: Literal["zero", "midpoint"] = Field(
         "zero",
         description="'zero': the paper's ξ = μ(ηθ± − θ), needs θ⁻ < 0 < θ⁺; "
@@ -74,8 +82,8 @@ class JointLimitsConfig(Strict):
 
 
 class FeedbackConfig(Strict):
-    kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
-    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    kp: Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)] = 0.0
+    kd: Annotated[float, Field(ge=0, allow_inf_nan=False, strict=True)] = 0.0
 
 
 class LineConfig(Strict):

@@ -95,6 +95,7 @@ def run_case(plan: Plan, scenario_name: str, spec: MethodSpec) -> CaseResult:
         limits=sc.joint_limits,
         feedback=sc.feedback,
         integrator=sc.simulation.integrator,
+        singularity_threshold=sc.simulation.singularity_threshold,
     )
     row = {"scenario": sc.name, "method": spec.label, **summarize(rec, robot.lower, robot.upper)}
     events = [

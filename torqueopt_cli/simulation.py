@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import lapack
 
 from methods import Method, StepProblem
 
@@ -92,6 +93,22 @@ def critical_boundaries(
     return limits.eta * lower, limits.eta * upper
 
 
+_syevd = lapack.dsyevd
+#: A desired point farther than `Robot.reach` + this [m] is 'unreachable'.
+REACH_TOLERANCE = 1e-3
+
+
+def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
+    """`StepFailure("singular")` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
+    w, _, info = _syevd(jacobian @ jacobian.T, compute_v=0)
+    lo, hi = float(w[0]), float(w[-1])
+    if info != 0 or not (lo >= rcond2 * hi) or not hi > 0.0:
+        ratio = math.sqrt(max(lo, 0.0) / hi) if hi > 0 else 0.0
+        raise StepFailure(
+            "singular", f"Jacobian σ_min/σ_max = {ratio:.2e} below the threshold {threshold:g}"
+        )
+
+
 class _Task:
     """Task-space error and required acceleration for one robot task."""
 
@@ -118,6 +135,7 @@ def simulate(
     limits: JointLimitsConfig,
     feedback: FeedbackConfig,
     integrator: str = "euler",
+    singularity_threshold: float = 1e-3,
     profile: np.ndarray | None = None,
 ) -> RunRecord:
     """Run one method on one trajectory.
@@ -136,6 +154,9 @@ def simulate(
         limits: Joint-limit bounds of (8), used when `limits.enabled`.
         feedback: Cartesian feedback gains Kp [1/s²], Kd [1/s] (0: off).
         integrator: ``"euler"`` or ``"rk4"`` (the method evaluated at each stage).
+        singularity_threshold: σ_min/σ_max of J below which a step fails with
+            status ``singular`` (0: no check). Checked for every method, so a QP
+            backend is never handed a numerically rank-deficient equality.
         profile: Optional int64 array (steps + 1, 5) filled with perf_counter_ns
             at the start of each step, after the robot terms, after assembly,
             after the solve and after integration (for ``torqueopt bench``).
@@ -174,6 +195,13 @@ def simulate(
         mu = limits.mu
     clock = time.perf_counter_ns
     solve = method.solve
+    # The desired path leaving the reach sphere is 'unreachable' at its first such step.
+    distance = np.linalg.norm(pos_d[:, :3] - robot.base_point, axis=1)
+    k_unreachable = -1
+    if distance.max() > robot.sampled_reach():  # only then is the exact reach needed
+        outside = np.flatnonzero(distance > robot.reach + REACH_TOLERANCE)
+        k_unreachable = int(outside[0]) if outside.size else -1
+    rcond2 = singularity_threshold**2  # compared with λ_min/λ_max of J Jᵀ
 
     def assemble(q, qd, ts, terms, elapsed, pd, vd, ad):
         rdd = ad - terms.jdot_qd
@@ -194,7 +222,15 @@ def simulate(
         if profile is not None:
             profile[k, 0] = clock()
         try:
+            if k == k_unreachable:
+                raise StepFailure(
+                    "unreachable",
+                    f"desired point is {distance[k]:.4f} m from the base, beyond the reach "
+                    f"{robot.reach:.4f} m",
+                )
             terms = robot.terms(q, qd)
+            if rcond2:
+                check_rank(terms.jacobian, rcond2, singularity_threshold)
             if profile is not None:
                 profile[k, 1] = clock()
             prob = assemble(q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k])
@@ -246,7 +282,7 @@ def simulate(
     tau = np.einsum("kij,kj->ki", HH, QDD) + BB
     acc_actual = np.einsum("kij,kj->ki", JJ, QDD) + JD
     perr = pos_d[:L] - POS[:L]
-    if pose:
+    if pose and L:
         rot0 = task.rot0
         perr[:, 3:] = [pin.log3(rot0 @ R.T) for R in ROT[:L]]
     if use_limits:

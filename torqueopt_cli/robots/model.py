@@ -74,7 +74,68 @@ class Robot:
         self.lower = np.array(model.lowerPositionLimit, dtype=float)
         self.upper = np.array(model.upperPositionLimit, dtype=float)
         self._zero = np.zeros(self.n)
+        self._reach: float | None = None
+        self._sampled_reach: float | None = None
         self._frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    @property
+    def base_point(self) -> np.ndarray:
+        """Origin of the first joint in the base frame [m] (its position never moves)."""
+        return np.array(self.model.jointPlacements[1].translation)
+
+    @property
+    def reach(self) -> float:
+        """Largest distance of the tool tip from `base_point` within the joint limits [m].
+
+        Computed once, numerically: L-BFGS-B maximisation of the distance from
+        16 seeded starting configurations, capped by the sum of the link
+        lengths (the distances between consecutive joint origins plus the tip
+        offset), which no configuration can exceed.
+        """
+        if self._reach is None:
+            self._reach = self._compute_reach()
+        return self._reach
+
+    def sampled_reach(self, samples: int = 256) -> float:
+        """A distance the tip surely reaches [m]: the farthest of seeded random configurations.
+
+        Cheap (one forward kinematics per sample); a path that stays within it
+        needs no `reach` optimisation.
+        """
+        if self._sampled_reach is None:
+            rng = np.random.default_rng(0)
+            lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+            hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+            base = self.base_point
+            self._sampled_reach = max(
+                float(np.linalg.norm(self.tip_position(q) - base))
+                for q in rng.uniform(lo, hi, size=(samples, self.n))
+            )
+        return self._sampled_reach
+
+    def _compute_reach(self) -> float:
+        from scipy.optimize import minimize
+
+        model = self.model
+        links = sum(
+            float(np.linalg.norm(model.jointPlacements[j].translation))
+            for j in range(2, model.njoints)
+        )
+        cap = links + float(np.linalg.norm(model.frames[self.tip_id].placement.translation))
+        base = self.base_point
+        lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+
+        def negative_sq_distance(q):
+            d = self.tip_position(q) - base
+            return -float(d @ d)
+
+        rng = np.random.default_rng(0)
+        best = 0.0
+        for q0 in rng.uniform(lo, hi, size=(16, self.n)):
+            res = minimize(negative_sq_distance, q0, method="L-BFGS-B", bounds=list(zip(lo, hi)))
+            best = max(best, float(np.sqrt(-res.fun)))
+        return min(best, cap)
 
     @property
     def joint_names(self) -> list[str]:

@@ -1,0 +1,272 @@
+"""Robustness: malformed configs, hard problems with precise statuses, killed runs."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+import methods
+from methods.base import Method, StepSolution
+from torqueopt_cli.cli import app
+from torqueopt_cli.config import parse_config
+from torqueopt_cli.results import SUMMARY_COLUMNS
+from torqueopt_cli.runner import make_plan, run_plan
+
+runner = CliRunner()
+
+VALID = {
+    "name": "tiny",
+    "robot": {"name": "puma560"},
+    "simulation": {"dt": 0.05, "duration": 0.1},
+    "joint_limits": {"enabled": True, "mu": 20.0, "eta": 0.9},
+    "feedback": {"kp": 0.0, "kd": 0.0},
+    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.01}}],
+    "methods": [{"name": "pseudoinverse"}],
+}
+
+# (path, invalid values) — each value is invalid for that field by construction.
+INVALID_VALUES = [
+    (("simulation", "dt"), [0.0, -1e-3, float("nan"), float("inf"), "fast", [1], True]),
+    (("simulation", "duration"), [0.0, -5.0, float("nan"), "long"]),
+    (("simulation", "integrator"), ["rk5", "", 3]),
+    (("simulation", "q0"), [[0.0] * 5, [float("nan")] * 6, "zero", [10.0] * 6]),
+    (("simulation", "singularity_threshold"), [-1.0, 1.0, float("nan")]),
+    (("joint_limits", "mu"), [0.0, -20.0, float("inf"), float("nan"), "big"]),
+    (("joint_limits", "eta"), [0.0, 1.0, 1.5, -0.1, float("nan")]),
+    (("joint_limits", "enabled"), ["maybe", 2.5]),
+    (("joint_limits", "reference"), ["middle", 0]),
+    (("feedback", "kp"), [-1.0, float("nan")]),
+    (("robot", "name"), ["puma561", "missing.urdf", "", 7]),
+    (("robot", "task"), ["orientation", 3]),
+    (("scenarios", 0, "trajectory", "kind"), ["spiral", 1]),
+    (("scenarios", 0, "trajectory", "length"), [0.0, -0.3, float("nan")]),
+    (("scenarios", 0, "trajectory", "direction"), [[0.0, 0.0, 0.0], [1.0, 1.0], "up"]),
+    (("scenarios", 0, "trajectory", "duration"), [0.0, float("inf")]),
+    (("scenarios", 0, "trajectory", "timing"), ["cubic"]),
+    (("scenarios", 0, "name"), ["", "a b", "x/y"]),
+    (("methods", 0, "name"), ["magic", "qp:gurobi", "qp:", ""]),
+    (("methods",), [[]]),
+    (("scenarios",), [[]]),
+]
+UNKNOWN_FIELDS = [(), ("robot",), ("simulation",), ("joint_limits",), ("feedback",),
+                  ("scenarios", 0), ("scenarios", 0, "trajectory")]  # fmt: skip
+REQUIRED = [("scenarios",), ("methods",), ("scenarios", 0, "trajectory"),
+            ("scenarios", 0, "name"), ("methods", 0, "name")]  # fmt: skip
+
+
+def _set(data, path, value):
+    for key in path[:-1]:
+        data = data[key]
+    data[path[-1]] = value
+
+
+def _delete(data, path):
+    for key in path[:-1]:
+        data = data[key]
+    del data[path[-1]]
+
+
+@st.composite
+def malformed(draw):
+    data = copy.deepcopy(VALID)
+    kind = draw(st.sampled_from(["value", "value", "value", "unknown", "missing", "toml"]))
+    if kind == "value":
+        path, values = draw(st.sampled_from(INVALID_VALUES))
+        _set(data, path, draw(st.sampled_from(values)))
+    elif kind == "unknown":
+        path = draw(st.sampled_from(UNKNOWN_FIELDS))
+        target = data
+        for key in path:
+            target = target[key]
+        name = draw(st.from_regex(r"[a-z]{2,8}_zz", fullmatch=True))
+        target[name] = draw(st.one_of(st.integers(), st.text(max_size=5), st.floats()))
+    elif kind == "missing":
+        _delete(data, draw(st.sampled_from(REQUIRED)))
+    text = tomli_w.dumps(data)
+    if kind == "toml":
+        cut = draw(st.sampled_from(["= = 1\n", "[simulation\n", "x = [1, 2\n", 'y = "open\n']))
+        text = cut + text
+    return text
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=list(HealthCheck))
+@given(text=malformed())
+def test_malformed_configs_exit_2_with_one_line(tmp_path_factory, text):
+    tmp = tmp_path_factory.mktemp("bad")
+    path = tmp / "bad.toml"
+    path.write_text(text)
+    out = tmp / "out"
+    result = runner.invoke(app, ["run", str(path), "--out", str(out), "-q"])
+    assert result.exit_code == 2, (text, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    assert not out.exists() and not list(tmp.glob(".out*"))
+
+
+def _plan(extra_scenarios=None, methods_list=None, **top):
+    data = copy.deepcopy(VALID)
+    data["simulation"] = {"dt": 0.01, "duration": 1.0}
+    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
+    data["scenarios"] += extra_scenarios or []
+    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
+    data.update(top)
+    return make_plan(parse_config(data, "test"))
+
+
+def _complete(row):
+    assert row["status"] == "ok", row
+    assert row["steps"] == 100 and np.isfinite(row["max_position_error_m"])
+
+
+def test_infeasible_ends_only_that_run():
+    # μ huge and η tiny: the bounds pin θ̈ near μ(ηθ± − θ) and contradict J θ̈ = r̈_d.
+    plan = _plan([{"name": "tight", "trajectory": {"kind": "line", "length": 0.05,
+                                                   "duration": 1.0},
+                   "joint_limits": {"mu": 1e6, "eta": 0.01}}])  # fmt: skip
+    summary, _ = run_plan(plan, None)
+    rows = {(r["scenario"], r["method"]): r for r in summary.to_dict("records")}
+    failed = rows[("tight", "qp:daqp")]
+    assert failed["status"] == "infeasible" and 0 <= failed["failure_time_s"] < 1.0
+    assert failed["message"]
+    _complete(rows[("line", "qp:daqp")])
+    _complete(rows[("line", "pseudoinverse")])
+    assert rows[("tight", "pseudoinverse")]["status"] == "ok"  # ignores the bounds
+
+
+def test_unreachable_line():
+    plan = _plan([{"name": "far", "trajectory": {"kind": "line", "length": 1.5,
+                                                 "direction": [1, 0, 0.3], "duration": 1.0}}],
+                 joint_limits={"enabled": False})  # fmt: skip
+    summary, _ = run_plan(plan, None)
+    rows = {(r["scenario"], r["method"]): r for r in summary.to_dict("records")}
+    for method in ("pseudoinverse", "qp:daqp"):
+        row = rows[("far", method)]
+        # Either the path leaves the reach sphere, or the arm stretches to a singularity first.
+        assert row["status"] in ("unreachable", "singular"), row
+        assert 0 < row["failure_time_s"] < 1.0
+        _complete(rows[("line", method)])
+    # Reported as unreachable before any singular step when the path jumps out of reach.
+    plan = _plan(
+        [{"name": "jump", "trajectory": {"kind": "line", "length": 3.0, "direction": [1, 0, 0],
+                                          "duration": 1.0, "timing": "linear"}}],
+        joint_limits={"enabled": False},
+    )  # fmt: skip
+    summary, _ = run_plan(plan, None)
+    row = summary[summary["scenario"] == "jump"].iloc[0]
+    assert row["status"] == "unreachable" and "reach" in row["message"]
+    robot = plan.robot
+    # The failure time is the first step whose desired point is beyond the reach.
+    r0 = robot.tip_position(np.zeros(6))
+    t = row["failure_time_s"]
+    d_at = np.linalg.norm(r0 + np.array([3.0 * t, 0, 0]) - robot.base_point)
+    d_before = np.linalg.norm(r0 + np.array([3.0 * (t - 0.01), 0, 0]) - robot.base_point)
+    assert d_before <= robot.reach + 1e-3 < d_at
+
+
+def test_wrist_singularity_pose_task():
+    # θ5 = 0 aligns the PUMA's wrist axes 4 and 6: the 6×6 pose Jacobian loses rank.
+    plan = _plan(robot={"name": "puma560", "task": "pose"}, joint_limits={"enabled": False})
+    summary, _ = run_plan(plan, None)
+    assert set(summary["status"]) == {"singular"}
+    assert (summary["failure_time_s"] == 0.0).all()
+    assert summary["message"].str.contains("σ_min/σ_max").all()
+
+
+class _Exploding(Method):
+    name = "exploding"
+    description = "test plug-in that raises after 0.3 s"
+
+    def solve(self, problem, commit=True):
+        if problem.t > 0.3:
+            raise RuntimeError("plug-in bug")
+        return StepSolution(np.zeros(problem.n))
+
+
+def test_unexpected_exception_is_an_error_row(monkeypatch):
+    monkeypatch.setitem(methods.METHODS, "exploding", _Exploding)
+    plan = _plan(methods_list=[{"name": "exploding"}, {"name": "pseudoinverse"}])
+    summary, _ = run_plan(plan, None)
+    row = summary[summary["method"] == "exploding"].iloc[0]
+    assert row["status"] == "error" and "plug-in bug" in row["message"]
+    assert row["failure_time_s"] == pytest.approx(0.31)
+    assert row["steps"] == 30  # the steps before the failure are kept and measured
+    _complete(summary[summary["method"] == "pseudoinverse"].iloc[0])
+
+
+def test_strict_exit_code(tmp_path):
+    data = copy.deepcopy(VALID)
+    data["simulation"] = {"dt": 0.01, "duration": 1.0}
+    data["scenarios"][0]["joint_limits"] = {"mu": 1e6, "eta": 0.01}
+    data["methods"] = [{"name": "qp:daqp"}]
+    path = tmp_path / "c.toml"
+    path.write_text(tomli_w.dumps(data))
+    result = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "a"), "-q"])
+    assert result.exit_code == 0
+    assert pd.read_csv(tmp_path / "a" / "summary.csv")["status"].iloc[0] == "infeasible"
+    result = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "b"), "-q", "--strict"])
+    assert result.exit_code == 1
+
+
+LONG = textwrap.dedent(
+    """
+    name = "long"
+    [simulation]
+    dt = 1e-3
+    duration = 10.0
+    [[scenarios]]
+    name = "line"
+    trajectory = { kind = "line", length = 0.3 }
+    [[scenarios]]
+    name = "circle"
+    trajectory = { kind = "circle", radius = 0.1 }
+    [[methods]]
+    name = "pseudoinverse"
+    [[methods]]
+    name = "qp:daqp"
+    """
+)
+
+
+@pytest.mark.parametrize("delay", [1.5, 4.0])
+def test_killed_run_leaves_nothing_compare_reads(tmp_path, delay):
+    config = tmp_path / "long.toml"
+    config.write_text(LONG)
+    out = tmp_path / "res"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from torqueopt_cli.cli import main; main()",
+         "run", str(config), "--out", str(out), "-q"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    time.sleep(delay)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not out.exists()
+    leftovers = list(tmp_path.glob(".res.partial-*"))
+    for candidate in [out, *leftovers]:
+        result = runner.invoke(app, ["compare", str(candidate)])
+        assert result.exit_code == 2, result.output
+    for partial in leftovers:  # no half-written file under its final name
+        for f in partial.rglob("*.csv"):
+            pd.read_csv(f)  # every CSV present is complete (written by rename)
+        assert not (partial / "summary.csv").exists()
+
+
+def test_results_columns_are_stable():
+    plan = _plan()
+    summary, events = run_plan(plan, None)
+    assert list(summary.columns) == list(SUMMARY_COLUMNS)
