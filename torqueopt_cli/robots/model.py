@@ -133,7 +133,9 @@ class Robot:
         rng = np.random.default_rng(0)
         best = 0.0
         for q0 in rng.uniform(lo, hi, size=(16, self.n)):
-            res = minimize(negative_sq_distance, q0, method="L-BFGS-B", bounds=list(zip(lo, hi)))
+            res = minimize(
+                negative_sq_distance, q0, method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True))
+            )
             best = max(best, float(np.sqrt(-res.fun)))
         return min(best, cap)
 
