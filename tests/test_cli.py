@@ -138,3 +138,17 @@ def test_bad_configs_exit_2_with_one_line(tmp_path, snippet, expected):
 def test_missing_file(tmp_path):
     result = runner.invoke(app, ["validate", str(tmp_path / "none.toml")])
     assert result.exit_code == 2 and "does not exist" in result.stderr
+
+
+def test_rk4_is_more_accurate_than_euler(tmp_path):
+    errors = {}
+    for integrator in ("euler", "rk4"):
+        text = SMALL.replace("dt = 0.01", f'dt = 0.01\nintegrator = "{integrator}"')
+        path = tmp_path / f"{integrator}.toml"
+        path.write_text(text)
+        out = tmp_path / integrator
+        assert runner.invoke(app, ["run", str(path), "--out", str(out), "-q"]).exit_code == 0
+        summary = pd.read_csv(out / "summary.csv").set_index(["scenario", "method"])
+        errors[integrator] = summary["max_position_error_m"]
+    # Euler's local error is O(dt³·θ⃛); RK4's is O(dt⁵): orders of magnitude apart at dt = 10 ms.
+    assert (errors["rk4"] < 1e-2 * errors["euler"]).all(), errors
