@@ -56,8 +56,9 @@ def main() -> None:
         robot.fkine(q).t - (r0 + L * np.sin(np.pi * args.steps * dt / (2 * T)) ** 2 * d)
     )
     print(
-        f"RTB + quadprog, PUMA 560 line, {args.steps} steps: median {np.median(times):.1f} µs/step, "
-        f"p90 {np.percentile(times, 90):.1f} µs/step (position error at the end {err * 1e3:.3f} mm)"
+        f"RTB + quadprog, PUMA 560 line, {args.steps} steps: "
+        f"median {np.median(times):.1f} µs/step, p90 {np.percentile(times, 90):.1f} µs/step "
+        f"(position error at the end {err * 1e3:.3f} mm)"
     )
 
 
