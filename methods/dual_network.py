@@ -51,51 +51,72 @@ saturated and F the free components and τ = t/c,
     u_F(τ) = u_F(0) e^{−τ},
     d u_S/dτ = (r_S + q_S) − A_SS u_S − A_SF u_F(τ),
 
-and with A_SS = V Λ Vᵀ (symmetric PSD, `dsyev`), w = Vᵀu_S evolves mode by mode
-in closed form,
+and with A_SS = V Λ Vᵀ (symmetric PSD, LAPACK ``dsyev``), w = Vᵀu_S evolves
+mode by mode in closed form,
 
     w_k(τ) = e^{−λ_k τ} w_k(0) + φ(λ_k, τ) g_k − ψ(λ_k, τ) h_k,
+    ẇ_k(τ) = e^{−λ_k τ} κ_k + ψ(λ_k, τ) h_k,   κ = g − λ w(0) − h,
     φ(λ, τ) = (1 − e^{−λτ})/λ  (→ τ as λ → 0),
-    ψ(λ, τ) = (e^{−τ} − e^{−λτ})/(λ − 1)  (→ τ e^{−τ} as λ → 1),
+    ψ(λ, τ) = (e^{−τ} − e^{−λτ})/(λ − 1) = e^{−min(λ,1)τ} φ(|1 − λ|, τ),
 
-g = Vᵀ(r_S + q_S), h = Vᵀ A_SF u_F(0), evaluated with expm1 so that no
-formula cancels (λ = 0, a null mode, gives linear drift g_k τ). Every
-z_i(τ) is thus Σ_j C_ij f_j(τ) with basis functions f_j that are monotone
-(e^{−λτ}, φ, e^{−τ}) or unimodal (ψ, peak at ln λ/(λ − 1)); over [a, b] the
-exact rise and fall of each f_j bound z_i(τ) − z_i(a) from above and below.
-The piece is marched: an interval on which these rigorous bounds keep every
-component inside its mode's band is accepted (and the next one doubled); an
-interval that is not is shortened (secant on the crossing component,
-alternated with bisection) until the crossing is located, the modes of the
-crossing components are switched there and a new piece starts. When the
-bounds clear the whole remaining interval (in the steady case at once, over
+g = Vᵀ(r_S + q_S), h = Vᵀ A_SF u_F(0), all evaluated with expm1 so that no
+formula cancels (λ = 0, a null mode, gives a linear drift g_k τ; λ = 1 the
+resonant τe^{−τ}). ẇ_k changes sign at most once (where κ_k + h_k φ(1 − λ_k, τ)
+= 0, solved in closed form), so the EXACT range of every w_k over any interval
+is known, and z_sw(τ) = C·[w(τ); e^{−τ}] − q_sw (C = (A − I)_{sw,S}V and
+(A − I)_{sw,F}u_F(0)) is bounded componentwise on [a, b] by Σ_k |C_ik|·(range
+of w_k) with signs (a rigorous enclosure, no sampling). The piece is marched
+from τ = 0: an interval on which the enclosure keeps every component inside
+its mode's band is accepted (the next trial is twice as long); if it is not,
+the step is a rigorous second-order one, L with max(0, ż_i L) + ½ Z2_i L² ≤
+margin_i for all i, where Z2_i bounds |z_i''| on [a, ∞) — near a crossing this
+is a safeguarded Newton step and converges quadratically. When a component
+comes within δ/8 of its switching threshold its mode flips there and a new
+piece starts (the march never steps past a threshold). When the enclosure
+clears the whole remaining interval (in the steady case at once, over
 [0, dt/c]) the piece is final and u is its closed form at the end.
+
+Fast exact path: before the march, a cheaper proof is tried for the current
+pattern (`_final_if_settled`): with A_SS ≻ 0, ‖e^{−A_SS τ}‖₂ ≤ 1 bounds
+‖u_S(τ) − u_S*‖₂ by ‖u_S(0) − u_S*‖₂ + ‖A_SF u_F(0)‖₂ for ALL τ ≥ 0; if the
+resulting intervals of every z_i(τ) lie in their bands, the pattern is final
+and u(T) is the same closed form. This is the usual case along a trajectory
+(the previous step's final pattern, tried first).
 
 Hysteresis and error
 --------------------
 
 A free component switches to saturated only when z passes δ beyond the
-bound, a saturated one becomes free only when z is δ back inside, and a
-switch is accepted when z is within (−δ/8, +δ] of its threshold; δ =
+bound, a saturated one becomes free only when z is δ back inside; δ =
 ``tol``·s with the step scale s = 1 + max(‖q‖∞, ‖r‖∞ (finite entries),
 ‖u‖∞, ‖z‖∞) at the start of the call. A switch needs z to travel ≥ 15δ/8,
-so there is no Zeno chattering at exact bound contact. The result is, up to
-floating-point rounding of the closed forms (a few ulps of the coefficients),
+so there is no Zeno chattering at exact bound contact (weakly active bounds).
+The result is, up to floating-point rounding of the closed forms (a few ulps
+of the coefficients; observed agreement with LSODA at rtol 1e-12 to ~1e-12),
 the EXACT flow of c·u̇ = P̃(y − u) − y where each component of P̃ differs from P
-by at most 2δ: a backward error of 2δ (relative ``2·tol``) on the right-hand
-side, with no time-discretisation error. An equilibrium reached this way has
-‖P(y − u) − y‖∞ ≤ 2δ. Modes with λ ≤ ``null_rtol``·trace(A) are integrated as
-exact null modes (λ = 0); their drift g_k is taken as zero when
-|g_k| ≤ ``null_rtol``·(1 + ‖r_S + q_S‖∞ + trace(A)·‖u_S‖∞).
+by at most δ (relative ``tol``) — a backward error on the right-hand side,
+with no time-discretisation error and no iteration cap. Two further
+documented perturbations: eigenvalues λ ≤ ``null_rtol``·trace(A) of A_SS are
+integrated as exact null modes (a change of A_SS by ≤ that amount), and
+their drift g_k is taken as zero when |g_k| ≤ ``null_rtol``·(1 + ‖r_S +
+q_S‖∞ + trace(A)·‖u_S‖∞). An equilibrium reached this way has
+‖P(y − u) − y‖∞ ≤ δ (reported as `StepSolution.residual`).
+
+Diagnostics: `StepSolution.state` = u at the end of the interval,
+``iterations`` = number of linear pieces used (0 when dt = 0; the first call
+with ``warm_start`` includes the pieces of the flow to equilibrium), ``residual`` =
+‖P(y − u) − y‖∞ = ‖c·u̇‖∞ at the end (units of y), ``solve_time_ns`` =
+perf_counter_ns around the whole call. `path_counts` counts how the final
+piece was evaluated ("settled" fast proof or "eigen" march).
 
 Failures
 --------
 
-* A final piece with a nonzero drift whose rigorous bounds stay clear up to
-  t = ∞ proves that u grows without bound for this problem (the saturated
+* A final piece with a nonzero drift whose enclosure stays clear up to t = ∞
+  proves that u grows without bound for this problem (the saturated
   constraints are inconsistent: the QP (9) is infeasible):
   ``StepFailure("no_equilibrium")``. A drifting piece that is not final (a
-  crossing lies ahead) is an ordinary transient.
+  crossing lies ahead) is an ordinary transient and is integrated as such.
 * An empty box (r⁻ > r⁺): ``StepFailure("no_equilibrium")``.
 * More than ``max_pieces`` pieces, or 100·``max_pieces`` march intervals in
   one call: ``StepFailure("error")`` — never a silent truncation.
@@ -105,17 +126,24 @@ Discrete-time variant
 
 `DiscreteDualNetwork` ("dual_network_discrete") is a different method: the
 explicit Euler iteration of (12) in τ, u ← u + h·(P(y − u) − y), iterated at
-every control step until ‖P(y − u) − y‖∞ ≤ tol·s, with
-h = ``step_factor``/max(1, λ_max(A)), step_factor ∈ (0, 2): inside every
-piece the iteration matrix has eigenvalues 1 − hλ, λ ∈ eig(A_SS) ∪ {1} ⊂
-[0, λ_max(A)] ∪ {1}, so each linear piece is stable. It ignores dt (it is an
-instantaneous solver) and is warm-started from the previous step's converged
-u (``warm_start=True``, the default; False restarts from u0 at every step).
+every control step until ‖P(y − u) − y‖∞ ≤ tol·s (s = 1 + max(‖q‖∞, ‖r‖∞,
+‖u‖∞)), with h = ``step_factor``/max(1, λ_max(A)), step_factor ∈ (0, 2):
+inside every piece the iteration matrix has eigenvalues 1 − hλ,
+λ ∈ eig(A_SS) ∪ {1} ⊂ [0, λ_max(A)] ∪ {1}, so each linear piece is stable.
+Convergence is linear with factor 1 − hλ_min(A_SS) (thousands of iterations
+per step on the PUMA 560, more in drifting transients). It ignores dt (it is
+an instantaneous solver) and is warm-started from the previous step's
+converged u (``warm_start=True``, the default; False restarts from u0 at
+every step). Not converged after ``max_iter`` iterations:
+``StepFailure("no_equilibrium")`` (an infeasible QP, or a transient slower
+than the cap); a state that blows up or turns non-finite: ``"diverged"``.
 """
 
 from __future__ import annotations
 
 import math
+import operator
+import threading
 import time
 
 import numpy as np
@@ -138,11 +166,15 @@ class DualNetworkSettings(MethodSettings):
         1e-6, gt=0, allow_inf_nan=False, description="Capacitance c in [s] (paper: 1e-6)."
     )
     u0: list[float] | None = Field(
-        None, description="Initial state u(0), m+n values ([N] task rows, [N·m] joint rows); "
+        None,
+        description="Initial state u(0), m+n values ([N] task rows, [N·m] joint rows); "
         "default zeros.",
     )
     tol: float = Field(
-        1e-12, gt=0, lt=1e-3, allow_inf_nan=False,
+        1e-12,
+        gt=0,
+        lt=1e-3,
+        allow_inf_nan=False,
         description="Relative tolerance of event location / hysteresis (dimensionless, "
         "δ = tol·step scale).",
     )
@@ -150,7 +182,10 @@ class DualNetworkSettings(MethodSettings):
         False, description="Start the run from the equilibrium of the first problem, not u0."
     )
     null_rtol: float = Field(
-        1e-10, gt=0, lt=1e-3, allow_inf_nan=False,
+        1e-10,
+        gt=0,
+        lt=1e-3,
+        allow_inf_nan=False,
         description="Eigenvalues of A_SS below null_rtol·trace(A) are exact null modes "
         "(dimensionless).",
     )
@@ -161,13 +196,16 @@ class DualNetworkSettings(MethodSettings):
 
 class DiscreteDualNetworkSettings(MethodSettings):
     step_factor: float = Field(
-        1.0, gt=0, lt=2, description="Euler step h = step_factor / max(1, λ_max(A)), in τ units."
+        1.8, gt=0, lt=2, description="Euler step h = step_factor / max(1, λ_max(A)), in τ units."
     )
     tol: float = Field(
-        1e-10, gt=0, lt=1e-2, allow_inf_nan=False,
+        1e-12,
+        gt=0,
+        lt=1e-2,
+        allow_inf_nan=False,
         description="Stop when ‖P(y − u) − y‖∞ ≤ tol·step scale (dimensionless).",
     )
-    max_iter: int = Field(100000, ge=1, description="Iterations per step before failing.")
+    max_iter: int = Field(500000, ge=1, description="Iterations per step before failing.")
     warm_start: bool = Field(
         True, description="Start each step from the previous step's converged u (else from u0)."
     )
@@ -176,248 +214,353 @@ class DiscreteDualNetworkSettings(MethodSettings):
 
 # --------------------------------------------------------------------------- step data
 
+_EYE: dict[int, np.ndarray] = {}
+
+
+def _eye(k: int) -> np.ndarray:
+    e = _EYE.get(k)
+    if e is None:
+        e = _EYE[k] = np.eye(k)
+    return e
+
 
 class _StepData:
     """Everything about one problem that the flow needs (computed once per call)."""
 
     __slots__ = (
-        "A", "AmI", "q", "lo", "hi", "HJEt", "Hb", "N", "eq", "sw", "trA",
-        "lo_sw", "hi_sw", "rfin",
+        "A", "AmI", "AmI_sw", "q", "q_l", "lo_l", "hi_l", "G", "GL", "GR", "N",
+        "eq", "sw", "free", "trA", "rfin",
     )  # fmt: skip
 
 
+_TLS = threading.local()  # per-thread right-hand-side buffers of the H solve
+
+
+_LAYOUT: dict[tuple[int, int, int], tuple[list[int], list[int], list[int]]] = {}
+
+
+def _layout(lo_l: list[float], hi_l: list[float]):
+    """Equality / switching / always-free components of a box, and max |finite bound|."""
+    sw: list[int] = []
+    eq: list[int] = []
+    free: list[int] = []
+    rfin = 0.0
+    for i, (lo_i, hi_i) in enumerate(zip(lo_l, hi_l, strict=True)):
+        if not lo_i <= hi_i:
+            if lo_i != lo_i or hi_i != hi_i:
+                raise StepFailure("error", f"bounds of component {i} are NaN")
+            raise StepFailure("no_equilibrium", f"empty box: r⁻ > r⁺ in component {i}")
+        if lo_i == hi_i:
+            eq.append(i)
+        elif lo_i > -_INF or hi_i < _INF:
+            sw.append(i)
+        else:
+            free.append(i)
+        if lo_i > -_INF:
+            rfin = max(rfin, abs(lo_i))
+        if hi_i < _INF:
+            rfin = max(rfin, abs(hi_i))
+    return (eq, sw, free), rfin
+
+
 def _prepare(problem: StepProblem) -> _StepData:
-    H = np.asarray(problem.inertia, dtype=float)
-    b = np.asarray(problem.bias, dtype=float)
-    J = np.asarray(problem.jacobian, dtype=float)
+    H = problem.inertia
+    J = problem.jacobian
     m, n = J.shape
     N = m + n
-    rhs = np.empty((n, N + 1))
+    buffers = getattr(_TLS, "rhs", None)
+    if buffers is None:
+        buffers = _TLS.rhs = {}
+    rhs = buffers.get((m, n))
+    if rhs is None:
+        rhs = buffers[(m, n)] = np.empty((n, N + 1))
+        rhs[:, m:N] = np.eye(n)
     rhs[:, :m] = J.T
-    rhs[:, m:N] = np.eye(n)
-    rhs[:, N] = b
-    _, x, info = lapack.dposv(H, rhs)
+    rhs[:, N] = problem.bias
+    _, x, info = lapack.dposv(H, rhs)  # x is a new array; the identity block stays
     if info != 0:
         raise StepFailure("singular", "inertia matrix is not positive definite")
     d = _StepData()
     d.N = N
-    d.HJEt = x[:, :N]  # H⁻¹J_Eᵀ = [H⁻¹Jᵀ, H⁻¹]
-    d.Hb = x[:, N]
-    A = np.empty((N, N))
-    A[:m] = J @ d.HJEt
-    A[m:] = d.HJEt
-    A = 0.5 * (A + A.T)
-    d.A = A
-    d.AmI = A - np.eye(N)
-    q = np.empty(N)
-    q[:m] = J @ d.Hb
-    q[m:] = d.Hb
-    d.q = q
-    lo = np.empty(N)
-    hi = np.empty(N)
-    lo[:m] = problem.rdd
-    hi[:m] = problem.rdd
-    lo[m:] = -_INF if problem.lower is None else problem.lower
-    hi[m:] = _INF if problem.upper is None else problem.upper
-    if np.isnan(lo).any() or np.isnan(hi).any() or not np.isfinite(A).all():
+    # G = [[A, q], [H⁻¹J_Eᵀ, H⁻¹b]] = [J_E; I]·[H⁻¹J_Eᵀ | H⁻¹b]: one matvec G[:, :N]·u − G[:, N]
+    # gives y = Au − q and θ̈ = H⁻¹(J_Eᵀu − b) together.
+    G = np.empty((N + n, N + 1))
+    G[:m] = J @ x
+    G[m:N] = x
+    G[N:] = x
+    A = G[:N, :N]  # A = J_E H⁻¹ J_Eᵀ (symmetric to rounding; dsyev/dpotrf read one triangle)
+    q = G[:N, N]
+    d.G, d.GL, d.GR = G, G[:, :N], G[:, N]
+    d.A, d.AmI, d.q = A, A - _eye(N), q
+    q_l = q.tolist()
+    rdd = problem.rdd.tolist()
+    lo_l = rdd + ([-_INF] * n if problem.lower is None else problem.lower.tolist())
+    hi_l = rdd + ([_INF] * n if problem.upper is None else problem.upper.tolist())
+    d.trA = trA = sum(A.diagonal().tolist())
+    if not (math.isfinite(trA) and math.isfinite(sum(q_l))):
         raise StepFailure("error", "problem data are not finite")
-    if (lo > hi).any():
-        i = int(np.flatnonzero(lo > hi)[0])
-        raise StepFailure("no_equilibrium", f"empty box: r⁻ > r⁺ in component {i}")
-    d.lo, d.hi = lo, hi
-    d.eq = lo == hi
-    d.sw = np.flatnonzero(~d.eq & (np.isfinite(lo) | np.isfinite(hi)))
-    d.lo_sw, d.hi_sw = lo[d.sw], hi[d.sw]
-    d.trA = float(np.trace(A))
-    fin = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]])
-    d.rfin = float(np.abs(fin).max()) if fin.size else 0.0
+    if not math.isfinite(sum(rdd)):
+        raise StepFailure("error", "required task acceleration is not finite")
+    lower = lo_l[m:]
+    upper = hi_l[m:]
+    if problem.lower is None and problem.upper is None:  # common case 1: no joint limits
+        key = (m, n, 0)
+        rfin = max(map(abs, rdd), default=0.0)
+    elif all(map(operator.lt, lower, upper)) and math.isfinite(sum(lower) + sum(upper)):
+        key = (m, n, 1)  # common case 2: finite, non-degenerate boxes on every joint
+        rfin = max(max(map(abs, rdd), default=0.0), max(map(abs, lower)), max(map(abs, upper)))
+    else:
+        key = None
+    layout = _LAYOUT.get(key) if key is not None else None
+    if layout is None:
+        layout, rfin = _layout(lo_l, hi_l)
+        if key is not None:
+            _LAYOUT[key] = layout
+    eq, sw, free = layout
+    d.lo_l, d.hi_l, d.q_l = lo_l, hi_l, q_l
+    d.eq, d.sw, d.free = eq, sw, free
+    if not sw:
+        d.AmI_sw = None
+    elif sw[-1] - sw[0] == len(sw) - 1:  # contiguous (the joint rows): a view
+        d.AmI_sw = d.AmI[sw[0] : sw[0] + len(sw)]
+    else:
+        d.AmI_sw = d.AmI[np.array(sw, dtype=np.intp)]
+    d.rfin = rfin
     return d
 
 
-def _classify(z: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.where(z < lo, _LOW, np.where(z > hi, _HIGH, _FREE))
+def _phi(x: float, t: float) -> float:
+    """φ(x, t) = (1 − e^{−xt})/x, x ≥ 0 (t at x = 0); t may be ∞."""
+    if x == 0.0:
+        return t
+    return -math.expm1(-x * t) / x
+
+
+def _psi(lam: float, t: float) -> float:
+    """ψ(λ, t) = (e^{−t} − e^{−λt})/(λ − 1) = e^{−min(λ,1)t} φ(|1 − λ|, t), finite t ≥ 0."""
+    return math.exp(-min(lam, 1.0) * t) * _phi(abs(1.0 - lam), t)
+
+
+def _quad_root(m: float, r: float, Z: float) -> float:
+    """Largest L with max(0, r·L + Z·L²/2) ≤ m (m ≥ 0): the positive root of Z/2·L² + rL = m."""
+    if m == _INF:
+        return _INF
+    if m <= 0.0:
+        return 0.0
+    if Z <= 0.0:
+        return m / r if r > 0.0 else _INF
+    disc = math.sqrt(r * r + 2.0 * Z * m)
+    return 2.0 * m / (r + disc) if r > 0.0 else (disc - r) / Z
 
 
 # --------------------------------------------------------------------------- one linear piece
 
 
 class _Piece:
-    """The closed-form flow of (12) for one fixed saturation pattern."""
+    """The closed-form flow of (12) for one fixed saturation pattern (τ = t/c from its start).
 
-    def __init__(self, d: _StepData, u: np.ndarray, mode: np.ndarray, delta: float,
-                 null_rtol: float):  # fmt: skip
-        N = d.N
-        S = np.flatnonzero(mode != _FREE)
-        F = np.flatnonzero(mode == _FREE)
-        s = S.size
-        self.s = s
-        A_S = d.A[S]
+    Mode k of A_SS evolves as w_k(τ) = e^{−λτ}w_k(0) + φ(λ, τ) g_k − ψ(λ, τ) h_k with
+    ẇ_k(τ) = e^{−λτ}κ_k + ψ(λ, τ) h_k, κ = g − λw(0) − h; ẇ_k changes sign at most once
+    (at `tcrit`, where κ + h φ(1 − λ, τ) = 0), so the exact range of w_k over any interval
+    is known. The switching components are z_sw(τ) = C·[w(τ); e^{−τ}] − q_sw.
+    """
+
+    def __init__(self, d: _StepData, u: np.ndarray, mode: list[int], S, F,
+                 delta: float, null_rtol: float):  # fmt: skip
+        S_idx, F_idx = S, F
+        s = S_idx.size
+        self.s, self.S, self.F, self.N = s, S_idx, F_idx, d.N
+        A_S = d.A[S_idx]
         if s:
-            lam, V, info = lapack.dsyev(A_S[:, S])
+            lam_a, V, info = lapack.dsyev(A_S[:, S_idx])
             if info != 0:
                 raise StepFailure("error", f"eigendecomposition failed (info {info})")
         else:
-            lam, V = np.zeros(0), np.zeros((0, 0))
-        null = lam <= null_rtol * d.trA
-        lam = np.where(null, 0.0, lam)
-        rS = np.where(mode[S] == _HIGH, d.hi[S], d.lo[S]) + d.q[S]
-        uS = u[S]
-        uF = u[F]
-        w0 = V.T @ uS
-        g = V.T @ rS
-        h = V.T @ (A_S[:, F] @ uF) if F.size else np.zeros(s)
-        live = np.zeros(s, dtype=bool)
-        if null.any():
-            gtol = null_rtol * (1.0 + np.abs(rS).max() + d.trA * (np.abs(uS).max() if s else 0.0))
-            small = null & (np.abs(g) <= gtol)
-            g = np.where(small, 0.0, g)
-            live = null & ~small
-        self.null = null
-        self.live = live
-        self.has_drift = bool(live.any())
-        K = 3 * s + 1
-        U = np.zeros((N, K))
-        U[S, :s] = V * w0
-        U[S, s : 2 * s] = V * g
-        U[S, 2 * s : 3 * s] = -V * h
-        U[F, 3 * s] = uF
-        self.U = U
-        self.K = K
-        # Rates: φ uses λ (1 for dead null modes, whose coefficient is 0); ψ = e^{−min(λ,1)τ}·φ(|1−λ|, τ).
-        lam_phi = np.where(null & ~live, 1.0, lam)
-        self.lam = lam
-        self.R = np.concatenate([lam, np.minimum(lam, 1.0), [1.0]])  # exponential rates
-        Q = np.concatenate([lam_phi, np.abs(1.0 - lam)])  # rates of φ-type functions
-        self.Qzero = Q <= 0.0
-        self.anyQzero = bool(self.Qzero.any())
-        self.Qsafe = np.where(self.Qzero, 1.0, Q)
-        with np.errstate(divide="ignore"):
-            ln = np.log(np.where(lam > 0, lam, 1.0))
-            near1 = np.abs(lam - 1.0) < 1e-8
-            tstar = np.where(near1, 1.0 - 0.5 * (lam - 1.0), ln / np.where(near1, 1.0, lam - 1.0))
-        self.tstar = np.where(lam > 0, tstar, _INF)
-        self.psi_inf = null.astype(float)
-        # Switching components: coefficients of z = (A − I)u − q, thresholds of their modes.
-        sw = d.sw
-        self.nsw = sw.size
-        if self.nsw:
-            C = d.AmI[sw] @ U
-            self.C = C
-            self.Cpn = np.hstack([np.maximum(C, 0.0), np.maximum(-C, 0.0)])
-            self.qsw = d.q[sw]
-            ms = mode[sw]
-            self.mode_sw = ms
-            lo, hi = d.lo_sw, d.hi_sw
-            self.lo_thr = np.where(ms == _FREE, lo - delta, np.where(ms == _HIGH, hi - delta, -_INF))
-            self.hi_thr = np.where(ms == _FREE, hi + delta, np.where(ms == _LOW, lo + delta, _INF))
-            if self.has_drift:
-                rate = C[:, s : 2 * s][:, live].sum(axis=1)
-                thr = 1e-9 * max(np.abs(rate).max(), 1e-300)
-                self.drift_up = np.where(rate > thr, _INF, 0.0)
-                self.drift_dn = np.where(rate < -thr, _INF, 0.0)
-
-    # -- basis functions -------------------------------------------------------------------
-
-    def _phiQ(self, tau):
-        """φ(Q_j, τ) for every φ-type rate Q_j, τ ≥ 0 finite (scalar or matching array)."""
-        out = -np.expm1(-self.Qsafe * tau) / self.Qsafe
-        if self.anyQzero:
-            out = np.where(self.Qzero, tau, out)
-        return out
-
-    def basis(self, tau: float) -> np.ndarray:
-        """f(τ) = [e^{−λτ}, φ(λ,τ), ψ(λ,τ), e^{−τ}] for finite τ ≥ 0, or τ = ∞."""
-        s = self.s
-        if tau == _INF:
-            E = self.psi_inf  # e^{−λ·∞}: 1 for null modes, else 0
-            with np.errstate(divide="ignore"):
-                phi = np.where(self.live, _INF, 1.0 / self.Qsafe[:s])
-            return np.concatenate([E, phi, self.psi_inf, [0.0]])
-        ex = np.exp(-self.R * tau)
-        ph = self._phiQ(tau)
-        return np.concatenate([ex[:s], ph[:s], ex[s : 2 * s] * ph[s:], ex[2 * s :]])
-
-    def _psi(self, tau):
-        """ψ(λ, τ) for a (.., s) array of finite τ."""
-        s = self.s
-        lmin = self.R[s : 2 * s]
-        d1 = self.Qsafe[s:]
-        out = np.exp(-lmin * tau) * (-np.expm1(-d1 * tau) / d1)
-        if self.anyQzero:
-            out = np.where(self.Qzero[s:], tau * np.exp(-lmin * tau), out)
-        return out
-
-    # -- state and bounds --------------------------------------------------------------------
-
-    def u_at(self, tau: float) -> np.ndarray:
-        return self.U @ self.basis(tau)
-
-    def z_at(self, tau: float) -> np.ndarray:
-        """z = y − u of the switching components."""
-        return self.C @ self.basis(tau) - self.qsw
-
-    def viol(self, z: np.ndarray) -> np.ndarray:
-        """Signed distance past the mode's threshold (> 0: beyond it)."""
-        return np.maximum(z - self.hi_thr, self.lo_thr - z)
-
-    def excess(self, a: float, za: np.ndarray, b: float) -> np.ndarray:
-        """Upper bound of viol(z(τ)) over τ ∈ [a, b] (rigorous up to rounding)."""
-        s = self.s
-        lam = self.lam
-        if b == _INF:
-            Ea = np.exp(-self.R * a)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                up_phi = np.where(self.live, 0.0, Ea[:s] / self.Qsafe[:s])
-            down_E = np.where(self.null, 0.0, Ea[:s])
-            ta = np.full(s, a)
-            tm = np.maximum(self.tstar, a)
-            psi_a = self._psi(ta)
-            psi_m = np.where(np.isinf(tm), 1.0, self._psi(np.where(np.isinf(tm), 0.0, tm)))
-            up_psi = psi_m - psi_a
-            down_psi = psi_m - self.psi_inf
-            down_e = Ea[2 * s]
-        else:
-            dt = b - a
-            if a == 0.0:
-                G = -np.expm1(-self.R * dt)  # 1 − e^{−R d}
-                down_E = G[:s]
-                ph = self._phiQ(dt)
-                up_phi = ph[:s]
-                tb = np.full(s, b)
-                tm = np.minimum(self.tstar, b)
-                ps = self._psi(np.stack([tb, tm]))
-                up_psi = ps[1]
-                down_psi = ps[1] - ps[0]
-                down_e = G[2 * s]
+            lam_a, V = np.zeros(0), np.zeros((0, 0))
+        lo_l, hi_l, q_l = d.lo_l, d.hi_l, d.q_l
+        S_l = S_idx.tolist()
+        rS = np.array([(hi_l[i] if mode[i] == _HIGH else lo_l[i]) + q_l[i] for i in S_l])
+        uS = u[S_idx]
+        uF = u[F_idx]
+        VT = V.T
+        w0_l = (VT @ uS).tolist()
+        g_l = (VT @ rS).tolist()
+        h_l = (VT @ (A_S[:, F_idx] @ uF)).tolist() if F_idx.size else [0.0] * s
+        lam_l = lam_a.tolist()
+        thr_null = null_rtol * d.trA
+        gtol = 0.0
+        if s and lam_l[0] <= thr_null:  # eigenvalues ascend
+            gtol = null_rtol * (1.0 + float(np.abs(rS).max()) + d.trA * float(np.abs(uS).max()))
+        modes = []  # (λ, w0, g, h, κ, rate of φ, min(λ,1), |1 − λ|)
+        crit = []  # (k, τ_crit, w_k(τ_crit))
+        wdd_a = []  # for sup |ẅ|: (λ, |κ|, |h|, ψ*)
+        w_inf = []
+        live = []
+        for k in range(s):
+            lam, w0, g, h = lam_l[k], w0_l[k], g_l[k], h_l[k]
+            if lam <= thr_null:
+                lam = 0.0
+                if abs(g) <= gtol:
+                    g = 0.0
+                    rate_phi = 1.0  # dead null mode: g = 0, any rate
+                    w_inf.append(w0 - h)
+                else:
+                    rate_phi = 0.0
+                    live.append(k)
+                    w_inf.append(math.copysign(_INF, g))
             else:
-                Ea = np.exp(-self.R * a)
-                G = -np.expm1(-self.R * dt)
-                down_E = Ea[:s] * G[:s]
-                up_phi = Ea[:s] * self._phiQ(dt)[:s]  # φ(b) − φ(a) = e^{−λa} φ(λ, b − a)
-                ta = np.full(s, a)
-                tb = np.full(s, b)
-                tm = np.clip(self.tstar, a, b)
-                ps = self._psi(np.stack([ta, tb, tm]))
-                up_psi = ps[2] - ps[0]
-                down_psi = ps[2] - ps[1]
-                down_e = Ea[2 * s] * G[2 * s]
-            _ = lam
-        K = self.K
-        M = np.zeros((2 * K, 2))
-        # Ub = [0, up_phi, up_psi, 0], Db = [down_E, 0, down_psi, down_e]
-        M[s : 2 * s, 0] = up_phi
-        M[2 * s : 3 * s, 0] = np.maximum(up_psi, 0.0)
-        M[K : K + s, 0] = down_E
-        M[K + 2 * s : K + 3 * s, 0] = np.maximum(down_psi, 0.0)
-        M[K + 3 * s, 0] = down_e
-        M[:K, 1] = M[K:, 0]
-        M[K:, 1] = M[:K, 0]
-        PN = self.Cpn @ M
-        Pv, Nv = PN[:, 0], PN[:, 1]
-        if b == _INF and self.has_drift:
-            Pv = Pv + self.drift_up
-            Nv = Nv + self.drift_dn
-        return np.maximum(za + Pv - self.hi_thr, self.lo_thr - za + Nv)
+                rate_phi = lam
+                w_inf.append(g / lam)
+            kap = g - lam * w0 - h
+            mode_k = (lam, w0, g, h, kap, rate_phi, min(lam, 1.0), abs(1.0 - lam))
+            modes.append(mode_k)
+            if h != 0.0:
+                v = -kap / h
+                x = 1.0 - lam
+                if v > 0.0 and x * v < 1.0:
+                    tc = v if x == 0.0 else -math.log1p(-x * v) / x
+                    if tc > 0.0 and tc < _INF:
+                        crit.append((k, tc, self._w1(mode_k, tc)))
+            if lam > 0.0:
+                tpk = 1.0 if abs(lam - 1.0) < 1e-8 else math.log(lam) / (lam - 1.0)
+                psi_star = _psi(lam, tpk)
+            else:
+                psi_star = 1.0
+            wdd_a.append((lam, abs(kap), abs(h), psi_star))
+        self.V, self.uF, self.modes, self.crit, self.wdd_a = V, uF, modes, crit, wdd_a
+        self.w0 = w0_l
+        self.kappa = [md[4] for md in modes]
+        self.w_inf = w_inf
+        self.live = live
+        self.has_drift = bool(live)
+        # Switching components.
+        self.nsw = nsw = len(d.sw)
+        if nsw:
+            C = np.empty((nsw, s + 1))
+            C[:, :s] = d.AmI_sw[:, S_idx] @ V
+            C[:, s] = d.AmI_sw[:, F_idx] @ uF
+            self.C = C
+            self.absC = np.abs(C)
+            self.qsw = [q_l[i] for i in d.sw]
+            lo_thr, hi_thr = [], []
+            for i in d.sw:
+                mi = mode[i]
+                if mi == _FREE:
+                    lo_thr.append(lo_l[i] - delta)
+                    hi_thr.append(hi_l[i] + delta)
+                elif mi == _LOW:
+                    lo_thr.append(-_INF)
+                    hi_thr.append(lo_l[i] + delta)
+                else:
+                    lo_thr.append(hi_l[i] - delta)
+                    hi_thr.append(_INF)
+            self.lo_thr, self.hi_thr = lo_thr, hi_thr
+            if live:
+                rate = (C[:, live] @ np.array([modes[k][2] for k in live])).tolist()
+                thr = 1e-9 * max(max(abs(x) for x in rate), 1e-300)
+                self.drift_up = [x > thr for x in rate]
+                self.drift_dn = [x < -thr for x in rate]
+
+    # -- closed forms ------------------------------------------------------------------------
+
+    @staticmethod
+    def _w1(md, t: float) -> float:
+        lam, w0, g, h, _, rp, lmin, d1 = md
+        return math.exp(-lam * t) * w0 + _phi(rp, t) * g - math.exp(-lmin * t) * _phi(d1, t) * h
+
+    def eval(self, t: float):
+        """(w(τ), ẇ(τ)) as lists, finite τ ≥ 0."""
+        w, wd = [], []
+        exp, expm1 = math.exp, math.expm1
+        for lam, w0, g, h, kap, rp, lmin, d1 in self.modes:
+            E = exp(-lam * t)
+            ph = t if rp == 0.0 else -expm1(-rp * t) / rp
+            ps = exp(-lmin * t) * (t if d1 == 0.0 else -expm1(-d1 * t) / d1)
+            w.append(E * w0 + ph * g - ps * h)
+            wd.append(E * kap + ps * h)
+        return w, wd
+
+    def u_of(self, w: list[float], e1: float) -> np.ndarray:
+        u = np.empty(self.N)
+        if self.s:
+            u[self.S] = self.V @ w
+        u[self.F] = self.uF * e1
+        return u
+
+    def z_of(self, w: list[float], e1: float) -> list[float]:
+        zc = (self.C @ (w + [e1])).tolist()
+        return [a - b for a, b in zip(zc, self.qsw, strict=True)]
+
+    def viol_max(self, z: list[float]) -> float:
+        """max over switching components of the signed distance past the threshold."""
+        return max(
+            max(zi - hi, lo - zi) for zi, lo, hi in zip(z, self.lo_thr, self.hi_thr, strict=True)
+        )
+
+    def viol(self, z: list[float]) -> list[float]:
+        return [
+            max(zi - hi, lo - zi) for zi, lo, hi in zip(z, self.lo_thr, self.hi_thr, strict=True)
+        ]
+
+    # -- rigorous bounds ---------------------------------------------------------------------
+
+    def range_excess(self, a: float, wa, za, b: float, wb) -> float:
+        """Upper bound of max viol(z(τ)) over [a, b], from the exact range of every mode."""
+        tot = []  # up + down
+        dif = []  # up − down
+        for x, y in zip(wa, wb, strict=True):
+            if y >= x:
+                tot.append(y - x)
+                dif.append(y - x)
+            else:
+                tot.append(x - y)
+                dif.append(y - x)
+        for k, tc, wc in self.crit:
+            if a < tc < b:
+                x, y = wa[k], wb[k]
+                hi_w = max(x, y, wc)
+                lo_w = min(x, y, wc)
+                tot[k] = (hi_w - x) + (x - lo_w)
+                dif[k] = (hi_w - x) - (x - lo_w)
+        drift = b == _INF and self.has_drift
+        if drift:
+            for k in self.live:
+                tot[k] = 0.0
+                dif[k] = 0.0
+        de = math.exp(-a) - (0.0 if b == _INF else math.exp(-b))
+        tot.append(de)
+        dif.append(-de)
+        A1 = (self.absC @ tot).tolist()
+        A2 = (self.C @ dif).tolist()
+        worst = -_INF
+        for i in range(self.nsw):
+            P = 0.5 * (A1[i] + A2[i])
+            Nv = 0.5 * (A1[i] - A2[i])
+            if drift:
+                if self.drift_up[i]:
+                    P = _INF
+                if self.drift_dn[i]:
+                    Nv = _INF
+            z = za[i]
+            e = max(z + P - self.hi_thr[i], self.lo_thr[i] - z + Nv)
+            if e > worst:
+                worst = e
+        return worst
+
+    def newton_step(self, a: float, wda, za) -> float:
+        """Longest L with no threshold crossing on [a, a + L], from z(a), ż(a), sup |z''|."""
+        ea = math.exp(-a)
+        zd = (self.C @ (wda + [-ea])).tolist()
+        wdd = [
+            lam * (math.exp(-lam * a) * ak + ah * ps) + ah * ea for lam, ak, ah, ps in self.wdd_a
+        ]
+        wdd.append(ea)
+        Z2 = (self.absC @ wdd).tolist()
+        L = _INF
+        for i in range(self.nsw):
+            z, r, Z = za[i], zd[i], Z2[i]
+            L = min(L, _quad_root(self.hi_thr[i] - z, r, Z), _quad_root(z - self.lo_thr[i], -r, Z))
+        return L
 
 
 # --------------------------------------------------------------------------- the network
@@ -435,8 +578,11 @@ class DualNeuralNetwork(Method):
     def __init__(self, settings: DualNetworkSettings | None = None):
         super().__init__(settings if settings is not None else DualNetworkSettings())
         self._u: np.ndarray | None = None
-        self._mode: np.ndarray | None = None
+        self._mode: list[int] | None = None
         self._first = True
+        self._index_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        #: How the final piece of each call was evaluated (diagnostics for the benchmark).
+        self.path_counts = {"settled": 0, "eigen": 0}
 
     def state_size(self, n: int, m: int) -> int:
         return n + m
@@ -457,76 +603,168 @@ class DualNeuralNetwork(Method):
 
     # -- the flow ----------------------------------------------------------------------------
 
-    def _initial_mode(self, d: _StepData, z: np.ndarray, hint, delta: float) -> np.ndarray:
-        mode = np.full(d.N, _FREE)
-        mode[d.eq] = _EQ
-        sw = d.sw
-        if not sw.size:
-            return mode
-        zs = z[sw]
-        if hint is None:
-            ms = _classify(zs, d.lo_sw, d.hi_sw)
+    @staticmethod
+    def _reclassify(d: _StepData, z: list[float], mode: list[int], delta: float) -> None:
+        """Flip every switching component within δ/8 of (or past) its threshold, in place."""
+        lo_l, hi_l = d.lo_l, d.hi_l
+        near = -0.125 * delta
+        for i in d.sw:
+            zi, lo, hi, mi = z[i], lo_l[i], hi_l[i], mode[i]
+            if mi == _FREE:
+                v = max(zi - hi - delta, lo - delta - zi)
+            elif mi == _LOW:
+                v = zi - lo - delta
+            elif mi == _HIGH:
+                v = hi - delta - zi
+            else:
+                v = _INF
+            if v > near:
+                mode[i] = _LOW if zi < lo else (_HIGH if zi > hi else _FREE)
+
+    def _initial_mode(self, d: _StepData, z: list[float], hint, delta: float) -> list[int]:
+        N = d.N
+        if hint is None or len(hint) != N:
+            mode = [_FREE] * N
+            for i in d.sw:
+                mode[i] = _EQ  # not a switching mode: classified by _reclassify
         else:
-            ms = hint[sw].copy()
-            bad = ms == _EQ
-            if bad.any():
-                ms[bad] = _classify(zs[bad], d.lo_sw[bad], d.hi_sw[bad])
-        lo, hi = d.lo_sw, d.hi_sw
-        lo_thr = np.where(ms == _FREE, lo - delta, np.where(ms == _HIGH, hi - delta, -_INF))
-        hi_thr = np.where(ms == _FREE, hi + delta, np.where(ms == _LOW, lo + delta, _INF))
-        flip = np.maximum(zs - hi_thr, lo_thr - zs) > -0.125 * delta
-        if flip.any():
-            ms[flip] = _classify(zs[flip], lo[flip], hi[flip])
-        mode[sw] = ms
+            mode = list(hint)
+            for i in d.free:
+                mode[i] = _FREE
+        for i in d.eq:
+            mode[i] = _EQ
+        self._reclassify(d, z, mode, delta)
         return mode
 
-    def _flow(self, d: _StepData, u: np.ndarray, hint, T: float, delta: float):
+    def _indices(self, mode: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        key = tuple(mode)
+        got = self._index_cache.get(key)
+        if got is None:
+            S = np.array([i for i, mi in enumerate(mode) if mi != _FREE], dtype=np.intp)
+            F = np.array([i for i, mi in enumerate(mode) if mi == _FREE], dtype=np.intp)
+            got = (S, F)
+            if len(self._index_cache) < 4096:
+                self._index_cache[key] = got
+        return got
+
+    def _flow(self, d: _StepData, u: np.ndarray, z: list[float], hint, T: float, delta: float):
         """Evolve u for τ = T (may be ∞). Returns (u, mode, pieces)."""
         st = self.settings
-        z = d.AmI @ u - d.q
         mode = self._initial_mode(d, z, hint, delta)
         if T == 0.0:
             return u, mode, 0
         t = 0.0
         pieces = 0
         budget = 100 * st.max_pieces
+        sw = d.sw
         while True:
             pieces += 1
             if pieces > st.max_pieces:
                 raise StepFailure(
                     "error", f"dual network: more than {st.max_pieces} linear pieces in one step"
                 )
-            P = _Piece(d, u, mode, delta, st.null_rtol)
+            S, F = self._indices(mode)
+            if S.size:
+                fast = self._final_if_settled(d, u, mode, S, F, T - t if T != _INF else _INF,
+                                              delta)  # fmt: skip
+                if fast is not None:
+                    self.path_counts["settled"] += 1
+                    return fast, mode, pieces
+            P = _Piece(d, u, mode, S, F, delta, st.null_rtol)
             Trem = T - t if T != _INF else _INF
-            kind, tau, used = self._march(P, z[d.sw], Trem, delta, budget)
+            kind, tau, w, e1, used = self._march(P, [z[i] for i in sw], Trem, delta, budget)
             budget -= used
             if kind == "end":
+                self.path_counts["eigen"] += 1
                 if P.has_drift:
-                    self._check_divergence(P, tau, delta)
-                return P.u_at(tau), mode, pieces
-            # switch at tau
-            u = P.u_at(tau)
+                    self._check_divergence(P, tau, w, e1)
+                return P.u_of(w, e1), mode, pieces
+            u = P.u_of(w, e1)
             t += tau
-            z = d.AmI @ u - d.q
-            zs = z[d.sw]
-            ms = mode[d.sw]
-            flip = P.viol(zs) > -0.125 * delta
-            ms[flip] = _classify(zs[flip], d.lo_sw[flip], d.hi_sw[flip])
-            mode = mode.copy()
-            mode[d.sw] = ms
+            z = (d.AmI @ u - d.q).tolist()
+            mode = list(mode)
+            self._reclassify(d, z, mode, delta)
             if T != _INF and t >= T:  # rounding: the switch landed on the end
                 return u, mode, pieces
 
-    @staticmethod
-    def _check_divergence(P: _Piece, tau: float, delta: float) -> None:
-        """A drifting final piece whose bounds stay clear forever: no equilibrium."""
-        if tau == _INF:
-            safe = True
-        elif P.nsw == 0:
-            safe = True
+    def _final_if_settled(self, d: _StepData, u, mode, S, F, T: float, delta: float):
+        """Cheap exact path: prove with norm bounds that the piece has no crossing at all.
+
+        With A_SS = VΛVᵀ ≻ 0 (λ_min above the null threshold), ‖e^{−A_SS τ}‖₂ ≤ 1 gives
+        ‖u_S(τ) − u_S*‖₂ ≤ ‖u_S(0) − u_S*‖₂ + ‖A_SF u_F(0)‖₂ for all τ ≥ 0, and
+        |u_F,j(τ)| ≤ |u_F,j(0)|; hence |z_i(τ) − z_i*| ≤ ‖(A − I)_{i,S}‖₂(‖δu_S‖ +
+        ‖A_SF u_F‖) + |(A − I)_{i,F}|·|u_F(0)|. When these intervals stay inside every band
+        the piece is final on [0, ∞) and u(T) is its closed form (the same formulas as
+        `_Piece`); otherwise None (the general path).
+        """
+        A_S = d.A.take(S, 0)
+        lo_l, hi_l, q_l = d.lo_l, d.hi_l, d.q_l
+        S_l = S.tolist()
+        rS = [(hi_l[i] if mode[i] == _HIGH else lo_l[i]) + q_l[i] for i in S_l]
+        lam_a, V, info = lapack.dsyev(A_S.take(S, 1))
+        lam = lam_a.tolist()
+        if info != 0 or not lam[0] > self.settings.null_rtol * d.trA:
+            return None
+        u_l = u.tolist()
+        wr, w0 = (np.array([rS, [u_l[i] for i in S_l]]) @ V).tolist()  # Vᵀ(r_S + q_S), Vᵀu_S
+        # equilibrium modes w* = Λ⁻¹Vᵀ(r_S + q_S); ‖u_S(0) − u_S*‖₂ (V is orthogonal)
+        ws = [a / x for a, x in zip(wr, lam, strict=True)]
+        nd = math.hypot(*[a - b for a, b in zip(w0, ws, strict=True)])
+        F_l = F.tolist()
+        uF_l = [u_l[i] for i in F_l]
+        moving_F = any(uF_l)
+        nf = 0.0
+        if moving_F:
+            uF = u[F]
+            fS = A_S.take(F, 1) @ uF
+            hv = (fS @ V).tolist()
+            nf = math.hypot(*hv)
+        uS_star = V @ ws
+        if d.sw:
+            AswS = d.AmI_sw.take(S, 1)
+            zs = (AswS @ uS_star).tolist()
+            R = nd + nf
+            if R > 0.0:
+                rn = [math.hypot(*row) * R for row in AswS.tolist()]
+            else:
+                rn = [0.0] * len(zs)
+            if moving_F:
+                rf = (np.abs(d.AmI_sw.take(F, 1)) @ np.abs(uF)).tolist()
+                rn = [x + y for x, y in zip(rn, rf, strict=True)]
+            for k, i in enumerate(d.sw):
+                z = zs[k] - q_l[i]
+                rho = rn[k]
+                mi = mode[i]
+                if mi == _FREE:
+                    ok = z - rho >= lo_l[i] - delta and z + rho <= hi_l[i] + delta
+                elif mi == _LOW:
+                    ok = z + rho <= lo_l[i] + delta
+                else:
+                    ok = z - rho >= hi_l[i] - delta
+                if not ok:
+                    return None
+        # The piece is final: its closed form at T, w(T) = w* + e^{−ΛT}(w(0) − w*) − ψ(Λ, T)h.
+        out = np.zeros(d.N)
+        if T == _INF:
+            out[S] = uS_star
         else:
-            zt = P.z_at(tau)
-            safe = bool(P.excess(tau, zt, _INF).max() <= 0.0)
+            exp = math.exp
+            wT = [b + exp(-x * T) * (a - b) for a, b, x in zip(w0, ws, lam, strict=True)]
+            if moving_F:
+                wT = [w - _psi(x, T) * h for w, x, h in zip(wT, lam, hv, strict=True)]
+            out[S] = V @ wT
+        if moving_F and T != _INF:
+            e1 = math.exp(-T)
+            out[F] = [x * e1 for x in uF_l]
+        return out
+
+    @staticmethod
+    def _check_divergence(P: _Piece, tau: float, w, e1: float) -> None:
+        """A drifting final piece whose bounds stay clear forever: no equilibrium."""
+        safe = True
+        if tau != _INF and P.nsw:
+            z = P.z_of(w, e1)
+            safe = P.range_excess(tau, w, z, _INF, P.w_inf) <= 0.0
         if safe:
             raise StepFailure(
                 "no_equilibrium",
@@ -534,16 +772,20 @@ class DualNeuralNetwork(Method):
                 "inconsistent (the QP (9) is infeasible)",
             )
 
-    def _march(self, P: _Piece, za: np.ndarray, T: float, delta: float, budget: int):
-        """Find the end of the piece: ('end', T, n) or ('switch', τ, n)."""
+    def _march(self, P: _Piece, za: list[float], T: float, delta: float, budget: int):
+        """Find where the piece ends: ('end', T, w(T), e^{−T}, n) or ('switch', τ, w, e^{−τ}, n).
+
+        Only intervals proven crossing-free are accepted, so a switch happens at a point
+        where the switching component is within δ/8 inside its threshold.
+        """
+        wa, wda = P.w0, P.kappa  # w(0), ẇ(0)
         if P.nsw == 0:
-            return "end", T, 0
+            if T == _INF:
+                return "end", T, P.w_inf, 0.0, 0
+            return "end", T, P.eval(T)[0], math.exp(-T), 0
         near_thr = -0.125 * delta
         a = 0.0
-        b = T  # first try: is the piece final?
-        b_hi = None  # smallest known point where some component is near/past its threshold
-        h = 1.0  # next finite trial step [τ]
-        toggle = False
+        h = T  # first trial: the whole remaining interval
         it = 0
         while True:
             it += 1
@@ -551,62 +793,64 @@ class DualNeuralNetwork(Method):
                 raise StepFailure(
                     "error", "dual network: event location exceeded its iteration budget"
                 )
-            ex = P.excess(a, za, b)
-            exmax = ex.max()
-            if exmax <= 0.0:  # no component can leave its band on [a, b]
-                if b == T:
-                    return "end", T, it
-                h = 2.0 * (b - a)
-                a = b
-                za = P.z_at(a)
-                if P.viol(za).max() > near_thr:
-                    return "switch", a, it
-                if b_hi is not None:
-                    b = b_hi
-                elif T == _INF:
-                    b = _INF
-                else:
-                    b = min(a + h, T)
-                continue
-            if b == _INF:
-                b = a + h
-                continue
-            zb = P.z_at(b)
-            vb = P.viol(zb)
-            near = vb > near_thr
-            if near.any():
-                if exmax <= delta:
-                    return "switch", b, it
-                b_hi = b
-                toggle = not toggle
-                p = 0.5 * (a + b)
-                if toggle:
-                    # secant towards v = δ/4 on every near component; the earliest wins
-                    va = P.viol(za)[near]
-                    frac = float(((0.25 * delta - va) / (vb[near] - va)).min())
-                    if 0.0 < frac < 1.0:
-                        p = a + (b - a) * frac
-                b = p
+            if T == _INF:
+                if P.range_excess(a, wa, za, _INF, P.w_inf) <= 0.0:
+                    return "end", T, P.w_inf, 0.0, it
+                b = a + (h if h != _INF else 1.0)
             else:
-                b = a + 0.5 * (b - a)
-            if b <= a:  # below the resolution of τ: accept the switch at the next float
-                if b_hi is None:
+                b = min(a + h, T)
+            wb, wdb = P.eval(b)
+            if P.range_excess(a, wa, za, b, wb) <= 0.0:
+                if b == T:
+                    return "end", T, wb, math.exp(-b), it
+                h = 2.0 * (b - a)
+                a, wa, wda = b, wb, wdb
+            else:
+                # Rigorous second-order step from a (Newton-like near a crossing).
+                L = P.newton_step(a, wda, za)
+                if not L > 0.0:
                     raise StepFailure("error", "dual network: event location stalled")
-                return "switch", b_hi, it
+                h = max(2.0 * L, min(0.5 * (b - a), 16.0 * L))
+                a2 = a + L
+                if a2 <= a:
+                    raise StepFailure("error", "dual network: event location stalled")
+                if a2 >= T:
+                    a2 = T
+                a = a2
+                wa, wda = P.eval(a)
+            za = P.z_of(wa, math.exp(-a))
+            if a >= T:
+                return "end", T, wa, math.exp(-a), it
+            if P.viol_max(za) > near_thr:
+                return "switch", a, wa, math.exp(-a), it
 
     # -- the method --------------------------------------------------------------------------
 
-    def _scale(self, d: _StepData, u: np.ndarray) -> float:
-        z = d.AmI @ u - d.q
-        return 1.0 + max(float(np.abs(d.q).max()), d.rfin, float(np.abs(u).max()),
-                         float(np.abs(z).max()))  # fmt: skip
+    def _start(self, d: _StepData, u: np.ndarray) -> tuple[list[float], float]:
+        """z = y − u at u (list) and the step scale s."""
+        z = [a - b for a, b in zip((d.AmI @ u).tolist(), d.q_l, strict=True)]
+        big = max(max(map(abs, d.q_l)), max(map(abs, u.tolist())), max(map(abs, z)), d.rfin)
+        return z, 1.0 + big
+
+    @staticmethod
+    def _output(d: _StepData, u: np.ndarray) -> tuple[np.ndarray, float]:
+        """θ̈ = H⁻¹(J_Eᵀu − b) and the residual ‖P(y − u) − y‖∞ = ‖c·u̇‖∞ (units of y)."""
+        out = d.GL @ u - d.GR
+        N = d.N
+        res = 0.0
+        for yi, ui, lo, hi in zip(out[:N].tolist(), u.tolist(), d.lo_l, d.hi_l, strict=True):
+            zi = yi - ui
+            r = abs((lo if zi < lo else (hi if zi > hi else zi)) - yi)
+            if not r <= res:
+                res = r  # NaN propagates
+        return out[N:], res
 
     def equilibrium(self, problem: StepProblem, u: np.ndarray | None = None) -> np.ndarray:
         """The network's equilibrium for `problem` (flow to t = ∞ from u, default zeros)."""
         d = _prepare(problem)
         u = np.zeros(d.N) if u is None else np.asarray(u, dtype=float)
-        delta = self.settings.tol * self._scale(d, u)
-        return self._flow(d, u, None, _INF, delta)[0]
+        z, scale = self._start(d, u)
+        return self._flow(d, u, z, None, _INF, self.settings.tol * scale)[0]
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()
@@ -620,17 +864,15 @@ class DualNeuralNetwork(Method):
         u = self._u
         mode = self._mode
         pieces = 0
-        delta = st.tol * self._scale(d, u)
+        z, scale = self._start(d, u)
         if self._first and st.warm_start:
-            u, mode, pieces = self._flow(d, u, None, _INF, delta)
-            delta = st.tol * self._scale(d, u)
-        u, mode, p = self._flow(d, u, mode, dt / st.c, delta)
+            u, mode, pieces = self._flow(d, u, z, None, _INF, st.tol * scale)
+            z, scale = self._start(d, u)
+        u, mode, p = self._flow(d, u, z, mode, dt / st.c, st.tol * scale)
         pieces += p
-        if not np.isfinite(u).all():
+        qdd, residual = self._output(d, u)
+        if not math.isfinite(residual):
             raise StepFailure("diverged", "dual network state became non-finite")
-        qdd = d.HJEt @ u - d.Hb
-        y = d.A @ u - d.q
-        residual = float(np.abs(np.minimum(np.maximum(y - u, d.lo), d.hi) - y).max())
         if commit:
             self._u = u
             self._mode = mode
@@ -683,7 +925,8 @@ class DiscreteDualNetwork(Method):
         if self._u is None or self._u.size != problem.n + problem.m:
             self.reset(problem.n, problem.m)
         d = _prepare(problem)
-        A, q, lo, hi = d.A, d.q, d.lo, d.hi
+        A, q = np.ascontiguousarray(d.A), np.ascontiguousarray(d.q)
+        lo, hi = np.array(d.lo_l), np.array(d.hi_l)
         lam_max = float(lapack.dsyevd(A, compute_v=0)[0][-1])
         h = st.step_factor / max(1.0, lam_max)
         u = (self._u if st.warm_start else self._u0).copy()
@@ -721,7 +964,7 @@ class DiscreteDualNetwork(Method):
             it += 1
         if commit:
             self._u = u
-        qdd = d.HJEt @ u - d.Hb
+        qdd = d.GL[d.N :] @ u - d.GR[d.N :]
         return StepSolution(
             qdd=qdd,
             solve_time_ns=time.perf_counter_ns() - start,

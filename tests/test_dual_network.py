@@ -1,0 +1,381 @@
+"""The dual neural network (12): equilibrium = optimum of (9), exact integration, failures."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import qpsolvers
+from pydantic import ValidationError
+from scipy.integrate import solve_ivp
+
+from methods import METHODS
+from methods.base import StepProblem
+from methods.dual_network import (
+    DISCRETE_METHODS,
+    DiscreteDualNetwork,
+    DiscreteDualNetworkSettings,
+    DualNetworkSettings,
+    DualNeuralNetwork,
+)
+from methods.pseudoinverse import InertiaWeightedPseudoinverse
+from torqueopt_cli.exceptions import ConfigError, StepFailure
+
+N_JOINTS, M_TASK = 6, 3
+
+
+def bounds(robot, q, mu=20.0, eta=0.9):
+    """Acceleration bounds (8): ξ± = μ(ηθ± − θ)."""
+    return mu * (eta * robot.lower - q), mu * (eta * robot.upper - q)
+
+
+def random_problem(robot, rng, bounded=True, tight=False, dt=0.0):
+    q = rng.uniform(0.9 * robot.lower, 0.9 * robot.upper)
+    qd = rng.uniform(-1.0, 1.0, robot.n)
+    t = robot.terms(q, qd)
+    rdd = rng.normal(scale=0.5, size=3)
+    lo = hi = None
+    if bounded:
+        lo, hi = bounds(robot, q)
+        if tight:  # a box narrower than the free optimum: bounds become active
+            lo, hi = np.maximum(lo, -2.0), np.minimum(hi, 2.0)
+    return StepProblem(t.inertia, t.bias, t.jacobian, rdd, lo, hi, 0.0, dt)
+
+
+def proxqp(p: StepProblem):
+    return qpsolvers.solve_qp(
+        p.inertia, p.bias, A=p.jacobian, b=p.rdd, lb=p.lower, ub=p.upper,
+        solver="proxqp", eps_abs=1e-12, eps_rel=0.0,
+    )  # fmt: skip
+
+
+def feasible_problems(robot, count, seed, bounded=True, tight=False, dt=0.0):
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        p = random_problem(robot, rng, bounded, tight, dt)
+        x = proxqp(p)
+        if x is not None:
+            out.append((p, x))
+    return out
+
+
+def network(**kw) -> DualNeuralNetwork:
+    net = DualNeuralNetwork(DualNetworkSettings(**kw))
+    net.reset(N_JOINTS, M_TASK)
+    return net
+
+
+def converged(p: StepProblem, **kw):
+    """Run the network on a fixed problem for 1 s (= 10⁶ c at c = 1e-6) from u0 = 0."""
+    net = network(**kw)
+    net.solve(StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower, p.upper, 0.0, 0.0))
+    return net.solve(StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower, p.upper, 0.0, 1.0))
+
+
+def reference_flow(p: StepProblem, u0, tau_end: float):
+    """Fine reference: LSODA on the piecewise-linear ODE du/dτ = P(y − u) − y (τ = t/c)."""
+    H, b, J = p.inertia, p.bias, p.jacobian
+    JE = np.vstack([J, np.eye(N_JOINTS)])
+    Hi = np.linalg.inv(H)
+    A, q = JE @ Hi @ JE.T, JE @ Hi @ b
+    inf = np.full(N_JOINTS, np.inf)
+    lo = np.concatenate([p.rdd, -inf if p.lower is None else p.lower])
+    hi = np.concatenate([p.rdd, inf if p.upper is None else p.upper])
+
+    def rhs(_, u):
+        y = A @ u - q
+        return np.clip(y - u, lo, hi) - y
+
+    sol = solve_ivp(rhs, (0.0, tau_end), np.asarray(u0, float), method="LSODA",
+                    rtol=1e-12, atol=1e-13)  # fmt: skip
+    assert sol.success
+    return sol.y[:, -1]
+
+
+def h_norm(H, v):
+    return float(np.sqrt(v @ H @ v))
+
+
+# ----------------------------------------------------------------------------- registry / API
+
+
+def test_registered_and_contract():
+    assert METHODS["dual_network"] is DualNeuralNetwork
+    assert DiscreteDualNetwork in DISCRETE_METHODS
+    assert METHODS[DiscreteDualNetwork.name] is DiscreteDualNetwork
+    assert DualNeuralNetwork.stateful and DualNeuralNetwork.uses_bounds
+    net = DualNeuralNetwork()
+    assert net.state_size(6, 3) == 9
+    with pytest.raises(ValidationError):
+        DualNetworkSettings(c=0.0)
+    with pytest.raises(ValidationError):
+        DualNetworkSettings(c=float("inf"))
+    with pytest.raises(ValidationError):
+        DualNetworkSettings(unknown=1)
+    with pytest.raises(ConfigError) as info:
+        DualNeuralNetwork(DualNetworkSettings(u0=[0.0] * 5)).reset(6, 3)
+    assert info.value.where == "methods.dual_network.u0"
+
+
+# ----------------------------------------------------------------------------- equilibrium
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_equilibrium_is_the_qp_optimum(puma, tight):
+    active = 0
+    for p, x in feasible_problems(puma, 12, seed=10 + tight, tight=tight):
+        sol = converged(p)
+        np.testing.assert_allclose(sol.qdd, x, atol=1e-8)
+        assert sol.residual < 1e-9
+        assert len(sol.state) == 9 and sol.iterations >= 1
+        active += int(((x <= p.lower + 1e-9) | (x >= p.upper - 1e-9)).sum())
+    if tight:
+        assert active >= 5  # the bounds are exercised
+
+
+def test_unbounded_equilibrium_is_the_pseudoinverse(puma):
+    pinv = InertiaWeightedPseudoinverse()
+    for p, x in feasible_problems(puma, 10, seed=20, bounded=False):
+        sol = converged(p)
+        np.testing.assert_allclose(sol.qdd, pinv.solve(p).qdd, atol=1e-8)
+        np.testing.assert_allclose(sol.qdd, x, atol=1e-8)
+        # joint neurons (infinite bounds) have decayed: c·u̇ = −u
+        np.testing.assert_allclose(sol.state[3:], 0.0, atol=1e-12)
+
+
+def test_kkt_conditions_at_equilibrium(puma):
+    tol = 1e-8
+    for p, _ in feasible_problems(puma, 12, seed=30, tight=True):
+        sol = converged(p)
+        u, qdd = sol.state, sol.qdd
+        H, b, J = p.inertia, p.bias, p.jacobian
+        JE = np.vstack([J, np.eye(6)])
+        # stationarity: Hθ̈ + b − J_Eᵀu = 0
+        np.testing.assert_allclose(H @ qdd + b - JE.T @ u, 0.0, atol=1e-9)
+        # primal feasibility
+        np.testing.assert_allclose(J @ qdd, p.rdd, atol=tol)
+        assert np.all(qdd >= p.lower - tol) and np.all(qdd <= p.upper + tol)
+        # dual signs and complementarity on the bound rows (u ≥ 0 at ξ⁻, ≤ 0 at ξ⁺, 0 inside)
+        nu = u[3:]
+        at_lo = qdd <= p.lower + 1e-7
+        at_hi = qdd >= p.upper - 1e-7
+        inside = ~(at_lo | at_hi)
+        assert np.all(nu[at_lo] >= -tol)
+        assert np.all(nu[at_hi] <= tol)
+        np.testing.assert_allclose(nu[inside], 0.0, atol=tol)
+        np.testing.assert_allclose(nu * np.minimum(qdd - p.lower, p.upper - qdd), 0.0, atol=tol)
+
+
+def test_warm_start_starts_at_the_optimum(puma):
+    for p, x in feasible_problems(puma, 5, seed=40, tight=True):
+        net = network(warm_start=True)
+        np.testing.assert_allclose(net.solve(p).qdd, x, atol=1e-8)  # p.dt = 0
+        u = network().equilibrium(p)
+        JE = np.vstack([p.jacobian, np.eye(6)])
+        np.testing.assert_allclose(np.linalg.solve(p.inertia, JE.T @ u - p.bias), x, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- dynamics
+
+
+def test_first_call_at_dt0_returns_the_output_of_u0(puma):
+    """dt = 0: the network has had no time; θ̈ = H⁻¹(J_Eᵀu0 − b) (free fall for u0 = 0)."""
+    p, x = feasible_problems(puma, 1, seed=50, tight=True)[0]
+    H, b, J = p.inertia, p.bias, p.jacobian
+    sol = network().solve(p)
+    np.testing.assert_allclose(sol.qdd, -np.linalg.solve(H, b), atol=1e-12)
+    assert sol.iterations == 0
+    u0 = np.linspace(-3.0, 3.0, 9)
+    sol = network(u0=list(u0)).solve(p)
+    np.testing.assert_allclose(sol.qdd, np.linalg.solve(H, np.vstack([J, np.eye(6)]).T @ u0 - b),
+                               atol=1e-12)  # fmt: skip
+    assert np.abs(sol.qdd - x).max() > 1e-3  # not the optimum
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_exact_integration_matches_a_fine_reference(puma, tight):
+    """c = 1e-3, dt = 1e-3 (τ = 1): several linear pieces, agreement with LSODA to 1e-9."""
+    rng = np.random.default_rng(60 + tight)
+    pieces = 0
+    for p, _ in feasible_problems(puma, 6, seed=61 + tight, tight=tight, dt=1e-3):
+        u0 = rng.normal(scale=5.0, size=9)
+        sol = network(c=1e-3, u0=list(u0)).solve(p)
+        ref = reference_flow(p, u0, 1.0)
+        np.testing.assert_allclose(sol.state, ref, atol=1e-9, rtol=0)
+        pieces += sol.iterations
+    assert pieces > 6  # pattern switches were located, not just single pieces
+
+
+def test_unbounded_flow_matches_the_matrix_exponential(puma):
+    """Without bounds the flow is linear: compare with expm of the (m+n)×(m+n) system."""
+    from scipy.linalg import expm
+
+    p, _ = feasible_problems(puma, 1, seed=65, bounded=False, dt=2e-3)[0]
+    u0 = np.linspace(-2.0, 4.0, 9)
+    sol = network(c=1e-3, u0=list(u0)).solve(p)
+    JE = np.vstack([p.jacobian, np.eye(6)])
+    Hi = np.linalg.inv(p.inertia)
+    A, q = JE @ Hi @ JE.T, JE @ Hi @ p.bias
+    M = np.zeros((9, 9))  # du/dτ = −M u + g: equality rows saturated, joint rows free
+    M[:3] = A[:3]
+    M[3:, 3:] = np.eye(6)
+    g = np.concatenate([p.rdd + q[:3], np.zeros(6)])
+    ustar = np.linalg.solve(M, g)
+    exact = ustar + expm(-M * 2.0) @ (u0 - ustar)
+    np.testing.assert_allclose(sol.state, exact, atol=1e-11)
+
+
+def test_lag_decreases_monotonically_with_c(puma):
+    for bounded, tight, seed in [(False, False, 70), (True, True, 71)]:
+        p, x = feasible_problems(puma, 1, seed=seed, bounded=bounded, tight=tight, dt=1e-3)[0]
+        errs = []
+        for c in [1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7]:
+            net = network(c=c)
+            net.solve(StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower, p.upper))
+            errs.append(h_norm(p.inertia, net.solve(p).qdd - x))
+        assert errs[0] > 0.3 * h_norm(p.inertia, x)  # large c: far from the optimum
+        assert all(e1 >= e2 for e1, e2 in zip(errs, errs[1:], strict=False)), errs
+        assert errs[-1] < 1e-8
+
+
+def test_state_carries_over_and_commit_false_does_not(puma):
+    p, _ = feasible_problems(puma, 1, seed=80, tight=True, dt=5e-4)[0]
+    full = StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower, p.upper, 0.0, 1e-3)
+    zero = StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower, p.upper, 0.0, 0.0)
+    a = network(c=1e-3)
+    a.solve(zero)
+    committed = a._u.copy()
+    s1 = a.solve(p, commit=False)
+    s2 = a.solve(p, commit=False)
+    np.testing.assert_array_equal(a._u, committed)  # rk4 stages leave the state alone
+    np.testing.assert_array_equal(s1.state, s2.state)
+    a.solve(p)  # 0.5 ms, committed
+    assert np.abs(a._u - committed).max() > 1e-3
+    two_halves = a.solve(p).state  # another 0.5 ms from the carried state
+    b = network(c=1e-3)
+    b.solve(zero)
+    one_step = b.solve(full).state
+    # flow(dt/2) ∘ flow(dt/2) = flow(dt) for fixed data: the state really carries over
+    np.testing.assert_allclose(two_halves, one_step, atol=1e-10)
+
+
+def test_fast_path_agrees_with_the_general_path(puma, monkeypatch):
+    """Along a short closed loop, the settled shortcut and the piecewise march coincide."""
+
+    def run(force_general: bool):
+        net = network(warm_start=True)
+        if force_general:
+            monkeypatch.setattr(net, "_final_if_settled", lambda *a, **k: None)
+        q, qd = np.zeros(6), np.zeros(6)
+        out = []
+        for k in range(60):
+            t = puma.terms(q, qd)
+            lo, hi = bounds(puma, q)
+            rdd = np.array([0.3, -0.2, 0.1]) * np.cos(0.05 * k) - t.jdot_qd
+            p = StepProblem(t.inertia, t.bias, t.jacobian, rdd, lo, hi, 1e-3 * k,
+                            0.0 if k == 0 else 1e-3)  # fmt: skip
+            sol = net.solve(p)
+            out.append(sol.state)
+            q, qd = q + 1e-3 * qd + 5e-7 * sol.qdd, qd + 1e-3 * sol.qdd
+        return np.array(out), net.path_counts
+
+    fast, counts = run(False)
+    general, _ = run(True)
+    assert counts["settled"] > 30
+    np.testing.assert_allclose(fast, general, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- failures
+
+
+def test_infeasible_problem_has_no_equilibrium(puma):
+    p, _ = feasible_problems(puma, 1, seed=90)[0]
+    p.lower, p.upper = np.zeros(6), np.zeros(6)  # θ̈ = 0 cannot give r̈_d ≠ 0
+    p.dt = 1e-3
+    net = network()
+    start = time.perf_counter()
+    with pytest.raises(StepFailure) as info:
+        net.solve(p)
+    assert info.value.status == "no_equilibrium"
+    assert time.perf_counter() - start < 1.0
+    with pytest.raises(StepFailure) as info:
+        network(warm_start=True).solve(p)
+    assert info.value.status == "no_equilibrium"
+
+
+def test_empty_box_and_bad_dt_are_reported(puma):
+    p, _ = feasible_problems(puma, 1, seed=91)[0]
+    bad = StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.upper, p.lower, 0.0, 1e-3)
+    with pytest.raises(StepFailure) as info:
+        network().solve(bad)
+    assert info.value.status == "no_equilibrium"
+    p.dt = -1.0
+    with pytest.raises(StepFailure) as info:
+        network().solve(p)
+    assert info.value.status == "error"
+
+
+# ----------------------------------------------------------------------------- discrete variant
+
+
+def discrete(**kw) -> DiscreteDualNetwork:
+    m = DiscreteDualNetwork(DiscreteDualNetworkSettings(**kw))
+    m.reset(N_JOINTS, M_TASK)
+    return m
+
+
+@pytest.mark.parametrize("bounded,tight", [(False, False), (True, True)])
+def test_discrete_variant_converges_to_the_optimum(puma, bounded, tight):
+    for p, x in feasible_problems(puma, 4, seed=100 + tight, bounded=bounded, tight=tight):
+        sol = discrete(tol=1e-14, max_iter=400000).solve(p)
+        np.testing.assert_allclose(sol.qdd, x, atol=1e-8)
+        assert sol.iterations > 0 and sol.residual < 1e-11
+
+
+def test_discrete_variant_warm_start_and_failure(puma):
+    (p, x), (p2, x2) = feasible_problems(puma, 2, seed=110, tight=True)
+    m = discrete()
+    cold = m.solve(p).iterations
+    again = m.solve(p)  # warm-started from its own converged state
+    assert again.iterations < cold
+    np.testing.assert_allclose(again.qdd, x, atol=1e-6)
+    p.lower, p.upper = np.zeros(6), np.zeros(6)
+    start = time.perf_counter()
+    with pytest.raises(StepFailure) as info:
+        discrete(max_iter=2000).solve(p)
+    assert info.value.status in ("no_equilibrium", "diverged")
+    assert time.perf_counter() - start < 1.0
+
+
+def test_line_task_error_falls_with_c_to_the_integration_floor():
+    """The paper's convergence claim on the line task with joint limits (SPEC §2.1, §5).
+
+    The max position error must fall as c falls over 1e-2 … 1e-6 until it meets the
+    integration floor: the direct QP's error at the same dt (0.0665 mm when measured).
+    Each c is a full 10 s run at dt = 1 ms (~2–4 s each).
+    """
+    import copy
+    import tomllib
+    from pathlib import Path
+
+    from torqueopt_cli.config import parse_config
+    from torqueopt_cli.runner import make_plan, run_plan
+
+    path = Path(__file__).resolve().parent.parent / "configs" / "paper" / "line_limits.toml"
+    raw = tomllib.loads(path.read_text())
+    raw["methods"] = [{"name": "qp:daqp"}] + [
+        {"name": "dual_network", "label": f"c={c:g}", "c": c, "warm_start": True}
+        for c in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
+    ]
+    summary, _ = run_plan(make_plan(parse_config(raw, str(path))), None)
+    assert set(summary["status"]) == {"ok"}
+    err = summary.set_index("method")["max_position_error_m"]
+    floor = err["qp:daqp"]
+    network = err.drop("qp:daqp").to_numpy()
+    # Strictly falling while above the floor (10 % band: the floor is Euler's own error).
+    above = network > 1.1 * floor
+    assert np.all(np.diff(network[above]) < 0), err
+    assert network[-1] == pytest.approx(floor, rel=0.1), err  # c = 1e-6 meets the floor
+    assert network[0] > 100 * floor  # and c = 1e-2 visibly lags
