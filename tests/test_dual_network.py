@@ -366,7 +366,7 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
     path = Path(__file__).resolve().parent.parent / "configs" / "paper" / "line_limits.toml"
     raw = tomllib.loads(path.read_text())
     raw["methods"] = [{"name": "qp:daqp"}] + [
-        {"name": "dual_network", "label": f"c={c:g}", "c": c, "warm_start": True}
+        {"name": "dual_network", "label": f"c_{c:g}", "c": c, "warm_start": True}
         for c in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
     ]
     summary, _ = run_plan(make_plan(parse_config(raw, str(path))), None)
