@@ -1,0 +1,831 @@
+"""The paper's kinds of figures from any results directory (PNG and PDF).
+
+Figures of one scenario (every method drawn over the same axes, each method
+in the colour `method_colour` gives it everywhere):
+
+* ``<scenario>_path``: 3-D tool-tip path with the desired path, and its xy,
+  yz and xz projections (paper Figs 4, 5, 12b).
+* ``<scenario>_errors``: position and acceleration error components over
+  time, one row per method (Figs 6, 11).
+* ``<scenario>_joints``: joint angles with the limits and the critical areas
+  drawn as bands (Figs 7, 9).
+* ``<scenario>_joint_rates``: joint velocities and accelerations (Fig 10).
+* ``<scenario>_torques``: joint torques (Fig 8).
+* ``<scenario>_dual``: the dual variables u of each stateful method (Figs 8, 12a).
+
+And for runs of one task that differ only in their joint-limit settings
+(μ, η, on/off), ``joint4_comparison``: θ4 of each run with its critical
+area, and all runs overlaid (Fig 9).
+
+Time series are read from ``timeseries/<scenario>__<method>.csv``, joint
+limits from the robot named in the results' ``config.toml`` and η from its
+scenarios' ``joint_limits``. Curves are thinned to about `MAX_POINTS`
+samples, keeping each stretch's extremes, to keep the files small.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+import zlib
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .config import JointLimitsConfig  # noqa: E402
+from .exceptions import ResultsError, TorqueoptError  # noqa: E402
+from .results import timeseries_name  # noqa: E402
+from .simulation import critical_boundaries  # noqa: E402
+
+#: Fixed colour of each known method, the same in every figure.
+METHOD_COLOURS: dict[str, str] = {
+    "dual_network": "#1f77b4",
+    "dual_network_discrete": "#17becf",
+    "pseudoinverse": "#d62728",
+    "null_space": "#2ca02c",
+    "qp:proxqp": "#ff7f0e",
+    "qp:clarabel": "#9467bd",
+    "qp:daqp": "#8c564b",
+    "qp:osqp": "#e377c2",
+    "qp:quadprog": "#7f7f7f",
+    "qp:piqp": "#bcbd22",
+    "qp:highs": "#393b79",
+}
+_FALLBACK = ("#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd", "#e6550d", "#31a354")
+DESIRED_STYLE = {"color": "black", "linestyle": (0, (3, 3)), "linewidth": 0.9, "zorder": 5}
+LIMIT_COLOUR = "black"
+BAND_COLOUR = "#999999"
+#: Most samples drawn per curve.
+MAX_POINTS = 1500
+FORMATS = ("png", "pdf")
+#: Joint-angle views extend at most this fraction of the joint's range beyond its limits.
+JOINT_VIEW_MARGIN = 0.5
+AXES = ("x", "y", "z")
+
+
+def method_colour(method: str) -> str:
+    """The colour of a method: fixed for the known ones, stable (CRC32) for others."""
+    if method in METHOD_COLOURS:
+        return METHOD_COLOURS[method]
+    return _FALLBACK[zlib.crc32(method.encode()) % len(_FALLBACK)]
+
+
+def method_style(method: str) -> dict:
+    """Line style of a method.
+
+    The paper's scheme is drawn thick above the other solid curves, the QP
+    backends dashed and on top, so that a QP solution that coincides with
+    the dual network's (they solve the same problem) shows as dashes over it.
+    """
+    style = {"color": method_colour(method), "linewidth": 1.2, "zorder": 2}
+    if method == "dual_network":
+        style.update(linewidth=1.6, zorder=4)
+    elif method.startswith("qp:"):
+        style.update(linestyle=(0, (4, 3)), linewidth=1.0, zorder=5)
+    return style
+
+
+# --------------------------------------------------------------------------- loading
+
+
+@dataclass
+class Run:
+    """One (scenario, method) time series with what is needed to draw it.
+
+    Attributes:
+        results_dir: The results directory it comes from.
+        scenario: Scenario name.
+        method: Method row label.
+        frame: The time series (`results.timeseries_frame` columns).
+        lower: Joint lower limits θ⁻ in [rad].
+        upper: Joint upper limits θ⁺ in [rad].
+        limits: The scenario's joint-limit settings (μ, η, enabled).
+        trajectory: The scenario's trajectory settings.
+    """
+
+    results_dir: Path
+    scenario: str
+    method: str
+    frame: pd.DataFrame
+    lower: np.ndarray
+    upper: np.ndarray
+    limits: JointLimitsConfig
+    trajectory: dict
+
+    @property
+    def n(self) -> int:
+        return sum(1 for c in self.frame.columns if c.startswith("q") and c.endswith("_rad")
+                   and c[1:-4].isdigit())  # fmt: skip
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.frame["t_s"].to_numpy()
+
+    def col(self, name: str) -> np.ndarray:
+        return self.frame[name].to_numpy()
+
+    @property
+    def state_columns(self) -> list[str]:
+        return [c for c in self.frame.columns if c.startswith("u") and c[1:].isdigit()]
+
+    @property
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Inner edges of the critical areas ηθ⁻, ηθ⁺ in [rad]."""
+        return critical_boundaries(self.lower, self.upper, self.limits)
+
+    def limits_label(self) -> str:
+        lim = self.limits
+        if not lim.enabled:
+            return f"limits ignored (η = {lim.eta:g} edges shown)"
+        return f"μ = {lim.mu:g}, η = {lim.eta:g}"
+
+
+def _read_config(results_dir: Path) -> dict:
+    path = results_dir / "config.toml"
+    if not path.is_file():
+        raise ResultsError(str(path), "no config.toml here (not a torqueopt results directory)")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+
+
+def _robot_limits(results_dir: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]:
+    from .robots import BUILTIN_ROBOTS, load_robot
+
+    rc = cfg.get("robot", {})
+    name = str(rc.get("name", "puma560"))
+    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+        base = results_dir
+        meta = results_dir / "metadata.json"
+        if meta.is_file():
+            try:
+                cfg_path = json.loads(meta.read_text(encoding="utf-8")).get("config_path")
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                cfg_path = None
+            if cfg_path:
+                base = Path(cfg_path).parent
+        name = str(base / name)
+    robot = load_robot(
+        name,
+        tip_frame=rc.get("tip_frame"),
+        task=rc.get("task", "position"),
+        rotor_inertia=rc.get("rotor_inertia", True),
+    )
+    return np.asarray(robot.lower, dtype=float), np.asarray(robot.upper, dtype=float)
+
+
+def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> list[Run]:
+    """Every run of a results directory that has a time series.
+
+    Args:
+        results_dir: A directory written by ``torqueopt run`` (or one experiment of
+            ``torqueopt reproduce``).
+        methods: Keep only these method labels (default: all).
+
+    Raises:
+        ResultsError: Not a results directory, or no time series in it.
+    """
+    results_dir = Path(results_dir)
+    summary_path = results_dir / "summary.csv"
+    if not summary_path.is_file():
+        raise ResultsError(
+            str(results_dir), "no summary.csv here (not a torqueopt results directory)"
+        )
+    cfg = _read_config(results_dir)
+    try:
+        summary = pd.read_csv(summary_path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ResultsError(str(summary_path), f"not a readable CSV ({exc})") from None
+    try:
+        lower, upper = _robot_limits(results_dir, cfg)
+    except TorqueoptError as exc:
+        raise ResultsError(
+            str(results_dir / "config.toml"), f"cannot load the robot: {exc}"
+        ) from None
+    scenarios = {s["name"]: s for s in cfg.get("scenarios", [])}
+    wanted = None if methods is None else list(methods)
+    runs = []
+    for row in summary[["scenario", "method"]].astype(str).to_dict("records"):
+        scenario, method = row["scenario"], row["method"]
+        if wanted is not None and method not in wanted:
+            continue
+        path = results_dir / "timeseries" / timeseries_name(scenario, method)
+        if not path.is_file():
+            continue
+        frame = pd.read_csv(path)
+        if frame.empty:
+            continue
+        sc = scenarios.get(scenario, {})
+        limits = JointLimitsConfig(**sc.get("joint_limits", cfg.get("joint_limits", {})))
+        runs.append(
+            Run(
+                results_dir, scenario, method, frame, lower, upper, limits, sc.get("trajectory", {})
+            )
+        )
+    if not runs:
+        which = "" if wanted is None else f" for methods {', '.join(wanted)}"
+        raise ResultsError(
+            str(results_dir),
+            f"no time series{which} in timeseries/ (rerun without --no-timeseries)",
+        )
+    if wanted is not None:  # keep the requested order (it sets the drawing order)
+        runs.sort(key=lambda r: (r.scenario, wanted.index(r.method)))
+    return runs
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _thin(n: int) -> np.ndarray:
+    """Indices of at most MAX_POINTS samples (first and last kept)."""
+    if n <= MAX_POINTS:
+        return np.arange(n)
+    idx = np.linspace(0, n - 1, MAX_POINTS).round().astype(int)
+    return np.unique(idx)
+
+
+def _keep(y: np.ndarray) -> np.ndarray:
+    """Indices of at most ~MAX_POINTS samples of `y` that keep its extremes.
+
+    The series is cut into MAX_POINTS/2 buckets and each bucket's minimum and
+    maximum are kept (in time order), so a one-step spike (e.g. an
+    acceleration error when a QP turns infeasible) is never thinned away.
+    """
+    n = len(y)
+    if n <= MAX_POINTS or not np.isfinite(y).all():
+        return _thin(n)
+    k = math.ceil(n / (MAX_POINTS // 2))
+    m = (n // k) * k
+    blocks = y[:m].reshape(-1, k)
+    base = np.arange(blocks.shape[0]) * k
+    idx = np.concatenate(
+        [base + blocks.argmin(axis=1), base + blocks.argmax(axis=1), np.arange(m, n), [0, n - 1]]
+    )
+    return np.unique(idx)
+
+
+def _save(fig, out_dir: Path, stem: str, formats: Iterable[str]) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for fmt in formats:
+        path = out_dir / f"{stem}.{fmt}"
+        tmp = out_dir / f".{stem}.tmp.{fmt}"
+        fig.savefig(
+            tmp, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
+        )
+        tmp.replace(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def _fit_ylim(
+    ax,
+    series: list[tuple[str, np.ndarray]],
+    extra: Iterable[float] = (),
+    clip: tuple[float, float] | None = None,
+) -> None:
+    """Fit the y axis to every method's data and the `extra` values.
+
+    With `clip` = (lo, hi), the view never extends beyond it; methods whose
+    data leave it are named in a note on the axes (e.g. a joint driven far
+    beyond its physical range by a method that ignores the limits).
+    """
+    finite = [(m, y[np.isfinite(y)]) for m, y in series]
+    finite = [(m, y) for m, y in finite if y.size]
+    if not finite:
+        return
+    lo = min(float(y.min()) for _, y in finite)
+    hi = max(float(y.max()) for _, y in finite)
+    for v in extra:
+        lo, hi = min(lo, v), max(hi, v)
+    clipped = []
+    if clip is not None:
+        clipped = [m for m, y in finite if y.min() < clip[0] or y.max() > clip[1]]
+        lo, hi = max(lo, clip[0]), min(hi, clip[1])
+    pad = 0.06 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.1 + 1e-15
+    ax.set_ylim(lo - pad, hi + pad)
+    if clipped:
+        ax.text(0.01, 0.98, "off scale: " + ", ".join(dict.fromkeys(clipped)),
+                transform=ax.transAxes, ha="left", va="top", fontsize=6,
+                color="#555555")  # fmt: skip
+
+
+def _legend(fig, runs: list[Run], extra: list[tuple[str, dict]] = ()) -> None:
+    handles, labels = [], []
+    for label, style in extra:
+        handles.append(plt.Line2D([], [], **style))
+        labels.append(label)
+    seen = []
+    for r in runs:
+        if r.method in seen:
+            continue
+        seen.append(r.method)
+        st = method_style(r.method)
+        st.pop("zorder", None)
+        handles.append(plt.Line2D([], [], **st))
+        labels.append(r.method)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7,
+               frameon=False)  # fmt: skip
+
+
+def _title(fig, run: Run, what: str) -> None:
+    fig.suptitle(f"{run.scenario}: {what}  [{run.limits_label()}]", fontsize=10)
+
+
+def _near_limits(y: np.ndarray, lo: float, hi: float, e_lo: float, e_hi: float) -> list[float]:
+    """Limit values to bring into view: those the data comes close to."""
+    if not np.isfinite(y).any():
+        return []
+    ymin, ymax = float(np.nanmin(y)), float(np.nanmax(y))
+    span = max(ymax - ymin, 0.05)
+    out = []
+    if ymin <= e_lo + 0.5 * span:
+        out += [lo, e_lo]
+    if ymax >= e_hi - 0.5 * span:
+        out += [hi, e_hi]
+    return out
+
+
+def _draw_limits(ax, lo: float, hi: float, e_lo: float, e_hi: float) -> None:
+    """Limit lines and critical-area bands (drawn beyond the view harmlessly)."""
+    ax.axhspan(lo, e_lo, color=BAND_COLOUR, alpha=0.25, lw=0, zorder=0)
+    ax.axhspan(e_hi, hi, color=BAND_COLOUR, alpha=0.25, lw=0, zorder=0)
+    ax.axhline(lo, color=LIMIT_COLOUR, lw=0.9, zorder=1)
+    ax.axhline(hi, color=LIMIT_COLOUR, lw=0.9, zorder=1)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def plot_path(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """3-D tool-tip path and its xy, yz, xz projections, with the desired path."""
+    ref = runs[0]
+    fig = plt.figure(figsize=(10, 8.5))
+    ax3 = fig.add_subplot(2, 2, 1, projection="3d")
+    proj = [fig.add_subplot(2, 2, k) for k in (2, 3, 4)]
+    pairs = [(0, 1), (1, 2), (0, 2)]
+    idx = _thin(len(ref.frame))
+    desired = np.stack([ref.col(f"r_desired_{a}_m")[idx] for a in AXES], axis=1)
+    ax3.plot(*desired.T, **DESIRED_STYLE)
+    for (i, j), ax in zip(pairs, proj, strict=True):
+        ax.plot(desired[:, i], desired[:, j], **DESIRED_STYLE)
+    for r in runs:
+        k = _thin(len(r.frame))
+        des = np.stack([r.col(f"r_desired_{a}_m")[k] for a in AXES], axis=1)
+        err = np.stack([r.col(f"e_{a}_m")[k] for a in AXES], axis=1)
+        tip = des - err
+        st = method_style(r.method)
+        ax3.plot(*tip.T, color=st["color"], lw=st["linewidth"], ls=st.get("linestyle", "-"))
+        for (i, j), ax in zip(pairs, proj, strict=True):
+            ax.plot(tip[:, i], tip[:, j], **st)
+    ax3.set_xlabel("x [m]")
+    ax3.set_ylabel("y [m]")
+    ax3.set_zlabel("z [m]")
+    ax3.set_title("tool-tip path", fontsize=9)
+    for (i, j), ax in zip(pairs, proj, strict=True):
+        ax.set_xlabel(f"{AXES[i]} [m]")
+        ax.set_ylabel(f"{AXES[j]} [m]")
+        ax.set_title(f"{AXES[i]}{AXES[j]} projection", fontsize=9)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    _title(fig, ref, "tool-tip path")
+    _legend(fig, runs, [("desired", DESIRED_STYLE)])
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    return _save(fig, out_dir, f"{ref.scenario}_path", formats)
+
+
+def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """Position [mm] and acceleration [mm/s²] error components, one row per method."""
+    ref = runs[0]
+    rows = len(runs)
+    fig, axes = plt.subplots(rows, 2, figsize=(10, 1.9 * rows + 1.2), sharex=True, squeeze=False)
+    dashes = {"x": "-", "y": "--", "z": ":"}
+    for r, (ax_p, ax_a) in zip(runs, axes, strict=True):
+        t = r.t
+        colour = method_colour(r.method)
+        for a in AXES:
+            e, edd = 1e3 * r.col(f"e_{a}_m"), 1e3 * r.col(f"edd_{a}_m_s2")
+            k, kk = _keep(e), _keep(edd)
+            ax_p.plot(t[k], e[k], color=colour, ls=dashes[a], lw=1.0, label=f"$e_{a}$")
+            ax_a.plot(t[kk], edd[kk], color=colour, ls=dashes[a], lw=1.0,
+                      label=rf"$\ddot e_{a}$")  # fmt: skip
+        ax_p.set_ylabel(f"{r.method}\ne [mm]", fontsize=8)
+        ax_a.set_ylabel("ë [mm/s²]", fontsize=8)
+        for ax in (ax_p, ax_a):
+            ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-3, 3))
+            ax.legend(fontsize=6, ncol=3, loc="upper left", frameon=False)
+    axes[0, 0].set_title("position error components", fontsize=9)
+    axes[0, 1].set_title("acceleration error components", fontsize=9)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    _title(fig, ref, "tracking errors (desired − actual)")
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    return _save(fig, out_dir, f"{ref.scenario}_errors", formats)
+
+
+def _joint_grid(n: int, figsize=(11, 6.5)):
+    cols = 3 if n > 4 else 2
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=figsize, sharex=True, squeeze=False)
+    flat = axes.ravel()
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
+def plot_joints(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """Joint angles [rad] with the limits (lines) and critical areas (bands)."""
+    ref = runs[0]
+    n = ref.n
+    fig, axes = _joint_grid(n)
+    e_lo, e_hi = ref.edges
+    for i, ax in enumerate(axes):
+        series = []
+        for r in runs:
+            y = r.col(f"q{i + 1}_rad")
+            k = _keep(y)
+            ax.plot(r.t[k], y[k], **method_style(r.method))
+            series.append((r.method, y))
+        lo, hi = float(ref.lower[i]), float(ref.upper[i])
+        _draw_limits(ax, lo, hi, float(e_lo[i]), float(e_hi[i]))
+        kept = np.concatenate([y for _, y in series])
+        near = _near_limits(kept, lo, hi, float(e_lo[i]), float(e_hi[i]))
+        margin = JOINT_VIEW_MARGIN * (hi - lo)
+        _fit_ylim(ax, series, near, clip=(lo - margin, hi + margin))
+        ax.set_title(f"joint {i + 1}", fontsize=9)
+        ax.set_ylabel(f"θ{i + 1} [rad]")
+        ax.grid(alpha=0.3)
+    for ax in axes[-min(3, n) :]:
+        ax.set_xlabel("t [s]")
+    _title(fig, ref, "joint angles")
+    band = {"color": BAND_COLOUR, "alpha": 0.4, "linewidth": 6}
+    _legend(fig, runs, [("limit θ±", {"color": LIMIT_COLOUR, "linewidth": 0.9}),
+                        ("critical area", band)])  # fmt: skip
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    return _save(fig, out_dir, f"{ref.scenario}_joints", formats)
+
+
+def plot_joint_rates(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """Joint velocities [rad/s] and accelerations [rad/s²], one row per joint."""
+    ref = runs[0]
+    n = ref.n
+    fig, axes = plt.subplots(n, 2, figsize=(10, 1.45 * n + 1.2), sharex=True, squeeze=False)
+    for i in range(n):
+        for col, (name, unit, sym) in enumerate(
+            [(f"qd{i + 1}_rad_s", "rad/s", "θ̇"), (f"qdd{i + 1}_rad_s2", "rad/s²", "θ̈")]
+        ):
+            ax = axes[i, col]
+            series = []
+            for r in runs:
+                y = r.col(name)
+                k = _keep(y)
+                ax.plot(r.t[k], y[k], **method_style(r.method))
+                series.append((r.method, y))
+            _fit_ylim(ax, series)
+            ax.set_ylabel(f"{sym}{i + 1} [{unit}]", fontsize=8)
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_title("joint velocities", fontsize=9)
+    axes[0, 1].set_title("joint accelerations", fontsize=9)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    _title(fig, ref, "joint velocities and accelerations")
+    _legend(fig, runs)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.96))
+    return _save(fig, out_dir, f"{ref.scenario}_joint_rates", formats)
+
+
+def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """Joint torques τ = Hθ̈ + b [N·m], one panel per joint."""
+    ref = runs[0]
+    fig, axes = _joint_grid(ref.n)
+    for i, ax in enumerate(axes):
+        series = []
+        for r in runs:
+            y = r.col(f"tau{i + 1}_Nm")
+            k = _keep(y)
+            ax.plot(r.t[k], y[k], **method_style(r.method))
+            series.append((r.method, y))
+        _fit_ylim(ax, series)
+        ax.set_title(f"joint {i + 1}", fontsize=9)
+        ax.set_ylabel(f"τ{i + 1} [N·m]")
+        ax.grid(alpha=0.3)
+    for ax in axes[-min(3, len(axes)) :]:
+        ax.set_xlabel("t [s]")
+    _title(fig, ref, "joint torques")
+    _legend(fig, runs)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    return _save(fig, out_dir, f"{ref.scenario}_torques", formats)
+
+
+def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
+    """Dual variables u(t) of each stateful method (task rows [N], joint rows [N·m])."""
+    stateful = [r for r in runs if r.state_columns]
+    if not stateful:
+        return []
+    ref = stateful[0]
+    m = sum(1 for a in AXES if f"e_{a}_m" in ref.frame.columns)
+    fig, axes = plt.subplots(len(stateful), 2, figsize=(10, 2.6 * len(stateful) + 1.0),
+                             squeeze=False, sharex=True)  # fmt: skip
+    cmap = plt.get_cmap("tab10")
+    for r, (ax_t, ax_j) in zip(stateful, axes, strict=True):
+        cols = r.state_columns
+        for c_i, c in enumerate(cols):
+            ax = ax_t if c_i < m else ax_j
+            y = r.col(c)
+            k = _keep(y)
+            ax.plot(r.t[k], y[k], color=cmap(c_i % 10), lw=1.0, label=c)
+        ax_t.set_ylabel(f"{r.method}\nu1…u{m} [N]", fontsize=8)
+        ax_j.set_ylabel(f"u{m + 1}…u{len(cols)} [N·m]", fontsize=8)
+        for ax in (ax_t, ax_j):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6, ncol=3, loc="best", frameon=False)
+    axes[0, 0].set_title("task-row dual variables (equality constraints)", fontsize=9)
+    axes[0, 1].set_title("joint-row dual variables (acceleration bounds)", fontsize=9)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    _title(fig, ref, "dual decision variables u")
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
+    return _save(fig, out_dir, f"{ref.scenario}_dual", formats)
+
+
+#: The per-scenario figures by kind (`plot --kind`), in drawing order.
+FIGURES = {
+    "path": plot_path,
+    "errors": plot_errors,
+    "joints": plot_joints,
+    "rates": plot_joint_rates,
+    "torques": plot_torques,
+    "dual": plot_dual,
+}
+
+
+def _figures(kinds: Iterable[str] | None):
+    if kinds is None:
+        return list(FIGURES.values())
+    kinds = list(kinds)
+    bad = [k for k in kinds if k not in FIGURES]
+    if bad:
+        raise ResultsError(
+            "--kind", f"unknown figure kind '{bad[0]}'; choose from {', '.join(FIGURES)}"
+        )
+    return [FIGURES[k] for k in FIGURES if k in kinds]
+
+
+def plot_results(
+    results_dir: str | Path,
+    out_dir: str | Path | None = None,
+    methods: Iterable[str] | None = None,
+    formats: Iterable[str] = FORMATS,
+    kinds: Iterable[str] | None = None,
+) -> list[Path]:
+    """Every per-scenario figure of one results directory.
+
+    Args:
+        results_dir: A results directory with time series.
+        out_dir: Where to write (default ``<results_dir>/figures``).
+        methods: Method labels to draw, in drawing order (default all).
+        formats: File formats (``png``, ``pdf``).
+        kinds: Figure kinds (keys of `FIGURES`; default all).
+
+    Returns:
+        The files written.
+
+    Raises:
+        ResultsError: Not a results directory, or no time series.
+    """
+    results_dir = Path(results_dir)
+    out = Path(out_dir) if out_dir is not None else results_dir / "figures"
+    figures = _figures(kinds)
+    runs = load_runs(results_dir, methods)
+    formats = tuple(formats)
+    written = []
+    for scenario in dict.fromkeys(r.scenario for r in runs):
+        sel = [r for r in runs if r.scenario == scenario]
+        for fig in figures:
+            written += fig(sel, out, formats)
+    return written
+
+
+def plot_joint_comparison(
+    runs: list[Run],
+    out_dir: Path,
+    joint: int = 4,
+    formats: Iterable[str] = FORMATS,
+    stem: str = "joint4_comparison",
+) -> list[Path]:
+    """θ_joint of runs of one task that differ in μ/η (paper Fig 9).
+
+    One panel per run with its critical area, then all runs overlaid.
+    """
+    j = joint - 1
+    k_runs = len(runs)
+    cols = 2 if k_runs > 1 else 1
+    rows = math.ceil(k_runs / cols)
+    fig = plt.figure(figsize=(10, 2.6 * (rows + 1) + 0.6))
+    grid = fig.add_gridspec(rows + 1, cols)
+    cmap = plt.get_cmap("viridis")
+    colours = [cmap(i / max(k_runs - 1, 1) * 0.85) for i in range(k_runs)]
+    overlay = fig.add_subplot(grid[rows, :])
+    lo, hi = float(runs[0].lower[j]), float(runs[0].upper[j])
+    all_y = []
+    for idx, r in enumerate(runs):
+        ax = fig.add_subplot(grid[idx // cols, idx % cols])
+        y = r.col(f"q{joint}_rad")
+        k = _keep(y)
+        all_y.append(y)
+        e_lo, e_hi = (float(v[j]) for v in r.edges)
+        _draw_limits(ax, lo, hi, e_lo, e_hi)
+        ax.plot(r.t[k], y[k], **method_style(r.method))
+        margin = JOINT_VIEW_MARGIN * (hi - lo)
+        _fit_ylim(ax, [(r.method, y)], _near_limits(y, lo, hi, e_lo, e_hi),
+                  clip=(lo - margin, hi + margin))  # fmt: skip
+        where = (
+            r.scenario if r.results_dir.name == r.scenario else f"{r.results_dir.name}/{r.scenario}"
+        )
+        ax.set_title(f"{where}: {r.limits_label()}", fontsize=8)
+        ax.set_ylabel(f"θ{joint} [rad]")
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+        overlay.plot(r.t[k], y[k], color=colours[idx], lw=1.3, label=r.limits_label())
+        overlay.axhline(e_lo, color=colours[idx], lw=0.7, ls=":")
+    overlay.axhline(lo, color=LIMIT_COLOUR, lw=0.9, label=f"θ{joint}⁻ = {lo:.3f} rad")
+    start = _parting_time(runs, joint)
+    t_end = max(float(r.t[-1]) for r in runs)
+    left = 0.0 if start is None else start
+    ys = np.concatenate([y[r.t >= left] for r, y in zip(runs, all_y, strict=True)])
+    e_min = min(float(r.edges[0][j]) for r in runs)
+    top = float(np.nanmax(ys))
+    bottom = min(float(np.nanmin(ys)), lo, e_min)
+    pad = 0.06 * (top - bottom)
+    overlay.set_ylim(bottom - pad, top + pad)
+    overlay.set_xlim(left, t_end)
+    span = f" from t = {start:g} s, shortly before they part" if start is not None else ""
+    overlay.set_xlabel("t [s]")
+    overlay.set_ylabel(f"θ{joint} [rad]")
+    overlay.set_title(
+        f"all runs{span} (dotted: each run's critical-area edge ηθ{joint}⁻)", fontsize=8
+    )
+    overlay.grid(alpha=0.3)
+    overlay.legend(fontsize=7, loc="upper left", ncol=3, frameon=False)
+    fig.suptitle(f"joint {joint}: effect of the joint-limit settings ({runs[0].method})",
+                 fontsize=10)  # fmt: skip
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    return _save(fig, out_dir, stem, tuple(formats))
+
+
+def _parting_time(runs: list[Run], joint: int, tol: float = 1e-3) -> float | None:
+    """Whole second 1 s before the runs' θ_joint first differ by more than `tol` [rad].
+
+    None when they part within the first second (or never): the overlay then shows it all.
+    """
+    ts = [r.t for r in runs]
+    n = min(len(t) for t in ts)
+    if n < 2 or not all(np.allclose(t[:n], ts[0][:n]) for t in ts):
+        return None
+    ys = np.stack([r.col(f"q{joint}_rad")[:n] for r in runs])
+    apart = np.flatnonzero(np.ptp(ys, axis=0) > tol)
+    if not apart.size:
+        return None
+    start = math.floor(float(ts[0][apart[0]]) - 1.0)
+    return float(start) if start >= 1.0 else None
+
+
+def _results_dirs(root: Path) -> list[Path]:
+    """`root` itself when it is a results directory, else its result sub-directories."""
+    if (root / "summary.csv").is_file():
+        return [root]
+    if not root.is_dir():
+        raise ResultsError(str(root), "no such directory")
+    subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
+    if not subs:
+        raise ResultsError(str(root), "no summary.csv here or in its sub-directories "
+                           "(not a torqueopt results directory)")  # fmt: skip
+    return subs
+
+
+def comparison_groups(runs: list[Run], method: str | None = None) -> list[list[Run]]:
+    """Groups of runs of the same trajectory that differ in their joint-limit settings.
+
+    Within a group one method is used: `method` if given, else ``dual_network``
+    when every run has it, else the first method every run has.
+    """
+    by_task: dict[str, list[Run]] = {}
+    for r in runs:
+        by_task.setdefault(json.dumps(r.trajectory, sort_keys=True), []).append(r)
+    groups = []
+    for task_runs in by_task.values():
+        keys = {}
+        for r in task_runs:
+            keys.setdefault((str(r.results_dir), r.scenario), []).append(r)
+        if len(keys) < 2:
+            continue
+        common = set.intersection(*({r.method for r in rs} for rs in keys.values()))
+        if method is not None:
+            chosen = method if method in common else None
+        elif "dual_network" in common:
+            chosen = "dual_network"
+        else:
+            order = [r.method for r in task_runs]
+            chosen = next((m for m in order if m in common), None)
+        if chosen is None:
+            continue
+        group = [next(r for r in rs if r.method == chosen) for rs in keys.values()]
+        settings = {r.limits.model_dump_json() for r in group}
+        if len(settings) > 1:
+            groups.append(group)
+    return groups
+
+
+def plot_tree(
+    root: str | Path,
+    out_dir: str | Path | None = None,
+    methods: Iterable[str] | None = None,
+    comparison: bool | None = None,
+    formats: Iterable[str] = FORMATS,
+    joint: int = 4,
+    kinds: Iterable[str] | None = None,
+) -> list[Path]:
+    """Figures of a results directory, or of every results directory under `root`.
+
+    For a tree (e.g. ``results/paper``), each sub-directory's figures go to
+    ``<out>/<name>/``. The joint comparison (Fig 9) is drawn for every group
+    of runs of one task that differ in μ/η: automatically for a tree, always
+    when `comparison` is True (an error if there is no such group), never when
+    it is False.
+
+    Args:
+        root: Results directory or a directory of them.
+        out_dir: Output directory (default ``<root>/figures``).
+        methods: Method labels to draw (default all; missing ones are skipped).
+        comparison: Draw the joint comparison (None: automatic for a tree).
+        formats: File formats.
+        joint: Joint of the comparison, 1-based.
+        kinds: Per-scenario figure kinds (keys of `FIGURES`; default all, none: ``[]``).
+
+    Raises:
+        ResultsError: Nothing to plot.
+    """
+    figures = _figures(kinds)
+    root = Path(root)
+    out = Path(out_dir) if out_dir is not None else root / "figures"
+    dirs = _results_dirs(root)
+    tree = dirs != [root]
+    wanted = None if methods is None else list(dict.fromkeys(methods))
+    loaded: list[tuple[Path, list[Run]]] = []
+    errors = []
+    for d in dirs:
+        try:
+            loaded.append((d, load_runs(d, wanted)))
+        except ResultsError as exc:
+            if not tree:
+                raise
+            errors.append(str(exc))
+    all_runs = [r for _, runs in loaded for r in runs]
+    if not all_runs:
+        raise ResultsError(str(root), "no time series to plot: " + "; ".join(errors))
+    groups: list[list[Run]] = []
+    if tree if comparison is None else comparison:
+        preferred = None
+        if wanted and "dual_network" not in wanted:
+            preferred = wanted[0]
+        groups = comparison_groups(all_runs, preferred)
+        if not groups and comparison:  # checked before drawing anything
+            raise ResultsError(
+                str(root),
+                "no runs of one task that differ in their joint-limit settings (μ, η) to compare",
+            )
+    written: list[Path] = []
+    for d, runs in loaded:
+        target = out / d.name if tree else out
+        for scenario in dict.fromkeys(r.scenario for r in runs):
+            sel = [r for r in runs if r.scenario == scenario]
+            for fig in figures:
+                written += fig(sel, target, tuple(formats))
+    for g_i, group in enumerate(groups):
+        stem = f"joint{joint}_comparison" + (f"_{g_i + 1}" if len(groups) > 1 else "")
+        written += plot_joint_comparison(group, out, joint, formats, stem)
+    return written
+
+
+__all__ = [
+    "METHOD_COLOURS",
+    "Run",
+    "comparison_groups",
+    "load_runs",
+    "method_colour",
+    "plot_joint_comparison",
+    "plot_results",
+    "plot_tree",
+]
