@@ -50,6 +50,22 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
+def constraints_feasible(problem: StepProblem) -> bool:
+    """Whether {θ̈ : Jθ̈ = r̈_d, ξ⁻ ≤ θ̈ ≤ ξ⁺} is non-empty (an LP solved by scipy's HiGHS)."""
+    from scipy.optimize import linprog
+
+    n = problem.n
+    bounds = (
+        [(None, None)] * n
+        if problem.lower is None
+        else list(zip(problem.lower, problem.upper, strict=True))
+    )
+    res = linprog(
+        np.zeros(n), A_eq=problem.jacobian, b_eq=problem.rdd, bounds=bounds, method="highs"
+    )
+    return res.status == 0
+
+
 def installed_backends() -> list[str]:
     """qpsolvers backends importable on this machine, sorted."""
     return sorted(qpsolvers.available_solvers)
@@ -103,7 +119,13 @@ class DirectQP(Method):
             raise StepFailure("error", f"{self.backend}: {type(exc).__name__}: {exc}") from exc
         elapsed = time.perf_counter_ns() - start
         if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
-            raise StepFailure("infeasible", f"{self.backend} found no solution of the QP")
+            # qpsolvers does not say why a backend failed: tell an infeasible problem
+            # from a backend failure by checking the constraints alone.
+            if constraints_feasible(problem):
+                raise StepFailure(
+                    "error", f"{self.backend} found no solution although the QP is feasible"
+                )
+            raise StepFailure("infeasible", f"{self.backend}: the QP constraints are infeasible")
         if commit:
             self._x0 = sol.x
         state = None if sol.y is None else np.asarray(sol.y, dtype=float)

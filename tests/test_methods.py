@@ -170,3 +170,22 @@ def test_infeasible_qp_is_reported(puma):
         with pytest.raises(StepFailure) as info:
             make(name).solve(p)
         assert info.value.status in ("infeasible", "error"), name
+
+
+def test_feasibility_check_tells_infeasible_from_backend_failure(puma):
+    from methods.qp import constraints_feasible
+
+    p = problems(puma, 1, bounded=True)[0]
+    assert constraints_feasible(p)
+    p.lower, p.upper = np.zeros(6), np.zeros(6)
+    assert not constraints_feasible(p)
+
+
+@pytest.mark.parametrize("backend", sorted(set(["daqp", "proxqp"]) & {m[3:] for m in QP_METHODS}))
+def test_native_path_agrees_with_qpsolvers_path(puma, backend):
+    cls = METHODS[f"qp:{backend}"]
+    native, generic = cls(cls.Settings()), cls(cls.Settings(api="qpsolvers"))
+    native.reset(6, 3)
+    generic.reset(6, 3)
+    for p in problems(puma, 20, bounded=True, seed=7, tight=True):
+        np.testing.assert_allclose(native.solve(p).qdd, generic.solve(p).qdd, atol=1e-8)
