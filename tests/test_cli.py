@@ -152,3 +152,19 @@ def test_rk4_is_more_accurate_than_euler(tmp_path):
         errors[integrator] = summary["max_position_error_m"]
     # Euler's local error is O(dt³·θ⃛); RK4's is O(dt⁵): orders of magnitude apart at dt = 10 ms.
     assert (errors["rk4"] < 1e-2 * errors["euler"]).all(), errors
+
+
+def test_console_entry_usage_errors_are_one_line():
+    import subprocess
+    import sys
+
+    for args in (["run", "--bogus"], ["compare", "--format", "docx", "x"], ["nosuchcommand"]):
+        proc = subprocess.run(
+            [sys.executable, "-c", "from torqueopt_cli.cli import main; main()", *args],
+            capture_output=True,
+            text=True,
+        )
+        assert proc.returncode == 2, (args, proc.stderr)
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
+        assert "Traceback" not in proc.stderr

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -79,7 +80,7 @@ def print_summary(summary, console: Console = out) -> None:
         ("min margin [rad]", "right"),
         ("solve med [µs]", "right"),
     ]:
-        table.add_column(col, justify=justify)
+        table.add_column(escape(col), justify=justify)  # "[mm]" is not rich markup
     for row in summary.to_dict("records"):
         status = row["status"]
         if status != "ok":
@@ -264,14 +265,19 @@ def bench(
 
 
 def _click_exceptions():
-    """Click's exception classes (typer ≥ 0.26 vendors click as ``typer._click``)."""
+    """Click's exception classes as typer raises them.
+
+    typer ≥ 0.26 vendors click as ``typer._click`` (a standalone ``click`` that
+    another package installs is then a different class hierarchy).
+    """
     try:
-        from click.exceptions import Abort, ClickException
-    except ImportError:
         from typer._click.exceptions import ClickException
 
-        Abort = typer.Abort
-    return ClickException, Abort
+        return ClickException, typer.Abort
+    except ImportError:  # older typer: plain click
+        from click.exceptions import Abort, ClickException
+
+        return ClickException, Abort
 
 
 def main() -> None:

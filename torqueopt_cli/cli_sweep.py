@@ -1,1 +1,221 @@
-"""Placeholder: commands added in their own issue."""
+"""`torqueopt sweep` and `torqueopt sweep-report`: parameter grids and random tasks."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+from .cli import app, err, guarded, out
+
+
+def _fmt(value: float, scale: float = 1.0) -> str:
+    """3 significant digits, or an em dash for a missing value."""
+    if value is None or not math.isfinite(value):
+        return "—"
+    return f"{value * scale:.3g}"
+
+
+class Executor(StrEnum):
+    local = "local"
+    dask = "dask"
+
+
+def print_report(frame, by: list[str], console: Console = out, title: str = "") -> None:
+    """The per-method aggregate table of a sweep (errors in mm, times in µs)."""
+    table = Table(title=title or "torqueopt sweep report (error and time statistics: ok cases)")
+    table.add_column("method")
+    for col in by:
+        table.add_column(escape(col))
+    for col in (
+        "runs",
+        "success",
+        "max pos err median [mm]",
+        "max pos err worst [mm]",
+        "solve med: median [µs]",
+        "solve med: p90 [µs]",
+    ):
+        table.add_column(escape(col), justify="right")
+    table.add_column("failures")
+    for row in frame.to_dict("records"):
+        table.add_row(
+            escape(str(row["method"])),
+            *[escape(str(row[c])) for c in by],
+            str(row["runs"]),
+            f"{100 * row['success_rate']:.1f} %",
+            _fmt(row["max_position_error_median_m"], 1e3),
+            _fmt(row["max_position_error_worst_m"], 1e3),
+            _fmt(row["solve_time_median_us"]),
+            _fmt(row["solve_time_p90_us"]),
+            escape(row["failures"]),
+        )
+    console.print(table)
+
+
+@app.command()
+@guarded
+def sweep(
+    config: Annotated[Path, typer.Argument(help="TOML config with a \\[sweep] table.")],
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", "-j", min=1, help="Worker processes (default: CPU count)."),
+    ] = None,
+    executor: Annotated[
+        Executor, typer.Option("--executor", help="local: process pool; dask: dask.distributed.")
+    ] = Executor.local,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="dask: address of a running scheduler (tcp://host:8786)."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Complete an interrupted sweep in OUT.")
+    ] = False,
+    out_dir: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="Results directory (default results/<name>-sweep)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing OUT.")] = False,
+    timeseries: Annotated[
+        bool, typer.Option("--timeseries", help="Keep each case's time series in OUT/timeseries/.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no report.")] = False,
+) -> None:
+    """Run every case of CONFIG's \\[sweep] (grid × random tasks × methods), in parallel.
+
+    Each finished case is saved at once in OUT/cases/, so an interrupted sweep
+    loses only the cases in flight; --resume runs the rest.
+    """
+    from .sweep import SweepError, load_sweep
+    from .sweep_exec import execute, payload
+    from .sweep_store import SweepStore, report_frame
+
+    if scheduler and executor != Executor.dask:
+        raise SweepError("--scheduler needs --executor dask")
+    if scheduler and jobs is not None:
+        raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
+    workers = jobs or os.cpu_count() or 1
+    plan = load_sweep(config)
+    target = out_dir if out_dir is not None else Path("results") / f"{plan.name}-sweep"
+    store = SweepStore.prepare(target, resume=resume, force=force)
+    store.write_description(plan)
+    done = store.done()
+    pending = [c for c in plan.cases if c.case_id not in done]
+    reused = len(plan.cases) - len(pending)
+    by_id = {c.case_id: c for c in pending}
+    if not quiet:
+        note = f", {reused} already done" if reused else ""
+        dup = f", {plan.duplicates} duplicate cases run once" if plan.duplicates else ""
+        err.print(
+            f"{plan.name}: {len(plan.cases)} cases ({plan.grid_points} grid points{dup}{note})",
+            highlight=False,
+        )
+        stale = store.stale(plan)
+        if stale:
+            err.print(f"note: {stale} case files in {store.cases_dir} are not in this sweep")
+    counts = {"done": 0, "failed": 0}
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("failed {task.fields[failed]}"),
+        TextColumn("remaining {task.fields[remaining]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=err,
+        disable=quiet,
+        transient=True,
+    )
+
+    def on_result(result: dict) -> None:
+        store.write_case(by_id[result["case_id"]], result)
+        counts["done"] += 1
+        counts["failed"] += result["row"]["status"] != "ok"
+        progress.update(
+            task,
+            advance=1,
+            failed=counts["failed"],
+            remaining=len(pending) - counts["done"],
+        )
+
+    task = progress.add_task(plan.name, total=len(pending), failed=0, remaining=len(pending))
+    start = time.perf_counter()
+    try:
+        execute(
+            [payload(c, timeseries) for c in pending],
+            on_result,
+            executor=executor.value,
+            workers=workers,
+            scheduler=scheduler,
+            on_start=progress.start,  # its refresh thread only once the workers exist
+        )
+    except (KeyboardInterrupt, SweepError):
+        progress.stop()
+        err.print(
+            f"{reused + counts['done']} of {len(plan.cases)} cases saved in {target}; "
+            "run the same command with --resume to finish",
+            highlight=False,
+        )
+        raise
+    finally:
+        progress.stop()
+    wall = time.perf_counter() - start
+    summary, events = store.gather(plan)
+    store.finish(
+        plan,
+        summary,
+        events,
+        {
+            "executor": executor.value,
+            "jobs": None if scheduler else workers,
+            "scheduler": scheduler,
+            "cases_run": len(pending),
+            "cases_reused": reused,
+            "wall_time_s": wall,
+        },
+    )
+    if not quiet:
+        print_report(report_frame(summary), [])
+        err.print(f"results written to {target}", highlight=False)
+
+
+@app.command("sweep-report")
+@guarded
+def sweep_report(
+    results: Annotated[Path, typer.Argument(help="A sweep's results directory (or summary.csv).")],
+    by: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--by", help="Also split by these columns (a grid path, task_kind, …); repeatable."
+        ),
+    ] = None,
+    csv: Annotated[
+        Path | None, typer.Option("--csv", help="Also write the table as CSV (SI units).")
+    ] = None,
+) -> None:
+    """Per method: success rate, max position error and solve-time distribution of a sweep."""
+    from .results import atomic_write_text
+    from .sweep_store import check_by, read_sweep_summary, report_frame
+
+    summary = read_sweep_summary(results)
+    keys = check_by(summary, [p.strip() for b in by or [] for p in b.split(",") if p.strip()])
+    frame = report_frame(summary, keys)
+    print_report(frame, keys)
+    if csv is not None:
+        atomic_write_text(csv, frame.to_csv(index=False, float_format="%.17g"))

@@ -218,63 +218,71 @@ def simulate(
     status, message, failure_time = "ok", "", float("nan")
     last = -1
     wall0 = time.perf_counter()
-    for k in range(N):
-        if profile is not None:
-            profile[k, 0] = clock()
-        try:
-            if k == k_unreachable:
-                raise StepFailure(
-                    "unreachable",
-                    f"desired point is {distance[k]:.4f} m from the base, beyond the reach "
-                    f"{robot.reach:.4f} m",
-                )
-            terms = robot.terms(q, qd)
-            if rcond2:
-                check_rank(terms.jacobian, rcond2, singularity_threshold)
+    # A diverging run overflows on its way to the explicit finiteness checks below.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(N):
             if profile is not None:
-                profile[k, 1] = clock()
-            prob = assemble(q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k])
-            if profile is not None:
-                profile[k, 2] = clock()
-            sol = solve(prob, True)
-            if profile is not None:
-                profile[k, 3] = clock()
-            qdd = sol.qdd
-            if not math.isfinite(qdd @ qdd):
-                raise StepFailure("diverged", "method returned non-finite accelerations")
-        except StepFailure as exc:
-            status, message, failure_time = exc.status, exc.message, float(t[k])
-            break
-        except Exception as exc:  # a plug-in's bug ends its own run only
-            status, message = "error", f"{type(exc).__name__}: {exc}"
-            failure_time = float(t[k])
-            break
-        Q[k], QD[k], QDD[k] = q, qd, qdd
-        HH[k], BB[k], JJ[k], JD[k], POS[k] = (
-            terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
-        )  # fmt: skip
-        if pose:
-            ROT[k] = terms.rotation
-        SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
-        if state is not None and sol.state is not None:
-            state[k, : len(sol.state)] = sol.state
-        last = k
-        if k == steps:
-            break
-        if integrator == "euler":
-            q = q + dt * qd + (0.5 * dt * dt) * qdd
-            qd = qd + dt * qdd
-        else:
+                profile[k, 0] = clock()
             try:
-                q, qd = _rk4_step(robot, method, assemble, q, qd, qdd, t[k], dt, trajectory, m)
+                if k == k_unreachable:
+                    raise StepFailure(
+                        "unreachable",
+                        f"desired point is {distance[k]:.4f} m from the base, beyond the reach "
+                        f"{robot.reach:.4f} m",
+                    )
+                terms = robot.terms(q, qd)
+                if rcond2:
+                    check_rank(terms.jacobian, rcond2, singularity_threshold)
+                if profile is not None:
+                    profile[k, 1] = clock()
+                prob = assemble(
+                    q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k]
+                )
+                if profile is not None:
+                    profile[k, 2] = clock()
+                sol = solve(prob, True)
+                if profile is not None:
+                    profile[k, 3] = clock()
+                qdd = sol.qdd
+                if not math.isfinite(qdd @ qdd):
+                    raise StepFailure("diverged", "method returned non-finite accelerations")
             except StepFailure as exc:
                 status, message, failure_time = exc.status, exc.message, float(t[k])
                 break
-        if profile is not None:
-            profile[k, 4] = clock()
-        if not math.isfinite(q @ q + qd @ qd):
-            status, message, failure_time = "diverged", "joint state became non-finite", t[k + 1]
-            break
+            except Exception as exc:  # a plug-in's bug ends its own run only
+                status, message = "error", f"{type(exc).__name__}: {exc}"
+                failure_time = float(t[k])
+                break
+            Q[k], QD[k], QDD[k] = q, qd, qdd
+            HH[k], BB[k], JJ[k], JD[k], POS[k] = (
+                terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
+            )  # fmt: skip
+            if pose:
+                ROT[k] = terms.rotation
+            SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
+            if state is not None and sol.state is not None:
+                state[k, : len(sol.state)] = sol.state
+            last = k
+            if k == steps:
+                break
+            if integrator == "euler":
+                q = q + dt * qd + (0.5 * dt * dt) * qdd
+                qd = qd + dt * qdd
+            else:
+                try:
+                    q, qd = _rk4_step(robot, method, assemble, q, qd, qdd, t[k], dt, trajectory, m)
+                except StepFailure as exc:
+                    status, message, failure_time = exc.status, exc.message, float(t[k])
+                    break
+            if profile is not None:
+                profile[k, 4] = clock()
+            if not math.isfinite(q @ q + qd @ qd):
+                status, message, failure_time = (
+                    "diverged",
+                    "joint state became non-finite",
+                    t[k + 1],
+                )
+                break
     wall = time.perf_counter() - wall0
     L = last + 1
     Q, QD, QDD, HH, BB, JJ, JD = Q[:L], QD[:L], QDD[:L], HH[:L], BB[:L], JJ[:L], JD[:L]
