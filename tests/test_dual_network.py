@@ -356,7 +356,6 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
     integration floor: the direct QP's error at the same dt (0.0665 mm when measured).
     Each c is a full 10 s run at dt = 1 ms (~2–4 s each).
     """
-    import copy
     import tomllib
     from pathlib import Path
 
