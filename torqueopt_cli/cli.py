@@ -167,11 +167,23 @@ def validate(
     configs: Annotated[list[Path], typer.Argument(help="TOML config files.")],
 ) -> None:
     """Check CONFIG files without running them."""
-    from .config import load_config
+    from .config import parse_config, read_toml
     from .runner import make_plan
 
     for c in configs:
-        plan = make_plan(load_config(c))
+        raw = read_toml(c)
+        if "sweep" in raw:
+            from .sweep import plan_sweep
+
+            sweep = plan_sweep(raw, str(c), Path(c))
+            out.print(
+                f"{c}: ok (sweep: {sweep.grid_points} grid points, {len(sweep.cases)} cases "
+                f"on {sweep.robot})",
+                highlight=False,
+                soft_wrap=True,
+            )
+            continue
+        plan = make_plan(parse_config(raw, str(c), Path(c)))
         out.print(
             f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
             f"= {len(plan.cases)} runs on {plan.robot.name})",

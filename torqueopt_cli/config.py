@@ -290,6 +290,23 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
     return LoadedConfig(name=name, path=path, raw=raw, config=cfg, scenarios=scenarios)
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file.
+
+    Raises:
+        ConfigError: Missing file, not UTF-8, or malformed TOML (with its line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(str(path), "config file does not exist")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), f"malformed TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), "not a UTF-8 text file") from None
+
+
 def load_config(path: str | Path) -> LoadedConfig:
     """Read and validate a TOML config file.
 
@@ -297,12 +314,9 @@ def load_config(path: str | Path) -> LoadedConfig:
         ConfigError: Missing file, malformed TOML (with its line) or an invalid field.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(str(path), "config file does not exist")
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"malformed TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(str(path), "not a UTF-8 text file") from None
+    raw = read_toml(path)
+    if "sweep" in raw:
+        raise ConfigError(
+            f"{path}: sweep", "a config with a [sweep] table is run by `torqueopt sweep`"
+        )
     return parse_config(raw, str(path), path)

@@ -30,7 +30,6 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -49,6 +48,7 @@ from .config import (
     SimulationConfig,
     Strict,
     parse_config,
+    read_toml,
     validation_to_config_error,
 )
 from .exceptions import ConfigError, TorqueoptError
@@ -726,12 +726,5 @@ def load_sweep(path: str | Path) -> SweepPlan:
         ConfigError: Missing file, malformed TOML or an invalid field.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(str(path), "config file does not exist")
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"malformed TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(str(path), "not a UTF-8 text file") from None
+    raw = read_toml(path)
     return plan_sweep(raw, str(path), path)
