@@ -161,6 +161,19 @@ _INF = math.inf
 # --------------------------------------------------------------------------- settings
 
 
+def initial_state(u0: list[float] | None, size: int, where: str) -> np.ndarray:
+    """The network's initial state u(0): the configured `u0`, or zeros.
+
+    Raises:
+        ConfigError: `u0` is not `size` = m + n finite values.
+    """
+    if u0 is None:
+        return np.zeros(size)
+    if len(u0) != size or not all(math.isfinite(x) for x in u0):
+        raise ConfigError(where, f"needs m+n = {size} finite values", list(u0))
+    return np.array(u0, dtype=float)
+
+
 class DualNetworkSettings(MethodSettings):
     c: float = Field(
         1e-6, gt=0, allow_inf_nan=False, description="Capacitance c in [s] (paper: 1e-6)."
@@ -588,16 +601,7 @@ class DualNeuralNetwork(Method):
         return n + m
 
     def reset(self, n: int, m: int) -> None:
-        N = n + m
-        u0 = self.settings.u0
-        if u0 is None:
-            self._u = np.zeros(N)
-        else:
-            if len(u0) != N or not all(math.isfinite(x) for x in u0):
-                raise ConfigError(
-                    "methods.dual_network.u0", f"needs m+n = {N} finite values", list(u0)
-                )
-            self._u = np.array(u0, dtype=float)
+        self._u = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
         self._mode = None
         self._first = True
 
@@ -907,16 +911,7 @@ class DiscreteDualNetwork(Method):
         return n + m
 
     def reset(self, n: int, m: int) -> None:
-        N = n + m
-        u0 = self.settings.u0
-        if u0 is None:
-            self._u0 = np.zeros(N)
-        else:
-            if len(u0) != N or not all(math.isfinite(x) for x in u0):
-                raise ConfigError(
-                    "methods.dual_network_discrete.u0", f"needs m+n = {N} finite values", list(u0)
-                )
-            self._u0 = np.array(u0, dtype=float)
+        self._u0 = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
         self._u = self._u0.copy()
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:

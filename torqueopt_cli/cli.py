@@ -59,6 +59,20 @@ def _root(
     _state["debug"] = debug
 
 
+def progress_bar(quiet: bool) -> Progress:
+    """The progress bar of long commands, on stderr, gone when done."""
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[last]}"),
+        console=err,
+        disable=quiet,
+        transient=True,
+    )
+
+
 def _fmt(value: float, scale: float = 1.0, digits: int = 3) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "—"
@@ -135,16 +149,7 @@ def run(
         fail("two configs would write the same results directory; give them distinct names")
     any_failed = False
     for plan, target in zip(plans, targets, strict=True):
-        with Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TextColumn("{task.fields[last]}"),
-            console=err,
-            disable=quiet,
-            transient=True,
-        ) as progress:
+        with progress_bar(quiet) as progress:
             task = progress.add_task(plan.loaded.name, total=len(plan.cases), last="")
 
             def tick(res, task=task, progress=progress):

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import tempfile
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
@@ -34,22 +31,6 @@ def _split(values: list[str] | None) -> list[str] | None:
     if not values:
         return None
     return [part.strip() for v in values for part in v.split(",") if part.strip()]
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Binary sibling of `results.atomic_write_text` (temporary file renamed over `path`)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
 
 
 @app.command()
@@ -118,7 +99,7 @@ def compare(
         select_scenarios,
         version_warning,
     )
-    from .results import atomic_write_text, read_summary
+    from .results import atomic_write_bytes, atomic_write_text, read_summary
 
     plot_format = None
     if plot is not None:
@@ -156,4 +137,4 @@ def compare(
     else:
         typer.echo(text, nl=False)
     if figure is not None:
-        _atomic_write_bytes(plot, figure)  # type: ignore[arg-type]
+        atomic_write_bytes(plot, figure)  # type: ignore[arg-type]

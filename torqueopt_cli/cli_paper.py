@@ -6,10 +6,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .cli import app, err, fail, guarded, out
+from .cli import app, err, fail, guarded, out, progress_bar
 
 
 def print_claims(claims, console=out) -> None:
@@ -80,16 +79,7 @@ def reproduce(
     if out_dir.exists() and not force:
         raise ResultsError(str(out_dir), "results directory exists; use --force to replace it")
     total = paper.case_count(plans[0])
-    with Progress(
-        TextColumn("[bold]reproduce"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[last]}"),
-        console=err,
-        disable=quiet,
-        transient=True,
-    ) as progress:
+    with progress_bar(quiet) as progress:
         task = progress.add_task("reproduce", total=total, last="")
 
         def tick(name, res):
