@@ -11,6 +11,7 @@ name and renamed.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import platform
@@ -103,8 +104,13 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     atomic_write_text(path, frame.to_csv(index=False, float_format="%.17g"))
 
 
+@functools.cache
 def git_commit(start: Path | None = None) -> str:
-    """The git commit of the source tree (with ``-dirty``), or ``unknown``."""
+    """The git commit of the source tree (with ``-dirty``), or ``unknown``.
+
+    Read once per process, so every file of one command names the same commit
+    even if the tree changes while it runs.
+    """
     where = start or Path(__file__).resolve().parent
     try:
         out = subprocess.run(
