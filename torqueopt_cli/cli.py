@@ -253,9 +253,9 @@ def bench(
     from .results import atomic_write_text
     from .runner import make_plan
 
-    path = (
-        config or Path(__file__).resolve().parent.parent / "configs" / "paper" / "line_limits.toml"
-    )
+    from .paper import CONFIG_DIR
+
+    path = config or CONFIG_DIR / "line_limits.toml"
     plan = make_plan(load_config(path))
     if smoke:
         steps = steps or 300

@@ -59,6 +59,8 @@ from .runner import CaseResult, Plan, make_plan, run_plan
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
+if not CONFIG_DIR.is_dir():  # installed from a wheel: the configs are in the checkout
+    CONFIG_DIR = Path("configs") / "paper"
 #: The experiments of SPEC §4–§5, in the order of the claims table.
 EXPERIMENTS: tuple[str, ...] = (
     "circle_10cm",
