@@ -250,10 +250,9 @@ def bench(
 
     from .bench import PARTS, bench_plan
     from .config import load_config
+    from .paper import CONFIG_DIR
     from .results import atomic_write_text
     from .runner import make_plan
-
-    from .paper import CONFIG_DIR
 
     path = config or CONFIG_DIR / "line_limits.toml"
     plan = make_plan(load_config(path))
