@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -63,7 +63,6 @@ class RunRecord:
     failure_time: float = float("nan")
     message: str = ""
     wall_time: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -110,7 +109,7 @@ def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
 
 
 class _Task:
-    """Task-space error and required acceleration for one robot task."""
+    """Task-space error for one robot task (orientation held at `rot0` for a pose task)."""
 
     def __init__(self, robot: Robot, rot0: np.ndarray):
         self.pose = robot.m == 6
