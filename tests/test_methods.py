@@ -189,3 +189,24 @@ def test_native_path_agrees_with_qpsolvers_path(puma, backend):
     generic.reset(6, 3)
     for p in problems(puma, 20, bounded=True, seed=7, tight=True):
         np.testing.assert_allclose(native.solve(p).qdd, generic.solve(p).qdd, atol=1e-8)
+
+
+def test_third_party_methods_register_through_entry_points(monkeypatch):
+    import importlib.metadata
+
+    import methods as registry
+
+    class External(InertiaWeightedPseudoinverse):
+        name = "external_pinv"
+
+    ep = importlib.metadata.EntryPoint("ext", "x:y", "torqueopt.methods")
+    monkeypatch.setattr(ep.__class__, "load", lambda self: External)
+    monkeypatch.setattr(
+        importlib.metadata, "entry_points", lambda group=None: [ep] if group else []
+    )
+    monkeypatch.delitem(registry.METHODS, "external_pinv", raising=False)
+    registry._load_entry_points()
+    try:
+        assert registry.get_method_class("external_pinv") is External
+    finally:
+        registry.METHODS.pop("external_pinv", None)

@@ -147,6 +147,22 @@ def test_infeasible_ends_only_that_run():
     assert rows[("tight", "pseudoinverse")]["status"] == "ok"  # ignores the bounds
 
 
+def test_no_equilibrium_ends_only_that_run():
+    # The same contradictory bounds: the dual network has no resting point and says so.
+    plan = _plan(
+        [{"name": "tight", "trajectory": {"kind": "line", "length": 0.05, "duration": 1.0},
+          "joint_limits": {"mu": 1e6, "eta": 0.01}}],
+        methods_list=[{"name": "dual_network"}, {"name": "pseudoinverse"}],
+    )  # fmt: skip
+    summary, _ = run_plan(plan, None)
+    rows = {(r["scenario"], r["method"]): r for r in summary.to_dict("records")}
+    failed = rows[("tight", "dual_network")]
+    assert failed["status"] == "no_equilibrium" and 0 < failed["failure_time_s"] < 1.0
+    assert "infeasible" in failed["message"]
+    _complete(rows[("line", "dual_network")])
+    _complete(rows[("tight", "pseudoinverse")])
+
+
 def test_unreachable_line():
     plan = _plan([{"name": "far", "trajectory": {"kind": "line", "length": 1.5,
                                                  "direction": [1, 0, 0.3], "duration": 1.0}}],
