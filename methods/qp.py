@@ -78,7 +78,8 @@ class QPSettings(MethodSettings):
     api: Literal["native", "qpsolvers"] = Field(
         "native",
         description="'native': the backend's own API where torqueopt has a fast path "
-        "(daqp, proxqp: warm-started, preallocated); 'qpsolvers': the generic path.",
+        "(daqp, proxqp, osqp, clarabel: set up once, updated in place); "
+        "'qpsolvers': the generic path.",
     )
 
 
@@ -244,5 +245,130 @@ class _ProxqpNative:
                             state=np.concatenate([res.y, res.z]))  # fmt: skip
 
 
+class _SparseNative:
+    """Base of the sparse backends: fixed CSC patterns set up once, data updated in place.
+
+    P is H's upper triangle; the constraint rows are [J; I] (or [J; I; −I] for a
+    one-sided cone form), so only the values change from step to step.
+    """
+
+    #: Rows stacked under J in the constraint matrix, each scaling the identity.
+    identity_blocks: tuple[float, ...] = (1.0,)
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import scipy.sparse as sp
+
+        self.n, self.m, self.options = n, m, options
+        rows, cols = np.triu_indices(n)
+        order = np.lexsort((rows, cols))  # CSC order: by column, then row
+        self.p_rows, self.p_cols = rows[order], cols[order]
+        self.P = sp.csc_matrix(np.triu(np.ones((n, n))))
+        self.solver, self.box = None, None
+        self._sp = sp
+
+    def _constraints(self, box: bool):
+        n, m = self.n, self.m
+        blocks = [np.ones((m, n))] + ([s * np.eye(n) for s in self.identity_blocks] if box else [])
+        A = self._sp.csc_matrix(np.vstack(blocks))
+        # Column-major values of A: J's column, then one identity entry per block.
+        values = np.empty((m + (len(self.identity_blocks) if box else 0), n))
+        if box:
+            values[m:] = np.asarray(self.identity_blocks)[:, None]
+        return A, values
+
+    def _p_values(self, p: StepProblem) -> np.ndarray:
+        return p.inertia[self.p_rows, self.p_cols]
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        box = p.lower is not None
+        start = time.perf_counter_ns()
+        if self.solver is None or box != self.box:
+            self.A, self.values = self._constraints(box)
+            self.values[: self.m] = p.jacobian
+            self.A.data[:] = self.values.T.ravel()
+            self.P.data[:] = self._p_values(p)
+            self._setup(p, box)
+            self.box = box
+        else:
+            self.values[: self.m] = p.jacobian
+            self._update(p, self.values.T.ravel())
+        x, iterations = self._run()
+        return StepSolution(x, time.perf_counter_ns() - start, iterations=iterations)
+
+
+class _OsqpNative(_SparseNative):
+    """OSQP set up once; `update` of P, A values and q, l, u at every step."""
+
+    def _bounds(self, p: StepProblem):
+        if p.lower is None:
+            return p.rdd, p.rdd
+        return np.concatenate([p.rdd, p.lower]), np.concatenate([p.rdd, p.upper])
+
+    def _setup(self, p: StepProblem, box: bool) -> None:
+        import osqp
+
+        self._status = osqp.SolverStatus
+        lo, up = self._bounds(p)
+        self.solver = osqp.OSQP()
+        self.solver.setup(P=self.P, q=p.bias, A=self.A, l=lo, u=up, verbose=False, **self.options)
+
+    def _update(self, p: StepProblem, a_values: np.ndarray) -> None:
+        lo, up = self._bounds(p)
+        self.solver.update(q=p.bias, l=lo, u=up, Px=self._p_values(p), Ax=a_values)
+
+    def _run(self):
+        res = self.solver.solve(raise_error=False)
+        status = res.info.status_val
+        if status != self._status.OSQP_SOLVED:
+            infeasible = status in (
+                self._status.OSQP_PRIMAL_INFEASIBLE,
+                self._status.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+            )
+            self.solver = None  # start the next step from a fresh setup
+            raise StepFailure("infeasible" if infeasible else "error", f"osqp: {res.info.status}")
+        return np.array(res.x), int(res.info.iter)
+
+
+class _ClarabelNative(_SparseNative):
+    """Clarabel set up once (presolve off, so data updates are allowed), updated in place."""
+
+    identity_blocks = (1.0, -1.0)  # ξ⁻ ≤ θ̈ ≤ ξ⁺ as θ̈ ≤ ξ⁺ and −θ̈ ≤ −ξ⁻
+
+    def _rhs(self, p: StepProblem) -> np.ndarray:
+        if p.lower is None:
+            return np.asarray(p.rdd, dtype=float)
+        return np.concatenate([p.rdd, p.upper, -p.lower])
+
+    def _setup(self, p: StepProblem, box: bool) -> None:
+        import clarabel
+
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False
+        for key, value in self.options.items():
+            setattr(settings, key, value)
+        cones = [clarabel.ZeroConeT(self.m)]
+        if box:
+            cones.append(clarabel.NonnegativeConeT(2 * self.n))
+        self.solver = clarabel.DefaultSolver(self.P, p.bias, self.A, self._rhs(p), cones, settings)
+
+    def _update(self, p: StepProblem, a_values: np.ndarray) -> None:
+        self.solver.update(P=self._p_values(p), q=p.bias, A=a_values, b=self._rhs(p))
+
+    def _run(self):
+        sol = self.solver.solve()
+        status = str(sol.status)
+        if status != "Solved":
+            self.solver = None
+            kind = "infeasible" if "PrimalInfeasible" in status else "error"
+            raise StepFailure(kind, f"clarabel: {status}")
+        return np.array(sol.x), int(sol.iterations)
+
+
 #: Backends with a native fast path.
-NATIVE: dict[str, type] = {"daqp": _DaqpNative, "proxqp": _ProxqpNative}
+NATIVE: dict[str, type] = {
+    "daqp": _DaqpNative,
+    "proxqp": _ProxqpNative,
+    "osqp": _OsqpNative,
+    "clarabel": _ClarabelNative,
+}

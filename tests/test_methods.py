@@ -10,6 +10,7 @@ from conftest import random_state
 from methods import METHODS, StepProblem
 from methods.null_space import NullSpace
 from methods.pseudoinverse import InertiaWeightedPseudoinverse
+from methods.qp import NATIVE
 from torqueopt_cli.config import JointLimitsConfig
 from torqueopt_cli.simulation import acceleration_bounds
 
@@ -181,7 +182,7 @@ def test_feasibility_check_tells_infeasible_from_backend_failure(puma):
     assert not constraints_feasible(p)
 
 
-@pytest.mark.parametrize("backend", sorted(set(["daqp", "proxqp"]) & {m[3:] for m in QP_METHODS}))
+@pytest.mark.parametrize("backend", sorted(set(NATIVE) & {m[3:] for m in QP_METHODS}))
 def test_native_path_agrees_with_qpsolvers_path(puma, backend):
     cls = METHODS[f"qp:{backend}"]
     native, generic = cls(cls.Settings()), cls(cls.Settings(api="qpsolvers"))
