@@ -230,6 +230,13 @@ def test_reproduce_quick_writes_the_layout(short_configs, tmp_path):
         assert half["dt_s"].tolist() == [5e-4] and half["steps"].tolist() == [400]
         assert not (out / exp / paper.HALF_DT_DIR / "timeseries").exists()
     assert not (out / "figures").exists()
+    # The experiments ran in parallel (--jobs defaults to the CPU count); serially the
+    # claims are the same.
+    serial = tmp_path / "serial"
+    serial_args = [*args[:-1], "--no-figures", "--jobs", "1"]
+    serial_args[serial_args.index(str(out))] = str(serial)
+    assert runner.invoke(app, serial_args).exit_code == 0
+    pd.testing.assert_frame_equal(claims, pd.read_csv(serial / "claims.csv", keep_default_na=False))
     # `plot` on the reproduction's tree: per-experiment figures (half_dt/ is not one of the
     # experiments) and, automatically, the joint-4 comparison of the runs that differ in μ.
     drawn = runner.invoke(app, ["plot", str(out), "--kind", "joints", "--format", "png"])

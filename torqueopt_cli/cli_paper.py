@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -69,6 +70,10 @@ def reproduce(
         bool, typer.Option("--no-figures", help="Do not draw the figures.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    jobs: Annotated[
+        int,
+        typer.Option("--jobs", "-j", min=1, help="Worker processes (default: the CPU count)."),
+    ] = os.cpu_count() or 1,
 ) -> None:
     """Run Zhang & Wang's experiments and print the claims table (paper vs measured)."""
     from . import paper
@@ -83,10 +88,17 @@ def reproduce(
         task = progress.add_task("reproduce", total=total, last="")
 
         def tick(name, res):
-            progress.update(task, advance=1, last=f"{name} / {res.method}")
+            progress.update(task, advance=1, last=name if res is None else f"{name} / {res.method}")
 
         result = paper.reproduce(
-            out_dir, force=force, figures=not no_figures, on_case=tick, plans=plans
+            out_dir,
+            force=force,
+            figures=not no_figures,
+            on_case=tick,
+            plans=plans,
+            config_dir=config_dir,
+            quick=quick,
+            jobs=jobs,
         )
     print_claims(result.claims)
     err.print(

@@ -44,7 +44,9 @@ from __future__ import annotations
 
 import copy
 import math
+import multiprocessing
 from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -640,6 +642,31 @@ def case_count(plans: list[ExperimentPlans]) -> int:
     )
 
 
+def _plans_of(ep: ExperimentPlans) -> list[Plan]:
+    return [p for p in (ep.main, ep.half, ep.rk4, ep.rk4_half) if p is not None]
+
+
+def _run_experiment(
+    ep: ExperimentPlans, method: str, stage: Path, tick: Callable | None
+) -> tuple[str, pd.DataFrame, dict[str, Measurement]]:
+    """Run one experiment's plans into ``stage/<experiment>/`` and measure the claim method."""
+    summary, events = run_plan(ep.main, stage / ep.name, on_case=tick)
+    measured = {"main": measurement_from_frames(ep.name, summary, events, method)}
+    for plan_, where in ((ep.half, HALF_DT_DIR), (ep.rk4, RK4_DIR), (ep.rk4_half, RK4_HALF_DIR)):
+        if plan_ is None:
+            continue
+        s2, e2 = run_plan(plan_, stage / ep.name / where, on_case=tick, timeseries=False)
+        measured[where] = measurement_from_frames(ep.name, s2, e2, method)
+    return ep.name, summary, measured
+
+
+def _run_experiment_in_worker(
+    config_dir: Path, name: str, quick: bool, method: str, stage: Path
+) -> tuple[str, pd.DataFrame, dict[str, Measurement]]:
+    (ep,), _, _ = plan_experiments(config_dir, [name], quick)
+    return _run_experiment(ep, method, stage, None)
+
+
 def reproduce(
     out: Path,
     *,
@@ -648,8 +675,9 @@ def reproduce(
     experiments: list[str] | None = None,
     config_dir: Path = CONFIG_DIR,
     figures: bool = True,
-    on_case: Callable[[str, CaseResult], None] | None = None,
+    on_case: Callable[[str, CaseResult | None], None] | None = None,
     plans: tuple[list[ExperimentPlans], str, str] | None = None,
+    jobs: int = 1,
 ) -> Reproduction:
     """Run the experiments and write the results, the claims table and the figures.
 
@@ -665,8 +693,10 @@ def reproduce(
         experiments: Subset of `EXPERIMENTS`; the other claims show "not run".
         config_dir: Directory of the experiment configs.
         figures: Draw the figures (`plots.plot_tree`).
-        on_case: Progress callback, called with the experiment name and each case.
+        on_case: Progress callback, called with the experiment name and each case
+            (with None for the case when experiments run in worker processes).
         plans: Result of `plan_experiments` when the caller already made it.
+        jobs: Worker processes; above 1, experiments run in parallel (one per process).
 
     Raises:
         ConfigError: A config is invalid (nothing has run then).
@@ -679,25 +709,43 @@ def reproduce(
     at_rk4_half: dict[str, Measurement] = {}
     summaries: dict[str, pd.DataFrame] = {}
     written: list[Path] = []
+
+    def collect(name: str, summary: pd.DataFrame, measured: dict[str, Measurement]) -> None:
+        summaries[name] = summary
+        for key, into in (("main", at_dt), (HALF_DT_DIR, at_half), (RK4_DIR, at_rk4),
+                          (RK4_HALF_DIR, at_rk4_half)):  # fmt: skip
+            if key in measured:
+                into[name] = measured[key]
+
     with staging_dir(Path(out), force) as stage:
-        for ep in exp_plans:
+        if jobs > 1 and len(exp_plans) > 1:
+            # Experiments are independent: one per worker process, each re-planned there
+            # from the same configs (Pinocchio models do not cross process boundaries).
+            context = multiprocessing.get_context("spawn")
+            names = [ep.name for ep in exp_plans]
+            with ProcessPoolExecutor(max_workers=min(jobs, len(names)), mp_context=context) as pool:
+                futures = {
+                    pool.submit(
+                        _run_experiment_in_worker, config_dir, name, quick, method, stage
+                    ): ep
+                    for name, ep in zip(names, exp_plans, strict=True)
+                }
+                for future in as_completed(futures):
+                    ep = futures[future]
+                    name, summary, measured = future.result()
+                    collect(name, summary, measured)
+                    if on_case:
+                        for _ in range(sum(len(p.cases) for p in _plans_of(ep))):
+                            on_case(name, None)
+            summaries = {ep.name: summaries[ep.name] for ep in exp_plans}  # table order
+        else:
+            for ep in exp_plans:
 
-            def tick(res, name=ep.name):
-                if on_case:
-                    on_case(name, res)
+                def tick(res, name=ep.name):
+                    if on_case:
+                        on_case(name, res)
 
-            summary, events = run_plan(ep.main, stage / ep.name, on_case=tick)
-            summaries[ep.name] = summary
-            at_dt[ep.name] = measurement_from_frames(ep.name, summary, events, method)
-            for plan_, where, into in (
-                (ep.half, HALF_DT_DIR, at_half),
-                (ep.rk4, RK4_DIR, at_rk4),
-                (ep.rk4_half, RK4_HALF_DIR, at_rk4_half),
-            ):
-                if plan_ is None:
-                    continue
-                s2, e2 = run_plan(plan_, stage / ep.name / where, on_case=tick, timeseries=False)
-                into[ep.name] = measurement_from_frames(ep.name, s2, e2, method)
+                collect(*_run_experiment(ep, method, stage, tick))
         claims = claims_frame(at_dt, at_half, method, note, at_rk4, at_rk4_half)
         write_csv(stage / "claims.csv", claims)
         atomic_write_text(stage / "claims.md", claims_markdown(claims, summaries))
