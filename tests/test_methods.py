@@ -211,3 +211,20 @@ def test_third_party_methods_register_through_entry_points(monkeypatch):
         assert registry.get_method_class("external_pinv") is External
     finally:
         registry.METHODS.pop("external_pinv", None)
+
+
+def test_simulation_bounds_are_the_formula_of_the_spec(puma):
+    """The ξ± recorded by a run equal μ(ηθ± − θ) evaluated on its own θ (SPEC §1)."""
+    from torqueopt_cli.config import FeedbackConfig
+    from torqueopt_cli.simulation import simulate
+    from torqueopt_cli.trajectories import Line
+
+    limits = JointLimitsConfig(mu=20.0, eta=0.9)
+    rec = simulate(
+        puma, Line(puma.tip_position(np.zeros(6)), 0.5, "sin2", 0.05), make("qp:daqp"),
+        dt=0.01, duration=0.5, q0=np.zeros(6), qd0=np.zeros(6), limits=limits,
+        feedback=FeedbackConfig(),
+    )  # fmt: skip
+    np.testing.assert_allclose(rec.lower, 20.0 * (0.9 * puma.lower - rec.q), rtol=1e-15)
+    np.testing.assert_allclose(rec.upper, 20.0 * (0.9 * puma.upper - rec.q), rtol=1e-15)
+    assert np.all(rec.qdd >= rec.lower - 1e-9) and np.all(rec.qdd <= rec.upper + 1e-9)

@@ -79,7 +79,14 @@ def acceleration_bounds(
     of each range: ηθ± becomes c + η(θ± − c), c = (θ⁻ + θ⁺)/2.
     """
     lo, hi = critical_boundaries(lower, upper, limits)
-    return limits.mu * (lo - q), limits.mu * (hi - q)
+    return bounds_from_edges(q, lo, hi, limits.mu)
+
+
+def bounds_from_edges(
+    q: np.ndarray, lo_edge: np.ndarray, hi_edge: np.ndarray, mu: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """ξ⁻ = μ(e⁻ − θ), ξ⁺ = μ(e⁺ − θ) from precomputed critical-area edges e± (any shape of θ)."""
+    return mu * (lo_edge - q), mu * (hi_edge - q)
 
 
 def critical_boundaries(
@@ -139,6 +146,11 @@ def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
         )
 
 
+def orientation_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """World-frame orientation error log3(R_desired R_actualᵀ) in [rad], shape (3,)."""
+    return pin.log3(desired @ actual.T)
+
+
 class _Task:
     """Task-space error for one robot task (orientation held at `rot0` for a pose task)."""
 
@@ -149,7 +161,7 @@ class _Task:
     def error(self, desired: np.ndarray, terms) -> np.ndarray:
         if not self.pose:
             return desired - terms.position
-        e_rot = pin.log3(self.rot0 @ terms.rotation.T)  # world-frame orientation error
+        e_rot = orientation_error(self.rot0, terms.rotation)
         return np.concatenate([desired[:3] - terms.position[:3], e_rot])
 
 
@@ -238,10 +250,8 @@ def simulate(
         if use_feedback:
             rdd = rdd + kp * task.error(pd, terms) + kd * (vd - terms.jacobian @ qd)
         if bounded:
-            return StepProblem(
-                terms.inertia, terms.bias, terms.jacobian, rdd,
-                mu * (lo_edge - q), mu * (hi_edge - q), ts, elapsed,
-            )  # fmt: skip
+            lo, hi = bounds_from_edges(q, lo_edge, hi_edge, mu)
+            return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed)
         return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed)
 
     q, qd = np.array(q0, dtype=float), np.array(qd0, dtype=float)
@@ -322,9 +332,9 @@ def simulate(
     perr = pos_d[:L] - POS[:L]
     if pose and L:
         rot0 = task.rot0
-        perr[:, 3:] = [pin.log3(rot0 @ R.T) for R in ROT[:L]]
+        perr[:, 3:] = [orientation_error(rot0, R) for R in ROT[:L]]
     if use_limits:
-        lower, upper = mu * (lo_edge - Q), mu * (hi_edge - Q)
+        lower, upper = bounds_from_edges(Q, lo_edge, hi_edge, mu)
     else:
         lower = upper = np.full((L, n), np.nan)
     return RunRecord(
