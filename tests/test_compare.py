@@ -552,3 +552,19 @@ def test_shifted_geometric_mean():
     assert reports.shifted_geometric_mean(np.array([5.0, 5.0]), 10.0) == pytest.approx(5.0)
     x = np.array([1.0, 100.0])
     assert reports.shifted_geometric_mean(x, 10.0) == pytest.approx(math.sqrt(11 * 110) - 10)
+
+
+def test_a_tree_of_results_directories(results, tmp_path):
+    """A directory without summary.csv stands for its sub-directories that have one."""
+    import shutil
+
+    tree = tmp_path / "tree"
+    shutil.copytree(results, tree / "a")
+    direct = compare(tree / "a", "--format", "csv")
+    via_tree = compare(tree, "--format", "csv")
+    assert direct.exit_code == 0 and via_tree.exit_code == 0, via_tree.output
+    assert direct.stdout == via_tree.stdout
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    res = compare(empty)
+    assert res.exit_code == 2 and len(res.stderr.strip().splitlines()) == 1

@@ -99,7 +99,7 @@ def compare(
         select_scenarios,
         version_warning,
     )
-    from .results import atomic_write_bytes, atomic_write_text, read_summary
+    from .results import atomic_write_bytes, atomic_write_text, expand_results, read_summary
 
     plot_format = None
     if plot is not None:
@@ -110,7 +110,7 @@ def compare(
                 f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
             )
     summaries, metas = [], []
-    for path in results:
+    for path in expand_results(results):
         frame, meta = read_summary(path)
         summaries.append((str(path), frame))
         metas.append((str(path), meta))

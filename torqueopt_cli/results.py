@@ -219,6 +219,18 @@ def timeseries_name(scenario: str, method: str) -> str:
     return f"{scenario}__{method.replace(':', '-')}.csv"
 
 
+def expand_results(paths: list[Path]) -> list[Path]:
+    """Each path as given, or, for a directory without ``summary.csv``, its sub-directories
+    that have one (e.g. ``results/paper`` → one results directory per experiment)."""
+    out: list[Path] = []
+    for path in map(Path, paths):
+        children = []
+        if path.is_dir() and not (path / "summary.csv").exists():
+            children = sorted(p.parent for p in path.glob("*/summary.csv"))
+        out.extend(children or [path])
+    return out
+
+
 def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a results directory or a summary CSV and check its schema.
 
