@@ -168,3 +168,16 @@ def test_console_entry_usage_errors_are_one_line():
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
         assert "Traceback" not in proc.stderr
+
+
+def test_cartesian_feedback_removes_euler_drift(tmp_path):
+    # r̈_d = r̈ − J̇θ̇ + Kp·e + Kd·ė (SPEC §1, off by default): the closed loop corrects drift.
+    errors = {}
+    for name, feedback in (("open", ""), ("closed", "[feedback]\nkp = 400.0\nkd = 40.0\n")):
+        path = tmp_path / f"{name}.toml"
+        path.write_text(SMALL + feedback)
+        out = tmp_path / name
+        assert runner.invoke(app, ["run", str(path), "--out", str(out), "-q"]).exit_code == 0
+        summary = pd.read_csv(out / "summary.csv").set_index(["scenario", "method"])
+        errors[name] = summary["final_position_error_m"]
+    assert (errors["closed"] < 0.5 * errors["open"]).all(), errors
