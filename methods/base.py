@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 
-@dataclass
+@dataclass(slots=True)
 class StepProblem:
     """One control step's optimisation problem.
 
@@ -58,7 +58,7 @@ class StepProblem:
         return self.lower is not None
 
 
-@dataclass
+@dataclass(slots=True)
 class StepSolution:
     """What a method returns for one step.
 

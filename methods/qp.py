@@ -178,8 +178,8 @@ class _DaqpNative:
         if exitflag < 1:
             status = "infeasible" if exitflag in (-1, -2) else "error"
             raise StepFailure(status, f"daqp exit flag {exitflag}")
-        return StepSolution(np.array(x), elapsed, iterations=int(info["iterations"]),
-                            state=np.asarray(info["lam"], dtype=float))  # fmt: skip
+        # The multipliers are not recorded (state_size is 0 for the QP variants).
+        return StepSolution(x, elapsed, iterations=int(info["iterations"]))
 
 
 class _ProxqpNative:
