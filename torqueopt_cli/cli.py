@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import math
 import os
 import sys
 import traceback
@@ -17,6 +16,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from .exceptions import ResultsError, TorqueoptError
+from .reports import format_sig
 
 app = typer.Typer(
     add_completion=False,
@@ -73,12 +73,6 @@ def progress_bar(quiet: bool) -> Progress:
     )
 
 
-def _fmt(value: float, scale: float = 1.0, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "—"
-    return f"{value * scale:.{digits}g}"
-
-
 def print_summary(summary, console: Console = out) -> None:
     """The end-of-run table: errors in mm, torque, limits and solve time."""
     table = Table(title="torqueopt summary", show_lines=False)
@@ -103,13 +97,13 @@ def print_summary(summary, console: Console = out) -> None:
             row["scenario"],
             row["method"],
             status,
-            _fmt(row["max_position_error_m"], 1e3),
-            _fmt(row["max_acceleration_error_m_s2"], 1e3),
-            _fmt(row["peak_torque_Nm"]),
-            _fmt(row["torque_cost"]),
-            _fmt(row["limit_violation_rad"]),
-            _fmt(row["min_limit_margin_rad"]),
-            _fmt(row["solve_time_median_us"]),
+            format_sig(row["max_position_error_m"], 1e3),
+            format_sig(row["max_acceleration_error_m_s2"], 1e3),
+            format_sig(row["peak_torque_Nm"]),
+            format_sig(row["torque_cost"]),
+            format_sig(row["limit_violation_rad"]),
+            format_sig(row["min_limit_margin_rad"]),
+            format_sig(row["solve_time_median_us"]),
         )
     console.print(table)
 

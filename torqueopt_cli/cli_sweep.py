@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from enum import StrEnum
@@ -23,13 +22,7 @@ from rich.progress import (
 from rich.table import Table
 
 from .cli import app, err, guarded, out
-
-
-def _fmt(value: float, scale: float = 1.0) -> str:
-    """3 significant digits, or an em dash for a missing value."""
-    if value is None or not math.isfinite(value):
-        return "—"
-    return f"{value * scale:.3g}"
+from .reports import format_sig
 
 
 class Executor(StrEnum):
@@ -59,10 +52,10 @@ def print_report(frame, by: list[str], console: Console = out, title: str = "") 
             *[escape(str(row[c])) for c in by],
             str(row["runs"]),
             f"{100 * row['success_rate']:.1f} %",
-            _fmt(row["max_position_error_median_m"], 1e3),
-            _fmt(row["max_position_error_worst_m"], 1e3),
-            _fmt(row["solve_time_median_us"]),
-            _fmt(row["solve_time_p90_us"]),
+            format_sig(row["max_position_error_median_m"], 1e3),
+            format_sig(row["max_position_error_worst_m"], 1e3),
+            format_sig(row["solve_time_median_us"]),
+            format_sig(row["solve_time_p90_us"]),
             escape(row["failures"]),
         )
     console.print(table)

@@ -56,6 +56,7 @@ import pandas as pd
 
 from .config import LoadedConfig, load_config, parse_config
 from .exceptions import ConfigError
+from .reports import format_sig
 from .results import atomic_write_text, git_commit, staging_dir, write_csv
 from .runner import CaseResult, Plan, make_plan, run_plan
 
@@ -487,24 +488,16 @@ def claims_markdown(
                     exp,
                     r["method"],
                     status,
-                    _g(r["max_position_error_m"], 1e3),
-                    _g(r["max_acceleration_error_m_s2"], 1e3),
-                    _g(r["limit_violation_rad"]),
-                    _g(r["torque_cost"]),
-                    _g(r["peak_torque_Nm"]),
-                    _g(r["solve_time_median_us"]),
+                    format_sig(r["max_position_error_m"], 1e3),
+                    format_sig(r["max_acceleration_error_m_s2"], 1e3),
+                    format_sig(r["limit_violation_rad"]),
+                    format_sig(r["torque_cost"]),
+                    format_sig(r["peak_torque_Nm"]),
+                    format_sig(r["solve_time_median_us"]),
                 ]
                 lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
-
-
-def _g(value: Any, scale: float = 1.0) -> str:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        return "—"
-    return f"{v * scale:.3g}" if math.isfinite(v) else "—"
 
 
 # --------------------------------------------------------------------------- running

@@ -251,6 +251,19 @@ def round_sig(value: float, sig: int = SIGNIFICANT) -> float:
 _SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
+def format_sig(value: Any, scale: float = 1.0, digits: int = 3) -> str:
+    """`value`·`scale` to `digits` significant digits; an em dash when missing or not finite.
+
+    The plain formatter of the terminal and Markdown summaries (`format_number`
+    is the table formatter of `compare`, with unit-aware exponents).
+    """
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return "—"
+    return f"{v * scale:.{digits}g}" if math.isfinite(v) else "—"
+
+
 def format_number(value: float, style: Literal["markdown", "latex"], sig: int = SIGNIFICANT) -> str:
     """A number with `sig` significant figures, plain between 1e-3 and 1e5, else ×10ⁿ.
 
