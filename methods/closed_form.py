@@ -1,7 +1,13 @@
-"""Shared linear algebra of the closed-form methods.
+"""Shared linear algebra of the closed-form methods: one equality-constrained QP.
 
-LAPACK is called directly (`scipy.linalg.lapack`): for 6×6 matrices the
-wrappers of `numpy.linalg` cost ten times the factorisation itself.
+Both closed-form methods solve
+
+    min ½ xᵀQx + cᵀx   s.t.   J x = r,
+
+whose optimum is the solution of the KKT system [[Q, Jᵀ], [J, 0]] [x; λ] = [−c; r]
+(Q symmetric positive definite, J of full row rank). For the sizes here (n + m ≤ 13)
+one LAPACK ``dgesv`` on a preallocated KKT matrix is the cheapest exact route from
+Python: each further numpy or LAPACK call costs about as much as the factorisation.
 """
 
 from __future__ import annotations
@@ -11,46 +17,44 @@ from scipy.linalg import lapack
 
 from torqueopt_cli.exceptions import StepFailure
 
-#: A task matrix whose reciprocal condition number (estimated from its
-#: Cholesky factor's diagonal, squared) falls below this is treated as
-#: singular: the methods then stop with status ``singular`` rather than return
-#: accelerations amplified by ~1/rcond.
+#: A KKT matrix whose LU factor has min |u_ii| / max |u_ii| below this is treated as
+#: singular (an estimate of its reciprocal condition number): the methods then stop
+#: with status ``singular`` rather than return accelerations amplified by ~1/rcond.
 RCOND_SINGULAR = 1e-10
 
-_potrf = lapack.dpotrf
-_potrs = lapack.dpotrs
+_gesv = lapack.dgesv
 
 
-def cholesky(matrix: np.ndarray, what: str = "inertia matrix") -> np.ndarray:
-    """Lower Cholesky factor of an SPD matrix; `StepFailure("singular")` otherwise."""
-    L, info = _potrf(matrix, lower=1, clean=0)
-    if info != 0:
-        raise StepFailure("singular", f"{what} is not positive definite")
-    # Python floats: for a 3×3 or 6×6 factor this beats numpy's reductions.
-    d = L.diagonal().tolist()
-    lo, hi = min(d), max(d)
-    if not (lo > 0.0 and (lo / hi) ** 2 >= RCOND_SINGULAR):  # also catches NaN
-        raise StepFailure("singular", f"{what} is singular (rcond ~{(lo / hi) ** 2:.1e})")
-    return L
+class EqualityQP:
+    """KKT solve of min ½xᵀQx + cᵀx s.t. Jx = r, with buffers allocated once.
 
-
-def cho_solve(L: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve (L Lᵀ) x = rhs."""
-    x, info = _potrs(L, rhs, lower=1)
-    if info != 0:  # pragma: no cover - only on malformed input
-        raise StepFailure("error", f"dpotrs failed (info {info})")
-    return x
-
-
-def weighted_task_solution(
-    H_factor: np.ndarray, G_jt: np.ndarray, J: np.ndarray, rdd: np.ndarray, hinv_b: np.ndarray
-) -> np.ndarray:
-    """θ̈ = G Jᵀ (J G Jᵀ)⁻¹ (r̈_d + J H⁻¹b) − H⁻¹b, given G Jᵀ and H⁻¹b.
-
-    The inertia-weighted pseudoinverse (G = H⁻¹) and the torque-norm optimum
-    (G = H⁻¹W⁻²H⁻¹) share this form.
+    Args:
+        n: Number of variables (joints).
+        m: Number of equality rows (task coordinates).
     """
-    A = J @ G_jt
-    L = cholesky(A, "the task matrix J G Jᵀ (Jacobian rank loss)")
-    lam = cho_solve(L, rdd + J @ hinv_b)
-    return G_jt @ lam - hinv_b
+
+    def __init__(self, n: int, m: int):
+        self.n, self.m = n, m
+        self._kkt = np.zeros((n + m, n + m))
+        self._rhs = np.zeros(n + m)
+
+    def solve(self, Q: np.ndarray, c: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """The minimiser x, shape (n,); `StepFailure("singular")` for a singular system."""
+        n = self.n
+        K, rhs = self._kkt, self._rhs
+        K[:n, :n] = Q
+        K[:n, n:] = J.T
+        K[n:, :n] = J
+        np.negative(c, out=rhs[:n])
+        rhs[n:] = r
+        lu, _, x, info = _gesv(K, rhs)
+        # Python floats: for a 9×9 factor this beats numpy's reductions.
+        d = [abs(v) for v in lu.diagonal().tolist()]
+        lo, hi = min(d), max(d)
+        if info != 0 or not lo >= RCOND_SINGULAR * hi:  # also catches NaN
+            raise StepFailure(
+                "singular",
+                "the KKT matrix [[Q, Jᵀ], [J, 0]] is singular (Jacobian rank loss; "
+                f"rcond ~{lo / hi if hi else 0.0:.1e})",
+            )
+        return x[:n]

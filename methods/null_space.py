@@ -9,9 +9,10 @@ has the closed form (Kazerounian & Nedungadi 1988), with G = H⁻¹W⁻²H⁻¹,
 
     θ̈ = G Jᵀ(J G Jᵀ)⁻¹(r̈_d + JH⁻¹b) − H⁻¹b,
 
-the same optimum computed with two Cholesky factorisations instead of two
-SVDs. `formula = "projection"` runs the projection form literally (slower;
-the tests check that both agree).
+the minimiser of ½θ̈ᵀ(HW²H)θ̈ + (HW²b)ᵀθ̈ (= ½‖Wτ‖² up to a constant) subject
+to Jθ̈ = r̈_d; ``formula = "closed_form"`` computes it from that QP's KKT system
+(`closed_form.EqualityQP`, one LU instead of two SVDs). `formula = "projection"`
+runs the projection form literally (slower; the tests check that both agree).
 """
 
 from __future__ import annotations
@@ -22,10 +23,10 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from torqueopt_cli.exceptions import ConfigError
+from torqueopt_cli.exceptions import ConfigError, StepFailure
 
 from .base import Method, MethodSettings, StepProblem, StepSolution
-from .closed_form import RCOND_SINGULAR, cho_solve, cholesky, weighted_task_solution
+from .closed_form import RCOND_SINGULAR, EqualityQP
 
 
 class NullSpaceSettings(MethodSettings):
@@ -56,6 +57,7 @@ class NullSpace(Method):
                 "methods.null_space.torque_ranges", f"needs {n} values, one per joint", ranges
             )
         self._w = None if ranges is None else 1.0 / np.asarray(ranges, dtype=float)
+        self._kkt = EqualityQP(n, m)
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()
@@ -66,19 +68,24 @@ class NullSpace(Method):
         return StepSolution(qdd, time.perf_counter_ns() - start)
 
     def _closed_form(self, p: StepProblem) -> np.ndarray:
-        H, b, J = p.inertia, p.bias, p.jacobian
-        m = J.shape[0]
-        L = cholesky(H)
-        sol = cho_solve(L, np.column_stack([J.T, b]))
-        hinv_jt = sol[:, :m]
-        if self._w is not None:
-            hinv_jt = hinv_jt / (self._w**2)[:, None]  # W⁻²H⁻¹Jᵀ
-        g_jt = cho_solve(L, hinv_jt)  # H⁻¹W⁻²H⁻¹Jᵀ
-        return weighted_task_solution(L, g_jt, J, p.rdd, sol[:, m])
+        H, b = p.inertia, p.bias
+        kkt = getattr(self, "_kkt", None)
+        if kkt is None or kkt.n != p.n or kkt.m != p.m:
+            self.reset(p.n, p.m)
+            kkt = self._kkt
+        if self._w is None:
+            Q, c = H @ H, H @ b  # H W²H and H W²b with W = I (H is symmetric)
+        else:
+            WH = self._w[:, None] * H
+            Q, c = WH.T @ WH, WH.T @ (self._w * b)
+        return kkt.solve(Q, c, p.jacobian, p.rdd)
 
     def _projection(self, p: StepProblem) -> np.ndarray:
         H, b, J, rdd = p.inertia, p.bias, p.jacobian, p.rdd
-        cholesky(J @ J.T, "J Jᵀ (Jacobian rank loss)")
+        # J Jᵀ must be safely invertible for J⁺ (the same test as the closed form's).
+        w = np.linalg.eigvalsh(J @ J.T)
+        if not w[0] >= RCOND_SINGULAR * w[-1] or not w[-1] > 0.0:
+            raise StepFailure("singular", "J Jᵀ is singular (Jacobian rank loss)")
         J_pinv = np.linalg.pinv(J, rcond=RCOND_SINGULAR)
         N = np.eye(p.n) - J_pinv @ J
         WH = H if self._w is None else self._w[:, None] * H

@@ -3,16 +3,17 @@
 Minimises τᵀH⁻¹τ subject to Jθ̈ = r̈_d only; joint limits are ignored.
 
     θ̈ = H⁻¹Jᵀ(JH⁻¹Jᵀ)⁻¹(r̈_d + JH⁻¹b) − H⁻¹b
+
+This is the minimiser of ½θ̈ᵀHθ̈ + bᵀθ̈ (= ½τᵀH⁻¹τ up to a constant) subject to
+Jθ̈ = r̈_d, computed from its KKT system (`closed_form.EqualityQP`).
 """
 
 from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from .base import Method, StepProblem, StepSolution
-from .closed_form import cho_solve, cholesky, weighted_task_solution
+from .closed_form import EqualityQP
 
 
 class InertiaWeightedPseudoinverse(Method):
@@ -20,15 +21,14 @@ class InertiaWeightedPseudoinverse(Method):
     uses_bounds = False
     description = "inertia-weighted pseudoinverse (Nedungadi-Kazerounian), ignores joint limits"
 
+    def reset(self, n: int, m: int) -> None:
+        self._kkt = EqualityQP(n, m)
+
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()
-        H, b, J = problem.inertia, problem.bias, problem.jacobian
-        m = J.shape[0]
-        L = cholesky(H)
-        # H⁻¹Jᵀ and H⁻¹b from one factorisation and one multi-RHS solve.
-        rhs = np.empty((J.shape[1], m + 1))
-        rhs[:, :m] = J.T
-        rhs[:, m] = b
-        sol = cho_solve(L, rhs)
-        qdd = weighted_task_solution(L, sol[:, :m], J, problem.rdd, sol[:, m])
+        kkt = getattr(self, "_kkt", None)
+        if kkt is None or kkt.n != problem.n or kkt.m != problem.m:
+            self.reset(problem.n, problem.m)
+            kkt = self._kkt
+        qdd = kkt.solve(problem.inertia, problem.bias, problem.jacobian, problem.rdd)
         return StepSolution(qdd, time.perf_counter_ns() - start)

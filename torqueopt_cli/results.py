@@ -100,8 +100,35 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def write_csv(path: Path, frame: pd.DataFrame) -> None:
-    """Write a DataFrame atomically as CSV with full float precision."""
-    atomic_write_text(path, frame.to_csv(index=False, float_format="%.17g"))
+    """Write a DataFrame atomically as CSV with full float precision.
+
+    Floats are written as Python's shortest round-trip repr (read back bit for
+    bit), NaN as an empty field. An all-numeric frame (the time series) takes a
+    path that is several times faster than pandas' writer, same text.
+    """
+    if all(dtype.kind in "fiu" for dtype in frame.dtypes) and len(frame.columns):
+        atomic_write_text(path, _numeric_csv(frame))
+    else:
+        atomic_write_text(path, frame.to_csv(index=False, float_format=_repr_float))
+
+
+class _ReprFloat(str):
+    """A float_format for pandas that is repr (shortest round-trip), as a %-format."""
+
+    def __mod__(self, value):
+        return repr(float(value))
+
+
+_repr_float = _ReprFloat("%r")
+
+
+def _numeric_csv(frame: pd.DataFrame) -> str:
+    """CSV text of an all-numeric frame, as pandas writes it with repr floats."""
+    columns = [frame[c].tolist() for c in frame.columns]
+    # 'nan' only occurs as a value here (column names are in the header line).
+    body = "\n".join([",".join(map(repr, row)) for row in zip(*columns, strict=True)])
+    header = ",".join(map(str, frame.columns))
+    return f"{header}\n{body.replace('nan', '')}\n" if len(frame) else f"{header}\n"
 
 
 @functools.cache

@@ -134,7 +134,17 @@ def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
     """`StepFailure("singular")` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
     gram = jacobian @ jacobian.T
     if gram.shape[0] == 3:
-        lo, hi = sym3_extreme_eigenvalues(gram.tolist())
+        a = gram.tolist()
+        (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
+        tr = a00 + a11 + a22
+        det = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (
+            a01 * a12 - a11 * a02
+        )
+        # Sufficient test first: λ_max ≤ tr and det ≤ λ_min λ_max² give
+        # λ_min/λ_max ≥ det/tr³ (rounding in det is ~1e-16·tr³, far below rcond2·tr³).
+        if det >= rcond2 * tr * tr * tr and tr > 0.0:  # NaN fails
+            return
+        lo, hi = sym3_extreme_eigenvalues(a)
         info = 0
     else:
         w, _, info = _syevd(gram, compute_v=0)
@@ -209,17 +219,15 @@ def simulate(
     n, m = robot.n, robot.m
     steps = int(round(duration / dt))
     t = np.arange(steps + 1) * dt
-    pos_d, vel_d, acc_d = trajectory.evaluate(t)
-    pose = m == 6
-    if pose:  # pose task: orientation held at its initial value
-        zeros = np.zeros((steps + 1, 3))
-        pos_d = np.hstack([pos_d, zeros])
-        vel_d = np.hstack([vel_d, zeros])
-        acc_d = np.hstack([acc_d, zeros])
+    pose = m == 6  # pose task: orientation held at its initial value
+    pos_d, vel_d, acc_d = _padded(trajectory.evaluate(t), pose)
     method.reset(n, m)
     k_state = method.state_size(n, m)
     N = steps + 1
-    Q, QD, QDD = np.empty((N, n)), np.empty((N, n)), np.empty((N, n))
+    # State X[k] = [θ; θ̇] at t_k; the loop works on views of its rows.
+    X = np.empty((N, 2 * n))
+    X[0, :n], X[0, n:] = q0, qd0
+    QDD = np.empty((N, n))
     HH, BB = np.empty((N, n, n)), np.empty((N, n))
     JJ, JD, POS = np.empty((N, m, n)), np.empty((N, m)), np.empty((N, m))
     ROT = np.empty((N, 3, 3)) if pose else None
@@ -235,6 +243,8 @@ def simulate(
     if use_limits:
         lo_edge, hi_edge = critical_boundaries(robot.lower, robot.upper, limits)
         mu = limits.mu
+        # ξ± = μ(e± − θ) = μe± − μθ: the constant part once.
+        mu_lo, mu_hi = mu * lo_edge, mu * hi_edge
     clock = time.perf_counter_ns
     solve = method.solve
     # The desired path leaving the reach sphere is 'unreachable' at its first such step.
@@ -244,17 +254,30 @@ def simulate(
         outside = np.flatnonzero(distance > robot.reach + REACH_TOLERANCE)
         k_unreachable = int(outside[0]) if outside.size else -1
     rcond2 = singularity_threshold**2  # compared with λ_min/λ_max of J Jᵀ
+    euler = integrator == "euler"
+    if euler:
+        # X[k+1] = Φ X[k] + Γ θ̈: θ ← θ + dt θ̇ + ½dt² θ̈, θ̇ ← θ̇ + dt θ̈ (two matvecs).
+        eye, zero = np.eye(n), np.zeros((n, n))
+        PHI = np.block([[eye, dt * eye], [zero, eye]])
+        GAM = np.vstack([(0.5 * dt * dt) * eye, dt * eye])
+    else:
+        mid = _padded(trajectory.evaluate(t[:-1] + 0.5 * dt), pose)
+        stage_data = (mid, (pos_d, vel_d, acc_d))
 
     def assemble(q, qd, ts, terms, elapsed, pd, vd, ad):
+        """The step's QP from the robot terms (also used by the rk4 stages)."""
         rdd = ad - terms.jdot_qd
         if use_feedback:
             rdd = rdd + kp * task.error(pd, terms) + kd * (vd - terms.jacobian @ qd)
         if bounded:
-            lo, hi = bounds_from_edges(q, lo_edge, hi_edge, mu)
-            return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed)
+            mq = mu * q
+            return StepProblem(
+                terms.inertia, terms.bias, terms.jacobian, rdd, mu_lo - mq, mu_hi - mq, ts, elapsed
+            )
         return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed)
 
-    q, qd = np.array(q0, dtype=float), np.array(qd0, dtype=float)
+    robot_terms = robot.terms
+    t_list = t.tolist()
     status, message, failure_time = "ok", "", float("nan")
     last = -1
     wall0 = time.perf_counter()
@@ -263,6 +286,8 @@ def simulate(
         for k in range(N):
             if profile is not None:
                 profile[k, 0] = clock()
+            xk = X[k]
+            q, qd = xk[:n], xk[n:]
             try:
                 if k == k_unreachable:
                     raise StepFailure(
@@ -270,13 +295,14 @@ def simulate(
                         f"desired point is {distance[k]:.4f} m from the base, beyond the reach "
                         f"{robot.reach:.4f} m",
                     )
-                terms = robot.terms(q, qd)
+                # Views of the Pinocchio data, stored below before the next call.
+                terms = robot_terms(q, qd, False)
                 if rcond2:
                     check_rank(terms.jacobian, rcond2, singularity_threshold)
                 if profile is not None:
                     profile[k, 1] = clock()
                 prob = assemble(
-                    q, qd, t[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k]
+                    q, qd, t_list[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k]
                 )
                 if profile is not None:
                     profile[k, 2] = clock()
@@ -284,16 +310,16 @@ def simulate(
                 if profile is not None:
                     profile[k, 3] = clock()
                 qdd = sol.qdd
-                if not math.isfinite(qdd @ qdd):
+                if k == steps and not math.isfinite(qdd @ qdd):  # else checked via X[k+1]
                     raise StepFailure("diverged", "method returned non-finite accelerations")
             except StepFailure as exc:
-                status, message, failure_time = exc.status, exc.message, float(t[k])
+                status, message, failure_time = exc.status, exc.message, t_list[k]
                 break
             except Exception as exc:  # a plug-in's bug ends its own run only
                 status, message = "error", f"{type(exc).__name__}: {exc}"
-                failure_time = float(t[k])
+                failure_time = t_list[k]
                 break
-            Q[k], QD[k], QDD[k] = q, qd, qdd
+            QDD[k] = qdd
             HH[k], BB[k], JJ[k], JD[k], POS[k] = (
                 terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
             )  # fmt: skip
@@ -305,27 +331,35 @@ def simulate(
             last = k
             if k == steps:
                 break
-            if integrator == "euler":
-                q = q + dt * qd + (0.5 * dt * dt) * qdd
-                qd = qd + dt * qdd
+            xn = X[k + 1]
+            if euler:
+                np.dot(PHI, xk, out=xn)
+                xn += GAM @ qdd
             else:
                 try:
-                    q, qd = _rk4_step(robot, method, assemble, q, qd, qdd, t[k], dt, trajectory, m)
+                    xn[:n], xn[n:] = _rk4_step(
+                        robot_terms, method, assemble, q, qd, qdd, k, t_list, dt, stage_data
+                    )
                 except StepFailure as exc:
-                    status, message, failure_time = exc.status, exc.message, float(t[k])
+                    status, message, failure_time = exc.status, exc.message, t_list[k]
                     break
             if profile is not None:
                 profile[k, 4] = clock()
-            if not math.isfinite(q @ q + qd @ qd):
-                status, message, failure_time = (
-                    "diverged",
-                    "joint state became non-finite",
-                    t[k + 1],
-                )
+            if not math.isfinite(xn @ xn):
+                if not math.isfinite(qdd @ qdd):
+                    status, message, failure_time = (
+                        "diverged", "method returned non-finite accelerations", t_list[k],
+                    )  # fmt: skip
+                    last = k - 1  # the step's θ̈ is not a result
+                else:
+                    status, message, failure_time = (
+                        "diverged", "joint state became non-finite", t_list[k + 1],
+                    )  # fmt: skip
                 break
     wall = time.perf_counter() - wall0
     L = last + 1
-    Q, QD, QDD, HH, BB, JJ, JD = Q[:L], QD[:L], QDD[:L], HH[:L], BB[:L], JJ[:L], JD[:L]
+    Q, QD = X[:L, :n], X[:L, n:]
+    QDD, HH, BB, JJ, JD = QDD[:L], HH[:L], BB[:L], JJ[:L], JD[:L]
     # Everything below is derived in bulk from the stored states.
     tau = np.einsum("kij,kj->ki", HH, QDD) + BB
     acc_actual = np.einsum("kij,kj->ki", JJ, QDD) + JD
@@ -361,28 +395,37 @@ def simulate(
     )
 
 
-def _rk4_step(robot, method, assemble, q, qd, qdd1, t0, dt, trajectory, m):
-    """Classical RK4 on (θ, θ̇); stages 2–4 evaluate the method without committing."""
+def _padded(values, pose: bool):
+    """(position, velocity, acceleration) of the path, with zero rotation rows for a pose task."""
+    if not pose:
+        return values
+    return tuple(np.hstack([x, np.zeros((len(x), 3))]) for x in values)
 
-    def accel(qs, qds, ts, elapsed):
-        pd, vd, ad = (x[0] for x in trajectory.evaluate(np.array([ts])))
-        if m == 6:
-            pd, vd, ad = (np.concatenate([x, np.zeros(3)]) for x in (pd, vd, ad))
-        terms = robot.terms(qs, qds)
+
+def _rk4_step(robot_terms, method, assemble, q, qd, qdd1, k, t_list, dt, stage_data):
+    """Classical RK4 on (θ, θ̇) from step k; stages 2–4 evaluate the method without committing.
+
+    `stage_data` holds the desired path at the half steps and at the steps, evaluated in bulk.
+    """
+    (pm, vm, am), (pn, vn, an) = stage_data
+    h = dt
+    t_mid = t_list[k] + 0.5 * h
+
+    def accel(qs, qds, ts, elapsed, pd, vd, ad):
+        terms = robot_terms(qs, qds, False)
         prob = assemble(qs, qds, ts, terms, elapsed, pd, vd, ad)
         out = method.solve(prob, commit=False).qdd
         if not math.isfinite(out @ out):
             raise StepFailure("diverged", "method returned non-finite accelerations")
         return out
 
-    h = dt
     k1q, k1v = qd, qdd1
     k2q = qd + 0.5 * h * k1v
-    k2v = accel(q + 0.5 * h * k1q, qd + 0.5 * h * k1v, t0 + 0.5 * h, 0.5 * h)
+    k2v = accel(q + 0.5 * h * k1q, k2q, t_mid, 0.5 * h, pm[k], vm[k], am[k])
     k3q = qd + 0.5 * h * k2v
-    k3v = accel(q + 0.5 * h * k2q, qd + 0.5 * h * k2v, t0 + 0.5 * h, 0.5 * h)
+    k3v = accel(q + 0.5 * h * k2q, k3q, t_mid, 0.5 * h, pm[k], vm[k], am[k])
     k4q = qd + h * k3v
-    k4v = accel(q + h * k3q, qd + h * k3v, t0 + h, h)
+    k4v = accel(q + h * k3q, k4q, t_list[k + 1], h, pn[k + 1], vn[k + 1], an[k + 1])
     q_new = q + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
     qd_new = qd + h / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
     return q_new, qd_new

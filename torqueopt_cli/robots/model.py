@@ -144,12 +144,15 @@ class Robot:
         """Names of the n actuated joints, in order."""
         return [self.model.names[j] for j in range(1, self.model.njoints)]
 
-    def terms(self, q: np.ndarray, qd: np.ndarray) -> RobotTerms:
+    def terms(self, q: np.ndarray, qd: np.ndarray, copy: bool = True) -> RobotTerms:
         """Compute all terms at one state, with one Pinocchio pass each.
 
         Args:
             q: Joint positions θ in [rad] (or [m]), shape (n,).
             qd: Joint velocities θ̇ in [rad/s], shape (n,).
+            copy: False returns `inertia`, `bias` and `position` as views of the
+                Pinocchio data, valid until the next call (the simulation loop
+                stores them at once; this saves three copies per step).
 
         Returns:
             The terms at (q, qd).
@@ -161,13 +164,17 @@ class Robot:
         oMf = pin.updateFramePlacement(model, data, fid)
         jac = pin.getFrameJacobian(model, data, fid, self._frame)
         acc = pin.getFrameClassicalAcceleration(model, data, fid, self._frame)
-        inertia = data.M.copy()
-        bias = data.nle.copy()
         if self.m == 3:
-            return RobotTerms(oMf.translation.copy(), None, jac[:3], acc.linear, inertia, bias)
+            if copy:
+                return RobotTerms(
+                    oMf.translation.copy(), None, jac[:3], acc.linear, data.M.copy(),
+                    data.nle.copy(),
+                )  # fmt: skip
+            return RobotTerms(oMf.translation, None, jac[:3], acc.linear, data.M, data.nle)
         rotation = oMf.rotation.copy()
         position = np.concatenate([oMf.translation, pin.log3(rotation)])
         jdot_qd = np.concatenate([acc.linear, acc.angular])
+        inertia, bias = (data.M.copy(), data.nle.copy()) if copy else (data.M, data.nle)
         return RobotTerms(position, rotation, jac, jdot_qd, inertia, bias)
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
