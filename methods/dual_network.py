@@ -152,6 +152,7 @@ from scipy.linalg import lapack
 
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 
+from . import dual_network_kernel
 from .base import Method, MethodSettings, StepProblem, StepSolution
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
@@ -204,6 +205,11 @@ class DualNetworkSettings(MethodSettings):
     )
     max_pieces: int = Field(
         10000, ge=1, description="Safety cap on linear pieces per call (exceeded: error)."
+    )
+    compiled: bool = Field(
+        True,
+        description="Take the numba-compiled fast path for steps whose pattern is proven "
+        "final (same formulas; every other step runs the Python path). False: Python only.",
     )
 
 
@@ -596,6 +602,8 @@ class DualNeuralNetwork(Method):
         self._index_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         #: How the final piece of each call was evaluated (diagnostics for the benchmark).
         self.path_counts = {"settled": 0, "eigen": 0}
+        #: Calls answered by the compiled fast path (diagnostics and tests).
+        self.compiled_steps = 0
 
     def state_size(self, n: int, m: int) -> int:
         return n + m
@@ -604,6 +612,8 @@ class DualNeuralNetwork(Method):
         self._u = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
         self._mode = None
         self._first = True
+        self._kernel = dual_network_kernel.kernel() if self.settings.compiled else None
+        self._no_bounds = np.zeros(n)
 
     # -- the flow ----------------------------------------------------------------------------
 
@@ -864,9 +874,15 @@ class DualNeuralNetwork(Method):
         dt = float(problem.dt)
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise StepFailure("error", f"dual network: invalid elapsed time dt = {dt!r}")
+        if self._kernel is not None and not (self._first and st.warm_start):
+            out = self._compiled_step(problem, dt, commit, start)
+            if out is not None:
+                return out
         d = _prepare(problem)
         u = self._u
         mode = self._mode
+        if isinstance(mode, np.ndarray):  # left by the compiled path
+            mode = mode.tolist()
         pieces = 0
         z, scale = self._start(d, u)
         if self._first and st.warm_start:
@@ -880,6 +896,57 @@ class DualNeuralNetwork(Method):
         if commit:
             self._u = u
             self._mode = mode
+            self._first = False
+        return StepSolution(
+            qdd=qdd,
+            solve_time_ns=time.perf_counter_ns() - start,
+            iterations=pieces,
+            residual=residual,
+            state=u.copy(),
+        )
+
+    def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
+        """The step on the compiled fast path, or None when it needs the Python path."""
+        st = self.settings
+        n = problem.n
+        N = n + problem.m
+        mode = self._mode
+        has_mode = mode is not None and len(mode) == N
+        if not has_mode:
+            mode_arr = np.zeros(N, dtype=np.int64)
+        elif isinstance(mode, np.ndarray):
+            mode_arr = mode
+        else:
+            mode_arr = np.array(mode, dtype=np.int64)
+        bounded = problem.lower is not None
+        c_arr = np.ascontiguousarray
+        code, u, new_mode, qdd, residual, pieces = self._kernel(
+            c_arr(problem.inertia, dtype=float),
+            c_arr(problem.bias, dtype=float),
+            c_arr(problem.jacobian, dtype=float),
+            c_arr(problem.rdd, dtype=float),
+            c_arr(problem.lower, dtype=float) if bounded else self._no_bounds,
+            c_arr(problem.upper, dtype=float) if bounded else self._no_bounds,
+            bounded,
+            self._u,
+            mode_arr,
+            has_mode,
+            dt / st.c,
+            st.tol,
+            st.null_rtol,
+        )
+        if code == dual_network_kernel.SINGULAR_H:
+            raise StepFailure("singular", "inertia matrix is not positive definite")
+        if code != dual_network_kernel.OK:
+            return None
+        self.compiled_steps += 1
+        if pieces:
+            self.path_counts["settled"] += 1
+        if not math.isfinite(residual):
+            raise StepFailure("diverged", "dual network state became non-finite")
+        if commit:
+            self._u = u
+            self._mode = new_mode
             self._first = False
         return StepSolution(
             qdd=qdd,

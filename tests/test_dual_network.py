@@ -265,7 +265,7 @@ def test_fast_path_agrees_with_the_general_path(puma, monkeypatch):
     """Along a short closed loop, the settled shortcut and the piecewise march coincide."""
 
     def run(force_general: bool):
-        net = network(warm_start=True)
+        net = network(warm_start=True, compiled=False)
         if force_general:
             monkeypatch.setattr(net, "_final_if_settled", lambda *a, **k: None)
         q, qd = np.zeros(6), np.zeros(6)
@@ -285,6 +285,79 @@ def test_fast_path_agrees_with_the_general_path(puma, monkeypatch):
     general, _ = run(True)
     assert counts["settled"] > 30
     np.testing.assert_allclose(fast, general, atol=1e-9)
+
+
+@pytest.mark.parametrize("tight", [False, True])
+def test_compiled_step_agrees_with_the_python_path(puma, tight):
+    """The numba fast path: same states, θ̈, residuals and pieces as the Python path.
+
+    Each problem is solved from its equilibrium after a small change of r̈_d (the usual
+    step: the compiled proof applies) and from a far-off state (a transient: the
+    compiled path hands over to the march).
+    """
+    problems = feasible_problems(puma, 12, seed=90 + tight, tight=tight)
+    paths = {"settled": 0, "eigen": 0}
+    compiled_steps = 0
+    for dt in (0.0, 1e-6, 1e-4, 1e-3):
+        for p, _ in problems:
+            moved = StepProblem(p.inertia, p.bias, p.jacobian, p.rdd + 0.01, p.lower, p.upper,
+                                0.0, dt)  # fmt: skip
+            for start in ("equilibrium", "far"):
+                got = {}
+                for compiled in (True, False):
+                    net = network(compiled=compiled, c=1e-6, warm_start=start == "equilibrium")
+                    if start == "far":
+                        net._u = np.linspace(-1.0, 1.0, N_JOINTS + M_TASK)
+                    else:
+                        net.solve(StepProblem(p.inertia, p.bias, p.jacobian, p.rdd, p.lower,
+                                              p.upper, 0.0, 0.0))  # fmt: skip
+                    before = dict(net.path_counts)
+                    sol = net.solve(moved)
+                    got[compiled] = sol, {k: net.path_counts[k] - before[k] for k in before}
+                    if compiled:
+                        compiled_steps += net.compiled_steps
+                (a, ca), (b, cb) = got[True], got[False]
+                scale = 1.0 + np.abs(b.state).max()
+                np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-10 * scale)
+                np.testing.assert_allclose(a.qdd, b.qdd, rtol=0, atol=1e-10 * scale)
+                assert a.iterations == b.iterations
+                assert abs(a.residual - b.residual) <= 1e-10 * scale
+                assert ca == cb
+                for key in paths:
+                    paths[key] += ca[key]
+    # Both the compiled proof and the hand-over to the march were exercised.
+    assert paths["settled"] > 0 and paths["eigen"] > 0, paths
+    assert compiled_steps >= paths["settled"]
+
+
+def test_compiled_path_in_the_closed_loop():
+    """A paper run with bound activations: the compiled run equals the Python run."""
+    from torqueopt_cli.build import build_trajectory
+    from torqueopt_cli.config import load_config
+    from torqueopt_cli.runner import make_plan
+    from torqueopt_cli.simulation import simulate
+
+    plan = make_plan(load_config("configs/paper/line_mu200.toml"))
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    recs, counts, compiled_steps = [], [], 0
+    for compiled in (True, False):
+        net = DualNeuralNetwork(DualNetworkSettings(warm_start=True, compiled=compiled))
+        rec = simulate(
+            plan.robot, build_trajectory(sc, plan.robot.tip_position(q0)), net,
+            dt=2e-3, duration=10.0, q0=q0, qd0=qd0, limits=sc.joint_limits,
+            feedback=sc.feedback,
+        )  # fmt: skip
+        recs.append(rec)
+        counts.append(dict(net.path_counts))
+        compiled_steps = net.compiled_steps if compiled else compiled_steps
+    a, b = recs
+    assert a.status == b.status == "ok"
+    assert counts[0] == counts[1] and counts[0]["eigen"] > 0  # bound switches: Python path
+    assert compiled_steps > 0.9 * len(a.t)  # the rest: compiled
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-7)
+    assert a.lower[np.argmin(a.q[:, 3])].min() < 0  # the limit episode is in the run
 
 
 # ----------------------------------------------------------------------------- failures

@@ -137,8 +137,10 @@ def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
         a = gram.tolist()
         (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
         tr = a00 + a11 + a22
-        det = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a12 * a02) + a02 * (
-            a01 * a12 - a11 * a02
+        det = (
+            a00 * (a11 * a22 - a12 * a12)
+            - a01 * (a01 * a22 - a12 * a02)
+            + a02 * (a01 * a12 - a11 * a02)
         )
         # Sufficient test first: λ_max ≤ tr and det ≤ λ_min λ_max² give
         # λ_min/λ_max ≥ det/tr³ (rounding in det is ~1e-16·tr³, far below rcond2·tr³).
