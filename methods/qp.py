@@ -95,8 +95,9 @@ class DirectQP(Method):
         self._options = {**DEFAULT_OPTIONS.get(self.backend, {}), **self.settings.solver_options}
         self._x0: np.ndarray | None = None
         self._native = None
-        if self.settings.api == "native" and self.backend in NATIVE:
-            self._native = NATIVE[self.backend](n, m, self._options)
+        native = NATIVE.get(self.backend) if self.settings.api == "native" else None
+        if native is not None and (getattr(native, "accepts_options", True) or not self._options):
+            self._native = native(n, m, self._options)
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         if self._native is not None:
@@ -365,10 +366,83 @@ class _ClarabelNative(_SparseNative):
         return np.array(sol.x), int(sol.iterations)
 
 
+class _QuadprogNative:
+    """quadprog.solve_qp called directly: C = [Jᵀ | I | −I] with its identity blocks kept."""
+
+    #: quadprog has no options: with `solver_options` the generic path handles them.
+    accepts_options = False
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import quadprog
+
+        self._solve = quadprog.solve_qp
+        self.n, self.m = n, m
+        self.C_box = np.zeros((n, m + 2 * n))
+        self.C_box[:, m : m + n] = np.eye(n)
+        self.C_box[:, m + n :] = -np.eye(n)
+        self.b_box = np.empty(m + 2 * n)
+        self.C_eq = np.zeros((n, m))
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        n, m = self.n, self.m
+        if p.lower is not None:
+            C, bvec = self.C_box, self.b_box
+            bvec[:m] = p.rdd
+            bvec[m : m + n] = p.lower
+            np.negative(p.upper, out=bvec[m + n :])
+        else:
+            C, bvec = self.C_eq, np.asarray(p.rdd, dtype=float)
+        C[:, :m] = p.jacobian.T
+        start = time.perf_counter_ns()
+        try:  # min ½xᵀGx − aᵀx s.t. Cᵀx ≥ b, the first m rows equalities
+            x, _, _, iterations, _, _ = self._solve(p.inertia, -p.bias, C, bvec, m)
+        except ValueError as exc:
+            status = "infeasible" if "inconsistent" in str(exc) else "error"
+            raise StepFailure(status, f"quadprog: {exc}") from exc
+        return StepSolution(x, time.perf_counter_ns() - start, iterations=int(iterations[0]))
+
+
+class _PiqpNative:
+    """piqp's dense solver set up once and updated in place (its warm start)."""
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import piqp
+
+        self._piqp = piqp
+        self.n, self.m, self.options = n, m, options
+        self.solver, self.box = None, None
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        piqp = self._piqp
+        box = p.lower is not None
+        H = np.asfortranarray(p.inertia)
+        J = np.asfortranarray(p.jacobian)
+        bounds = (p.lower, p.upper) if box else (None, None)
+        start = time.perf_counter_ns()
+        if self.solver is None or box != self.box:
+            self.solver = piqp.DenseSolver()
+            for key, value in self.options.items():
+                setattr(self.solver.settings, key, value)
+            self.solver.setup(H, p.bias, J, p.rdd, None, None, None, *bounds)
+            self.box = box
+        else:
+            self.solver.update(H, p.bias, J, p.rdd, None, None, None, *bounds)
+        status = self.solver.solve()
+        elapsed = time.perf_counter_ns() - start
+        if status != piqp.PIQP_SOLVED:
+            self.solver = None  # the next step starts from a fresh setup
+            kind = "infeasible" if status == piqp.PIQP_PRIMAL_INFEASIBLE else "error"
+            raise StepFailure(kind, f"piqp: {status.name}")
+        res = self.solver.result
+        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter))
+
+
 #: Backends with a native fast path.
 NATIVE: dict[str, type] = {
     "daqp": _DaqpNative,
     "proxqp": _ProxqpNative,
     "osqp": _OsqpNative,
     "clarabel": _ClarabelNative,
+    "quadprog": _QuadprogNative,
+    "piqp": _PiqpNative,
 }

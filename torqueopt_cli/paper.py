@@ -45,6 +45,8 @@ from __future__ import annotations
 import copy
 import math
 import multiprocessing
+import os
+import shutil
 from collections.abc import Callable, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -639,25 +641,55 @@ def _plans_of(ep: ExperimentPlans) -> list[Plan]:
     return [p for p in (ep.main, ep.half, ep.rk4, ep.rk4_half) if p is not None]
 
 
-def _run_experiment(
-    ep: ExperimentPlans, method: str, stage: Path, tick: Callable | None
-) -> tuple[str, pd.DataFrame, dict[str, Measurement]]:
-    """Run one experiment's plans into ``stage/<experiment>/`` and measure the claim method."""
-    summary, events = run_plan(ep.main, stage / ep.name, on_case=tick)
-    measured = {"main": measurement_from_frames(ep.name, summary, events, method)}
-    for plan_, where in ((ep.half, HALF_DT_DIR), (ep.rk4, RK4_DIR), (ep.rk4_half, RK4_HALF_DIR)):
-        if plan_ is None:
-            continue
-        s2, e2 = run_plan(plan_, stage / ep.name / where, on_case=tick, timeseries=False)
-        measured[where] = measurement_from_frames(ep.name, s2, e2, method)
-    return ep.name, summary, measured
+#: The runs of one experiment: "main" (every method at dt) and the claim method's reruns.
+RUN_KINDS = ("main", HALF_DT_DIR, RK4_DIR, RK4_HALF_DIR)
+#: Reruns are written here inside the staging tree, then moved under their experiment.
+_RERUN_STAGE = ".reruns"
 
 
-def _run_experiment_in_worker(
-    config_dir: Path, name: str, quick: bool, method: str, stage: Path
-) -> tuple[str, pd.DataFrame, dict[str, Measurement]]:
+def _plan_of(ep: ExperimentPlans, kind: str) -> Plan | None:
+    return {"main": ep.main, HALF_DT_DIR: ep.half, RK4_DIR: ep.rk4, RK4_HALF_DIR: ep.rk4_half}[kind]
+
+
+def _tasks(exp_plans: list[ExperimentPlans]) -> list[tuple[ExperimentPlans, str]]:
+    """(experiment, run kind) pairs, the costliest first (rk4 at dt/2 makes 8 solves a step)."""
+    cost = {"main": 2, HALF_DT_DIR: 1, RK4_DIR: 3, RK4_HALF_DIR: 4}
+    tasks = [(ep, kind) for ep in exp_plans for kind in RUN_KINDS if _plan_of(ep, kind)]
+    return sorted(tasks, key=lambda task: -cost[task[1]])
+
+
+def _run_task(
+    ep: ExperimentPlans,
+    kind: str,
+    method: str,
+    stage: Path,
+    figure_methods: list[str] | None,
+    tick: Callable | None,
+) -> tuple[str, str, pd.DataFrame, Measurement]:
+    """One run of one experiment; the main run also draws the experiment's figures."""
+    plan = _plan_of(ep, kind)
+    if kind == "main":
+        summary, events = run_plan(plan, stage / ep.name, on_case=tick)
+        if figure_methods is not None:
+            from .plots import plot_tree
+
+            plot_tree(
+                stage / ep.name, stage / "figures" / ep.name, methods=figure_methods,
+                comparison=False,
+            )  # fmt: skip
+    else:
+        where = stage / _RERUN_STAGE / ep.name / kind
+        where.parent.mkdir(parents=True, exist_ok=True)
+        summary, events = run_plan(plan, where, on_case=tick, timeseries=False)
+    return ep.name, kind, summary, measurement_from_frames(ep.name, summary, events, method)
+
+
+def _run_task_in_worker(
+    config_dir: Path, name: str, kind: str, quick: bool, method: str, stage: Path,
+    figure_methods: list[str] | None,
+) -> tuple[str, str, pd.DataFrame, Measurement]:  # fmt: skip
     (ep,), _, _ = plan_experiments(config_dir, [name], quick)
-    return _run_experiment(ep, method, stage, None)
+    return _run_task(ep, kind, method, stage, figure_methods, None)
 
 
 def reproduce(
@@ -710,43 +742,64 @@ def reproduce(
             if key in measured:
                 into[name] = measured[key]
 
+    chosen = [m if m != CLAIM_METHOD else method for m in FIGURE_METHODS]
+    figure_methods = chosen if figures else None
+    tasks = _tasks(exp_plans)
+    measured: dict[str, dict[str, Measurement]] = {ep.name: {} for ep in exp_plans}
     with staging_dir(Path(out), force) as stage:
-        if jobs > 1 and len(exp_plans) > 1:
-            # Experiments are independent: one per worker process, each re-planned there
-            # from the same configs (Pinocchio models do not cross process boundaries).
+        if jobs > 1 and len(tasks) > 1:
+            # Runs are independent: one per worker process at a time, the costliest first,
+            # each re-planned there from the same configs (Pinocchio models do not cross
+            # process boundaries). A main run draws its experiment's figures in its worker.
             context = multiprocessing.get_context("spawn")
-            names = [ep.name for ep in exp_plans]
-            with ProcessPoolExecutor(max_workers=min(jobs, len(names)), mp_context=context) as pool:
+            with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
                 futures = {
                     pool.submit(
-                        _run_experiment_in_worker, config_dir, name, quick, method, stage
-                    ): ep
-                    for name, ep in zip(names, exp_plans, strict=True)
-                }
+                        _run_task_in_worker, config_dir, ep.name, kind, quick, method, stage,
+                        figure_methods,
+                    ): (ep, kind)
+                    for ep, kind in tasks
+                }  # fmt: skip
                 for future in as_completed(futures):
-                    ep = futures[future]
-                    name, summary, measured = future.result()
-                    collect(name, summary, measured)
+                    ep, kind = futures[future]
+                    name, kind, summary, meas = future.result()
+                    measured[name][kind] = meas
+                    if kind == "main":
+                        summaries[name] = summary
                     if on_case:
-                        for _ in range(sum(len(p.cases) for p in _plans_of(ep))):
+                        for _ in range(len(_plan_of(ep, kind).cases)):
                             on_case(name, None)
-            summaries = {ep.name: summaries[ep.name] for ep in exp_plans}  # table order
         else:
-            for ep in exp_plans:
+            for ep, kind in tasks:
 
                 def tick(res, name=ep.name):
                     if on_case:
                         on_case(name, res)
 
-                collect(*_run_experiment(ep, method, stage, tick))
+                name, kind, summary, meas = _run_task(ep, kind, method, stage, figure_methods,
+                                                      tick)  # fmt: skip
+                measured[name][kind] = meas
+                if kind == "main":
+                    summaries[name] = summary
+        summaries = {ep.name: summaries[ep.name] for ep in exp_plans}  # table order
+        reruns = stage / _RERUN_STAGE
+        for ep in exp_plans:
+            collect(ep.name, summaries[ep.name], measured[ep.name])
+            for kind in RUN_KINDS[1:]:
+                if (reruns / ep.name / kind).exists():
+                    os.replace(reruns / ep.name / kind, stage / ep.name / kind)
+        shutil.rmtree(reruns, ignore_errors=True)
         claims = claims_frame(at_dt, at_half, method, note, at_rk4, at_rk4_half)
         write_csv(stage / "claims.csv", claims)
         atomic_write_text(stage / "claims.md", claims_markdown(claims, summaries))
         if figures:
             from .plots import plot_tree
 
-            chosen = [m if m != CLAIM_METHOD else method for m in FIGURE_METHODS]
-            written = plot_tree(stage, stage / "figures", methods=chosen, comparison=None)
+            # Per-experiment figures were drawn with their runs; what is left is the
+            # joint comparison across experiments (Fig 9).
+            written = [p for p in (stage / "figures").rglob("*") if p.is_file()]
+            written += plot_tree(stage, stage / "figures", methods=chosen, comparison=None,
+                                 kinds=[])  # fmt: skip
     out = Path(out)
     figs = [out / p.relative_to(stage) for p in written]
     return Reproduction(out, claims, summaries, figs)
