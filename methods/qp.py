@@ -7,6 +7,8 @@ tolerances; `solver_options` overrides them.
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 import warnings
 from typing import Any, ClassVar, Literal
@@ -95,6 +97,10 @@ class DirectQP(Method):
         self._options = {**DEFAULT_OPTIONS.get(self.backend, {}), **self.settings.solver_options}
         self._x0: np.ndarray | None = None
         self._native = None
+        if self.backend == "highs":  # either path: keep HiGHS's banner off stdout
+            import highspy
+
+            _swallow_highs_banner(highspy)
         native = NATIVE.get(self.backend) if self.settings.api == "native" else None
         if native is not None and (getattr(native, "accepts_options", True) or not self._options):
             self._native = native(n, m, self._options)
@@ -437,6 +443,113 @@ class _PiqpNative:
         return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter))
 
 
+_highs_banner_done = False
+
+
+def _swallow_highs_banner(highspy) -> None:
+    """Make the process's first Highs object with stdout closed.
+
+    HiGHS prints its copyright banner on stdout once per process, when the first
+    Highs object is made, before any option can be set; it would end up in the
+    middle of torqueopt's own output.
+    """
+    global _highs_banner_done
+    if _highs_banner_done:
+        return
+    _highs_banner_done = True
+    sys.stdout.flush()
+    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+class _HighsNative:
+    """A highspy model passed once; costs, bounds, Hessian and J's coefficients changed in place.
+
+    HiGHS's QP solver keeps its basis between runs (its warm start).
+    """
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import highspy
+
+        _swallow_highs_banner(highspy)
+        self._hs = highspy
+        self.n, self.m, self.options = n, m, options
+        self.cols = np.arange(n, dtype=np.int32)
+        self.rows = np.arange(m, dtype=np.int32)
+        rows, cols = np.tril_indices(n)
+        order = np.lexsort((rows, cols))  # column-wise lower triangle
+        self.h_rows, self.h_cols = rows[order], cols[order]
+        self.h_start = np.searchsorted(self.h_cols, np.arange(n + 1)).astype(np.int32)
+        self.solver, self.box = None, None
+
+    def _setup(self, p: StepProblem, box: bool) -> None:
+        hs = self._hs
+        n, m = self.n, self.m
+        h = hs.Highs()
+        for key, value in {"output_flag": False, **self.options}.items():
+            h.setOptionValue(key, value)
+        lp = hs.HighsLp()
+        lp.num_col_, lp.num_row_ = n, m
+        lp.col_cost_ = np.asarray(p.bias, dtype=float)
+        inf = np.full(n, hs.kHighsInf)
+        lp.col_lower_ = p.lower if box else -inf
+        lp.col_upper_ = p.upper if box else inf
+        lp.row_lower_ = lp.row_upper_ = np.asarray(p.rdd, dtype=float)
+        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = np.arange(0, m * n + 1, m, dtype=np.int32)
+        lp.a_matrix_.index_ = np.tile(self.rows, n)
+        lp.a_matrix_.value_ = np.ascontiguousarray(p.jacobian.T).ravel()
+        hess = hs.HighsHessian()
+        hess.dim_ = n
+        hess.format_ = hs.HessianFormat.kTriangular
+        hess.start_, hess.index_ = self.h_start, self.h_rows.astype(np.int32)
+        hess.value_ = p.inertia[self.h_rows, self.h_cols]
+        model = hs.HighsModel()
+        model.lp_, model.hessian_ = lp, hess
+        h.passModel(model)
+        self.solver, self.hess, self.box = h, hess, box
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        box = p.lower is not None
+        start = time.perf_counter_ns()
+        if self.solver is None or box != self.box:
+            self._setup(p, box)
+        else:
+            h = self.solver
+            h.changeColsCost(self.n, self.cols, p.bias)
+            if box:
+                h.changeColsBounds(self.n, self.cols, p.lower, p.upper)
+            h.changeRowsBounds(self.m, self.rows, p.rdd, p.rdd)
+            self.hess.value_ = p.inertia[self.h_rows, self.h_cols]
+            h.passHessian(self.hess)
+            change = h.changeCoeff
+            for (i, j), value in np.ndenumerate(p.jacobian):
+                change(i, j, value)
+        hs = self._hs
+        h = self.solver
+        h.run()
+        status = h.getModelStatus()
+        if status != hs.HighsModelStatus.kOptimal:
+            # As for proxqp: a failure counts only once a cold start confirms it.
+            self._setup(p, box)
+            h = self.solver
+            h.run()
+            status = h.getModelStatus()
+        elapsed = time.perf_counter_ns() - start
+        if status != hs.HighsModelStatus.kOptimal:
+            self.solver = None  # the next step starts from a fresh model
+            kind = "infeasible" if status == hs.HighsModelStatus.kInfeasible else "error"
+            raise StepFailure(kind, f"highs: {h.modelStatusToString(status)}")
+        x = np.array(h.getSolution().col_value)
+        return StepSolution(x, elapsed, iterations=int(h.getInfo().qp_iteration_count))
+
+
 #: Backends with a native fast path.
 NATIVE: dict[str, type] = {
     "daqp": _DaqpNative,
@@ -445,4 +558,5 @@ NATIVE: dict[str, type] = {
     "clarabel": _ClarabelNative,
     "quadprog": _QuadprogNative,
     "piqp": _PiqpNative,
+    "highs": _HighsNative,
 }

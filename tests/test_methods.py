@@ -228,3 +228,20 @@ def test_simulation_bounds_are_the_formula_of_the_spec(puma):
     np.testing.assert_allclose(rec.lower, 20.0 * (0.9 * puma.lower - rec.q), rtol=1e-15)
     np.testing.assert_allclose(rec.upper, 20.0 * (0.9 * puma.upper - rec.q), rtol=1e-15)
     assert np.all(rec.qdd >= rec.lower - 1e-9) and np.all(rec.qdd <= rec.upper + 1e-9)
+
+
+@pytest.mark.skipif("qp:highs" not in QP_METHODS, reason="highspy not installed")
+@pytest.mark.parametrize("api", ["native", "qpsolvers"])
+def test_highs_prints_nothing_on_stdout(puma, capfd, api):
+    import subprocess
+    import sys
+
+    # A fresh process: HiGHS prints its banner only for the first Highs object of a process.
+    code = (
+        "from methods import METHODS, StepProblem; import numpy as np;"
+        f"m = METHODS['qp:highs'](METHODS['qp:highs'].Settings(api='{api}')); m.reset(6, 3);"
+        "p = StepProblem(np.eye(6), np.ones(6), np.eye(3, 6), np.ones(3), -9 * np.ones(6),"
+        " 9 * np.ones(6)); print(round(float(m.solve(p).qdd[0]), 6), end='')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout == "1.0"  # the solution, and nothing else
