@@ -14,8 +14,9 @@ after that time without keeping the evolved state (used by the rk4 stages).
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -77,6 +78,44 @@ class StepSolution:
     state: np.ndarray | None = None
 
 
+def _no_sync(*_args) -> None:
+    """A stateless method has nothing to move between itself and its kernel's arrays."""
+
+
+@dataclass
+class CompiledStep:
+    """A method's step as a numba-compiled kernel, for the simulation's compiled loop.
+
+    The loop calls, for a step with problem data (H, b, J, r̈_d, ξ⁻, ξ⁺) and elapsed
+    time T [s], the kernel `methods.compiled.method_step` with this id,
+
+        method_step(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate,
+                    qdd, state_out, istate_out) -> (code, iterations, residual)
+
+    which writes θ̈ into `qdd` and the method's state after the step into
+    `state_out`/`istate_out`; the loop copies those into `state`/`istate` when it
+    commits the step. ``code`` 0 is success; anything else sends this step to the
+    method's `solve` (which raises the precise `StepFailure`). The kernel must give
+    what `solve` gives (the tests compare the two).
+
+    Attributes:
+        kernel: Id of the method's kernel in `methods.compiled` (e.g. ``PSEUDOINVERSE``).
+        params: Float parameters of the kernel (settings), 1-D.
+        state: Float state (e.g. the network's u), 1-D; may be empty.
+        istate: Integer state (e.g. a saturation pattern), 1-D int64; may be empty.
+        load: Copies the method's own state into `state`/`istate` (before compiled steps).
+        store: Copies `state`/`istate` back into the method; its argument is the number
+            of compiled steps since the last `load` (before a `solve`, and at the end).
+    """
+
+    kernel: Any
+    params: np.ndarray
+    state: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    istate: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    load: Callable[[], None] = _no_sync
+    store: Callable[[int], None] = _no_sync
+
+
 class MethodSettings(BaseModel):
     """Settings of a method; subclasses add fields. Unknown fields are errors."""
 
@@ -107,6 +146,13 @@ class Method(ABC):
     def state_size(self, n: int, m: int) -> int:
         """Length of `StepSolution.state` recorded in the time series (0: none)."""
         return 0
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The method's compiled kernel for the simulation's compiled loop (after `reset`).
+
+        None (the default): every step goes through `solve`.
+        """
+        return None
 
     @abstractmethod
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:

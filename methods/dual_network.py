@@ -153,7 +153,7 @@ from scipy.linalg import lapack
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 
 from . import dual_network_kernel
-from .base import Method, MethodSettings, StepProblem, StepSolution
+from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
 _INF = math.inf
@@ -904,6 +904,39 @@ class DualNeuralNetwork(Method):
             residual=residual,
             state=u.copy(),
         )
+
+    def compiled_step(self) -> CompiledStep | None:
+        """The settled step for the simulation's compiled loop (state = u, istate = [has, mode])."""
+        st = self.settings
+        if not st.compiled or self._u is None:
+            return None
+        try:
+            from .compiled import DUAL_NETWORK
+        except ImportError:  # pragma: no cover - numba is a dependency
+            return None
+        N = self._u.size
+        state = np.empty(N)
+        istate = np.zeros(N + 1, dtype=np.int64)
+
+        def load() -> None:
+            state[:] = self._u
+            mode = self._mode
+            has = mode is not None and len(mode) == N and not (self._first and st.warm_start)
+            istate[0] = 1 if has else 0
+            if has:
+                istate[1:] = mode
+
+        def store(steps: int) -> None:
+            if not steps:
+                return
+            self._u = state.copy()
+            self._mode = istate[1:].copy()
+            self._first = False
+            self.compiled_steps += steps
+            self.path_counts["settled"] += steps  # a compiled step is one settled piece
+
+        params = np.array([st.c, st.tol, st.null_rtol])
+        return CompiledStep(DUAL_NETWORK, params, state, istate, load, store)
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
         """The step on the compiled fast path, or None when it needs the Python path."""

@@ -9,8 +9,8 @@ two). Anything else (no proof, a transient that crosses a switching threshold,
 malformed data, the warm start's flow to t = ∞) is reported back and handled by
 the Python path, which raises the precise errors.
 
-numba is imported lazily; without it (or with ``compiled = false``) the Python
-path runs alone.
+It is compiled by `methods.compiled` (numba, imported only when a run uses it);
+without numba (or with ``compiled = false``) the Python path runs alone.
 """
 
 from __future__ import annotations
@@ -24,21 +24,14 @@ OK, FALLBACK, SINGULAR_H = 0, 1, 2
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
 
-_KERNEL = None
-_IMPORT_ERROR: str | None = None
-
 
 def kernel():
     """The compiled `settled_step`, or None when numba is not importable."""
-    global _KERNEL, _IMPORT_ERROR
-    if _KERNEL is None and _IMPORT_ERROR is None:
-        try:
-            import numba
-        except ImportError as exc:  # pragma: no cover - numba is a dependency
-            _IMPORT_ERROR = str(exc)
-            return None
-        _KERNEL = numba.njit(cache=True, nogil=True)(settled_step)
-    return _KERNEL
+    try:
+        from . import compiled
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return compiled.settled_step
 
 
 def settled_step(H, b, J, rdd, lower, upper, bounded, u, mode_in, has_mode, T, tol, null_rtol):

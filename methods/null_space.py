@@ -25,7 +25,7 @@ from pydantic import Field, field_validator
 
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 
-from .base import Method, MethodSettings, StepProblem, StepSolution
+from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 from .closed_form import RCOND_SINGULAR, EqualityQP
 
 
@@ -58,6 +58,17 @@ class NullSpace(Method):
             )
         self._w = None if ranges is None else 1.0 / np.asarray(ranges, dtype=float)
         self._kkt = EqualityQP(n, m)
+        self._n = n
+
+    def compiled_step(self) -> CompiledStep | None:
+        if self.settings.formula != "closed_form":
+            return None
+        try:
+            from .compiled import NULL_SPACE
+        except ImportError:  # pragma: no cover - numba is a dependency
+            return None
+        w = np.ones(self._n) if self._w is None else self._w  # W = I: exact ones
+        return CompiledStep(NULL_SPACE, w.copy())
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import time
 
-from .base import Method, StepProblem, StepSolution
+import numpy as np
+
+from .base import CompiledStep, Method, StepProblem, StepSolution
 from .closed_form import EqualityQP
 
 
@@ -23,6 +25,13 @@ class InertiaWeightedPseudoinverse(Method):
 
     def reset(self, n: int, m: int) -> None:
         self._kkt = EqualityQP(n, m)
+
+    def compiled_step(self) -> CompiledStep | None:
+        try:
+            from .compiled import PSEUDOINVERSE
+        except ImportError:  # pragma: no cover - numba is a dependency
+            return None
+        return CompiledStep(PSEUDOINVERSE, np.zeros(0))
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
         start = time.perf_counter_ns()

@@ -41,6 +41,8 @@ class RunRecord:
         state: Method state (e.g. dual variables u), (len, k), or None.
         status: ``ok`` or the failure status; `failure_time`, `message` describe it.
         wall_time: Wall-clock time of the whole loop in [s].
+        compiled_steps: Steps run by the compiled loop (`compiled_loop`); the rest
+            ran on the Python path.
     """
 
     t: np.ndarray
@@ -63,6 +65,7 @@ class RunRecord:
     failure_time: float = float("nan")
     message: str = ""
     wall_time: float = 0.0
+    compiled_steps: int = 0
 
     @property
     def steps(self) -> int:
@@ -191,6 +194,7 @@ def simulate(
     integrator: str = "euler",
     singularity_threshold: float = 1e-3,
     profile: np.ndarray | None = None,
+    use_compiled: bool = True,
 ) -> RunRecord:
     """Run one method on one trajectory.
 
@@ -213,7 +217,13 @@ def simulate(
             backend is never handed a numerically rank-deficient equality.
         profile: Optional int64 array (steps + 1, 5) filled with perf_counter_ns
             at the start of each step, after the robot terms, after assembly,
-            after the solve and after integration (for ``torqueopt bench``).
+            after the solve and after integration (for ``torqueopt bench``; a
+            compiled step has one stamp for assembly, solve and integration).
+        use_compiled: Run the compiled loop when the method has a kernel
+            (`Method.compiled_step`), the integrator is euler and the task is a
+            position task. Each step is then the Pinocchio pass from Python plus
+            one kernel call (`compiled_loop`); its ``solve_time_ns`` is that call's.
+            False: every step on the Python path (the tests compare the two).
 
     Returns:
         The per-step records.
@@ -280,6 +290,28 @@ def simulate(
 
     robot_terms = robot.terms
     t_list = t.tolist()
+    # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
+    compiled = method.compiled_step() if euler and m == 3 and use_compiled else None
+    if compiled is not None:
+        from .compiled_loop import BOUNDED, DT, KD, KP, MU, RCOND2, fused_step
+
+        kernel = compiled.kernel
+        path = np.stack([pos_d, vel_d, acc_d], axis=1)  # (N, 3, 3)
+        edges = np.zeros((2, n))
+        scalars = np.zeros(6)
+        scalars[KP], scalars[KD], scalars[RCOND2], scalars[DT] = kp, kd, rcond2, dt
+        if bounded:
+            edges[0], edges[1] = mu_lo, mu_hi
+            scalars[MU], scalars[BOUNDED] = mu, 1.0
+        STATE = state if state is not None else np.zeros((N, 0))
+        params, cstate, cistate = compiled.params, compiled.state, compiled.istate
+        model, data, fid = robot.model, robot.data, robot.tip_id
+        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        fk, frame_placement = pin.computeAllTerms, pin.updateFramePlacement
+        frame_jacobian, frame_acc = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
+    pending = 0  # compiled steps not yet handed back to the method (`CompiledStep.store`)
+    loaded = False
+    compiled_steps = 0
     status, message, failure_time = "ok", "", float("nan")
     last = -1
     wall0 = time.perf_counter()
@@ -290,6 +322,36 @@ def simulate(
                 profile[k, 0] = clock()
             xk = X[k]
             q, qd = xk[:n], xk[n:]
+            if compiled is not None and k and k != k_unreachable:
+                if not loaded:
+                    compiled.load()
+                    loaded = True
+                fk(model, data, q, qd)
+                oMf = frame_placement(model, data, fid)
+                jac = frame_jacobian(model, data, fid, frame)
+                lin = frame_acc(model, data, fid, frame).linear
+                if profile is not None:
+                    profile[k, 1] = profile[k, 2] = clock()
+                t0 = clock()
+                code = fused_step(
+                    kernel, k, X, data.M.T, data.nle, jac, lin, oMf.translation, path, edges,
+                    scalars, params, cstate, cistate, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
+                    RESID,
+                )  # fmt: skip
+                t1 = clock()
+                if code == 0:
+                    SOLVE[k] = t1 - t0
+                    if profile is not None:
+                        profile[k, 3] = profile[k, 4] = t1
+                    pending += 1
+                    last = k
+                    if k == steps:
+                        break
+                    continue
+                # This step on the Python path: the method gets its state back first.
+                compiled.store(pending)
+                compiled_steps += pending
+                pending, loaded = 0, False
             try:
                 if k == k_unreachable:
                     raise StepFailure(
@@ -358,6 +420,9 @@ def simulate(
                         "diverged", "joint state became non-finite", t_list[k + 1],
                     )  # fmt: skip
                 break
+    if compiled is not None:
+        compiled.store(pending)
+        compiled_steps += pending
     wall = time.perf_counter() - wall0
     L = last + 1
     Q, QD = X[:L, :n], X[:L, n:]
@@ -394,6 +459,7 @@ def simulate(
         failure_time=failure_time,
         message=message,
         wall_time=wall,
+        compiled_steps=compiled_steps,
     )
 
 

@@ -1,0 +1,157 @@
+"""numba kernels of the methods' compiled steps (imported only when a run uses them).
+
+Each step kernel has the signature
+
+    kernel(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, state_out, istate_out)
+        -> (code, iterations, residual)
+
+and an id; `method_step(id, ...)` is the one entry point the simulation's
+compiled loop calls (`base.CompiledStep.kernel` holds the id), so that the loop
+is compiled and cached once for every kernel.
+
+It writes θ̈ into `qdd` and the state after the step into `state_out`/`istate_out`
+(never into `state`/`istate`, so that a step the caller rejects leaves the method
+as it was). ``code`` is `OK` or `FALLBACK`: the step must be redone on the
+method's Python path, which also raises the precise `StepFailure`.
+
+The formulas are those of the Python paths (`closed_form.EqualityQP`,
+`dual_network_kernel.settled_step`); the tests compare the two paths.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .closed_form import RCOND_SINGULAR
+from .dual_network_kernel import OK as _NET_OK
+from .dual_network_kernel import settled_step as _settled_step_py
+
+OK, FALLBACK = 0, 1
+#: Kernel ids of `method_step` (`CompiledStep.kernel`).
+PSEUDOINVERSE, NULL_SPACE, DUAL_NETWORK = 0, 1, 2
+
+_jit = numba.njit(cache=True, nogil=True)
+
+#: The dual network's settled step (`dual_network_kernel.settled_step`), compiled.
+settled_step = _jit(_settled_step_py)
+
+
+@_jit
+def kkt_solve(Q, c, J, r, x_out) -> bool:
+    """min ½xᵀQx + cᵀx s.t. Jx = r by LU with partial pivoting of the KKT matrix.
+
+    The same system, pivoting and singularity estimate (min |u_ii| / max |u_ii| against
+    `RCOND_SINGULAR`) as LAPACK ``dgesv`` in `closed_form.EqualityQP`. False: singular.
+    """
+    n = Q.shape[0]
+    m = J.shape[0]
+    s = n + m
+    K = np.zeros((s, s))
+    x = np.empty(s)
+    for i in range(n):
+        for j in range(n):
+            K[i, j] = Q[i, j]
+        for j in range(m):
+            K[i, n + j] = J[j, i]
+            K[n + j, i] = J[j, i]
+        x[i] = -c[i]
+    for j in range(m):
+        x[n + j] = r[j]
+    for col in range(s):
+        piv = col
+        best = abs(K[col, col])
+        for i in range(col + 1, s):
+            if abs(K[i, col]) > best:
+                best = abs(K[i, col])
+                piv = i
+        if not best > 0.0:  # also NaN
+            return False
+        if piv != col:
+            for j in range(s):
+                K[col, j], K[piv, j] = K[piv, j], K[col, j]
+            x[col], x[piv] = x[piv], x[col]
+        inv = 1.0 / K[col, col]
+        for i in range(col + 1, s):
+            f = K[i, col] * inv
+            if f != 0.0:
+                for j in range(col + 1, s):
+                    K[i, j] -= f * K[col, j]
+                x[i] -= f * x[col]
+    lo = math.inf
+    hi = 0.0
+    for i in range(s):
+        d = abs(K[i, i])
+        lo = min(lo, d)
+        hi = max(hi, d)
+    if not lo >= RCOND_SINGULAR * hi:
+        return False
+    for i in range(s - 1, -1, -1):
+        acc = x[i]
+        for j in range(i + 1, s):
+            acc -= K[i, j] * x[j]
+        x[i] = acc / K[i, i]
+    for i in range(n):
+        x_out[i] = x[i]
+    return True
+
+
+@_jit
+def pseudoinverse_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
+    """Inertia-weighted pseudoinverse: min ½θ̈ᵀHθ̈ + bᵀθ̈ s.t. Jθ̈ = r̈_d."""
+    return (OK if kkt_solve(H, b, J, rdd, qdd) else FALLBACK), 0, 0.0
+
+
+@_jit
+def null_space_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
+    """Torque-norm optimum: min ½‖W(Hθ̈ + b)‖² s.t. Jθ̈ = r̈_d, W = diag(params)."""
+    n = H.shape[0]
+    WH = np.empty((n, n))
+    Wb = np.empty(n)
+    for i in range(n):
+        for j in range(n):
+            WH[i, j] = params[i] * H[i, j]
+        Wb[i] = params[i] * b[i]
+    Q = WH.T @ WH
+    c = WH.T @ Wb
+    return (OK if kkt_solve(Q, c, J, rdd, qdd) else FALLBACK), 0, 0.0
+
+
+@_jit
+def dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
+    """The dual network's settled step.
+
+    params = (c, tol, null_rtol); T is dt in [s]; istate = [has a pattern, pattern].
+    """
+    has_mode = istate[0] != 0
+    code, u, mode, out, residual, pieces = settled_step(
+        H, b, J, rdd, lo, hi, bounded, state, istate[1:], has_mode, T / params[0], params[1],
+        params[2],
+    )  # fmt: skip
+    if code != _NET_OK or not math.isfinite(residual):
+        return FALLBACK, 0, 0.0
+    qdd[:] = out
+    s_out[:] = u
+    i_out[0] = 1
+    i_out[1:] = mode
+    return OK, pieces, residual
+
+
+@_jit
+def method_step(kind, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
+    """The step kernel with id `kind` (one compiled entry point for the simulation's loop)."""
+    if kind == PSEUDOINVERSE:
+        return pseudoinverse_step(
+            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
+        )
+    if kind == NULL_SPACE:
+        return null_space_step(
+            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
+        )
+    if kind == DUAL_NETWORK:
+        return dual_network_step(
+            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
+        )
+    return FALLBACK, 0, 0.0

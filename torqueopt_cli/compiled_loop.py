@@ -1,0 +1,120 @@
+"""The simulation's compiled step: everything of one Euler step after the Pinocchio pass.
+
+For a method with a `methods.base.CompiledStep`, `simulation.simulate` runs each
+step as the Pinocchio calls (from Python) plus one call of the kernel made here:
+rank check, assembly of the step's QP (SPEC §1 with the bounds (8)), the
+method's kernel, the finiteness checks, the records and the Euler update, the
+same formulas as the Python step. Any step the kernel does not accept (code 1:
+singular Jacobian, the method's fallback, a non-finite value) is redone by the
+Python step, which raises the precise failure; nothing of it is committed here.
+
+numba is imported with this module, i.e. only when a run uses the compiled loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from methods.compiled import method_step
+
+#: Layout of the `scalars` argument.
+KP, KD, MU, RCOND2, DT, BOUNDED = range(6)
+
+
+@numba.njit(cache=True, nogil=True)
+def fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params, state, istate,
+               QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID):  # fmt: skip
+    """Step k from X[k] with the Pinocchio terms at X[k]; returns 0 (committed) or 1.
+
+    Args:
+        kernel: The method's kernel id (`methods.compiled.method_step`).
+        k: Step index.
+        X: States [θ; θ̇] (N, 2n); X[k + 1] is written.
+        HT: Transpose view of H (H is symmetric), (n, n).
+        nle: Bias torques b, (n,).
+        J6: Frame Jacobian (6, n); its first m = 3 rows are the task's.
+        jd: Drift J̇θ̇, (3,).
+        pos: Tool-tip position, (3,).
+        path: Desired position, velocity, acceleration per step, (N, 3, 3).
+        edges: μe⁻ and μe⁺ (critical-area edges times μ), (2, n).
+        scalars: kp, kd, μ, rcond², dt, bounded (see the module constants).
+        params, state, istate: The method's `CompiledStep` arrays.
+        QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID: Records, row k written.
+    """
+    n = HT.shape[0]
+    m = jd.shape[0]
+    xk = X[k]
+    J = J6[:m]
+    rcond2 = scalars[RCOND2]
+    if rcond2 > 0.0:  # σ_min/σ_max of J against the threshold, as `check_rank`
+        g = J @ J.T
+        tr = g[0, 0] + g[1, 1] + g[2, 2]
+        det = (
+            g[0, 0] * (g[1, 1] * g[2, 2] - g[1, 2] * g[1, 2])
+            - g[0, 1] * (g[0, 1] * g[2, 2] - g[1, 2] * g[0, 2])
+            + g[0, 2] * (g[0, 1] * g[1, 2] - g[1, 1] * g[0, 2])
+        )
+        if not (det >= rcond2 * tr * tr * tr and tr > 0.0):
+            w = np.linalg.eigvalsh(g)
+            if not (w[0] >= rcond2 * w[-1] and w[-1] > 0.0):
+                return 1
+    rdd = np.empty(m)
+    kp, kd = scalars[KP], scalars[KD]
+    for i in range(m):
+        rdd[i] = path[k, 2, i] - jd[i]
+    if kp != 0.0 or kd != 0.0:
+        v = J @ xk[n:]
+        for i in range(m):
+            rdd[i] = (rdd[i] + kp * (path[k, 0, i] - pos[i])) + kd * (path[k, 1, i] - v[i])
+    bounded = scalars[BOUNDED] != 0.0
+    mu = scalars[MU]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    if bounded:
+        for i in range(n):
+            mq = mu * xk[i]
+            lo[i] = edges[0, i] - mq
+            hi[i] = edges[1, i] - mq
+    dt = scalars[DT]
+    qdd = np.empty(n)
+    s_out = np.empty(state.size)
+    i_out = np.empty(istate.size, dtype=np.int64)
+    code, iterations, residual = method_step(
+        kernel, HT, nle, J, rdd, lo, hi, bounded, 0.0 if k == 0 else dt, params, state, istate,
+        qdd, s_out, i_out,
+    )  # fmt: skip
+    if code != 0:
+        return 1
+    total = 0.0
+    for i in range(n):
+        total += qdd[i] * qdd[i]
+    if not math.isfinite(total):
+        return 1
+    last = k == X.shape[0] - 1
+    if not last:
+        xn = np.empty(2 * n)
+        half = 0.5 * dt * dt
+        total = 0.0
+        for i in range(n):
+            xn[i] = xk[i] + dt * xk[n + i] + half * qdd[i]
+            xn[n + i] = xk[n + i] + dt * qdd[i]
+            total += xn[i] * xn[i] + xn[n + i] * xn[n + i]
+        if not math.isfinite(total):
+            return 1
+        X[k + 1] = xn
+    QDD[k] = qdd
+    HH[k] = HT
+    BB[k] = nle
+    JJ[k] = J
+    JD[k] = jd
+    POS[k] = pos
+    state[:] = s_out
+    istate[:] = i_out
+    if STATE.shape[1]:
+        STATE[k, : state.size] = state
+    ITERS[k] = iterations
+    RESID[k] = residual
+    return 0
