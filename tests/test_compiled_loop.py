@@ -45,6 +45,7 @@ def test_compiled_loop_equals_python_loop(line_limits, method, settings, feedbac
     b = run(plan, sc, method, settings, False, feedback=feedback)
     assert a.status == b.status == "ok"
     assert a.compiled_steps > 0.95 * a.steps and b.compiled_steps == 0
+    assert (a.loop, b.loop) == ("compiled", "python")
     for name in ("q", "qd", "qdd", "tau", "position_error", "lower", "upper", "inertia"):
         x, y = getattr(a, name), getattr(b, name)
         scale = 1.0 + np.nanmax(np.abs(y))
@@ -93,3 +94,16 @@ def test_singular_kkt_goes_to_the_python_path():
     assert ok[0] == 0 and np.allclose(qdd[:3], 1.0)
     singular = method_step(PSEUDOINVERSE, H, b, np.zeros((3, 6)), np.ones(3), *args)
     assert singular[0] == 1  # FALLBACK: the Python path raises 'singular'
+
+
+@pytest.mark.parametrize("method", ["qp:daqp", "qp:proxqp"])
+def test_hybrid_loop_equals_python_loop(line_limits, method):
+    """A QP backend: compiled assembly and update around its solve change nothing."""
+    plan, sc = line_limits
+    a = run(plan, sc, method, {}, True, feedback=FeedbackConfig(kp=400.0, kd=40.0))
+    b = run(plan, sc, method, {}, False, feedback=FeedbackConfig(kp=400.0, kd=40.0))
+    assert (a.loop, b.loop) == ("hybrid", "python") and a.status == b.status == "ok"
+    for name in ("q", "qd", "qdd", "tau", "position_error", "lower", "upper", "inertia"):
+        x, y = getattr(a, name), getattr(b, name)
+        scale = 1.0 + np.nanmax(np.abs(y))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * scale, equal_nan=True, err_msg=name)

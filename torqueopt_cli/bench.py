@@ -5,7 +5,10 @@ The parts come from perf_counter_ns stamps taken inside the simulation loop
 solve, integration + bookkeeping. The floor is the bare Pinocchio pass
 (`computeAllTerms` + frame Jacobian and drift, timed here on the run's own
 states) plus the method's own solve time (perf_counter_ns around the backend
-call alone).
+call alone). On the compiled loop (path ``compiled``) the step after the
+Pinocchio pass is one kernel call; its time is the 'solve' part and the solve
+time of the floor (assembly and integration are inside it). Path ``hybrid``:
+compiled assembly and update around the method's Python solve.
 """
 
 from __future__ import annotations
@@ -59,8 +62,16 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
     duration = full if steps is None else min(full, steps * dt)
     rows = []
     for spec in plan.methods:
+        # Untimed warm-up run: loads compiled kernels and the backend's code before timing.
+        simulate(
+            robot, build_trajectory(sc, robot.tip_position(q0)), spec.instantiate(), dt=dt,
+            duration=min(duration, 20 * dt), q0=q0, qd0=qd0, limits=sc.joint_limits,
+            feedback=sc.feedback, integrator=sc.simulation.integrator,
+            singularity_threshold=sc.simulation.singularity_threshold,
+        )  # fmt: skip
         parts = {p: [] for p in PARTS}
         full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
+        loop = "python"
         for _ in range(repeat):
             n_steps = int(round(duration / dt))
             prof = np.zeros((n_steps + 1, 5), dtype=np.int64)
@@ -75,6 +86,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             walls.append(time.perf_counter() - t0)
             simulated += rec.steps * dt
             status = rec.status
+            loop = rec.loop
             k = min(rec.steps, n_steps)
             if k <= warmup:
                 continue
@@ -85,7 +97,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             full_step.append(p[:, 4] - p[:, 0])
             bare = _floor_terms_ns(robot, rec.q[warmup:k], rec.qd[warmup:k])
             floor.append(bare + rec.solve_time_ns[warmup:k])
-        row = {"method": spec.label, "status": status}
+        row = {"method": spec.label, "path": loop, "status": status}
         if full_step:
             fs = np.concatenate(full_step) / 1e3
             fl = np.concatenate(floor) / 1e3

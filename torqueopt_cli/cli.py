@@ -255,15 +255,25 @@ def bench(
     rows = bench_plan(plan, steps, repeat)
     table = Table(title=f"torqueopt bench: {plan.loaded.name} ({platform.machine()}, "
                   f"{os.cpu_count()} cores) — medians (p90) in µs")  # fmt: skip
-    for col in ["method", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
-        table.add_column(col, justify="left" if col == "method" else "right")
+    table.caption = (
+        "path 'compiled': the Pinocchio pass from Python, then assembly, solve and "
+        "integration in one kernel call (all under 'solve'); 'hybrid': compiled assembly "
+        "and integration around the backend's Python call"
+    )
+    for col in ["method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
+        table.add_column(col, justify="left" if col in ("method", "path") else "right")
     for r in rows:
         if "step_median_us" not in r:
-            table.add_row(r["method"], *["—"] * 7, r["status"])
+            table.add_row(r["method"], r["path"], *["—"] * 7, r["status"])
             continue
         cells = [f"{r[f'{p}_median_us']:.1f} ({r[f'{p}_p90_us']:.1f})" for p in PARTS]
+        if r["path"] == "compiled":
+            cells = [
+                c if p in ("terms", "solve") else "—" for p, c in zip(PARTS, cells, strict=True)
+            ]
         table.add_row(
-            r["method"], *cells, f"{r['step_median_us']:.1f} ({r['step_p90_us']:.1f})",
+            r["method"], r["path"], *cells,
+            f"{r['step_median_us']:.1f} ({r['step_p90_us']:.1f})",
             f"{r['floor_median_us']:.1f}", f"{r['step_over_floor']:.2f}",
             f"{r['real_time_factor']:.1f}",
         )  # fmt: skip

@@ -1,12 +1,16 @@
-"""The simulation's compiled step: everything of one Euler step after the Pinocchio pass.
+"""The simulation's compiled step: everything of one Euler step but the Pinocchio pass.
 
 For a method with a `methods.base.CompiledStep`, `simulation.simulate` runs each
-step as the Pinocchio calls (from Python) plus one call of the kernel made here:
-rank check, assembly of the step's QP (SPEC §1 with the bounds (8)), the
-method's kernel, the finiteness checks, the records and the Euler update, the
-same formulas as the Python step. Any step the kernel does not accept (code 1:
-singular Jacobian, the method's fallback, a non-finite value) is redone by the
-Python step, which raises the precise failure; nothing of it is committed here.
+step as the Pinocchio calls (from Python) plus one call of `fused_step`: rank
+check, assembly of the step's QP (SPEC §1 with the bounds (8)), the method's
+kernel, the finiteness checks, the records and the Euler update, the same
+formulas as the Python step. Any step it does not accept (code 1: singular
+Jacobian, the method's fallback, a non-finite value) is redone by the Python
+step, which raises the precise failure; nothing of it is committed here.
+
+For any other method (the QP backends) the step is `prepare` (rank check and
+assembly), the method's `solve` from Python, and `commit` (checks, records and
+the Euler update).
 
 numba is imported with this module, i.e. only when a run uses the compiled loop.
 """
@@ -22,6 +26,75 @@ from methods.compiled import method_step
 
 #: Layout of the `scalars` argument.
 KP, KD, MU, RCOND2, DT, BOUNDED = range(6)
+
+
+@numba.njit(cache=True, nogil=True)
+def _rank_ok(J, rcond2):
+    """σ_min/σ_max of J (3 rows) at least √rcond2, as `simulation.check_rank`."""
+    g = J @ J.T
+    tr = g[0, 0] + g[1, 1] + g[2, 2]
+    det = (
+        g[0, 0] * (g[1, 1] * g[2, 2] - g[1, 2] * g[1, 2])
+        - g[0, 1] * (g[0, 1] * g[2, 2] - g[1, 2] * g[0, 2])
+        + g[0, 2] * (g[0, 1] * g[1, 2] - g[1, 1] * g[0, 2])
+    )
+    if det >= rcond2 * tr * tr * tr and tr > 0.0:
+        return True
+    w = np.linalg.eigvalsh(g)
+    return w[0] >= rcond2 * w[-1] and w[-1] > 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _assemble(k, xk, J, jd, pos, path, edges, scalars, rdd, lo, hi):
+    """r̈_d = r̈_desired − J̇θ̇ (+ feedback) and ξ± = μe± − μθ, as `simulation.simulate`."""
+    n = lo.shape[0]
+    m = rdd.shape[0]
+    kp, kd = scalars[KP], scalars[KD]
+    for i in range(m):
+        rdd[i] = path[k, 2, i] - jd[i]
+    if kp != 0.0 or kd != 0.0:
+        v = J @ xk[n:]
+        for i in range(m):
+            rdd[i] = (rdd[i] + kp * (path[k, 0, i] - pos[i])) + kd * (path[k, 1, i] - v[i])
+    if scalars[BOUNDED] != 0.0:
+        mu = scalars[MU]
+        for i in range(n):
+            mq = mu * xk[i]
+            lo[i] = edges[0, i] - mq
+            hi[i] = edges[1, i] - mq
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(k, X, qdd, dt):
+    """0 and X[k + 1] from Euler; 2 for a non-finite θ̈, 3 for a non-finite new state."""
+    n = qdd.shape[0]
+    total = 0.0
+    for i in range(n):
+        total += qdd[i] * qdd[i]
+    if not math.isfinite(total):
+        return 2
+    if k == X.shape[0] - 1:
+        return 0
+    xk = X[k]
+    xn = np.empty(2 * n)
+    half = 0.5 * dt * dt
+    total = 0.0
+    for i in range(n):
+        xn[i] = xk[i] + dt * xk[n + i] + half * qdd[i]
+        xn[n + i] = xk[n + i] + dt * qdd[i]
+        total += xn[i] * xn[i] + xn[n + i] * xn[n + i]
+    X[k + 1] = xn
+    return 0 if math.isfinite(total) else 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS):
+    QDD[k] = qdd
+    HH[k] = HT
+    BB[k] = nle
+    JJ[k] = J
+    JD[k] = jd
+    POS[k] = pos
 
 
 @numba.njit(cache=True, nogil=True)
@@ -46,71 +119,27 @@ def fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params,
     """
     n = HT.shape[0]
     m = jd.shape[0]
-    xk = X[k]
     J = J6[:m]
     rcond2 = scalars[RCOND2]
-    if rcond2 > 0.0:  # σ_min/σ_max of J against the threshold, as `check_rank`
-        g = J @ J.T
-        tr = g[0, 0] + g[1, 1] + g[2, 2]
-        det = (
-            g[0, 0] * (g[1, 1] * g[2, 2] - g[1, 2] * g[1, 2])
-            - g[0, 1] * (g[0, 1] * g[2, 2] - g[1, 2] * g[0, 2])
-            + g[0, 2] * (g[0, 1] * g[1, 2] - g[1, 1] * g[0, 2])
-        )
-        if not (det >= rcond2 * tr * tr * tr and tr > 0.0):
-            w = np.linalg.eigvalsh(g)
-            if not (w[0] >= rcond2 * w[-1] and w[-1] > 0.0):
-                return 1
+    if rcond2 > 0.0 and not _rank_ok(J, rcond2):
+        return 1
     rdd = np.empty(m)
-    kp, kd = scalars[KP], scalars[KD]
-    for i in range(m):
-        rdd[i] = path[k, 2, i] - jd[i]
-    if kp != 0.0 or kd != 0.0:
-        v = J @ xk[n:]
-        for i in range(m):
-            rdd[i] = (rdd[i] + kp * (path[k, 0, i] - pos[i])) + kd * (path[k, 1, i] - v[i])
-    bounded = scalars[BOUNDED] != 0.0
-    mu = scalars[MU]
     lo = np.empty(n)
     hi = np.empty(n)
-    if bounded:
-        for i in range(n):
-            mq = mu * xk[i]
-            lo[i] = edges[0, i] - mq
-            hi[i] = edges[1, i] - mq
+    _assemble(k, X[k], J, jd, pos, path, edges, scalars, rdd, lo, hi)
     dt = scalars[DT]
     qdd = np.empty(n)
     s_out = np.empty(state.size)
     i_out = np.empty(istate.size, dtype=np.int64)
     code, iterations, residual = method_step(
-        kernel, HT, nle, J, rdd, lo, hi, bounded, 0.0 if k == 0 else dt, params, state, istate,
-        qdd, s_out, i_out,
+        kernel, HT, nle, J, rdd, lo, hi, scalars[BOUNDED] != 0.0, 0.0 if k == 0 else dt, params,
+        state, istate, qdd, s_out, i_out,
     )  # fmt: skip
     if code != 0:
         return 1
-    total = 0.0
-    for i in range(n):
-        total += qdd[i] * qdd[i]
-    if not math.isfinite(total):
+    if _advance(k, X, qdd, dt) != 0:  # the Python step redoes it (and rewrites X[k + 1])
         return 1
-    last = k == X.shape[0] - 1
-    if not last:
-        xn = np.empty(2 * n)
-        half = 0.5 * dt * dt
-        total = 0.0
-        for i in range(n):
-            xn[i] = xk[i] + dt * xk[n + i] + half * qdd[i]
-            xn[n + i] = xk[n + i] + dt * qdd[i]
-            total += xn[i] * xn[i] + xn[n + i] * xn[n + i]
-        if not math.isfinite(total):
-            return 1
-        X[k + 1] = xn
-    QDD[k] = qdd
-    HH[k] = HT
-    BB[k] = nle
-    JJ[k] = J
-    JD[k] = jd
-    POS[k] = pos
+    _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
     state[:] = s_out
     istate[:] = i_out
     if STATE.shape[1]:
@@ -118,3 +147,24 @@ def fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params,
     ITERS[k] = iterations
     RESID[k] = residual
     return 0
+
+
+@numba.njit(cache=True, nogil=True)
+def prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
+    """Rank check and assembly of step k into r̈_d, ξ⁻, ξ⁺; False: singular Jacobian."""
+    J = J6[: jd.shape[0]]
+    rcond2 = scalars[RCOND2]
+    if rcond2 > 0.0 and not _rank_ok(J, rcond2):
+        return False
+    _assemble(k, X[k], J, jd, pos, path, edges, scalars, rdd, lo, hi)
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS):
+    """Records and Euler update of step k with the method's θ̈: the code of `_advance`."""
+    J = J6[: jd.shape[0]]
+    code = _advance(k, X, qdd, dt)
+    if code != 2:
+        _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+    return code

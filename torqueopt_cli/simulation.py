@@ -43,6 +43,9 @@ class RunRecord:
         wall_time: Wall-clock time of the whole loop in [s].
         compiled_steps: Steps run by the compiled loop (`compiled_loop`); the rest
             ran on the Python path.
+        loop: ``"compiled"`` (method kernel + `compiled_loop.fused_step`), ``"hybrid"``
+            (compiled assembly and update around the method's Python `solve`) or
+            ``"python"``.
     """
 
     t: np.ndarray
@@ -66,6 +69,7 @@ class RunRecord:
     message: str = ""
     wall_time: float = 0.0
     compiled_steps: int = 0
+    loop: str = "python"
 
     @property
     def steps(self) -> int:
@@ -292,10 +296,11 @@ def simulate(
     t_list = t.tolist()
     # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
     compiled = method.compiled_step() if euler and m == 3 and use_compiled else None
-    if compiled is not None:
-        from .compiled_loop import BOUNDED, DT, KD, KP, MU, RCOND2, fused_step
+    # Any other method: compiled assembly and update around its Python `solve`.
+    hybrid = compiled is None and euler and m == 3 and use_compiled
+    if compiled is not None or hybrid:
+        from .compiled_loop import BOUNDED, DT, KD, KP, MU, RCOND2, commit, fused_step, prepare
 
-        kernel = compiled.kernel
         path = np.stack([pos_d, vel_d, acc_d], axis=1)  # (N, 3, 3)
         edges = np.zeros((2, n))
         scalars = np.zeros(6)
@@ -303,6 +308,8 @@ def simulate(
         if bounded:
             edges[0], edges[1] = mu_lo, mu_hi
             scalars[MU], scalars[BOUNDED] = mu, 1.0
+    if compiled is not None:
+        kernel = compiled.kernel
         STATE = state if state is not None else np.zeros((N, 0))
         params, cstate, cistate = compiled.params, compiled.state, compiled.istate
         model, data, fid = robot.model, robot.data, robot.tip_id
@@ -361,15 +368,34 @@ def simulate(
                     )
                 # Views of the Pinocchio data, stored below before the next call.
                 terms = robot_terms(q, qd, False)
-                if rcond2:
-                    check_rank(terms.jacobian, rcond2, singularity_threshold)
-                if profile is not None:
-                    profile[k, 1] = clock()
-                prob = assemble(
-                    q, qd, t_list[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k], acc_d[k]
-                )
-                if profile is not None:
-                    profile[k, 2] = clock()
+                if hybrid:
+                    if profile is not None:
+                        profile[k, 1] = clock()
+                    J = terms.jacobian
+                    # Fresh arrays each step: a method may keep its problem's arrays.
+                    rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
+                    ok = prepare(
+                        k, X, J, terms.jdot_qd, terms.position, path, edges, scalars, rdd, lo, hi
+                    )
+                    if not ok:  # raises 'singular' with the measured ratio
+                        check_rank(J, rcond2, singularity_threshold)
+                    if not bounded:
+                        lo = hi = None
+                    prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, t_list[k],
+                                       0.0 if k == 0 else dt)  # fmt: skip
+                    if profile is not None:
+                        profile[k, 2] = clock()
+                else:
+                    if rcond2:
+                        check_rank(terms.jacobian, rcond2, singularity_threshold)
+                    if profile is not None:
+                        profile[k, 1] = clock()
+                    prob = assemble(
+                        q, qd, t_list[k], terms, 0.0 if k == 0 else dt, pos_d[k], vel_d[k],
+                        acc_d[k],
+                    )  # fmt: skip
+                    if profile is not None:
+                        profile[k, 2] = clock()
                 sol = solve(prob, True)
                 if profile is not None:
                     profile[k, 3] = clock()
@@ -383,6 +409,32 @@ def simulate(
                 status, message = "error", f"{type(exc).__name__}: {exc}"
                 failure_time = t_list[k]
                 break
+            if hybrid:
+                code = commit(
+                    k, X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
+                    terms.position, np.ascontiguousarray(qdd, dtype=float), dt, QDD, HH, BB, JJ,
+                    JD, POS,
+                )  # fmt: skip
+                SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
+                if state is not None and sol.state is not None:
+                    state[k, : len(sol.state)] = sol.state
+                last = k
+                if profile is not None:
+                    profile[k, 4] = clock()
+                if code == 2:
+                    status, message, failure_time = (
+                        "diverged", "method returned non-finite accelerations", t_list[k],
+                    )  # fmt: skip
+                    last = k - 1  # the step's θ̈ is not a result
+                    break
+                if code == 3:
+                    status, message, failure_time = (
+                        "diverged", "joint state became non-finite", t_list[k + 1],
+                    )  # fmt: skip
+                    break
+                if k == steps:
+                    break
+                continue
             QDD[k] = qdd
             HH[k], BB[k], JJ[k], JD[k], POS[k] = (
                 terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
@@ -460,6 +512,7 @@ def simulate(
         message=message,
         wall_time=wall,
         compiled_steps=compiled_steps,
+        loop="compiled" if compiled is not None else ("hybrid" if hybrid else "python"),
     )
 
 
