@@ -107,3 +107,22 @@ def test_hybrid_loop_equals_python_loop(line_limits, method):
         x, y = getattr(a, name), getattr(b, name)
         scale = 1.0 + np.nanmax(np.abs(y))
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * scale, equal_nan=True, err_msg=name)
+
+
+@pytest.mark.parametrize(("method", "settings"), [CASES[0], CASES[3]])
+def test_compiled_rk4_equals_python_rk4(line_limits, method, settings):
+    """rk4 on the compiled loop: one kernel call per stage, the Python step's numbers."""
+    plan, sc = line_limits
+    a = run(plan, sc, method, settings, True, duration=10.0, integrator="rk4",
+            feedback=FeedbackConfig(kp=400.0, kd=40.0))  # fmt: skip
+    b = run(plan, sc, method, settings, False, duration=10.0, integrator="rk4",
+            feedback=FeedbackConfig(kp=400.0, kd=40.0))  # fmt: skip
+    assert a.status == b.status == "ok" and (a.loop, b.loop) == ("compiled", "python")
+    assert a.compiled_steps > 0.95 * a.steps
+    for name in ("q", "qd", "qdd", "tau", "position_error"):
+        x, y = getattr(a, name), getattr(b, name)
+        scale = 1.0 + np.nanmax(np.abs(y))
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9 * scale, err_msg=name)
+    if b.state is not None:
+        np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-7)
+        np.testing.assert_array_equal(a.iterations, b.iterations)

@@ -168,3 +168,106 @@ def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS):
     if code != 2:
         _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
     return code
+
+
+@numba.njit(cache=True, nogil=True)
+def rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scalars, params,
+              state, istate, ACC, CS, CI, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
+              RESID):  # fmt: skip
+    """Stage s (0–3) of the classical RK4 step k, as `simulation._rk4_step`; 0 or 1.
+
+    Stage 0 is the committed evaluation at X[k] (rank check, records; the method's
+    state after it goes to CS/CI); stages 1–3 evaluate the method from that state
+    without committing, at the stage states XS[1..3] with the desired path at the
+    half step (`mid`) and at t_{k+1}. After stage 3, X[k + 1] and the method's state
+    are committed. At the last step only stage 0 runs and commits. Code 1: the step
+    is redone on the Python path (nothing has been committed).
+
+    Args:
+        XS: Stage states (4, 2n); XS[0] is X[k] (written here), XS[s + 1] is written.
+        ACC: Stage accelerations (4, n).
+        CS, CI: The method's state after stage 0 (float and integer).
+        Others: as `fused_step`.
+    """
+    n = HT.shape[0]
+    m = jd.shape[0]
+    J = J6[:m]
+    dt = scalars[DT]
+    h = dt
+    if s == 0:
+        XS[0] = X[k]
+        rcond2 = scalars[RCOND2]
+        if rcond2 > 0.0 and not _rank_ok(J, rcond2):
+            return 1
+    xs = XS[s]
+    row = k if s == 0 else (k + 1 if s == 3 else k)
+    src = path if s == 0 or s == 3 else mid
+    rdd = np.empty(m)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    _assemble(row, xs, J, jd, pos, src, edges, scalars, rdd, lo, hi)
+    qdd = ACC[s]
+    if s == 0:
+        T = 0.0 if k == 0 else dt
+        st, ist = state, istate
+        s_out, i_out = CS, CI
+    else:
+        T = 0.5 * h if s < 3 else h
+        st, ist = CS, CI
+        s_out = np.empty(CS.size)
+        i_out = np.empty(CI.size, dtype=np.int64)
+    code, iterations, residual = method_step(
+        kernel, HT, nle, J, rdd, lo, hi, scalars[BOUNDED] != 0.0, T, params, st, ist, qdd,
+        s_out, i_out,
+    )  # fmt: skip
+    if code != 0:
+        return 1
+    total = 0.0
+    for i in range(n):
+        total += qdd[i] * qdd[i]
+    if not math.isfinite(total):
+        return 1
+    last = k == X.shape[0] - 1
+    if s == 0:
+        _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+        ITERS[k] = iterations
+        RESID[k] = residual
+        if not last:
+            x0 = XS[0]
+            xn = XS[1]
+            for i in range(n):
+                xn[i] = x0[i] + 0.5 * h * x0[n + i]
+                xn[n + i] = x0[n + i] + 0.5 * h * qdd[i]
+            return 0
+    elif s < 3:
+        x0 = XS[0]
+        prev = XS[s]  # its velocity is k_{s+1}q
+        xn = XS[s + 1]
+        f = 0.5 * h if s == 1 else h
+        for i in range(n):
+            xn[i] = x0[i] + f * prev[n + i]
+            xn[n + i] = x0[n + i] + f * qdd[i]
+        return 0
+    else:
+        x0 = XS[0]
+        out = np.empty(2 * n)
+        total = 0.0
+        for i in range(n):
+            k1q = x0[n + i]
+            k2q = XS[1, n + i]
+            k3q = XS[2, n + i]
+            k4q = XS[3, n + i]
+            out[i] = x0[i] + h / 6.0 * (k1q + 2 * k2q + 2 * k3q + k4q)
+            out[n + i] = x0[n + i] + h / 6.0 * (
+                ACC[0, i] + 2 * ACC[1, i] + 2 * ACC[2, i] + ACC[3, i]
+            )
+            total += out[i] * out[i] + out[n + i] * out[n + i]
+        if not math.isfinite(total):
+            return 1
+        X[k + 1] = out
+    # Commit the step: the method's state after stage 0.
+    state[:] = CS
+    istate[:] = CI
+    if STATE.shape[1]:
+        STATE[k, : state.size] = state
+    return 0

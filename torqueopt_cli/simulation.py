@@ -223,11 +223,13 @@ def simulate(
             at the start of each step, after the robot terms, after assembly,
             after the solve and after integration (for ``torqueopt bench``; a
             compiled step has one stamp for assembly, solve and integration).
-        use_compiled: Run the compiled loop when the method has a kernel
-            (`Method.compiled_step`), the integrator is euler and the task is a
-            position task. Each step is then the Pinocchio pass from Python plus
-            one kernel call (`compiled_loop`); its ``solve_time_ns`` is that call's.
-            False: every step on the Python path (the tests compare the two).
+        use_compiled: Run the compiled loop for a position task: when the method
+            has a kernel (`Method.compiled_step`), each step is the Pinocchio pass
+            from Python plus one kernel call (`compiled_loop`; with rk4, one per
+            stage), and its ``solve_time_ns`` is that call's (stage 1's); other
+            methods with euler get compiled assembly and update around their
+            `solve` ("hybrid"). False: every step on the Python path (the tests
+            compare the two).
 
     Returns:
         The per-step records.
@@ -295,21 +297,25 @@ def simulate(
     robot_terms = robot.terms
     t_list = t.tolist()
     # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
-    compiled = method.compiled_step() if euler and m == 3 and use_compiled else None
+    compiled = method.compiled_step() if m == 3 and use_compiled else None
     # Any other method: compiled assembly and update around its Python `solve`.
     hybrid = compiled is None and euler and m == 3 and use_compiled
     if compiled is not None or hybrid:
-        from .compiled_loop import BOUNDED, DT, KD, KP, MU, RCOND2, commit, fused_step, prepare
+        from . import compiled_loop as cl
 
         path = np.stack([pos_d, vel_d, acc_d], axis=1)  # (N, 3, 3)
         edges = np.zeros((2, n))
         scalars = np.zeros(6)
-        scalars[KP], scalars[KD], scalars[RCOND2], scalars[DT] = kp, kd, rcond2, dt
+        scalars[cl.KP], scalars[cl.KD], scalars[cl.RCOND2], scalars[cl.DT] = kp, kd, rcond2, dt
         if bounded:
             edges[0], edges[1] = mu_lo, mu_hi
-            scalars[MU], scalars[BOUNDED] = mu, 1.0
+            scalars[cl.MU], scalars[cl.BOUNDED] = mu, 1.0
     if compiled is not None:
         kernel = compiled.kernel
+        if not euler:  # rk4: stage states and accelerations, the path at the half steps
+            mid_path = np.stack(mid, axis=1) if N > 1 else np.zeros((1, 3, 3))
+            XS, ACC = np.empty((4, 2 * n)), np.empty((4, n))
+            CS, CI = np.empty_like(compiled.state), np.empty_like(compiled.istate)
         STATE = state if state is not None else np.zeros((N, 0))
         params, cstate, cistate = compiled.params, compiled.state, compiled.istate
         model, data, fid = robot.model, robot.data, robot.tip_id
@@ -340,12 +346,30 @@ def simulate(
                 if profile is not None:
                     profile[k, 1] = profile[k, 2] = clock()
                 t0 = clock()
-                code = fused_step(
-                    kernel, k, X, data.M.T, data.nle, jac, lin, oMf.translation, path, edges,
-                    scalars, params, cstate, cistate, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
-                    RESID,
-                )  # fmt: skip
-                t1 = clock()
+                if euler:
+                    code = cl.fused_step(
+                        kernel, k, X, data.M.T, data.nle, jac, lin, oMf.translation, path,
+                        edges, scalars, params, cstate, cistate, QDD, HH, BB, JJ, JD, POS, STATE,
+                        ITERS, RESID,
+                    )  # fmt: skip
+                    t1 = clock()
+                else:  # four stages, each a Pinocchio pass and a kernel call
+                    for s in range(4 if k < steps else 1):
+                        if s:
+                            xs = XS[s]
+                            fk(model, data, xs[:n], xs[n:])
+                            oMf = frame_placement(model, data, fid)
+                            jac = frame_jacobian(model, data, fid, frame)
+                            lin = frame_acc(model, data, fid, frame).linear
+                        code = cl.rk4_stage(
+                            kernel, s, k, X, XS, data.M.T, data.nle, jac, lin, oMf.translation,
+                            path, mid_path, edges, scalars, params, cstate, cistate, ACC, CS, CI,
+                            QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID,
+                        )  # fmt: skip
+                        if not s:
+                            t1 = clock()  # the committed evaluation: the step's solve time
+                        if code:
+                            break
                 if code == 0:
                     SOLVE[k] = t1 - t0
                     if profile is not None:
@@ -374,7 +398,7 @@ def simulate(
                     J = terms.jacobian
                     # Fresh arrays each step: a method may keep its problem's arrays.
                     rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
-                    ok = prepare(
+                    ok = cl.prepare(
                         k, X, J, terms.jdot_qd, terms.position, path, edges, scalars, rdd, lo, hi
                     )
                     if not ok:  # raises 'singular' with the measured ratio
@@ -410,7 +434,7 @@ def simulate(
                 failure_time = t_list[k]
                 break
             if hybrid:
-                code = commit(
+                code = cl.commit(
                     k, X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
                     terms.position, np.ascontiguousarray(qdd, dtype=float), dt, QDD, HH, BB, JJ,
                     JD, POS,
