@@ -17,7 +17,7 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import reports
 from torqueopt_cli.cli import app
-from torqueopt_cli.results import SUMMARY_COLUMNS
+from torqueopt_cli.results import SUMMARY_COLUMNS, TEXT_COLUMNS
 
 # Three scenarios × four methods, 20 steps each (≈ 2 s). In `tight`, joint-limit bounds
 # μ = 1e6, η = 0.01 make the QP infeasible at the third step for both QP backends, while
@@ -50,7 +50,7 @@ name = "qp:daqp"
 """
 METHODS = ["pseudoinverse", "null_space", "qp:proxqp", "qp:daqp"]
 SCENARIOS = ["line", "circle", "tight"]
-NUMERIC = [c for c in SUMMARY_COLUMNS if c not in ("scenario", "method", "status", "message")]
+NUMERIC = [c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS]
 
 runner = CliRunner()
 

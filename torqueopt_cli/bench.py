@@ -68,6 +68,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             duration=min(duration, 20 * dt), q0=q0, qd0=qd0, limits=sc.joint_limits,
             feedback=sc.feedback, integrator=sc.simulation.integrator,
             singularity_threshold=sc.simulation.singularity_threshold,
+            use_compiled=sc.simulation.compiled,
         )  # fmt: skip
         parts = {p: [] for p in PARTS}
         full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
@@ -82,6 +83,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
                 limits=sc.joint_limits, feedback=sc.feedback,
                 integrator=sc.simulation.integrator,
                 singularity_threshold=sc.simulation.singularity_threshold, profile=prof,
+                use_compiled=sc.simulation.compiled,
             )  # fmt: skip
             walls.append(time.perf_counter() - t0)
             simulated += rec.steps * dt

@@ -63,6 +63,13 @@ class SimulationConfig(Strict):
         )
     )
 
+    compiled: bool = Field(
+        True,
+        description="Run the compiled loop where it applies (position tasks: methods with a "
+        "numba kernel, and compiled assembly/update around the QP backends with euler); "
+        "false: every step on the Python path",
+    )
+
     @model_validator(mode="after")
     def _steps(self):
         if self.duration is not None and self.duration / self.dt > 5e7:

@@ -62,6 +62,7 @@ def summarize(
         "max_joint_speed_rad_s": _finite_max(np.abs(rec.qd)),
         "limit_violation_rad": _finite_max(excess),
         "min_limit_margin_rad": float(np.min(margin)) if margin.size else float("nan"),
+        "loop": rec.loop,
         "solve_time_median_us": float(np.median(solve) / 1e3) if solve.size else float("nan"),
         "solve_time_p99_us": float(np.percentile(solve, 99) / 1e3) if solve.size else float("nan"),
         "wall_time_s": rec.wall_time,

@@ -56,6 +56,12 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "max_joint_speed_rad_s": ("rad/s", "max |θ̇ᵢ|"),
     "limit_violation_rad": ("rad", "largest excursion beyond [θ⁻, θ⁺] (0 if none)"),
     "min_limit_margin_rad": ("rad", "smallest distance to a joint limit (negative: violated)"),
+    "loop": (
+        "",
+        "the simulation loop: 'compiled' (the method's kernel; its solve time is the kernel "
+        "call's, assembly and update included), 'hybrid' (compiled assembly and update around "
+        "the backend's call) or 'python'",
+    ),
     "solve_time_median_us": (
         "µs",
         "median per-step solve time (perf_counter_ns around the solve, after warm-up)",
@@ -75,6 +81,10 @@ EVENT_COLUMNS: dict[str, tuple[str, str]] = {
     "margin_rad": ("rad", "distance from the deepest point to the physical limit"),
 }
 TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
+#: Summary columns that hold text.
+TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
+#: Columns that results written by earlier versions may lack.
+OPTIONAL_COLUMNS = ("loop",)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -295,10 +305,10 @@ def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
         raise ResultsError(
             str(summary), f"not a readable CSV ({str(exc).splitlines()[0]})"
         ) from None
-    missing = [c for c in SUMMARY_COLUMNS if c not in frame.columns]
+    missing = [c for c in SUMMARY_COLUMNS if c not in frame.columns and c not in OPTIONAL_COLUMNS]
     if missing:
         raise ResultsError(str(summary), f"missing column '{missing[0]}' (not a torqueopt summary)")
-    numeric = [c for c in SUMMARY_COLUMNS if c not in ("scenario", "method", "status", "message")]
+    numeric = [c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS]
     for col in numeric:
         converted = pd.to_numeric(frame[col], errors="coerce")
         bad = converted.isna() & frame[col].notna()

@@ -96,6 +96,7 @@ def run_case(plan: Plan, scenario_name: str, spec: MethodSpec) -> CaseResult:
         feedback=sc.feedback,
         integrator=sc.simulation.integrator,
         singularity_threshold=sc.simulation.singularity_threshold,
+        use_compiled=sc.simulation.compiled,
     )
     row = {"scenario": sc.name, "method": spec.label, **summarize(rec, robot.lower, robot.upper)}
     events = [
