@@ -126,3 +126,24 @@ def test_compiled_rk4_equals_python_rk4(line_limits, method, settings):
     if b.state is not None:
         np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-7)
         np.testing.assert_array_equal(a.iterations, b.iterations)
+
+
+@pytest.mark.parametrize("method", ["pseudoinverse", "qp:daqp"])
+def test_a_failing_kernel_leaves_the_run_to_python(line_limits, method, monkeypatch):
+    """A kernel that cannot run (here: raises) costs speed, not the run: same numbers."""
+    from torqueopt_cli import compiled_loop, simulation
+
+    monkeypatch.setattr(simulation, "_COMPILED_OFF", set())  # warned once per process
+
+    def broken(*args):
+        raise RuntimeError("no kernel here")
+
+    for name in ("fused_step", "prepare", "commit"):
+        monkeypatch.setattr(compiled_loop, name, broken)
+    plan, sc = line_limits
+    with pytest.warns(RuntimeWarning, match="compiled loop unavailable"):
+        a = run(plan, sc, method, {}, True, duration=2.0)
+    b = run(plan, sc, method, {}, False, duration=2.0)
+    assert a.status == b.status == "ok" and a.loop == "python" and a.compiled_steps == 0
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)

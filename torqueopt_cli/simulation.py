@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -301,8 +302,12 @@ def simulate(
     # Any other method: compiled assembly and update around its Python `solve`.
     hybrid = compiled is None and euler and m == 3 and use_compiled
     if compiled is not None or hybrid:
-        from . import compiled_loop as cl
-
+        try:
+            from . import compiled_loop as cl
+        except ImportError as exc:  # numba missing or broken: the Python path alone
+            _compiled_loop_off(exc)
+            compiled, hybrid = None, False
+    if compiled is not None or hybrid:
         path = np.stack([pos_d, vel_d, acc_d], axis=1)  # (N, 3, 3)
         edges = np.zeros((2, n))
         scalars = np.zeros(6)
@@ -323,7 +328,8 @@ def simulate(
         fk, frame_placement = pin.computeAllTerms, pin.updateFramePlacement
         frame_jacobian, frame_acc = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
     pending = 0  # compiled steps not yet handed back to the method (`CompiledStep.store`)
-    loaded = False
+    loaded = off = False
+    loop = "compiled" if compiled is not None else ("hybrid" if hybrid else "python")
     compiled_steps = 0
     status, message, failure_time = "ok", "", float("nan")
     last = -1
@@ -346,30 +352,36 @@ def simulate(
                 if profile is not None:
                     profile[k, 1] = profile[k, 2] = clock()
                 t0 = clock()
-                if euler:
-                    code = cl.fused_step(
-                        kernel, k, X, data.M.T, data.nle, jac, lin, oMf.translation, path,
-                        edges, scalars, params, cstate, cistate, QDD, HH, BB, JJ, JD, POS, STATE,
-                        ITERS, RESID,
-                    )  # fmt: skip
-                    t1 = clock()
-                else:  # four stages, each a Pinocchio pass and a kernel call
-                    for s in range(4 if k < steps else 1):
-                        if s:
-                            xs = XS[s]
-                            fk(model, data, xs[:n], xs[n:])
-                            oMf = frame_placement(model, data, fid)
-                            jac = frame_jacobian(model, data, fid, frame)
-                            lin = frame_acc(model, data, fid, frame).linear
-                        code = cl.rk4_stage(
-                            kernel, s, k, X, XS, data.M.T, data.nle, jac, lin, oMf.translation,
-                            path, mid_path, edges, scalars, params, cstate, cistate, ACC, CS, CI,
-                            QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID,
+                try:
+                    if euler:
+                        code = cl.fused_step(
+                            kernel, k, X, data.M.T, data.nle, jac, lin, oMf.translation, path,
+                            edges, scalars, params, cstate, cistate, QDD, HH, BB, JJ, JD, POS,
+                            STATE, ITERS, RESID,
                         )  # fmt: skip
-                        if not s:
-                            t1 = clock()  # the committed evaluation: the step's solve time
-                        if code:
-                            break
+                        t1 = clock()
+                    else:  # four stages, each a Pinocchio pass and a kernel call
+                        for s in range(4 if k < steps else 1):
+                            if s:
+                                xs = XS[s]
+                                fk(model, data, xs[:n], xs[n:])
+                                oMf = frame_placement(model, data, fid)
+                                jac = frame_jacobian(model, data, fid, frame)
+                                lin = frame_acc(model, data, fid, frame).linear
+                            code = cl.rk4_stage(
+                                kernel, s, k, X, XS, data.M.T, data.nle, jac, lin,
+                                oMf.translation, path, mid_path, edges, scalars, params, cstate,
+                                cistate, ACC, CS, CI, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
+                                RESID,
+                            )  # fmt: skip
+                            if not s:
+                                t1 = clock()  # the committed evaluation: the step's solve time
+                            if code:
+                                break
+                except Exception as exc:  # a kernel that fails to compile or run
+                    _compiled_loop_off(exc)
+                    code, t1 = 1, clock()
+                    off = True
                 if code == 0:
                     SOLVE[k] = t1 - t0
                     if profile is not None:
@@ -383,6 +395,8 @@ def simulate(
                 compiled.store(pending)
                 compiled_steps += pending
                 pending, loaded = 0, False
+                if off:  # the rest of the run on the Python path
+                    compiled = None
             try:
                 if k == k_unreachable:
                     raise StepFailure(
@@ -398,9 +412,15 @@ def simulate(
                     J = terms.jacobian
                     # Fresh arrays each step: a method may keep its problem's arrays.
                     rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
-                    ok = cl.prepare(
-                        k, X, J, terms.jdot_qd, terms.position, path, edges, scalars, rdd, lo, hi
-                    )
+                    try:
+                        ok = cl.prepare(
+                            k, X, J, terms.jdot_qd, terms.position, path, edges, scalars, rdd,
+                            lo, hi,
+                        )  # fmt: skip
+                    except Exception as exc:  # a kernel that fails to compile or run
+                        _compiled_loop_off(exc)
+                        hybrid, loop = False, "python"
+                if hybrid:
                     if not ok:  # raises 'singular' with the measured ratio
                         check_rank(J, rcond2, singularity_threshold)
                     if not bounded:
@@ -434,11 +454,16 @@ def simulate(
                 failure_time = t_list[k]
                 break
             if hybrid:
-                code = cl.commit(
-                    k, X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
-                    terms.position, np.ascontiguousarray(qdd, dtype=float), dt, QDD, HH, BB, JJ,
-                    JD, POS,
-                )  # fmt: skip
+                try:
+                    code = cl.commit(
+                        k, X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
+                        terms.position, np.ascontiguousarray(qdd, dtype=float), dt, QDD, HH,
+                        BB, JJ, JD, POS,
+                    )  # fmt: skip
+                except Exception as exc:  # a kernel that fails to compile or run
+                    _compiled_loop_off(exc)
+                    hybrid, loop = False, "python"  # this step's update below, in Python
+            if hybrid:
                 SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
                 if state is not None and sol.state is not None:
                     state[k, : len(sol.state)] = sol.state
@@ -536,8 +561,23 @@ def simulate(
         message=message,
         wall_time=wall,
         compiled_steps=compiled_steps,
-        loop="compiled" if compiled is not None else ("hybrid" if hybrid else "python"),
+        loop=loop if loop != "compiled" or compiled_steps else "python",
     )
+
+
+def _compiled_loop_off(exc: Exception) -> None:
+    """Say (once per process and reason) that a run goes on without the compiled loop."""
+    key = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    if key not in _COMPILED_OFF:
+        _COMPILED_OFF.add(key)
+        warnings.warn(
+            f"compiled loop unavailable ({key}); the steps run on the Python path",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+
+_COMPILED_OFF: set[str] = set()
 
 
 def _padded(values, pose: bool):
