@@ -323,10 +323,7 @@ def simulate(
             CS, CI = np.empty_like(compiled.state), np.empty_like(compiled.istate)
         STATE = state if state is not None else np.zeros((N, 0))
         params, cstate, cistate = compiled.params, compiled.state, compiled.istate
-        model, data, fid = robot.model, robot.data, robot.tip_id
-        frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        fk, frame_placement = pin.computeAllTerms, pin.updateFramePlacement
-        frame_jacobian, frame_acc = pin.getFrameJacobian, pin.getFrameClassicalAcceleration
+        data, pinocchio_pass = robot.data, robot.pinocchio_pass
     pending = 0  # compiled steps not yet handed back to the method (`CompiledStep.store`)
     loaded = off = False
     loop = "compiled" if compiled is not None else ("hybrid" if hybrid else "python")
@@ -345,10 +342,8 @@ def simulate(
                 if not loaded:
                     compiled.load()
                     loaded = True
-                fk(model, data, q, qd)
-                oMf = frame_placement(model, data, fid)
-                jac = frame_jacobian(model, data, fid, frame)
-                lin = frame_acc(model, data, fid, frame).linear
+                oMf, jac, acc = pinocchio_pass(q, qd)
+                lin = acc.linear
                 if profile is not None:
                     profile[k, 1] = profile[k, 2] = clock()
                 t0 = clock()
@@ -364,10 +359,8 @@ def simulate(
                         for s in range(4 if k < steps else 1):
                             if s:
                                 xs = XS[s]
-                                fk(model, data, xs[:n], xs[n:])
-                                oMf = frame_placement(model, data, fid)
-                                jac = frame_jacobian(model, data, fid, frame)
-                                lin = frame_acc(model, data, fid, frame).linear
+                                oMf, jac, acc = pinocchio_pass(xs[:n], xs[n:])
+                                lin = acc.linear
                             code = cl.rk4_stage(
                                 kernel, s, k, X, XS, data.M.T, data.nle, jac, lin,
                                 oMf.translation, path, mid_path, edges, scalars, params, cstate,

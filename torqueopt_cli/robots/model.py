@@ -157,13 +157,8 @@ class Robot:
         Returns:
             The terms at (q, qd).
         """
-        model, data, fid = self.model, self.data, self.tip_id
-        # One pass: kinematics with zero acceleration (so data.a holds the drift),
-        # the joint Jacobians, H (both triangles) and b = RNEA(q, qd, 0).
-        pin.computeAllTerms(model, data, q, qd)
-        oMf = pin.updateFramePlacement(model, data, fid)
-        jac = pin.getFrameJacobian(model, data, fid, self._frame)
-        acc = pin.getFrameClassicalAcceleration(model, data, fid, self._frame)
+        data = self.data
+        oMf, jac, acc = self.pinocchio_pass(q, qd)
         if self.m == 3:
             if copy:
                 return RobotTerms(
@@ -176,6 +171,21 @@ class Robot:
         jdot_qd = np.concatenate([acc.linear, acc.angular])
         inertia, bias = (data.M.copy(), data.nle.copy()) if copy else (data.M, data.nle)
         return RobotTerms(position, rotation, jac, jdot_qd, inertia, bias)
+
+    def pinocchio_pass(self, q: np.ndarray, qd: np.ndarray):
+        """The Pinocchio calls of one state; H and b are left in ``data.M``, ``data.nle``.
+
+        Returns:
+            (oMf, J, a): tip placement (SE3), frame Jacobian (6, n) and classical drift
+            acceleration (Motion), base-frame axes (LOCAL_WORLD_ALIGNED).
+        """
+        model, data, fid = self.model, self.data, self.tip_id
+        # One pass: kinematics with zero acceleration (so data.a holds the drift),
+        # the joint Jacobians, H (both triangles) and b = RNEA(q, qd, 0).
+        pin.computeAllTerms(model, data, q, qd)
+        oMf = pin.updateFramePlacement(model, data, fid)
+        jac = pin.getFrameJacobian(model, data, fid, self._frame)
+        return oMf, jac, pin.getFrameClassicalAcceleration(model, data, fid, self._frame)
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         """Tool-tip position in the base frame, in [m], shape (3,)."""
