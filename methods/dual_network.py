@@ -604,6 +604,8 @@ class DualNeuralNetwork(Method):
         self.path_counts = {"settled": 0, "eigen": 0}
         #: Calls answered by the compiled fast path (diagnostics and tests).
         self.compiled_steps = 0
+        self._kernel = None
+        self._no_bounds = np.zeros(0)
 
     def state_size(self, n: int, m: int) -> int:
         return n + m
