@@ -893,6 +893,10 @@ class DualNeuralNetwork(Method):
         u, mode, p = self._flow(d, u, z, mode, dt / st.c, st.tol * scale)
         pieces += p
         qdd, residual = self._output(d, u)
+        return self._finish(u, mode, qdd, residual, pieces, commit, start)
+
+    def _finish(self, u, mode, qdd, residual: float, pieces: int, commit: bool, start: int):
+        """Check the output, commit the state if asked and package the step's solution."""
         if not math.isfinite(residual):
             raise StepFailure("diverged", "dual network state became non-finite")
         if commit:
@@ -977,19 +981,7 @@ class DualNeuralNetwork(Method):
         self.compiled_steps += 1
         if pieces:
             self.path_counts["settled"] += 1
-        if not math.isfinite(residual):
-            raise StepFailure("diverged", "dual network state became non-finite")
-        if commit:
-            self._u = u
-            self._mode = new_mode
-            self._first = False
-        return StepSolution(
-            qdd=qdd,
-            solve_time_ns=time.perf_counter_ns() - start,
-            iterations=pieces,
-            residual=residual,
-            state=u.copy(),
-        )
+        return self._finish(u, new_mode, qdd, residual, pieces, commit, start)
 
 
 # --------------------------------------------------------------------------- discrete variant
