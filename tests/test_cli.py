@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.results import EVENT_COLUMNS, SUMMARY_COLUMNS
+from torqueopt_cli.results import EVENT_COLUMNS, SUMMARY_COLUMNS, TIMING_COLUMNS
 
 runner = CliRunner()
 
@@ -71,6 +71,23 @@ def test_run_writes_every_file(small_config, tmp_path):
     cols = [c for c in SUMMARY_COLUMNS if c not in ("solve_time_median_us", "solve_time_p99_us",
                                                      "wall_time_s")]  # fmt: skip
     pd.testing.assert_frame_equal(summary[cols], second[cols])
+
+
+def test_parallel_run_gives_the_serial_results(small_config, tmp_path):
+    """--jobs 2 runs the cases in worker processes: the same rows, order and time series."""
+    serial, parallel = tmp_path / "serial", tmp_path / "parallel"
+    assert runner.invoke(app, ["run", str(small_config), "-o", str(serial), "-q"]).exit_code == 0
+    result = runner.invoke(app, ["run", str(small_config), "-o", str(parallel), "-q", "-j", "2"])
+    assert result.exit_code == 0, result.output
+    cols = [c for c in SUMMARY_COLUMNS if c not in TIMING_COLUMNS]
+    a, b = pd.read_csv(serial / "summary.csv"), pd.read_csv(parallel / "summary.csv")
+    pd.testing.assert_frame_equal(a[cols], b[cols])
+    names = sorted(p.name for p in (serial / "timeseries").iterdir())
+    assert names == sorted(p.name for p in (parallel / "timeseries").iterdir()) and len(names) == 6
+    for name in names:
+        x = pd.read_csv(serial / "timeseries" / name).drop(columns="solve_time_ns")
+        y = pd.read_csv(parallel / "timeseries" / name).drop(columns="solve_time_ns")
+        pd.testing.assert_frame_equal(x, y)
 
 
 def test_rerun_never_overwrites(small_config, tmp_path):

@@ -122,6 +122,10 @@ def run(
         bool, typer.Option("--no-timeseries", help="Do not write per-run time series.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no table.")] = False,
+    jobs: Annotated[
+        int,
+        typer.Option("--jobs", "-j", min=1, help="Worker processes for the cases (same results)."),
+    ] = 1,
 ) -> None:
     """Run every scenario × method of each CONFIG and write the results."""
     from .config import load_config
@@ -150,7 +154,12 @@ def run(
                 progress.update(task, advance=1, last=f"{res.scenario} / {res.method}")
 
             summary, _ = run_plan(
-                plan, target, force=force, on_case=tick, timeseries=False if no_timeseries else None
+                plan,
+                target,
+                force=force,
+                on_case=tick,
+                timeseries=False if no_timeseries else None,
+                jobs=jobs,
             )
         any_failed |= bool((summary["status"] != "ok").any())
         if not quiet:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +21,7 @@ from .build import (
     check_limit_reference,
     initial_state,
 )
-from .config import LoadedConfig
+from .config import LoadedConfig, parse_config
 from .metrics import critical_events, summarize
 from .results import (
     EVENT_COLUMNS,
@@ -125,12 +127,42 @@ def state_names(spec: MethodSpec, n: int, m: int) -> list[str] | None:
     return list(names(n, m)) if callable(names) else [f"u{i + 1}" for i in range(k)]
 
 
+def _finish_case(plan: Plan, index: int, stage: Path | None, timeseries: bool | None) -> CaseResult:
+    """Run case `index` of the plan and write its time series into `stage` (if kept)."""
+    scenario, spec = plan.cases[index]
+    res = run_case(plan, scenario, spec)
+    sc = next(s for s in plan.loaded.scenarios if s.name == scenario)
+    keep = sc.simulation.timeseries if timeseries is None else timeseries
+    if stage is not None and keep:
+        n, m = plan.robot.n, plan.robot.m
+        frame = timeseries_frame(res.record, plan.robot.joint_names, state_names(spec, n, m))
+        write_csv(stage / "timeseries" / timeseries_name(scenario, spec.label), frame)
+    res.record = None  # type: ignore[assignment]  # free the arrays early
+    return res
+
+
+_WORKER_PLANS: dict[str, Plan] = {}
+
+
+def _case_in_worker(
+    raw: dict, source: str, path: Path | None, index: int, stage: Path | None,
+    timeseries: bool | None,
+) -> CaseResult:  # fmt: skip
+    """One case in a worker process, re-planned there (Pinocchio models do not pickle)."""
+    key = json.dumps([raw, str(path)], sort_keys=True, default=str)
+    plan = _WORKER_PLANS.get(key)
+    if plan is None:
+        plan = _WORKER_PLANS[key] = make_plan(parse_config(raw, source, path))
+    return _finish_case(plan, index, stage, timeseries)
+
+
 def run_plan(
     plan: Plan,
     out: Path | None,
     force: bool = False,
     on_case: Callable[[CaseResult], None] | None = None,
     timeseries: bool | None = None,
+    jobs: int = 1,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run every case; write the results directory when `out` is given.
 
@@ -140,28 +172,38 @@ def run_plan(
         force: Replace an existing results directory.
         on_case: Called after each case (progress).
         timeseries: Write per-run time series (default: the scenario's setting).
+        jobs: Worker processes; above 1 the cases run in parallel (each worker re-plans
+            the config and writes its cases' time series), with the same results.
 
     Returns:
-        The summary and events frames.
+        The summary and events frames, rows in the plan's case order.
     """
 
     def execute(stage: Path | None) -> list[CaseResult]:
-        results = []
-        n, m = plan.robot.n, plan.robot.m
-        for scenario, spec in plan.cases:
-            res = run_case(plan, scenario, spec)
-            sc = next(s for s in plan.loaded.scenarios if s.name == scenario)
-            keep = sc.simulation.timeseries if timeseries is None else timeseries
-            if stage is not None and keep:
-                frame = timeseries_frame(
-                    res.record, plan.robot.joint_names, state_names(spec, n, m)
-                )
-                write_csv(stage / "timeseries" / timeseries_name(scenario, spec.label), frame)
-            res.record = None  # type: ignore[assignment]  # free the arrays early
-            results.append(res)
-            if on_case:
-                on_case(res)
-        return results
+        count = len(plan.cases)
+        if jobs <= 1 or count <= 1:
+            results = []
+            for index in range(count):
+                results.append(_finish_case(plan, index, stage, timeseries))
+                if on_case:
+                    on_case(results[-1])
+            return results
+        loaded = plan.loaded
+        source = str(loaded.path) if loaded.path else loaded.name
+        done: dict[int, CaseResult] = {}
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(jobs, count), mp_context=context) as pool:
+            futures = {
+                pool.submit(
+                    _case_in_worker, loaded.raw, source, loaded.path, index, stage, timeseries
+                ): index
+                for index in range(count)
+            }
+            for future in as_completed(futures):
+                res = done[futures[future]] = future.result()
+                if on_case:
+                    on_case(res)
+        return [done[i] for i in range(count)]
 
     if out is None:
         results = execute(None)
