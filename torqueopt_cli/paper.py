@@ -652,8 +652,12 @@ def _plan_of(ep: ExperimentPlans, kind: str) -> Plan | None:
 
 
 def _tasks(exp_plans: list[ExperimentPlans]) -> list[tuple[ExperimentPlans, str]]:
-    """(experiment, run kind) pairs, the costliest first (rk4 at dt/2 makes 8 solves a step)."""
-    cost = {"main": 2, HALF_DT_DIR: 1, RK4_DIR: 3, RK4_HALF_DIR: 4}
+    """(experiment, run kind) pairs, the costliest first, so that the short ones fill the end.
+
+    Measured on 2 cores: a main run (every method, its time series and figures) ~25 s; the
+    claim method's reruns at dt/2, rk4 and rk4 at dt/2 ~0.6, 1.3 and 2.5 s.
+    """
+    cost = {"main": 40, HALF_DT_DIR: 1, RK4_DIR: 2, RK4_HALF_DIR: 4}
     tasks = [(ep, kind) for ep in exp_plans for kind in RUN_KINDS if _plan_of(ep, kind)]
     return sorted(tasks, key=lambda task: -cost[task[1]])
 
