@@ -298,7 +298,12 @@ def simulate(
     robot_terms = robot.terms
     t_list = t.tolist()
     # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
-    compiled = method.compiled_step() if m == 3 and use_compiled else None
+    compiled = None
+    if m == 3 and use_compiled:
+        try:
+            compiled = method.compiled_step()
+        except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
+            _compiled_loop_off(exc)
     # Any other method: compiled assembly and update around its Python `solve`.
     hybrid = compiled is None and euler and m == 3 and use_compiled
     if compiled is not None or hybrid:
