@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import textwrap
 
 import pandas as pd
@@ -88,6 +89,17 @@ def test_parallel_run_gives_the_serial_results(small_config, tmp_path):
         x = pd.read_csv(serial / "timeseries" / name).drop(columns="solve_time_ns")
         y = pd.read_csv(parallel / "timeseries" / name).drop(columns="solve_time_ns")
         pd.testing.assert_frame_equal(x, y)
+
+
+def test_automatic_jobs_only_for_large_runs(small_config):
+    from torqueopt_cli.config import load_config
+    from torqueopt_cli.runner import PARALLEL_MIN_STEPS, auto_jobs, make_plan, total_steps
+
+    small = make_plan(load_config(small_config))
+    assert total_steps(small) == 6 * 50 < PARALLEL_MIN_STEPS and auto_jobs(small) == 1
+    paper = make_plan(load_config("configs/paper/line_limits.toml"))
+    assert total_steps(paper) == len(paper.methods) * 10_000 >= PARALLEL_MIN_STEPS
+    assert auto_jobs(paper) == min(os.cpu_count() or 1, len(paper.cases))
 
 
 def test_rerun_never_overwrites(small_config, tmp_path):

@@ -123,13 +123,19 @@ def run(
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no table.")] = False,
     jobs: Annotated[
-        int,
-        typer.Option("--jobs", "-j", min=1, help="Worker processes for the cases (same results)."),
-    ] = 1,
+        int | None,
+        typer.Option(
+            "--jobs",
+            "-j",
+            min=1,
+            help="Worker processes for the cases, same results (default: the CPU count when "
+            "the config has 50 000 steps or more in all, else 1).",
+        ),
+    ] = None,
 ) -> None:
     """Run every scenario × method of each CONFIG and write the results."""
     from .config import load_config
-    from .runner import make_plan, run_plan
+    from .runner import auto_jobs, make_plan, run_plan
 
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
     targets = []
@@ -159,7 +165,7 @@ def run(
                 force=force,
                 on_case=tick,
                 timeseries=False if no_timeseries else None,
-                jobs=jobs,
+                jobs=jobs if jobs is not None else auto_jobs(plan),
             )
         any_failed |= bool((summary["status"] != "ok").any())
         if not quiet:

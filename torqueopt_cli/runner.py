@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -154,6 +155,27 @@ def _case_in_worker(
     if plan is None:
         plan = _WORKER_PLANS[key] = make_plan(parse_config(raw, source, path))
     return _finish_case(plan, index, stage, timeseries)
+
+
+#: Below this many control steps in all, worker processes cost more than they save.
+PARALLEL_MIN_STEPS = 50_000
+
+
+def total_steps(plan: Plan) -> int:
+    """Control steps of every case of the plan (rk4 counted four times)."""
+    total = 0
+    for sc in plan.loaded.scenarios:
+        duration = sc.simulation.duration or sc.trajectory.duration
+        stages = 4 if sc.simulation.integrator == "rk4" else 1
+        total += stages * int(round(duration / sc.simulation.dt)) * len(plan.methods)
+    return total
+
+
+def auto_jobs(plan: Plan) -> int:
+    """The CPU count for a plan of `PARALLEL_MIN_STEPS` steps or more in all, else 1."""
+    if len(plan.cases) < 2 or total_steps(plan) < PARALLEL_MIN_STEPS:
+        return 1
+    return min(os.cpu_count() or 1, len(plan.cases))
 
 
 def run_plan(
