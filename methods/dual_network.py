@@ -152,7 +152,6 @@ from scipy.linalg import lapack
 
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 
-from . import dual_network_kernel
 from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
@@ -604,7 +603,7 @@ class DualNeuralNetwork(Method):
         self.path_counts = {"settled": 0, "eigen": 0}
         #: Calls answered by the compiled fast path (diagnostics and tests).
         self.compiled_steps = 0
-        self._kernel = None
+        self._kernels = None
         self._no_bounds = np.zeros(0)
 
     def state_size(self, n: int, m: int) -> int:
@@ -614,7 +613,9 @@ class DualNeuralNetwork(Method):
         self._u = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
         self._mode = None
         self._first = True
-        self._kernel = dual_network_kernel.kernel() if self.settings.compiled else None
+        st = self.settings
+        self._kernels = _compiled_kernels() if st.compiled else None
+        self._params = np.array([st.c, st.tol, st.null_rtol])  # of compiled.dual_network_step
         self._no_bounds = np.zeros(n)
 
     # -- the flow ----------------------------------------------------------------------------
@@ -876,7 +877,7 @@ class DualNeuralNetwork(Method):
         dt = float(problem.dt)
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise StepFailure("error", f"dual network: invalid elapsed time dt = {dt!r}")
-        if self._kernel is not None and not (self._first and st.warm_start):
+        if self._kernels is not None and not (self._first and st.warm_start):
             out = self._compiled_step(problem, dt, commit, start)
             if out is not None:
                 return out
@@ -911,14 +912,18 @@ class DualNeuralNetwork(Method):
             state=u.copy(),
         )
 
+    def _pattern_into(self, istate: np.ndarray) -> None:
+        """istate = [1, pattern] when the committed pattern is a valid hint, else [0, …]."""
+        N = istate.size - 1
+        mode = self._mode
+        has = mode is not None and len(mode) == N and not (self._first and self.settings.warm_start)
+        istate[0] = 1 if has else 0
+        if has:
+            istate[1:] = mode
+
     def compiled_step(self) -> CompiledStep | None:
         """The settled step for the simulation's compiled loop (state = u, istate = [has, mode])."""
-        st = self.settings
-        if not st.compiled or self._u is None:
-            return None
-        try:
-            from .compiled import DUAL_NETWORK
-        except ImportError:  # pragma: no cover - numba is a dependency
+        if self._kernels is None or self._u is None:
             return None
         N = self._u.size
         state = np.empty(N)
@@ -926,11 +931,7 @@ class DualNeuralNetwork(Method):
 
         def load() -> None:
             state[:] = self._u
-            mode = self._mode
-            has = mode is not None and len(mode) == N and not (self._first and st.warm_start)
-            istate[0] = 1 if has else 0
-            if has:
-                istate[1:] = mode
+            self._pattern_into(istate)
 
         def store(steps: int) -> None:
             if not steps:
@@ -941,47 +942,42 @@ class DualNeuralNetwork(Method):
             self.compiled_steps += steps
             self.path_counts["settled"] += steps  # a compiled step is one settled piece
 
-        params = np.array([st.c, st.tol, st.null_rtol])
-        return CompiledStep(DUAL_NETWORK, params, state, istate, load, store)
+        return CompiledStep(self._kernels.DUAL_NETWORK, self._params, state, istate, load, store)
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
-        """The step on the compiled fast path, or None when it needs the Python path."""
-        st = self.settings
+        """`solve` on the compiled kernel of the loop, or None when it needs the Python path."""
+        kernels = self._kernels
         n = problem.n
         N = n + problem.m
-        mode = self._mode
-        has_mode = mode is not None and len(mode) == N
-        if not has_mode:
-            mode_arr = np.zeros(N, dtype=np.int64)
-        elif isinstance(mode, np.ndarray):
-            mode_arr = mode
-        else:
-            mode_arr = np.array(mode, dtype=np.int64)
+        istate = np.empty(N + 1, dtype=np.int64)
+        self._pattern_into(istate)
+        qdd, u, pattern = np.empty(n), np.empty(N), np.empty(N + 1, dtype=np.int64)
         bounded = problem.lower is not None
         c_arr = np.ascontiguousarray
-        code, u, new_mode, qdd, residual, pieces = self._kernel(
+        code, pieces, residual = kernels.dual_network_step(
             c_arr(problem.inertia, dtype=float),
             c_arr(problem.bias, dtype=float),
             c_arr(problem.jacobian, dtype=float),
             c_arr(problem.rdd, dtype=float),
             c_arr(problem.lower, dtype=float) if bounded else self._no_bounds,
             c_arr(problem.upper, dtype=float) if bounded else self._no_bounds,
-            bounded,
-            self._u,
-            mode_arr,
-            has_mode,
-            dt / st.c,
-            st.tol,
-            st.null_rtol,
-        )
-        if code == dual_network_kernel.SINGULAR_H:
-            raise StepFailure("singular", "inertia matrix is not positive definite")
-        if code != dual_network_kernel.OK:
-            return None
+            bounded, dt, self._params, self._u, istate, qdd, u, pattern,
+        )  # fmt: skip
+        if code != kernels.OK:  # singular H, a transient, a non-finite state: the Python path
+            return None  # redoes the step and says which
         self.compiled_steps += 1
         if pieces:
             self.path_counts["settled"] += 1
-        return self._finish(u, new_mode, qdd, residual, pieces, commit, start)
+        return self._finish(u, pattern[1:], qdd, residual, pieces, commit, start)
+
+
+def _compiled_kernels():
+    """`methods.compiled` (the numba kernels), or None when numba cannot be imported."""
+    try:
+        from . import compiled
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return compiled
 
 
 # --------------------------------------------------------------------------- discrete variant

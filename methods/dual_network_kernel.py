@@ -25,15 +25,6 @@ OK, FALLBACK, SINGULAR_H = 0, 1, 2
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
 
 
-def kernel():
-    """The compiled `settled_step`, or None when numba is not importable."""
-    try:
-        from . import compiled
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return compiled.settled_step
-
-
 def settled_step(H, b, J, rdd, lower, upper, bounded, u, mode_in, has_mode, T, tol, null_rtol):
     """One call of the network when its pattern is proven final (else FALLBACK).
 
