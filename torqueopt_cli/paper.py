@@ -630,17 +630,6 @@ class Reproduction:
     figures: list[Path] = field(default_factory=list)
 
 
-def case_count(plans: list[ExperimentPlans]) -> int:
-    """Number of simulations `reproduce` will run (for progress bars)."""
-    return sum(
-        len(x.cases) for p in plans for x in (p.main, p.half, p.rk4, p.rk4_half) if x is not None
-    )
-
-
-def _plans_of(ep: ExperimentPlans) -> list[Plan]:
-    return [p for p in (ep.main, ep.half, ep.rk4, ep.rk4_half) if p is not None]
-
-
 #: The runs of one experiment: "main" (every method at dt) and the claim method's reruns.
 RUN_KINDS = ("main", HALF_DT_DIR, RK4_DIR, RK4_HALF_DIR)
 #: Reruns are written here inside the staging tree, then moved under their experiment.
@@ -649,6 +638,11 @@ _RERUN_STAGE = ".reruns"
 
 def _plan_of(ep: ExperimentPlans, kind: str) -> Plan | None:
     return {"main": ep.main, HALF_DT_DIR: ep.half, RK4_DIR: ep.rk4, RK4_HALF_DIR: ep.rk4_half}[kind]
+
+
+def case_count(plans: list[ExperimentPlans]) -> int:
+    """Number of simulations `reproduce` will run (for progress bars)."""
+    return sum(len(_plan_of(ep, kind).cases) for ep, kind in _tasks(plans))
 
 
 def _tasks(exp_plans: list[ExperimentPlans]) -> list[tuple[ExperimentPlans, str]]:
