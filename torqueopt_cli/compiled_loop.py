@@ -24,6 +24,8 @@ import numpy as np
 
 from methods.compiled import method_step
 
+from .simulation import NONFINITE_QDD, NONFINITE_STATE
+
 #: Layout of the `scalars` argument.
 KP, KD, MU, RCOND2, DT, BOUNDED = range(6)
 
@@ -65,14 +67,29 @@ def _assemble(k, xk, J, jd, pos, path, edges, scalars, rdd, lo, hi):
 
 
 @numba.njit(cache=True, nogil=True)
-def _advance(k, X, qdd, dt):
-    """0 and X[k + 1] from Euler; 2 for a non-finite θ̈, 3 for a non-finite new state."""
-    n = qdd.shape[0]
+def _finite(v):
+    """Whether every entry of a vector is finite (its sum of squares is)."""
     total = 0.0
-    for i in range(n):
-        total += qdd[i] * qdd[i]
-    if not math.isfinite(total):
-        return 2
+    for i in range(v.shape[0]):
+        total += v[i] * v[i]
+    return math.isfinite(total)
+
+
+@numba.njit(cache=True, nogil=True)
+def _commit_state(k, state, istate, s_out, i_out, STATE):
+    """The method's state after step k becomes its committed state, and its record."""
+    state[:] = s_out
+    istate[:] = i_out
+    if STATE.shape[1]:
+        STATE[k, : state.size] = state
+
+
+@numba.njit(cache=True, nogil=True)
+def _advance(k, X, qdd, dt):
+    """0 and X[k + 1] from Euler; `NONFINITE_QDD` or `NONFINITE_STATE` when not finite."""
+    n = qdd.shape[0]
+    if not _finite(qdd):
+        return NONFINITE_QDD
     if k == X.shape[0] - 1:
         return 0
     xk = X[k]
@@ -84,7 +101,7 @@ def _advance(k, X, qdd, dt):
         xn[n + i] = xk[n + i] + dt * qdd[i]
         total += xn[i] * xn[i] + xn[n + i] * xn[n + i]
     X[k + 1] = xn
-    return 0 if math.isfinite(total) else 3
+    return 0 if math.isfinite(total) else NONFINITE_STATE
 
 
 @numba.njit(cache=True, nogil=True)
@@ -140,10 +157,7 @@ def fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params,
     if _advance(k, X, qdd, dt) != 0:  # the Python step redoes it (and rewrites X[k + 1])
         return 1
     _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
-    state[:] = s_out
-    istate[:] = i_out
-    if STATE.shape[1]:
-        STATE[k, : state.size] = state
+    _commit_state(k, state, istate, s_out, i_out, STATE)
     ITERS[k] = iterations
     RESID[k] = residual
     return 0
@@ -165,7 +179,7 @@ def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS):
     """Records and Euler update of step k with the method's θ̈: the code of `_advance`."""
     J = J6[: jd.shape[0]]
     code = _advance(k, X, qdd, dt)
-    if code != 2:
+    if code != NONFINITE_QDD:
         _record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
     return code
 
@@ -220,12 +234,7 @@ def rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scala
         kernel, HT, nle, J, rdd, lo, hi, scalars[BOUNDED] != 0.0, T, params, st, ist, qdd,
         s_out, i_out,
     )  # fmt: skip
-    if code != 0:
-        return 1
-    total = 0.0
-    for i in range(n):
-        total += qdd[i] * qdd[i]
-    if not math.isfinite(total):
+    if code != 0 or not _finite(qdd):
         return 1
     last = k == X.shape[0] - 1
     if s == 0:
@@ -265,9 +274,5 @@ def rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scala
         if not math.isfinite(total):
             return 1
         X[k + 1] = out
-    # Commit the step: the method's state after stage 0.
-    state[:] = CS
-    istate[:] = CI
-    if STATE.shape[1]:
-        STATE[k, : state.size] = state
+    _commit_state(k, state, istate, CS, CI, STATE)  # the method's state after stage 0
     return 0

@@ -468,16 +468,10 @@ def simulate(
                 last = k
                 if profile is not None:
                     profile[k, 4] = clock()
-                if code == 2:
-                    status, message, failure_time = (
-                        "diverged", "method returned non-finite accelerations", t_list[k],
-                    )  # fmt: skip
-                    last = k - 1  # the step's θ̈ is not a result
-                    break
-                if code == 3:
-                    status, message, failure_time = (
-                        "diverged", "joint state became non-finite", t_list[k + 1],
-                    )  # fmt: skip
+                if code:
+                    status, message, failure_time = _diverged(code, k, t_list)
+                    if code == NONFINITE_QDD:
+                        last = k - 1  # the step's θ̈ is not a result
                     break
                 if k == steps:
                     break
@@ -509,15 +503,10 @@ def simulate(
             if profile is not None:
                 profile[k, 4] = clock()
             if not math.isfinite(xn @ xn):
-                if not math.isfinite(qdd @ qdd):
-                    status, message, failure_time = (
-                        "diverged", "method returned non-finite accelerations", t_list[k],
-                    )  # fmt: skip
+                code = NONFINITE_STATE if math.isfinite(qdd @ qdd) else NONFINITE_QDD
+                status, message, failure_time = _diverged(code, k, t_list)
+                if code == NONFINITE_QDD:
                     last = k - 1  # the step's θ̈ is not a result
-                else:
-                    status, message, failure_time = (
-                        "diverged", "joint state became non-finite", t_list[k + 1],
-                    )  # fmt: skip
                 break
     if compiled is not None:
         compiled.store(pending)
@@ -561,6 +550,17 @@ def simulate(
         compiled_steps=compiled_steps,
         loop=loop if loop != "compiled" or compiled_steps else "python",
     )
+
+
+#: Codes of a step that diverged (also those of `compiled_loop.commit`).
+NONFINITE_QDD, NONFINITE_STATE = 2, 3
+
+
+def _diverged(code: int, k: int, t_list: list[float]) -> tuple[str, str, float]:
+    """Status, message and time of step k when its θ̈ or the state after it is not finite."""
+    if code == NONFINITE_QDD:
+        return "diverged", "method returned non-finite accelerations", t_list[k]
+    return "diverged", "joint state became non-finite", t_list[k + 1]
 
 
 def _compiled_loop_off(exc: Exception) -> None:
