@@ -16,28 +16,21 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pinocchio as pin
 
-from .build import build_trajectory
-from .runner import Plan
-from .simulation import simulate
+from .runner import Plan, simulate_scenario
 
 PARTS = ("terms", "assembly", "solve", "integration")
 
 
 def _floor_terms_ns(robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-    """Bare Pinocchio calls for the same states, one timing per state."""
-    model, data, fid = robot.model, robot.data, robot.tip_id
-    frame = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    """The bare Pinocchio pass (`Robot.pinocchio_pass`) for the same states, one timing each."""
     out = np.empty(len(q), dtype=np.int64)
     clock = time.perf_counter_ns
+    pinocchio_pass = robot.pinocchio_pass
     for k in range(len(q)):
         a, b = q[k], qd[k]
         t0 = clock()
-        pin.computeAllTerms(model, data, a, b)
-        pin.updateFramePlacement(model, data, fid)
-        pin.getFrameJacobian(model, data, fid, frame)
-        pin.getFrameClassicalAcceleration(model, data, fid, frame)
+        pinocchio_pass(a, b)
         out[k] = clock() - t0
     return out
 
@@ -56,35 +49,21 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
     """
     sc = plan.loaded.scenarios[0]
     robot = plan.robot
-    q0, qd0 = plan.initial[sc.name]
     dt = sc.simulation.dt
     full = sc.simulation.duration or sc.trajectory.duration
     duration = full if steps is None else min(full, steps * dt)
     rows = []
     for spec in plan.methods:
         # Untimed warm-up run: loads compiled kernels and the backend's code before timing.
-        simulate(
-            robot, build_trajectory(sc, robot.tip_position(q0)), spec.instantiate(), dt=dt,
-            duration=min(duration, 20 * dt), q0=q0, qd0=qd0, limits=sc.joint_limits,
-            feedback=sc.feedback, integrator=sc.simulation.integrator,
-            singularity_threshold=sc.simulation.singularity_threshold,
-            use_compiled=sc.simulation.compiled,
-        )  # fmt: skip
+        simulate_scenario(plan, sc, spec, duration=min(duration, 20 * dt))
         parts = {p: [] for p in PARTS}
         full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
         loop = "python"
         for _ in range(repeat):
             n_steps = int(round(duration / dt))
             prof = np.zeros((n_steps + 1, 5), dtype=np.int64)
-            traj = build_trajectory(sc, robot.tip_position(q0))
             t0 = time.perf_counter()
-            rec = simulate(
-                robot, traj, spec.instantiate(), dt=dt, duration=duration, q0=q0, qd0=qd0,
-                limits=sc.joint_limits, feedback=sc.feedback,
-                integrator=sc.simulation.integrator,
-                singularity_threshold=sc.simulation.singularity_threshold, profile=prof,
-                use_compiled=sc.simulation.compiled,
-            )  # fmt: skip
+            rec = simulate_scenario(plan, sc, spec, duration=duration, profile=prof)
             walls.append(time.perf_counter() - t0)
             simulated += rec.steps * dt
             status = rec.status

@@ -22,7 +22,7 @@ from .build import (
     check_limit_reference,
     initial_state,
 )
-from .config import LoadedConfig, parse_config
+from .config import LoadedConfig, Scenario, parse_config
 from .metrics import critical_events, summarize
 from .results import (
     EVENT_COLUMNS,
@@ -80,27 +80,43 @@ class CaseResult:
     events: list[dict] = field(default_factory=list)
 
 
-def run_case(plan: Plan, scenario_name: str, spec: MethodSpec) -> CaseResult:
-    """Simulate one (scenario, method) and compute its metrics."""
-    sc = next(s for s in plan.loaded.scenarios if s.name == scenario_name)
+def simulate_scenario(
+    plan: Plan,
+    sc: Scenario,
+    spec: MethodSpec,
+    duration: float | None = None,
+    profile: np.ndarray | None = None,
+) -> RunRecord:
+    """`simulation.simulate` of one method on one scenario, with the scenario's settings.
+
+    Args:
+        duration: Simulated time in [s] (default: the scenario's).
+        profile: Per-step timing stamps (see `simulate`).
+    """
     robot = plan.robot
     q0, qd0 = plan.initial[sc.name]
-    traj = build_trajectory(sc, robot.tip_position(q0))
-    duration = sc.simulation.duration or sc.trajectory.duration
-    rec = simulate(
+    return simulate(
         robot,
-        traj,
+        build_trajectory(sc, robot.tip_position(q0)),
         spec.instantiate(),
         dt=sc.simulation.dt,
-        duration=duration,
+        duration=duration or sc.simulation.duration or sc.trajectory.duration,
         q0=q0,
         qd0=qd0,
         limits=sc.joint_limits,
         feedback=sc.feedback,
         integrator=sc.simulation.integrator,
         singularity_threshold=sc.simulation.singularity_threshold,
+        profile=profile,
         use_compiled=sc.simulation.compiled,
     )
+
+
+def run_case(plan: Plan, scenario_name: str, spec: MethodSpec) -> CaseResult:
+    """Simulate one (scenario, method) and compute its metrics."""
+    sc = next(s for s in plan.loaded.scenarios if s.name == scenario_name)
+    robot = plan.robot
+    rec = simulate_scenario(plan, sc, spec)
     row = {"scenario": sc.name, "method": spec.label, **summarize(rec, robot.lower, robot.upper)}
     events = [
         {"scenario": sc.name, "method": spec.label, **e}
