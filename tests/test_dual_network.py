@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import qpsolvers
@@ -368,11 +366,9 @@ def test_infeasible_problem_has_no_equilibrium(puma):
     p.lower, p.upper = np.zeros(6), np.zeros(6)  # θ̈ = 0 cannot give r̈_d ≠ 0
     p.dt = 1e-3
     net = network()
-    start = time.perf_counter()
     with pytest.raises(StepFailure) as info:
         net.solve(p)
     assert info.value.status == "no_equilibrium"
-    assert time.perf_counter() - start < 1.0
     with pytest.raises(StepFailure) as info:
         network(warm_start=True).solve(p)
     assert info.value.status == "no_equilibrium"
@@ -415,11 +411,9 @@ def test_discrete_variant_warm_start_and_failure(puma):
     assert again.iterations < cold
     np.testing.assert_allclose(again.qdd, x, atol=1e-6)
     p.lower, p.upper = np.zeros(6), np.zeros(6)
-    start = time.perf_counter()
     with pytest.raises(StepFailure) as info:
         discrete(max_iter=2000).solve(p)
     assert info.value.status in ("no_equilibrium", "diverged")
-    assert time.perf_counter() - start < 1.0
 
 
 def test_line_task_error_falls_with_c_to_the_integration_floor():

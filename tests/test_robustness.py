@@ -5,10 +5,7 @@ from __future__ import annotations
 import copy
 import os
 import signal
-import subprocess
-import sys
 import textwrap
-import time
 
 import numpy as np
 import pandas as pd
@@ -242,7 +239,7 @@ LONG = textwrap.dedent(
     name = "long"
     [simulation]
     dt = 1e-3
-    duration = 10.0
+    duration = 0.2
     [[scenarios]]
     name = "line"
     trajectory = { kind = "line", length = 0.3 }
@@ -256,28 +253,35 @@ LONG = textwrap.dedent(
     """
 )
 
+# Where the run is killed: while simulating (nothing written), after the first time series,
+# and with every file but the summary in place (the summary is written last).
+KILL_POINTS = {
+    "simulating": ("torqueopt_cli.runner:simulate_scenario", "before", ""),
+    "timeseries": ("torqueopt_cli.runner:write_csv", "after", "timeseries"),
+    "before-summary": ("torqueopt_cli.runner:write_csv", "before", "summary.csv"),
+}
 
-@pytest.mark.parametrize("delay", [1.5, 4.0])
-def test_killed_run_leaves_nothing_compare_reads(tmp_path, delay):
+
+@pytest.mark.parametrize("point", list(KILL_POINTS))
+def test_killed_run_leaves_nothing_compare_reads(tmp_path, point, start_paused):
     config = tmp_path / "long.toml"
     config.write_text(LONG)
     out = tmp_path / "res"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", "from torqueopt_cli.cli import main; main()",
-         "run", str(config), "--out", str(out), "-q"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    time.sleep(delay)
-    assert proc.poll() is None, "the run finished before it could be killed"
+    target, when, match = KILL_POINTS[point]
+    args = ["run", config, "--out", out, "-q", "-j", "1"]
+    proc = start_paused(args, target, when, match=match)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not out.exists()
     leftovers = list(tmp_path.glob(".res.partial-*"))
+    assert len(leftovers) == 1  # SIGKILL cannot be handled: the staging folder stays, hidden
     for candidate in [out, *leftovers]:
         result = runner.invoke(app, ["compare", str(candidate)])
         assert result.exit_code == 2, result.output
     for partial in leftovers:  # no half-written file under its final name
-        for f in partial.rglob("*.csv"):
+        csvs = list(partial.rglob("*.csv"))
+        assert len(csvs) == {"simulating": 0, "timeseries": 1, "before-summary": 5}[point]
+        for f in csvs:
             pd.read_csv(f)  # every CSV present is complete (written by rename)
         assert not (partial / "summary.csv").exists()
 

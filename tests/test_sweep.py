@@ -5,9 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -225,28 +222,19 @@ def test_executors_give_the_serial_rows(tmp_path):
     assert result.exit_code == 2 and "--resume" in result.stderr
 
 
-def test_killed_sweep_resumes_to_the_uninterrupted_rows(tmp_path):
+def test_killed_sweep_resumes_to_the_uninterrupted_rows(tmp_path, start_paused):
     text = RANDOM.replace("count = 8", "count = 30").replace("[0.3, 0.5]", "[2.0, 3.0]")
     text = text.replace('name = "pseudoinverse"', PSEUDO_AND_QP)
     cfg = write(tmp_path, text)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-c", "from torqueopt_cli.cli import main; main()"]
-    proc = subprocess.Popen(
-        [*cmd, "sweep", str(cfg), "--out", str(out), "--jobs", "2", "-q"],
+    # Paused in the main process right after its 4th case file; the workers go on meanwhile.
+    proc = start_paused(
+        ["sweep", cfg, "--out", out, "--jobs", "2", "-q"],
+        "torqueopt_cli.sweep_store:SweepStore.write_case", "after", nth=4,
         start_new_session=True,  # its own process group: SIGKILL reaches every worker
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            if len(list((out / "cases").glob("*.json"))) >= 4:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, "the sweep ended before it could be killed"
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    )  # fmt: skip
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
     written = len(list((out / "cases").glob("*.json")))
     assert 4 <= written < 60
     assert not (out / "summary.csv").exists()

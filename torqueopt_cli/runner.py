@@ -249,7 +249,6 @@ def run_plan(
     with staging_dir(out, force) as stage:
         results = execute(stage)
         summary, events = summary_frame(results), events_frame(results)
-        write_csv(stage / "summary.csv", summary)
         write_csv(stage / "events.csv", events)
         atomic_write_text(stage / "config.toml", tomli_w.dumps(plan.loaded.resolved()))
         meta = metadata(
@@ -263,4 +262,6 @@ def run_plan(
             },
         )
         atomic_write_text(stage / "metadata.json", json.dumps(meta, indent=2) + "\n")
+        # Last: a folder without its summary is never read as results.
+        write_csv(stage / "summary.csv", summary)
     return summary, events
