@@ -13,23 +13,19 @@ distribution of `StepSolution.solve_time_ns` and of the linear pieces per step.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from methods.base import StepProblem  # noqa: E402
-from methods.dual_network import (  # noqa: E402
+from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.dual_network import (
     DiscreteDualNetwork,
     DiscreteDualNetworkSettings,
     DualNetworkSettings,
     DualNeuralNetwork,
 )
-from torqueopt_cli.robots import load_robot  # noqa: E402
+
+from torqueopt_cli.robots import load_robot
 
 
 def line(t: float, r0: np.ndarray, length=0.30, T=10.0):

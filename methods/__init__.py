@@ -12,8 +12,7 @@ from __future__ import annotations
 import importlib.metadata
 import warnings
 
-from torqueopt_cli.exceptions import UnknownMethodError
-
+from ..exceptions import UnknownMethodError
 from .base import Method, MethodSettings, StepProblem, StepSolution
 
 METHODS: dict[str, type[Method]] = {}

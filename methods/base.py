@@ -87,7 +87,7 @@ class CompiledStep:
     """A method's step as a numba-compiled kernel, for the simulation's compiled loop.
 
     The loop calls, for a step with problem data (H, b, J, r̈_d, ξ⁻, ξ⁺) and elapsed
-    time T [s], the kernel `methods.compiled.method_step` with this id,
+    time T [s], the kernel `torqueopt_cli.methods.compiled.method_step` with this id,
 
         method_step(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate,
                     qdd, state_out, istate_out) -> (code, iterations, residual)
@@ -99,7 +99,8 @@ class CompiledStep:
     what `solve` gives (the tests compare the two).
 
     Attributes:
-        kernel: Id of the method's kernel in `methods.compiled` (e.g. ``PSEUDOINVERSE``).
+        kernel: Id of the method's kernel in `torqueopt_cli.methods.compiled`
+            (e.g. ``PSEUDOINVERSE``).
         params: Float parameters of the kernel (settings), 1-D.
         state: Float state (e.g. the network's u), 1-D; may be empty.
         istate: Integer state (e.g. a saturation pattern), 1-D int64; may be empty.

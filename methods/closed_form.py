@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-from torqueopt_cli.exceptions import StepFailure
+from ..exceptions import StepFailure
 
 #: A KKT matrix whose LU factor has min |u_ii| / max |u_ii| below this is treated as
 #: singular (an estimate of its reciprocal condition number): the methods then stop

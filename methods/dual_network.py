@@ -150,8 +150,7 @@ import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from torqueopt_cli.exceptions import ConfigError, StepFailure
-
+from ..exceptions import ConfigError, StepFailure
 from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
@@ -972,7 +971,7 @@ class DualNeuralNetwork(Method):
 
 
 def _compiled_kernels():
-    """`methods.compiled` (the numba kernels), or None when numba cannot be imported."""
+    """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
     try:
         from . import compiled
     except ImportError:  # pragma: no cover - numba is a dependency

@@ -4,12 +4,12 @@ Along a trajectory almost every control step of `dual_network` ends in the same
 linear piece it starts in, and `DualNeuralNetwork._final_if_settled` proves so
 with norm bounds. This module is that step — problem data, pattern, proof,
 closed form at T and output — as one numba-compiled function, with the same
-formulas as the Python path in `methods.dual_network` (the tests compare the
+formulas as the Python path in `torqueopt_cli.methods.dual_network` (the tests compare the
 two). Anything else (no proof, a transient that crosses a switching threshold,
 malformed data, the warm start's flow to t = ∞) is reported back and handled by
 the Python path, which raises the precise errors.
 
-It is compiled by `methods.compiled` (numba, imported only when a run uses it);
+It is compiled by `torqueopt_cli.methods.compiled` (numba, imported only when a run uses it);
 without numba (or with ``compiled = false``) the Python path runs alone.
 """
 

@@ -23,8 +23,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from torqueopt_cli.exceptions import ConfigError, StepFailure
-
+from ..exceptions import ConfigError, StepFailure
 from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 from .closed_form import RCOND_SINGULAR, EqualityQP
 

@@ -17,8 +17,7 @@ import numpy as np
 import qpsolvers
 from pydantic import Field
 
-from torqueopt_cli.exceptions import StepFailure
-
+from ..exceptions import StepFailure
 from .base import Method, MethodSettings, StepProblem, StepSolution
 
 #: Backends that torqueopt knows, with the pip extra or package that brings each.

@@ -1,11 +1,11 @@
-"""The compiled loop (`compiled_loop` + `methods.compiled`) against the Python step."""
+"""The compiled loop (`compiled_loop`, `torqueopt_cli.methods.compiled`) vs the Python step."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from torqueopt_cli.methods import METHODS
 
-from methods import METHODS
 from torqueopt_cli.build import build_trajectory
 from torqueopt_cli.config import FeedbackConfig, load_config, parse_config
 from torqueopt_cli.runner import make_plan
@@ -84,7 +84,7 @@ def test_failures_are_the_python_paths(method):
 
 def test_singular_kkt_goes_to_the_python_path():
     """A singular KKT matrix is not solved by the kernel: the Python path raises 'singular'."""
-    from methods.compiled import PSEUDOINVERSE, method_step
+    from torqueopt_cli.methods.compiled import PSEUDOINVERSE, method_step
 
     H, b = np.eye(6), np.ones(6)
     qdd = np.zeros(6)

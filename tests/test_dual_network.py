@@ -7,17 +7,17 @@ import pytest
 import qpsolvers
 from pydantic import ValidationError
 from scipy.integrate import solve_ivp
-
-from methods import METHODS
-from methods.base import StepProblem
-from methods.dual_network import (
+from torqueopt_cli.methods import METHODS
+from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.dual_network import (
     DISCRETE_METHODS,
     DiscreteDualNetwork,
     DiscreteDualNetworkSettings,
     DualNetworkSettings,
     DualNeuralNetwork,
 )
-from methods.pseudoinverse import InertiaWeightedPseudoinverse
+from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
+
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 
 N_JOINTS, M_TASK = 6, 3

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import qpsolvers
 from conftest import random_state
+from torqueopt_cli.methods import METHODS, StepProblem
+from torqueopt_cli.methods.null_space import NullSpace
+from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
+from torqueopt_cli.methods.qp import NATIVE
 
-from methods import METHODS, StepProblem
-from methods.null_space import NullSpace
-from methods.pseudoinverse import InertiaWeightedPseudoinverse
-from methods.qp import NATIVE
 from torqueopt_cli.config import JointLimitsConfig
 from torqueopt_cli.simulation import acceleration_bounds
 
@@ -174,7 +174,7 @@ def test_infeasible_qp_is_reported(puma):
 
 
 def test_feasibility_check_tells_infeasible_from_backend_failure(puma):
-    from methods.qp import constraints_feasible
+    from torqueopt_cli.methods.qp import constraints_feasible
 
     p = problems(puma, 1, bounded=True)[0]
     assert constraints_feasible(p)
@@ -195,7 +195,7 @@ def test_native_path_agrees_with_qpsolvers_path(puma, backend):
 def test_third_party_methods_register_through_entry_points(monkeypatch):
     import importlib.metadata
 
-    import methods as registry
+    from torqueopt_cli import methods as registry
 
     class External(InertiaWeightedPseudoinverse):
         name = "external_pinv"
@@ -238,7 +238,7 @@ def test_highs_prints_nothing_on_stdout(puma, capfd, api):
 
     # A fresh process: HiGHS prints its banner only for the first Highs object of a process.
     code = (
-        "from methods import METHODS, StepProblem; import numpy as np;"
+        "from torqueopt_cli.methods import METHODS, StepProblem; import numpy as np;"
         f"m = METHODS['qp:highs'](METHODS['qp:highs'].Settings(api='{api}')); m.reset(6, 3);"
         "p = StepProblem(np.eye(6), np.ones(6), np.eye(3, 6), np.ones(3), -9 * np.ones(6),"
         " 9 * np.ones(6)); print(round(float(m.solve(p).qdd[0]), 6), end='')"

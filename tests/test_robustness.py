@@ -13,10 +13,10 @@ import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from torqueopt_cli.methods.base import Method, StepSolution
 from typer.testing import CliRunner
 
-import methods
-from methods.base import Method, StepSolution
+from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.config import parse_config
 from torqueopt_cli.results import SUMMARY_COLUMNS

@@ -9,10 +9,9 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from methods import METHODS, Method, get_method_class
-
 from .config import LoadedConfig, Scenario, validation_to_config_error
 from .exceptions import ConfigError
+from .methods import METHODS, Method, get_method_class
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
 from .trajectories import Circle, Line, Trajectory
 

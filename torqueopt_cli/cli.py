@@ -210,9 +210,8 @@ def validate(
 @guarded
 def list_cmd() -> None:
     """Show robots, methods and installed QP backends."""
-    from methods import METHODS
-    from methods.qp import KNOWN_BACKENDS, installed_backends
-
+    from .methods import METHODS
+    from .methods.qp import KNOWN_BACKENDS, installed_backends
     from .robots import BUILTIN_ROBOTS
 
     table = Table(title="robots")

@@ -1,6 +1,6 @@
 """The simulation's compiled step: everything of one Euler step but the Pinocchio pass.
 
-For a method with a `methods.base.CompiledStep`, `simulation.simulate` runs each
+For a method with a `torqueopt_cli.methods.base.CompiledStep`, `simulation.simulate` runs each
 step as the Pinocchio calls (from Python) plus one call of `fused_step`: rank
 check, assembly of the step's QP (SPEC §1 with the bounds (8)), the method's
 kernel, the finiteness checks, the records and the Euler update, the same
@@ -22,8 +22,7 @@ import math
 import numba
 import numpy as np
 
-from methods.compiled import method_step
-
+from .methods.compiled import method_step
 from .simulation import NONFINITE_QDD, NONFINITE_STATE
 
 #: Layout of the `scalars` argument.
@@ -120,7 +119,7 @@ def fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params,
     """Step k from X[k] with the Pinocchio terms at X[k]; returns 0 (committed) or 1.
 
     Args:
-        kernel: The method's kernel id (`methods.compiled.method_step`).
+        kernel: The method's kernel id (`torqueopt_cli.methods.compiled.method_step`).
         k: Step index.
         X: States [θ; θ̇] (N, 2n); X[k + 1] is written.
         HT: Transpose view of H (H is symmetric), (n, n).

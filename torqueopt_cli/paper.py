@@ -507,7 +507,7 @@ def claims_markdown(
 
 def claim_method() -> tuple[str, str]:
     """The method to measure the claims with, and a note when it is the fallback."""
-    from methods import METHODS
+    from .methods import METHODS
 
     if CLAIM_METHOD in METHODS:
         return CLAIM_METHOD, ""

@@ -17,10 +17,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from methods import Method, StepProblem
-
 from .config import FeedbackConfig, JointLimitsConfig
 from .exceptions import StepFailure
+from .methods import Method, StepProblem
 from .robots import Robot
 from .trajectories import Trajectory
 

@@ -37,8 +37,6 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, BeforeValidator, Field, ValidationError
 
-from methods import METHODS
-
 from .config import (
     CircleConfig,
     FeedbackConfig,
@@ -52,6 +50,7 @@ from .config import (
     validation_to_config_error,
 )
 from .exceptions import ConfigError, TorqueoptError
+from .methods import METHODS
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
 from .runner import make_plan
 from .simulation import critical_boundaries
