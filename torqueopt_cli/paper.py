@@ -63,9 +63,11 @@ from .results import atomic_write_text, git_commit, staging_dir, write_csv
 from .runner import CaseResult, Plan, make_plan, run_plan
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
-if not CONFIG_DIR.is_dir():  # installed from a wheel: the configs are in the checkout
-    CONFIG_DIR = Path("configs") / "paper"
+#: An installed wheel has its own copy (``torqueopt_cli/paper_configs``); a checkout has
+#: the source tree's (the editable install maps the package there).
+CONFIG_DIR = Path(__file__).resolve().parent / "paper_configs"
+if not CONFIG_DIR.is_dir():
+    CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs" / "paper"
 #: The experiments of SPEC §4–§5, in the order of the claims table.
 EXPERIMENTS: tuple[str, ...] = (
     "circle_10cm",

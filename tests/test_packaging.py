@@ -1,0 +1,81 @@
+"""Packaging: one unambiguous import name, no files written into the installed package."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import torqueopt_cli
+from torqueopt_cli import methods
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _python(code: str, cwd: Path, **env) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
+        env={**os.environ, **env}, timeout=300,
+    )  # fmt: skip
+
+
+def test_no_generic_top_level_name(tmp_path):
+    # From a folder of the user's with a `methods/` of its own, both import unambiguously.
+    (tmp_path / "methods").mkdir()
+    (tmp_path / "methods" / "__init__.py").write_text("USER = True\n")
+    code = (
+        "import methods, torqueopt_cli.methods as m; "
+        "print(getattr(methods, 'USER', False), 'qp:daqp' in m.METHODS or 'pseudoinverse' in "
+        "m.METHODS)"
+    )
+    done = _python(code, tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["True", "True"]
+    # Without one, `methods` is not importable: torqueopt installs nothing under that name.
+    elsewhere = tmp_path / "empty"
+    elsewhere.mkdir()
+    done = _python("import importlib.util as u; print(u.find_spec('methods'))", elsewhere)
+    assert done.stdout.strip() == "None", done.stdout
+
+
+def test_numba_cache_is_outside_the_package(tmp_path):
+    cache = tmp_path / "numba-cache"
+    code = (
+        "import numpy as np, os; from torqueopt_cli.methods import compiled; "
+        "print(os.environ['NUMBA_CACHE_DIR'])"
+    )
+    done = _python(code, tmp_path, NUMBA_CACHE_DIR=str(cache))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(cache)  # the user's override wins
+    # By default: the per-user cache folder, never inside the package folders.
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, env=env,
+        timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    default = Path(done.stdout.strip()).resolve()
+    for package in (Path(torqueopt_cli.__file__).parent, Path(methods.__file__).parent):
+        assert not default.is_relative_to(package.resolve())
+        assert not list(package.rglob("*.nbi")) and not list(package.rglob("*.nbc"))
+
+
+def test_wheel_holds_one_top_level_package(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    if done.returncode != 0 and "No matching distribution" in done.stderr:
+        pytest.skip("the build backend cannot be fetched here")
+    assert done.returncode == 0, done.stderr
+    (wheel,) = tmp_path.glob("*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
+    assert tops == {"torqueopt_cli"}
+    assert "torqueopt_cli/methods/__init__.py" in names
+    assert "torqueopt_cli/paper_configs/line_limits.toml" in names
+    assert not [n for n in names if "__pycache__" in n or n.endswith((".nbi", ".nbc"))]
