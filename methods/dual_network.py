@@ -1,142 +1,20 @@
 """Zhang–Wang dual neural network (paper eq. 12), SPEC §2 item 1, and its Euler iteration.
 
-The network
-===========
-
-With J_E = [J; I_n] ((m+n)×n), r⁻ = [r̈_d; ξ⁻], r⁺ = [r̈_d; ξ⁺] and P the
-componentwise clip onto Ω = [r⁻, r⁺] (10), the paper's network (12) is
+With J_E = [J; I_n], Ω = [r⁻, r⁺] the stacked task and bound box and P the clip onto Ω,
 
     c·u̇ = P(y − u) − y,     y = A u − q,  A = J_E H⁻¹ J_Eᵀ,  q = J_E H⁻¹ b,
-    θ̈  = H⁻¹(J_Eᵀ u − b).
+    θ̈  = H⁻¹(J_Eᵀ u − b),
 
-Note the argument of P: it is y − u (paper eq. 11/12 and SPEC §2.1), not y.
-With P(y) − y every u with J_E θ̈(u) ∈ Ω would be an equilibrium; with
-P(y − u) − y the equilibria are exactly the KKT points of (9): y = J_E θ̈ ∈ Ω
-and u is the multiplier vector (u_i ≥ 0 at a lower bound, ≤ 0 at an upper,
-0 where the bound is inactive), Hθ̈ + b = J_Eᵀu.
+whose equilibria are the KKT points of the step's QP (9). `DualNeuralNetwork` simulates the
+continuous-time system exactly, piece by piece (the right-hand side is piecewise linear:
+each piece in closed form through an eigendecomposition, switching times located with a
+rigorous enclosure, a backward error of relative ``tol`` on P and no time-discretisation
+error); `DiscreteDualNetwork` is the explicit Euler iteration of the same flow run to
+convergence at each step (a different, discrete-time method).
 
-Units: u is the dual of J_E θ̈, so its first m entries are forces [N] (the
-task rows of a position task) and its last n entries torques [N·m]; y is in
-[m/s²] and [rad/s²]. The network adds y and u as the paper does; the
-tolerances below are therefore stated relative to a step's scale.
-
-State and time
-==============
-
-The state u ∈ R^(m+n) always has m+n neurons (`state_size` = m+n). Without
-joint limits (``problem.lower is None``) the joint rows get infinite bounds,
-P is then the identity on them and those neurons obey c·u̇ᵢ = −uᵢ: they decay
-to 0 and the network reduces to the equality-only one, whose equilibrium is
-the inertia-weighted pseudoinverse (SPEC §2.2).
-
-`solve(problem, commit)` evolves the committed state for exactly
-``problem.dt`` seconds with the step's problem data held constant over that
-interval (the data given at the end of the interval: a zero-order hold), and
-returns θ̈ from the evolved u. ``commit=False`` (rk4 stages) leaves the
-committed state alone. The first call of a run has dt = 0: θ̈(0) is computed
-from u0 (zeros by default), i.e. θ̈(0) = −H⁻¹b + H⁻¹J_Eᵀu0 — the network has
-had no time to converge, which is what the continuous-time system does (with
-u0 = 0 the first step is a gravity free fall and violates the task equality).
-``warm_start=True`` instead starts the run from the network's equilibrium for
-the first problem (the limit t → ∞ of the flow from u0).
-
-Scheme (exact piecewise-linear integration)
-===========================================
-
-The right-hand side is piecewise linear. Each component i is in one mode:
-free (z = y − u inside [r⁻, r⁺]), saturated low, saturated high, or an
-equality row (r⁻ = r⁺: always saturated). In a piece of fixed modes, with S the
-saturated and F the free components and τ = t/c,
-
-    u_F(τ) = u_F(0) e^{−τ},
-    d u_S/dτ = (r_S + q_S) − A_SS u_S − A_SF u_F(τ),
-
-and with A_SS = V Λ Vᵀ (symmetric PSD, LAPACK ``dsyev``), w = Vᵀu_S evolves
-mode by mode in closed form,
-
-    w_k(τ) = e^{−λ_k τ} w_k(0) + φ(λ_k, τ) g_k − ψ(λ_k, τ) h_k,
-    ẇ_k(τ) = e^{−λ_k τ} κ_k + ψ(λ_k, τ) h_k,   κ = g − λ w(0) − h,
-    φ(λ, τ) = (1 − e^{−λτ})/λ  (→ τ as λ → 0),
-    ψ(λ, τ) = (e^{−τ} − e^{−λτ})/(λ − 1) = e^{−min(λ,1)τ} φ(|1 − λ|, τ),
-
-g = Vᵀ(r_S + q_S), h = Vᵀ A_SF u_F(0), all evaluated with expm1 so that no
-formula cancels (λ = 0, a null mode, gives a linear drift g_k τ; λ = 1 the
-resonant τe^{−τ}). ẇ_k changes sign at most once (where κ_k + h_k φ(1 − λ_k, τ)
-= 0, solved in closed form), so the EXACT range of every w_k over any interval
-is known, and z_sw(τ) = C·[w(τ); e^{−τ}] − q_sw (C = (A − I)_{sw,S}V and
-(A − I)_{sw,F}u_F(0)) is bounded componentwise on [a, b] by Σ_k |C_ik|·(range
-of w_k) with signs (a rigorous enclosure, no sampling). The piece is marched
-from τ = 0: an interval on which the enclosure keeps every component inside
-its mode's band is accepted (the next trial is twice as long); if it is not,
-the step is a rigorous second-order one, L with max(0, ż_i L) + ½ Z2_i L² ≤
-margin_i for all i, where Z2_i bounds |z_i''| on [a, ∞) — near a crossing this
-is a safeguarded Newton step and converges quadratically. When a component
-comes within δ/8 of its switching threshold its mode flips there and a new
-piece starts (the march never steps past a threshold). When the enclosure
-clears the whole remaining interval (in the steady case at once, over
-[0, dt/c]) the piece is final and u is its closed form at the end.
-
-Fast exact path: before the march, a cheaper proof is tried for the current
-pattern (`_final_if_settled`): with A_SS ≻ 0, ‖e^{−A_SS τ}‖₂ ≤ 1 bounds
-‖u_S(τ) − u_S*‖₂ by ‖u_S(0) − u_S*‖₂ + ‖A_SF u_F(0)‖₂ for ALL τ ≥ 0; if the
-resulting intervals of every z_i(τ) lie in their bands, the pattern is final
-and u(T) is the same closed form. This is the usual case along a trajectory
-(the previous step's final pattern, tried first).
-
-Hysteresis and error
---------------------
-
-A free component switches to saturated only when z passes δ beyond the
-bound, a saturated one becomes free only when z is δ back inside; δ =
-``tol``·s with the step scale s = 1 + max(‖q‖∞, ‖r‖∞ (finite entries),
-‖u‖∞, ‖z‖∞) at the start of the call. A switch needs z to travel ≥ 15δ/8,
-so there is no Zeno chattering at exact bound contact (weakly active bounds).
-The result is, up to floating-point rounding of the closed forms (a few ulps
-of the coefficients; observed agreement with LSODA at rtol 1e-12 to ~1e-12),
-the EXACT flow of c·u̇ = P̃(y − u) − y where each component of P̃ differs from P
-by at most δ (relative ``tol``) — a backward error on the right-hand side,
-with no time-discretisation error and no iteration cap. Two further
-documented perturbations: eigenvalues λ ≤ ``null_rtol``·trace(A) of A_SS are
-integrated as exact null modes (a change of A_SS by ≤ that amount), and
-their drift g_k is taken as zero when |g_k| ≤ ``null_rtol``·(1 + ‖r_S +
-q_S‖∞ + trace(A)·‖u_S‖∞). An equilibrium reached this way has
-‖P(y − u) − y‖∞ ≤ δ (reported as `StepSolution.residual`).
-
-Diagnostics: `StepSolution.state` = u at the end of the interval,
-``iterations`` = number of linear pieces used (0 when dt = 0; the first call
-with ``warm_start`` includes the pieces of the flow to equilibrium), ``residual`` =
-‖P(y − u) − y‖∞ = ‖c·u̇‖∞ at the end (units of y), ``solve_time_ns`` =
-perf_counter_ns around the whole call. `path_counts` counts how the final
-piece was evaluated ("settled" fast proof or "eigen" march).
-
-Failures
---------
-
-* A final piece with a nonzero drift whose enclosure stays clear up to t = ∞
-  proves that u grows without bound for this problem (the saturated
-  constraints are inconsistent: the QP (9) is infeasible):
-  ``StepFailure("no_equilibrium")``. A drifting piece that is not final (a
-  crossing lies ahead) is an ordinary transient and is integrated as such.
-* An empty box (r⁻ > r⁺): ``StepFailure("no_equilibrium")``.
-* More than ``max_pieces`` pieces, or 100·``max_pieces`` march intervals in
-  one call: ``StepFailure("error")`` — never a silent truncation.
-
-Discrete-time variant
-=====================
-
-`DiscreteDualNetwork` ("dual_network_discrete") is a different method: the
-explicit Euler iteration of (12) in τ, u ← u + h·(P(y − u) − y), iterated at
-every control step until ‖P(y − u) − y‖∞ ≤ tol·s (s = 1 + max(‖q‖∞, ‖r‖∞,
-‖u‖∞)), with h = ``step_factor``/max(1, λ_max(A)), step_factor ∈ (0, 2):
-inside every piece the iteration matrix has eigenvalues 1 − hλ,
-λ ∈ eig(A_SS) ∪ {1} ⊂ [0, λ_max(A)] ∪ {1}, so each linear piece is stable.
-Convergence is linear with factor 1 − hλ_min(A_SS) (thousands of iterations
-per step on the PUMA 560, more in drifting transients). It ignores dt (it is
-an instantaneous solver) and is warm-started from the previous step's
-converged u (``warm_start=True``, the default; False restarts from u0 at
-every step). Not converged after ``max_iter`` iterations:
-``StepFailure("no_equilibrium")`` (an infeasible QP, or a transient slower
-than the cap); a state that blows up or turns non-finite: ``"diverged"``.
+The model, the units of u and y, the state and time conventions, the integration scheme
+with its error statement, and the failures (``no_equilibrium``, ``error``) are derived in
+`docs/dual_network.md`.
 """
 
 from __future__ import annotations
