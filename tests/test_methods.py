@@ -12,7 +12,7 @@ from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.methods.qp import NATIVE
 
 from torqueopt_cli.config import JointLimitsConfig
-from torqueopt_cli.simulation import acceleration_bounds
+from torqueopt_cli.limits import acceleration_bounds
 
 QP_METHODS = [name for name in METHODS if name.startswith("qp:")]
 #: Agreement with proxqp on bounded problems: interior-point and ADMM backends

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from .config import JointLimitsConfig
-from .simulation import RunRecord, critical_boundaries
+from .limits import critical_boundaries
+from .simulation import RunRecord
 
 
 def _finite_max(x: np.ndarray) -> float:

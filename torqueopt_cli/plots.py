@@ -43,8 +43,8 @@ import pandas as pd  # noqa: E402
 
 from .config import JointLimitsConfig  # noqa: E402
 from .exceptions import ResultsError, TorqueoptError  # noqa: E402
+from .limits import critical_boundaries  # noqa: E402
 from .results import timeseries_name  # noqa: E402
-from .simulation import critical_boundaries  # noqa: E402
 
 #: Fixed colour of each known method, the same in every figure.
 METHOD_COLOURS: dict[str, str] = {

@@ -19,6 +19,7 @@ from scipy.linalg import lapack
 
 from .config import FeedbackConfig, JointLimitsConfig
 from .exceptions import StepFailure
+from .limits import bounds_from_edges, critical_boundaries
 from .methods import Method, StepProblem
 from .robots import Robot
 from .trajectories import Trajectory
@@ -75,35 +76,6 @@ class RunRecord:
     def steps(self) -> int:
         """Number of completed control steps."""
         return max(len(self.t) - 1, 0)
-
-
-def acceleration_bounds(
-    q: np.ndarray, lower: np.ndarray, upper: np.ndarray, limits: JointLimitsConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Joint-acceleration bounds (8): ξ⁻ = μ(ηθ⁻ − θ), ξ⁺ = μ(ηθ⁺ − θ).
-
-    With ``reference = "midpoint"`` the same law is measured from the middle
-    of each range: ηθ± becomes c + η(θ± − c), c = (θ⁻ + θ⁺)/2.
-    """
-    lo, hi = critical_boundaries(lower, upper, limits)
-    return bounds_from_edges(q, lo, hi, limits.mu)
-
-
-def bounds_from_edges(
-    q: np.ndarray, lo_edge: np.ndarray, hi_edge: np.ndarray, mu: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """ξ⁻ = μ(e⁻ − θ), ξ⁺ = μ(e⁺ − θ) from precomputed critical-area edges e± (any shape of θ)."""
-    return mu * (lo_edge - q), mu * (hi_edge - q)
-
-
-def critical_boundaries(
-    lower: np.ndarray, upper: np.ndarray, limits: JointLimitsConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """Inner edges of the critical areas, ηθ⁻ and ηθ⁺ (or their midpoint form) in [rad]."""
-    if limits.reference == "midpoint":
-        mid = 0.5 * (lower + upper)
-        return mid + limits.eta * (lower - mid), mid + limits.eta * (upper - mid)
-    return limits.eta * lower, limits.eta * upper
 
 
 _syevd = lapack.dsyevd

@@ -50,10 +50,10 @@ from .config import (
     validation_to_config_error,
 )
 from .exceptions import ConfigError, TorqueoptError
+from .limits import critical_boundaries
 from .methods import METHODS
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
 from .runner import make_plan
-from .simulation import critical_boundaries
 from .trajectories import TIMING_LAWS, Circle, Line
 
 #: Hex digits of the case digest used as the case id.
@@ -373,7 +373,7 @@ def task_bounds(
     """The box random start configurations are drawn from [rad].
 
     With e⁻, e⁺ the inner edges of the critical areas (ηθ⁻, ηθ⁺, or their
-    midpoint form, as `simulation.critical_boundaries`) and w = e⁺ − e⁻, q0 is
+    midpoint form, as `limits.critical_boundaries`) and w = e⁺ − e⁻, q0 is
     uniform in [e⁻ + margin·w, e⁺ − margin·w].
     """
     lo, hi = critical_boundaries(robot.lower, robot.upper, limits)
