@@ -1,4 +1,4 @@
-"""The compiled loop (`compiled_loop`, `torqueopt_cli.methods.compiled`) vs the Python step."""
+"""The compiled and hybrid steppers (`simulation.kernels`, `methods.compiled`) vs the Python one."""
 
 from __future__ import annotations
 
@@ -131,15 +131,15 @@ def test_compiled_rk4_equals_python_rk4(line_limits, method, settings):
 @pytest.mark.parametrize("method", ["pseudoinverse", "qp:daqp"])
 def test_a_failing_kernel_leaves_the_run_to_python(line_limits, method, monkeypatch):
     """A kernel that cannot run (here: raises) costs speed, not the run: same numbers."""
-    from torqueopt_cli import compiled_loop, simulation
+    from torqueopt_cli.simulation import kernels, steppers
 
-    monkeypatch.setattr(simulation, "_COMPILED_OFF", set())  # warned once per process
+    monkeypatch.setattr(steppers, "COMPILED_OFF", set())  # warned once per process
 
     def broken(*args):
         raise RuntimeError("no kernel here")
 
     for name in ("fused_step", "prepare", "commit"):
-        monkeypatch.setattr(compiled_loop, name, broken)
+        monkeypatch.setattr(kernels, name, broken)
     plan, sc = line_limits
     with pytest.warns(RuntimeWarning, match="compiled loop unavailable"):
         a = run(plan, sc, method, {}, True, duration=2.0)

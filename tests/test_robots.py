@@ -137,22 +137,3 @@ def test_urdf_path_and_bad_inputs(tmp_path):
         load_robot(tmp_path / "missing.urdf", tip_frame="x")
     with pytest.raises(RobotError, match="unknown robot"):
         load_robot("puma561")
-
-
-def test_closed_form_3x3_eigenvalues_match_lapack(puma):
-    from torqueopt_cli.simulation import sym3_extreme_eigenvalues
-
-    rng = np.random.default_rng(6)
-    cases = [puma.terms(*random_state(puma, rng)).jacobian for _ in range(50)]
-    cases += [
-        rng.normal(size=(3, 6)) * [[1.0], [1e-3], [1e-5]] for _ in range(50)
-    ]  # ill-conditioned
-    cases += [np.eye(3, 6), np.diag([2.0, 2.0, 2.0]) @ np.eye(3, 6)]
-    for J in cases:
-        gram = J @ J.T
-        lo, hi = sym3_extreme_eigenvalues(gram.tolist())
-        w = np.linalg.eigvalsh(gram)
-        np.testing.assert_allclose(hi, w[-1], rtol=1e-12)
-        # Absolute accuracy ~1e-10·λ_max (acos near ±1): 10⁴ times finer than the
-        # singularity test's λ_min/λ_max = 1e-6, which is all the check needs.
-        assert abs(lo - w[0]) <= 1e-8 * w[-1]

@@ -1,0 +1,175 @@
+"""The loop's formulas, written once as numba-compatible plain Python.
+
+The Python stepper calls these functions directly; `kernels` compiles the same
+functions with numba for the hybrid and compiled steppers (one source, two
+executions; the tests compare the two). Nothing here imports numba.
+
+Array conventions: X[k] = [θ; θ̇] at t_k, shape (N, 2n); ``path[k]`` the desired task
+position, velocity and acceleration at t_k, shape (N, 3, m); ``edges`` = μe⁻, μe⁺
+(the critical-area edges times μ), shape (2, n); ``scalars`` indexed by the constants
+below.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Layout of the `scalars` argument.
+KP, KD, MU, RCOND2, DT, BOUNDED = range(6)
+SCALARS = 6
+#: Codes of a step whose θ̈ or next state is not finite.
+NONFINITE_QDD, NONFINITE_STATE = 2, 3
+
+
+def finite(v):
+    """Whether every entry of a 1-D array is finite (its sum of squares is)."""
+    return math.isfinite(np.dot(v, v))
+
+
+def rank_ratio(J, rcond2):
+    """(ok, σ_min/σ_max) of J: ok when σ_min/σ_max ≥ √rcond2.
+
+    For 3 rows a sufficient test first: λ_max ≤ tr and det ≤ λ_min λ_max² of JJᵀ give
+    λ_min/λ_max ≥ det/tr³ (rounding in det is ~1e-16·tr³, far below rcond2·tr³); it
+    settles almost every step without an eigenvalue problem (the ratio is then
+    reported as 1, unmeasured). Otherwise the eigenvalues of JJᵀ.
+    """
+    g = J @ J.T
+    if g.shape[0] == 3:
+        tr = g[0, 0] + g[1, 1] + g[2, 2]
+        det = (
+            g[0, 0] * (g[1, 1] * g[2, 2] - g[1, 2] * g[1, 2])
+            - g[0, 1] * (g[0, 1] * g[2, 2] - g[1, 2] * g[0, 2])
+            + g[0, 2] * (g[0, 1] * g[1, 2] - g[1, 1] * g[0, 2])
+        )
+        if det >= rcond2 * tr * tr * tr and tr > 0.0:  # NaN fails
+            return True, 1.0
+    w = np.linalg.eigvalsh(g)
+    lo, hi = w[0], w[-1]
+    ok = lo >= rcond2 * hi and hi > 0.0
+    ratio = math.sqrt(max(lo, 0.0) / hi) if hi > 0.0 else 0.0
+    return ok, ratio
+
+
+def assemble(x, J, jd, err, vel, acc, edges, scalars, rdd, lo, hi):
+    """The step's QP data: r̈_d = r̈_desired − J̇θ̇ (+ Kp e + Kd(ṙ_desired − Jθ̇)), ξ± = μe± − μθ.
+
+    Args:
+        x: State [θ; θ̇] (2n,).
+        J: Task Jacobian (m, n).
+        jd: Drift J̇θ̇ (m,).
+        err: Task position error r_desired − r (m,) (read only with feedback).
+        vel, acc: Desired task velocity and acceleration (m,).
+        edges, scalars: See the module.
+        rdd, lo, hi: Outputs r̈_d (m,), ξ⁻ and ξ⁺ (n,) (bounds written when bounded).
+    """
+    n = lo.shape[0]
+    kp, kd = scalars[KP], scalars[KD]
+    if kp != 0.0 or kd != 0.0:
+        rdd[:] = ((acc - jd) + kp * err) + kd * (vel - J @ x[n:])
+    else:
+        rdd[:] = acc - jd
+    if scalars[BOUNDED] != 0.0:
+        mq = scalars[MU] * x[:n]
+        lo[:] = edges[0] - mq
+        hi[:] = edges[1] - mq
+
+
+def prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
+    """Rank check and assembly of step k of a position task; False: singular Jacobian.
+
+    `J6` may hold more rows than the task (the frame Jacobian): its first m are used.
+    """
+    m = jd.shape[0]
+    J = J6[:m]
+    rcond2 = scalars[RCOND2]
+    if rcond2 > 0.0 and not rank_ratio(J, rcond2)[0]:
+        return False
+    err = path[k, 0] - pos
+    assemble(X[k], J, jd, err, path[k, 1], path[k, 2], edges, scalars, rdd, lo, hi)
+    return True
+
+
+def euler_advance(k, X, qdd, dt):
+    """X[k + 1] = X[k] + dt [θ̇; θ̈] + ½dt² [θ̈; 0] (explicit Euler on θ, θ̇).
+
+    Returns:
+        0, or `NONFINITE_QDD` (θ̈ not finite; nothing written) or `NONFINITE_STATE`.
+        At the last step (k = N − 1) only θ̈ is checked.
+    """
+    n = qdd.shape[0]
+    if not finite(qdd):
+        return NONFINITE_QDD
+    if k == X.shape[0] - 1:
+        return 0
+    xk = X[k]
+    xn = X[k + 1]
+    xn[:n] = xk[:n] + dt * xk[n:] + (0.5 * dt * dt) * qdd
+    xn[n:] = xk[n:] + dt * qdd
+    return 0 if finite(xn) else NONFINITE_STATE
+
+
+def rk4_stage_state(s, XS, ACC, h):
+    """XS[s + 1] from XS[0] and stage s's slope ([θ̇; θ̈] = [XS[s, n:]; ACC[s]]), s = 0, 1, 2.
+
+    Classical RK4: the stage states are x₀ + h/2·k₁, x₀ + h/2·k₂, x₀ + h·k₃.
+    """
+    n = ACC.shape[1]
+    f = h if s == 2 else 0.5 * h
+    x0 = XS[0]
+    XS[s + 1, :n] = x0[:n] + f * XS[s, n:]
+    XS[s + 1, n:] = x0[n:] + f * ACC[s]
+
+
+def rk4_combine(XS, ACC, h, out):
+    """out = x₀ + h/6 (k₁ + 2k₂ + 2k₃ + k₄); whether it is finite."""
+    n = ACC.shape[1]
+    x0 = XS[0]
+    out[:n] = x0[:n] + h / 6.0 * (XS[0, n:] + 2 * XS[1, n:] + 2 * XS[2, n:] + XS[3, n:])
+    out[n:] = x0[n:] + h / 6.0 * (ACC[0] + 2 * ACC[1] + 2 * ACC[2] + ACC[3])
+    return finite(out)
+
+
+def rk4_stage_row(s, k):
+    """(path row, uses the half-step path, elapsed fraction of dt) of rk4 stage s of step k."""
+    if s == 0:
+        return k, False, 1.0
+    if s == 3:
+        return k + 1, False, 1.0
+    return k, True, 0.5
+
+
+def record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS):
+    """Row k of the per-step records (H given transposed: it is symmetric)."""
+    QDD[k] = qdd
+    HH[k] = HT
+    BB[k] = nle
+    JJ[k] = J
+    JD[k] = jd
+    POS[k] = pos
+
+
+def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS):
+    """Records and Euler update of step k with the method's θ̈: the code of `euler_advance`."""
+    J = J6[: jd.shape[0]]
+    code = euler_advance(k, X, qdd, dt)
+    if code != NONFINITE_QDD:
+        record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+    return code
+
+
+def commit_state(k, state, istate, s_out, i_out, STATE):
+    """The method's state after step k becomes its committed state, and its record."""
+    state[:] = s_out
+    istate[:] = i_out
+    if STATE.shape[1]:
+        STATE[k, : state.size] = state
+
+
+#: The functions `kernels` compiles (in this order: callees first).
+COMPILED = (
+    "finite", "rank_ratio", "assemble", "prepare", "euler_advance", "rk4_stage_state",
+    "rk4_combine", "rk4_stage_row", "record", "commit", "commit_state",
+)  # fmt: skip

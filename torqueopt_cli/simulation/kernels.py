@@ -1,0 +1,208 @@
+"""The loop's numba kernels: `formulas` compiled, and the fused steps of the compiled stepper.
+
+Every function of `formulas` is compiled here from its own source (`_compile`: the
+same code object with these compiled functions as its globals), so the Python
+stepper and the kernels run one formula each. `fused_step` (an Euler step) and
+`rk4_stage` (one stage of a classical RK4 step) add the method's kernel to them.
+
+A method's kernel (`CompiledStep.kernel`) is either the id of a built-in kernel of
+`torqueopt_cli.methods.compiled.method_step` or a numba-jitted function of a plug-in
+with the same signature. numba's on-disk cache cannot key a specialisation on a
+function passed as an argument (the key holds the dispatcher object), so the
+built-ins go through ids (compiled once, cached across processes) and a plug-in's
+kernel through `fused_step_any`/`rk4_stage_any` (the same source, compiled once per
+process).
+
+numba is imported with this module, i.e. only when a run uses a compiled stepper.
+"""
+
+from __future__ import annotations
+
+import types as _pytypes
+
+import numba
+import numpy as np
+from numba import types
+from numba.extending import overload
+
+from ..methods.compiled import method_step
+from . import formulas
+from .formulas import BOUNDED, DT, RCOND2
+
+
+def _compile(module, names):
+    """njit-compiled copies of `module`'s functions that call each other's compiled copies."""
+    scope = dict(vars(module))
+    for name in names:
+        fn = getattr(module, name)
+        clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
+        clone.__qualname__, clone.__doc__ = fn.__qualname__, fn.__doc__
+        clone.__module__ = module.__name__
+        scope[name] = numba.njit(cache=True, nogil=True)(clone)
+    return scope
+
+
+_compiled = _compile(formulas, formulas.COMPILED)
+finite = _compiled["finite"]
+rank_ratio = _compiled["rank_ratio"]
+assemble = _compiled["assemble"]
+prepare = _compiled["prepare"]
+euler_advance = _compiled["euler_advance"]
+rk4_stage_state = _compiled["rk4_stage_state"]
+rk4_combine = _compiled["rk4_combine"]
+rk4_stage_row = _compiled["rk4_stage_row"]
+record = _compiled["record"]
+commit = _compiled["commit"]
+commit_state = _compiled["commit_state"]
+
+
+def call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+                i_out):  # fmt: skip
+    """A method's step kernel: a built-in id (`method_step`) or a jitted function."""
+    raise NotImplementedError("compiled only")  # pragma: no cover
+
+
+@overload(call_kernel)
+def _call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+                 i_out):  # fmt: skip
+    if isinstance(kernel, types.Integer):
+
+        def by_id(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+                  i_out):  # fmt: skip
+            return method_step(
+                kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
+            )
+
+        return by_id
+
+    def by_function(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd,
+                    s_out, i_out):  # fmt: skip
+        return kernel(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out)
+
+    return by_function
+
+
+def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params, state, istate,
+                QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID):  # fmt: skip
+    """Euler step k from X[k] with the Pinocchio terms at X[k]; returns 0 (committed) or 1.
+
+    Rank check and assembly (`formulas.prepare`), the method's kernel, the finiteness
+    checks, the records and the update. Code 1: nothing committed, the step is redone
+    by the Python stepper (which raises the precise failure).
+
+    Args:
+        kernel: The method's kernel (`CompiledStep.kernel`).
+        k: Step index.
+        X: States [θ; θ̇] (N, 2n); X[k + 1] is written.
+        HT: Transpose view of H (H is symmetric), (n, n).
+        nle: Bias torques b, (n,).
+        J6: Frame Jacobian (6, n); its first m = 3 rows are the task's.
+        jd: Drift J̇θ̇, (3,).
+        pos: Tool-tip position, (3,).
+        path: Desired position, velocity, acceleration per step, (N, 3, 3).
+        edges: μe⁻ and μe⁺, (2, n).
+        scalars: See `formulas`.
+        params, state, istate: The method's `CompiledStep` arrays.
+        QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID: Records, row k written.
+    """
+    n = HT.shape[0]
+    m = jd.shape[0]
+    rdd = np.empty(m)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    if not prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
+        return 1
+    dt = scalars[DT]
+    qdd = np.empty(n)
+    s_out = np.empty(state.size)
+    i_out = np.empty(istate.size, dtype=np.int64)
+    code, iterations, residual = call_kernel(
+        kernel, HT, nle, J6[:m], rdd, lo, hi, scalars[BOUNDED] != 0.0, 0.0 if k == 0 else dt,
+        params, state, istate, qdd, s_out, i_out,
+    )  # fmt: skip
+    if code != 0:
+        return 1
+    if euler_advance(k, X, qdd, dt) != 0:  # the Python step redoes it (and rewrites X[k + 1])
+        return 1
+    record(k, HT, nle, J6[:m], jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+    commit_state(k, state, istate, s_out, i_out, STATE)
+    ITERS[k] = iterations
+    RESID[k] = residual
+    return 0
+
+
+def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scalars, params,
+               state, istate, ACC, CS, CI, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
+               RESID):  # fmt: skip
+    """Stage s (0–3) of the classical RK4 step k, as the Python stepper's; 0 or 1.
+
+    Stage 0 is the committed evaluation at X[k] (rank check, records; the method's
+    state after it goes to CS/CI); stages 1–3 evaluate the method from that state
+    without committing, at the stage states XS[1..3] with the desired path at the
+    half step (`mid`) and at t_{k+1}. After stage 3, X[k + 1] and the method's state
+    are committed. At the last step only stage 0 runs and commits. Code 1: the step
+    is redone on the Python path (nothing has been committed).
+
+    Args:
+        XS: Stage states (4, 2n); XS[0] is X[k] (written here), XS[s + 1] is written.
+        ACC: Stage accelerations (4, n).
+        CS, CI: The method's state after stage 0 (float and integer).
+        Others: as `fused_step`.
+    """
+    n = HT.shape[0]
+    m = jd.shape[0]
+    J = J6[:m]
+    h = scalars[DT]
+    if s == 0:
+        XS[0] = X[k]
+        rcond2 = scalars[RCOND2]
+        if rcond2 > 0.0 and not rank_ratio(J, rcond2)[0]:
+            return 1
+    row, half, frac = rk4_stage_row(s, k)
+    src = mid if half else path
+    rdd = np.empty(m)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    assemble(XS[s], J, jd, src[row, 0] - pos, src[row, 1], src[row, 2], edges, scalars, rdd, lo,
+             hi)  # fmt: skip
+    qdd = ACC[s]
+    if s == 0:
+        T = 0.0 if k == 0 else h
+        st, ist = state, istate
+        s_out, i_out = CS, CI
+    else:
+        T = frac * h
+        st, ist = CS, CI
+        s_out = np.empty(CS.size)
+        i_out = np.empty(CI.size, dtype=np.int64)
+    code, iterations, residual = call_kernel(
+        kernel, HT, nle, J, rdd, lo, hi, scalars[BOUNDED] != 0.0, T, params, st, ist, qdd,
+        s_out, i_out,
+    )  # fmt: skip
+    if code != 0 or not finite(qdd):
+        return 1
+    if s == 0:
+        record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+        ITERS[k] = iterations
+        RESID[k] = residual
+        if k < X.shape[0] - 1:
+            rk4_stage_state(0, XS, ACC, h)
+            return 0
+    elif s < 3:
+        rk4_stage_state(s, XS, ACC, h)
+        return 0
+    else:
+        out = np.empty(2 * n)
+        if not rk4_combine(XS, ACC, h, out):
+            return 1
+        X[k + 1] = out
+    commit_state(k, state, istate, CS, CI, STATE)  # the method's state after stage 0
+    return 0
+
+
+#: For built-in kernels (an integer id): cached on disk.
+fused_step = numba.njit(cache=True, nogil=True)(_fused_step)
+rk4_stage = numba.njit(cache=True, nogil=True)(_rk4_stage)
+#: For a plug-in's jitted kernel: compiled in each process (see the module docstring).
+fused_step_any = numba.njit(nogil=True)(_fused_step)
+rk4_stage_any = numba.njit(nogil=True)(_rk4_stage)

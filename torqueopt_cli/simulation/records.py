@@ -1,0 +1,154 @@
+"""Per-step records of a run: the preallocated arrays, one row per step, and the result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ..limits import bounds_from_edges
+
+
+@dataclass
+class RunRecord:
+    """Per-step records of one run (arrays of length `steps + 1`, truncated on failure).
+
+    Attributes:
+        t: Times in [s].
+        q, qd, qdd: Joint positions [rad], velocities [rad/s], accelerations [rad/s²].
+        tau: Joint torques τ = Hθ̈ + b in [N·m].
+        inertia: H at each step, (len, n, n).
+        desired: Desired task position [m], (len, m).
+        position_error: Desired minus actual task position [m] (and [rad]), (len, m).
+        acceleration_error: Desired minus actual task acceleration [m/s²], (len, m).
+        lower, upper: ξ± at each step [rad/s²] (NaN when limits are off).
+        solve_time_ns, iterations, residual: The method's per-step diagnostics.
+        state: Method state (e.g. dual variables u), (len, k), or None.
+        status: ``ok`` or the failure status; `failure_time`, `message` describe it.
+        wall_time: Wall-clock time of the whole loop in [s].
+        compiled_steps: Steps run by the compiled stepper; the rest ran on the Python path.
+        loop: ``"compiled"`` (the method's kernel inside the fused step), ``"hybrid"``
+            (compiled assembly and update around the method's Python `solve`) or
+            ``"python"``.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    inertia: np.ndarray
+    desired: np.ndarray
+    position_error: np.ndarray
+    acceleration_error: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    solve_time_ns: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    state: np.ndarray | None
+    dt: float
+    status: str = "ok"
+    failure_time: float = float("nan")
+    message: str = ""
+    wall_time: float = 0.0
+    compiled_steps: int = 0
+    loop: str = "python"
+
+    @property
+    def steps(self) -> int:
+        """Number of completed control steps."""
+        return max(len(self.t) - 1, 0)
+
+
+def orientation_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
+    """World-frame orientation error log3(R_desired R_actualᵀ) in [rad], shape (3,)."""
+    return pin.log3(desired @ actual.T)
+
+
+class Recorder:
+    """The preallocated per-step arrays of one run; `store` a row, `finish` the result.
+
+    The loop keeps only what cannot be recomputed (θ, θ̇, θ̈, H, b, J, J̇θ̇, task
+    position); torques, errors and bounds are derived in bulk by `finish`.
+
+    Args:
+        n: Joints.
+        m: Task dimension (3: position, 6: pose).
+        N: Steps + 1.
+        k_state: Length of the method's recorded state (0: none).
+    """
+
+    def __init__(self, n: int, m: int, N: int, k_state: int):
+        self.X = np.empty((N, 2 * n))  # X[k] = [θ; θ̇] at t_k
+        self.QDD = np.empty((N, n))
+        self.HH, self.BB = np.empty((N, n, n)), np.empty((N, n))
+        self.JJ, self.JD, self.POS = np.empty((N, m, n)), np.empty((N, m)), np.empty((N, m))
+        self.ROT = np.empty((N, 3, 3)) if m == 6 else None
+        self.SOLVE = np.zeros(N, dtype=np.int64)
+        self.ITERS = np.zeros(N, dtype=np.int64)
+        self.RESID = np.zeros(N)
+        self.state = np.full((N, k_state), np.nan) if k_state else None
+        #: The state records as the kernels take them (no columns when there is no state).
+        self.STATE = self.state if self.state is not None else np.zeros((N, 0))
+
+    def store(self, k: int, terms, qdd: np.ndarray) -> None:
+        """Row k of the robot terms and θ̈ (the Python stepper's record)."""
+        self.QDD[k] = qdd
+        self.HH[k], self.BB[k], self.JJ[k], self.JD[k], self.POS[k] = (
+            terms.inertia, terms.bias, terms.jacobian, terms.jdot_qd, terms.position,
+        )  # fmt: skip
+        if self.ROT is not None:
+            self.ROT[k] = terms.rotation
+
+    def diagnostics(self, k: int, sol) -> None:
+        """Row k of the method's solve time, iterations, residual and state."""
+        self.SOLVE[k], self.ITERS[k], self.RESID[k] = (
+            sol.solve_time_ns,
+            sol.iterations,
+            sol.residual,
+        )
+        if self.state is not None and sol.state is not None:
+            self.state[k, : len(sol.state)] = sol.state
+
+    def finish(self, data, last: int, **outcome) -> RunRecord:
+        """The run's `RunRecord` from rows 0…`last`, derived quantities computed in bulk.
+
+        Args:
+            data: The run's `setup.LoopData`.
+            last: Index of the last recorded step (−1: none).
+            outcome: status, failure_time, message, wall_time, compiled_steps, loop.
+        """
+        n = self.QDD.shape[1]
+        L = last + 1
+        Q, QD = self.X[:L, :n], self.X[:L, n:]
+        QDD, HH, BB, JJ, JD = self.QDD[:L], self.HH[:L], self.BB[:L], self.JJ[:L], self.JD[:L]
+        tau = np.einsum("kij,kj->ki", HH, QDD) + BB
+        acc_actual = np.einsum("kij,kj->ki", JJ, QDD) + JD
+        perr = data.pos_d[:L] - self.POS[:L]
+        if self.ROT is not None and L:
+            perr[:, 3:] = [orientation_error(data.rot0, R) for R in self.ROT[:L]]
+        if data.use_limits:
+            lower, upper = bounds_from_edges(Q, data.lo_edge, data.hi_edge, data.mu)
+        else:
+            lower = upper = np.full((L, n), np.nan)
+        return RunRecord(
+            t=data.t[:L],
+            q=Q,
+            qd=QD,
+            qdd=QDD,
+            tau=tau,
+            inertia=HH,
+            desired=data.pos_d[:L],
+            position_error=perr,
+            acceleration_error=data.acc_d[:L] - acc_actual,
+            lower=lower,
+            upper=upper,
+            solve_time_ns=self.SOLVE[:L],
+            iterations=self.ITERS[:L],
+            residual=self.RESID[:L],
+            state=None if self.state is None else self.state[:L],
+            dt=data.dt,
+            **outcome,
+        )

@@ -1,0 +1,138 @@
+"""The loop's data, prepared once per run: the desired path, limit edges, scalars, reach."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import FeedbackConfig, JointLimitsConfig
+from ..limits import critical_boundaries
+from ..robots import Robot
+from ..trajectories import Trajectory
+from .formulas import BOUNDED, DT, KD, KP, MU, RCOND2, SCALARS
+
+#: A desired point farther than `Robot.reach` + this [m] is 'unreachable'.
+REACH_TOLERANCE = 1e-3
+
+
+@dataclass
+class LoopData:
+    """What every stepper of one run reads (nothing here changes during the run).
+
+    Attributes:
+        n, m: Joints and task dimension.
+        steps: Control steps; the records have N = steps + 1 rows.
+        dt: Control period in [s].
+        t: Step times in [s], (N,); `t_list` the same as floats.
+        euler: Explicit Euler (else classical RK4).
+        pos_d, vel_d, acc_d: Desired task position, velocity, acceleration (N, m)
+            (zero rotation rows for a pose task: orientation held at `rot0`).
+        path: The three stacked, (N, 3, m); `mid`/`mid_path` the same at the half
+            steps (rk4 only).
+        use_limits: The joint-limit bounds (8) are computed; `bounded`: and handed to
+            the method (it honours them).
+        lo_edge, hi_edge: Critical-area edges e± in [rad]; `mu` the intensity μ.
+        edges: μe⁻, μe⁺ (zero when not bounded), (2, n).
+        scalars: kp, kd, μ, rcond², dt, bounded (see `formulas`).
+        use_feedback: Cartesian feedback on (kp or kd non-zero).
+        threshold: Singularity threshold on σ_min/σ_max (0: off); rcond2 its square.
+        distance: Distance of each desired point from the base in [m].
+        k_unreachable: First step whose desired point is beyond the reach (−1: none).
+        reach: The robot's reach in [m] (computed only when needed, else NaN).
+        rot0: Initial tip orientation (held by a pose task), (3, 3).
+    """
+
+    n: int
+    m: int
+    steps: int
+    dt: float
+    t: np.ndarray
+    t_list: list[float]
+    euler: bool
+    pos_d: np.ndarray
+    vel_d: np.ndarray
+    acc_d: np.ndarray
+    path: np.ndarray
+    mid: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    mid_path: np.ndarray | None
+    use_limits: bool
+    bounded: bool
+    lo_edge: np.ndarray | None
+    hi_edge: np.ndarray | None
+    mu: float
+    edges: np.ndarray
+    scalars: np.ndarray
+    use_feedback: bool
+    threshold: float
+    rcond2: float
+    distance: np.ndarray
+    k_unreachable: int
+    reach: float
+    rot0: np.ndarray
+
+    @property
+    def N(self) -> int:
+        return self.steps + 1
+
+
+def _padded(values, pose: bool):
+    """(position, velocity, acceleration) of the path, with zero rotation rows for a pose task."""
+    if not pose:
+        return values
+    return tuple(np.hstack([x, np.zeros((len(x), 3))]) for x in values)
+
+
+def prepare_loop(
+    robot: Robot,
+    trajectory: Trajectory,
+    *,
+    uses_bounds: bool,
+    dt: float,
+    duration: float,
+    q0: np.ndarray,
+    limits: JointLimitsConfig,
+    feedback: FeedbackConfig,
+    integrator: str,
+    singularity_threshold: float,
+) -> LoopData:
+    """The run's `LoopData` (arguments as `simulate`'s; `uses_bounds` the method's)."""
+    n, m = robot.n, robot.m
+    steps = int(round(duration / dt))
+    t = np.arange(steps + 1) * dt
+    pose = m == 6
+    pos_d, vel_d, acc_d = _padded(trajectory.evaluate(t), pose)
+    euler = integrator == "euler"
+    mid = mid_path = None
+    if not euler:
+        mid = _padded(trajectory.evaluate(t[:-1] + 0.5 * dt), pose)
+        mid_path = np.stack(mid, axis=1) if steps else np.zeros((1, 3, m))
+    use_limits = limits.enabled
+    bounded = use_limits and uses_bounds
+    lo_edge = hi_edge = None
+    edges = np.zeros((2, n))
+    scalars = np.zeros(SCALARS)
+    if use_limits:
+        lo_edge, hi_edge = critical_boundaries(robot.lower, robot.upper, limits)
+    if bounded:
+        # ξ± = μ(e± − θ) = μe± − μθ: the constant part once.
+        edges[0], edges[1] = limits.mu * lo_edge, limits.mu * hi_edge
+        scalars[MU], scalars[BOUNDED] = limits.mu, 1.0
+    rcond2 = singularity_threshold**2  # compared with λ_min/λ_max of J Jᵀ
+    scalars[KP], scalars[KD], scalars[RCOND2], scalars[DT] = feedback.kp, feedback.kd, rcond2, dt
+    # The desired path leaving the reach sphere is 'unreachable' at its first such step.
+    distance = np.linalg.norm(pos_d[:, :3] - robot.base_point, axis=1)
+    k_unreachable, reach = -1, float("nan")
+    if distance.max() > robot.sampled_reach():  # only then is the exact reach needed
+        reach = robot.reach
+        outside = np.flatnonzero(distance > reach + REACH_TOLERANCE)
+        k_unreachable = int(outside[0]) if outside.size else -1
+    return LoopData(
+        n=n, m=m, steps=steps, dt=dt, t=t, t_list=t.tolist(), euler=euler, pos_d=pos_d,
+        vel_d=vel_d, acc_d=acc_d, path=np.stack([pos_d, vel_d, acc_d], axis=1), mid=mid,
+        mid_path=mid_path, use_limits=use_limits, bounded=bounded, lo_edge=lo_edge,
+        hi_edge=hi_edge, mu=limits.mu, edges=edges, scalars=scalars,
+        use_feedback=bool(feedback.kp or feedback.kd), threshold=singularity_threshold,
+        rcond2=rcond2, distance=distance, k_unreachable=k_unreachable, reach=reach,
+        rot0=robot.tip_rotation(q0),
+    )  # fmt: skip

@@ -1,0 +1,370 @@
+"""Steppers: one control step k of the loop, on the Python path or compiled.
+
+Each stepper's ``step(k)`` commits step k (records, method state, X[k + 1]) and
+returns True, returns False when this step must be run by the Python stepper
+(nothing committed), or raises `Stop` when the run ends at this step.
+
+* `PythonStepper`: the reference, for every method, task and integrator: the
+  robot terms from Pinocchio, the step problem from `formulas`, the method's
+  `solve`, the records and the update.
+* `HybridStepper`: the same step with the compiled formulas (rank check and
+  assembly, records and Euler update) around the method's Python `solve`.
+* `CompiledStepper`: the Pinocchio pass from Python and one kernel call
+  (`kernels.fused_step`; with rk4, `kernels.rk4_stage` per stage) running the
+  method's compiled kernel; it owns the hand-over of the method's state.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from ..exceptions import StepFailure
+from ..methods import Method, StepProblem
+from ..methods.base import CompiledStep
+from ..robots import Robot
+from . import formulas
+from .formulas import NONFINITE_QDD, NONFINITE_STATE
+from .records import Recorder, orientation_error
+from .setup import LoopData
+
+_clock = time.perf_counter_ns
+
+
+class Stop(Exception):  # noqa: N818 - a control-flow signal of the loop, not an error
+    """The run ends at this step.
+
+    Attributes:
+        status, message: As `StepFailure`'s.
+        time: Simulated time of the failure in [s].
+        last: Index of the last step whose records are results (−1: none).
+    """
+
+    def __init__(self, status: str, message: str, time: float, last: int):
+        super().__init__(f"{status}: {message}")
+        self.status, self.message, self.time, self.last = status, message, time, last
+
+
+def diverged(code: int, k: int, data: LoopData) -> Stop:
+    """The `Stop` of step k whose θ̈ (`NONFINITE_QDD`) or next state is not finite."""
+    if code == NONFINITE_QDD:
+        return Stop("diverged", "method returned non-finite accelerations", data.t_list[k], k - 1)
+    return Stop("diverged", "joint state became non-finite", data.t_list[k + 1], k)
+
+
+def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
+    """`StepFailure("singular")` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
+    ok, ratio = formulas.rank_ratio(jacobian, rcond2)
+    if not ok:
+        raise StepFailure(
+            "singular", f"Jacobian σ_min/σ_max = {ratio:.2e} below the threshold {threshold:g}"
+        )
+
+
+def unreachable(k: int, data: LoopData) -> StepFailure:
+    """The failure of step k whose desired point is beyond the robot's reach."""
+    return StepFailure(
+        "unreachable",
+        f"desired point is {data.distance[k]:.4f} m from the base, beyond the reach "
+        f"{data.reach:.4f} m",
+    )
+
+
+def compiled_loop_off(exc: Exception) -> None:
+    """Say (once per process and reason) that a run goes on without the compiled loop."""
+    key = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    if key not in COMPILED_OFF:
+        COMPILED_OFF.add(key)
+        warnings.warn(
+            f"compiled loop unavailable ({key}); the steps run on the Python path",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+
+
+COMPILED_OFF: set[str] = set()
+
+
+class PythonStepper:
+    """The reference step (any method, task and integrator).
+
+    Args:
+        robot: The robot.
+        method: The method (reset).
+        data: The run's loop data.
+        rec: The run's records.
+        profile: Optional (N, 5) int64 stamps (see `simulate`).
+    """
+
+    loop = "python"
+
+    def __init__(self, robot: Robot, method: Method, data: LoopData, rec: Recorder, profile):
+        self.robot_terms = robot.terms
+        self.solve = method.solve
+        self.data, self.rec, self.profile = data, rec, profile
+        n, m = data.n, data.m
+        self._no_err = np.zeros(m)
+        self._scratch = np.empty(n)  # ξ± of an unbounded problem: never written
+        if not data.euler:
+            self.XS, self.ACC = np.empty((4, 2 * n)), np.empty((4, n))
+
+    def problem(self, x, terms, ts, elapsed, pd, vd, ad) -> StepProblem:
+        """The QP of a state from its robot terms (fresh arrays: a method may keep them)."""
+        d = self.data
+        if d.use_feedback:
+            if d.m == 6:
+                err = np.concatenate([pd[:3] - terms.position[:3],
+                                      orientation_error(d.rot0, terms.rotation)])  # fmt: skip
+            else:
+                err = pd - terms.position
+        else:
+            err = self._no_err
+        rdd = np.empty(d.m)
+        if d.bounded:
+            lo, hi = np.empty(d.n), np.empty(d.n)
+            formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars,
+                              rdd, lo, hi)  # fmt: skip
+            return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed)
+        s = self._scratch
+        formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars, rdd,
+                          s, s)  # fmt: skip
+        return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed)
+
+    def step(self, k: int) -> bool:
+        d, rec, prof = self.data, self.rec, self.profile
+        if prof is not None:
+            prof[k, 0] = _clock()
+        xk = rec.X[k]
+        n = d.n
+        try:
+            if k == d.k_unreachable:
+                raise unreachable(k, d)
+            # Views of the Pinocchio data, stored below before the next call.
+            terms = self.robot_terms(xk[:n], xk[n:], False)
+            if d.rcond2:
+                check_rank(terms.jacobian, d.rcond2, d.threshold)
+            if prof is not None:
+                prof[k, 1] = _clock()
+            prob = self.problem(xk, terms, d.t_list[k], 0.0 if k == 0 else d.dt, d.pos_d[k],
+                                d.vel_d[k], d.acc_d[k])  # fmt: skip
+            if prof is not None:
+                prof[k, 2] = _clock()
+            sol = self.solve(prob, True)
+            if prof is not None:
+                prof[k, 3] = _clock()
+        except StepFailure as exc:
+            raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
+        except Exception as exc:  # a plug-in's bug ends its own run only
+            raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+        qdd = sol.qdd
+        rec.store(k, terms, qdd)
+        rec.diagnostics(k, sol)
+        if d.euler or k == d.steps:
+            code = formulas.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
+        elif not formulas.finite(qdd):
+            code = NONFINITE_QDD
+        else:
+            code = self._rk4(k, xk, qdd)
+        if prof is not None:
+            prof[k, 4] = _clock()
+        if code:
+            raise diverged(code, k, d)
+        return True
+
+    def _rk4(self, k: int, xk: np.ndarray, qdd: np.ndarray) -> int:
+        """Classical RK4 from step k; stages 2–4 evaluate the method without committing."""
+        d = self.data
+        XS, ACC, h, n = self.XS, self.ACC, d.dt, d.n
+        XS[0], ACC[0] = xk, qdd
+        t_mid = d.t_list[k] + 0.5 * h
+        for s in (1, 2, 3):
+            formulas.rk4_stage_state(s - 1, XS, ACC, h)
+            row, half, frac = formulas.rk4_stage_row(s, k)
+            pos, vel, acc = d.mid if half else (d.pos_d, d.vel_d, d.acc_d)
+            xs = XS[s]
+            try:
+                terms = self.robot_terms(xs[:n], xs[n:], False)
+                prob = self.problem(xs, terms, t_mid if half else d.t_list[k + 1], frac * h,
+                                    pos[row], vel[row], acc[row])  # fmt: skip
+                out = self.solve(prob, False).qdd
+                if not formulas.finite(out):
+                    raise StepFailure("diverged", "method returned non-finite accelerations")
+            except StepFailure as exc:
+                raise Stop(exc.status, exc.message, d.t_list[k], k) from None
+            except Exception as exc:
+                raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k) from None
+            ACC[s] = out
+        return 0 if formulas.rk4_combine(XS, ACC, h, self.rec.X[k + 1]) else NONFINITE_STATE
+
+
+class HybridStepper(PythonStepper):
+    """Compiled rank check, assembly, records and Euler update around the method's `solve`.
+
+    For a position task with explicit Euler. A kernel that fails to run turns the
+    stepper off (`off`): the run goes on with the Python stepper.
+    """
+
+    loop = "hybrid"
+
+    def __init__(self, robot, method, data, rec, profile, kernels):
+        super().__init__(robot, method, data, rec, profile)
+        self.k = kernels
+        self.off = False
+
+    def step(self, k: int) -> bool:
+        d, rec, prof, kern = self.data, self.rec, self.profile, self.k
+        if prof is not None:
+            prof[k, 0] = _clock()
+        X, n, m = rec.X, d.n, d.m
+        xk = X[k]
+        try:
+            if k == d.k_unreachable:
+                raise unreachable(k, d)
+            terms = self.robot_terms(xk[:n], xk[n:], False)
+            if prof is not None:
+                prof[k, 1] = _clock()
+            J = terms.jacobian
+            # Fresh arrays each step: a method may keep its problem's arrays.
+            rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
+            try:
+                ok = kern.prepare(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
+                                  d.scalars, rdd, lo, hi)  # fmt: skip
+            except Exception as exc:  # a kernel that fails to compile or run
+                compiled_loop_off(exc)
+                self.off = True
+                return False
+            if not ok:  # raises 'singular' with the measured ratio
+                check_rank(J, d.rcond2, d.threshold)
+            if not d.bounded:
+                lo = hi = None
+            prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
+                               0.0 if k == 0 else d.dt)  # fmt: skip
+            if prof is not None:
+                prof[k, 2] = _clock()
+            sol = self.solve(prob, True)
+            if prof is not None:
+                prof[k, 3] = _clock()
+        except StepFailure as exc:
+            raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
+        except Exception as exc:  # a plug-in's bug ends its own run only
+            raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+        qdd = np.ascontiguousarray(sol.qdd, dtype=float)
+        try:
+            code = kern.commit(k, X, terms.inertia.T, terms.bias, J, terms.jdot_qd,
+                               terms.position, qdd, d.dt, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD,
+                               rec.POS)  # fmt: skip
+        except Exception as exc:  # the method has committed: this step's update in Python
+            compiled_loop_off(exc)
+            self.off = True
+            code = formulas.euler_advance(k, X, qdd, d.dt)
+            if code != NONFINITE_QDD:
+                rec.store(k, terms, qdd)
+        rec.diagnostics(k, sol)
+        if prof is not None:
+            prof[k, 4] = _clock()
+        if code:
+            raise diverged(code, k, d)
+        return True
+
+
+class CompiledStepper:
+    """The Pinocchio pass from Python, then the rest of the step in one kernel call.
+
+    Steps the kernel does not accept (the first step, an unreachable point, a singular
+    Jacobian, the method's own fallback, a non-finite value) return False: the method
+    gets its state back (`CompiledStep.store`) and the Python stepper runs the step.
+
+    Args:
+        robot, data, rec, profile: As `PythonStepper`'s.
+        compiled: The method's `CompiledStep`.
+        kernels: The `kernels` module.
+    """
+
+    loop = "compiled"
+
+    def __init__(self, robot: Robot, data: LoopData, rec: Recorder, profile,
+                 compiled: CompiledStep, kernels):  # fmt: skip
+        self.data, self.rec, self.profile, self.c = data, rec, profile, compiled
+        self.robot_data, self.pinocchio_pass = robot.data, robot.pinocchio_pass
+        by_id = isinstance(compiled.kernel, int | np.integer)
+        self.fused = kernels.fused_step if by_id else kernels.fused_step_any
+        self.stage = kernels.rk4_stage if by_id else kernels.rk4_stage_any
+        self.kernel = int(compiled.kernel) if by_id else compiled.kernel
+        if not data.euler:
+            n = data.n
+            self.XS, self.ACC = np.empty((4, 2 * n)), np.empty((4, n))
+            self.CS, self.CI = np.empty_like(compiled.state), np.empty_like(compiled.istate)
+        self.pending = 0  # compiled steps not yet handed back to the method
+        self.loaded = False
+        self.off = False
+        self.steps = 0  # compiled steps handed back
+
+    def hand_back(self) -> None:
+        """Give the method its state after the compiled steps since the last `load`."""
+        self.c.store(self.pending)
+        self.steps += self.pending
+        self.pending, self.loaded = 0, False
+
+    def step(self, k: int) -> bool:
+        d, rec, prof, c = self.data, self.rec, self.profile, self.c
+        if not k or k == d.k_unreachable:
+            if self.loaded:
+                self.hand_back()
+            return False
+        if prof is not None:
+            prof[k, 0] = _clock()
+        if not self.loaded:
+            c.load()
+            self.loaded = True
+        n, X = d.n, rec.X
+        xk = X[k]
+        oMf, jac, acc = self.pinocchio_pass(xk[:n], xk[n:])
+        if prof is not None:
+            prof[k, 1] = prof[k, 2] = _clock()
+        H, nle = self.robot_data.M.T, self.robot_data.nle
+        t0 = _clock()
+        try:
+            if d.euler:
+                code = self.fused(
+                    self.kernel, k, X, H, nle, jac, acc.linear, oMf.translation, d.path, d.edges,
+                    d.scalars, c.params, c.state, c.istate, rec.QDD, rec.HH, rec.BB, rec.JJ,
+                    rec.JD, rec.POS, rec.STATE, rec.ITERS, rec.RESID,
+                )  # fmt: skip
+                t1 = _clock()
+            else:
+                code, t1 = self._rk4(k, X, H, nle, jac, acc, oMf, t0)
+        except Exception as exc:  # a kernel that fails to compile or run
+            compiled_loop_off(exc)
+            code, t1 = 1, _clock()
+            self.off = True
+        if code:
+            self.hand_back()
+            return False
+        rec.SOLVE[k] = t1 - t0
+        if prof is not None:
+            prof[k, 3] = prof[k, 4] = t1
+        self.pending += 1
+        return True
+
+    def _rk4(self, k, X, H, nle, jac, acc, oMf, t0):
+        """The four stages of step k (one at the last step), each a Pinocchio pass and a call."""
+        d, rec, c, n = self.data, self.rec, self.c, self.data.n
+        t1 = t0
+        code = 0
+        for s in range(4 if k < d.steps else 1):
+            if s:
+                xs = self.XS[s]
+                oMf, jac, acc = self.pinocchio_pass(xs[:n], xs[n:])
+            code = self.stage(
+                self.kernel, s, k, X, self.XS, H, nle, jac, acc.linear, oMf.translation, d.path,
+                d.mid_path, d.edges, d.scalars, c.params, c.state, c.istate, self.ACC, self.CS,
+                self.CI, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD, rec.POS, rec.STATE, rec.ITERS,
+                rec.RESID,
+            )  # fmt: skip
+            if not s:
+                t1 = _clock()  # the committed evaluation: the step's solve time
+            if code:
+                break
+        return code, t1
