@@ -37,6 +37,8 @@ def rank_ratio(J, rcond2):
     reported as 1, unmeasured). Otherwise the eigenvalues of JJᵀ.
     """
     g = J @ J.T
+    if not math.isfinite(np.sum(g)):
+        return False, 0.0
     if g.shape[0] == 3:
         tr = g[0, 0] + g[1, 1] + g[2, 2]
         det = (

@@ -1,0 +1,163 @@
+"""The simulation package: each loop formula once, run as Python and compiled, and the steppers."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from torqueopt_cli.methods import METHODS
+from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution
+from torqueopt_cli.methods.compiled import kkt_solve
+
+from torqueopt_cli.build import build_trajectory
+from torqueopt_cli.config import load_config
+from torqueopt_cli.runner import make_plan
+from torqueopt_cli.simulation import formulas, kernels, simulate
+from torqueopt_cli.simulation.formulas import BOUNDED, DT, KD, KP, MU, RCOND2, SCALARS
+
+rng = np.random.default_rng(13)
+
+
+def _scalars(kp=0.0, kd=0.0, mu=0.0, rcond2=1e-6, dt=1e-3, bounded=False):
+    s = np.zeros(SCALARS)
+    s[KP], s[KD], s[MU], s[RCOND2], s[DT], s[BOUNDED] = kp, kd, mu, rcond2, dt, float(bounded)
+    return s
+
+
+@pytest.mark.parametrize("feedback", [False, True])
+@pytest.mark.parametrize("bounded", [False, True])
+def test_assembly_is_one_formula_in_both_executions(feedback, bounded):
+    n, m = 6, 3
+    for _ in range(20):
+        x, J = rng.normal(size=2 * n), rng.normal(size=(m, n))
+        jd, err, vel, acc = (rng.normal(size=m) for _ in range(4))
+        edges = rng.normal(size=(2, n))
+        sc = _scalars(400.0 * feedback, 40.0 * feedback, 20.0, bounded=bounded)
+        outs = []
+        for assemble in (formulas.assemble, kernels.assemble):
+            rdd, lo, hi = np.zeros(m), np.zeros(n), np.zeros(n)
+            assemble(x, J, jd, err, vel, acc, edges, sc, rdd, lo, hi)
+            outs.append((rdd, lo, hi))
+        for a, b in zip(*outs, strict=True):
+            np.testing.assert_array_equal(a, b)
+        rdd, lo, hi = outs[0]
+        expected = acc - jd + (400.0 * err + 40.0 * (vel - J @ x[n:]) if feedback else 0.0)
+        np.testing.assert_allclose(rdd, expected, rtol=1e-14, atol=1e-12)
+        if bounded:  # ξ± = μe± − μθ with edges = μe±
+            np.testing.assert_allclose(lo, edges[0] - 20.0 * x[:n], rtol=1e-15, atol=1e-13)
+            np.testing.assert_allclose(hi, edges[1] - 20.0 * x[:n], rtol=1e-15, atol=1e-13)
+        else:
+            assert not lo.any() and not hi.any()  # untouched
+
+
+def test_rank_ratio_is_the_singular_value_ratio():
+    for scale in [1.0, 1e-2, 1e-3, 1e-4]:
+        for _ in range(20):
+            J = rng.normal(size=(3, 6)) * np.array([[1.0], [1.0], [scale]])
+            s = np.linalg.svd(J, compute_uv=False)
+            for rank_ratio in (formulas.rank_ratio, kernels.rank_ratio):
+                ok, ratio = rank_ratio(J, 1e-6)  # threshold 1e-3
+                assert ok == (s[-1] / s[0] >= 1e-3)
+                if not ok:
+                    assert ratio == pytest.approx(s[-1] / s[0], rel=1e-6)
+    assert formulas.rank_ratio(np.zeros((3, 6)), 1e-6) == (False, 0.0)
+    assert not formulas.rank_ratio(np.full((3, 6), np.nan), 1e-6)[0]
+
+
+def test_integration_formulas_agree_and_flag_non_finite_values():
+    n, dt = 6, 1e-3
+    X = rng.normal(size=(4, 2 * n))
+    qdd = rng.normal(size=n)
+    for advance in (formulas.euler_advance, kernels.euler_advance):
+        Y = X.copy()
+        assert advance(0, Y, qdd, dt) == 0
+        np.testing.assert_allclose(Y[1, :n], X[0, :n] + dt * X[0, n:] + 0.5 * dt * dt * qdd)
+        np.testing.assert_allclose(Y[1, n:], X[0, n:] + dt * qdd)
+        assert advance(3, Y, qdd, dt) == 0  # the last step: nothing to write
+        assert advance(0, Y, np.full(n, np.nan), dt) == formulas.NONFINITE_QDD
+        Y[0, 0] = np.inf
+        assert advance(0, Y, qdd, dt) == formulas.NONFINITE_STATE
+    # Both executions from the same slopes.
+    XS, ACC = np.zeros((4, 2 * n)), np.random.default_rng(5).normal(size=(4, n))
+    outs = []
+    for f in (formulas, kernels):
+        Z = XS.copy()
+        Z[0] = X[0]
+        for s in range(3):
+            f.rk4_stage_state(s, Z, ACC, dt)
+        out = np.empty(2 * n)
+        f.rk4_combine(Z, ACC, dt, out)
+        outs.append(out)
+    np.testing.assert_array_equal(outs[0], outs[1])
+    # The classical RK4 weights: for a constant acceleration a, θ̇ += h a exactly.
+    Z = np.zeros((4, 2 * n))
+    Z[0] = X[0]
+    A = np.tile(qdd, (4, 1))
+    for s in range(3):
+        formulas.rk4_stage_state(s, Z, A, dt)
+    out = np.empty(2 * n)
+    formulas.rk4_combine(Z, A, dt, out)
+    np.testing.assert_allclose(out[n:], X[0, n:] + dt * qdd, rtol=1e-14)
+    np.testing.assert_allclose(out[:n], X[0, :n] + dt * X[0, n:] + 0.5 * dt * dt * qdd,
+                               rtol=1e-12)  # fmt: skip
+
+
+# A plug-in from outside `methods/` with a kernel of its own (the inertia-weighted
+# pseudoinverse written again): it runs on the compiled stepper.
+@numba.njit(nogil=True)
+def _plugin_kernel(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
+    return (0 if kkt_solve(H, b, J, rdd, qdd) else 1), 7, 0.0
+
+
+class _PluginPseudoinverse(Method):
+    name = "plugin_pinv"
+    uses_bounds = False
+    description = "test plug-in with its own jitted kernel"
+
+    def compiled_step(self):
+        return CompiledStep(_plugin_kernel, np.zeros(0))
+
+    def solve(self, problem, commit=True):
+        return METHODS["pseudoinverse"]().solve(problem, commit)
+
+
+def test_a_plugin_kernel_runs_on_the_compiled_stepper():
+    plan = make_plan(load_config("configs/paper/line_limits.toml"))
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    traj = build_trajectory(sc, plan.robot.tip_position(q0))
+    runs = {}
+    for name, method in [("plugin", _PluginPseudoinverse()),
+                         ("builtin", METHODS["pseudoinverse"]())]:  # fmt: skip
+        runs[name] = simulate(
+            plan.robot, traj, method, dt=2e-3, duration=2.0, q0=q0, qd0=qd0,
+            limits=sc.joint_limits, feedback=sc.feedback,
+        )  # fmt: skip
+    a, b = runs["plugin"], runs["builtin"]
+    assert a.status == b.status == "ok" and a.loop == b.loop == "compiled"
+    assert a.compiled_steps == b.compiled_steps == a.steps  # every step but the first
+    assert (a.iterations[1:] == 7).all()  # the plug-in's own kernel ran
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.tau, b.tau)
+
+
+def test_a_method_solution_is_recorded_as_given():
+    """StepSolution diagnostics reach the records on the Python stepper."""
+
+    class Counting(Method):
+        name = "counting"
+        uses_bounds = False
+
+        def solve(self, problem, commit=True):
+            sol = METHODS["pseudoinverse"]().solve(problem, commit)
+            return StepSolution(sol.qdd, solve_time_ns=123, iterations=4, residual=0.5)
+
+    plan = make_plan(load_config("configs/paper/line_limits.toml"))
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    rec = simulate(plan.robot, build_trajectory(sc, plan.robot.tip_position(q0)), Counting(),
+                   dt=1e-2, duration=0.5, q0=q0, qd0=qd0, limits=sc.joint_limits,
+                   feedback=sc.feedback, integrator="rk4")  # fmt: skip
+    assert rec.status == "ok" and rec.loop == "python" and rec.steps == 50
+    assert (rec.solve_time_ns == 123).all() and (rec.iterations == 4).all()
+    assert (rec.residual == 0.5).all()
