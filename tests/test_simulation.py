@@ -142,7 +142,7 @@ def test_a_plugin_kernel_runs_on_the_compiled_stepper():
 
 
 def test_a_method_solution_is_recorded_as_given():
-    """StepSolution diagnostics reach the records on the Python stepper."""
+    """StepSolution diagnostics reach the records on the Python stepper; time is the loop's."""
 
     class Counting(Method):
         name = "counting"
@@ -159,5 +159,16 @@ def test_a_method_solution_is_recorded_as_given():
                    dt=1e-2, duration=0.5, q0=q0, qd0=qd0, limits=sc.joint_limits,
                    feedback=sc.feedback, integrator="rk4")  # fmt: skip
     assert rec.status == "ok" and rec.loop == "python" and rec.steps == 50
-    assert (rec.solve_time_ns == 123).all() and (rec.iterations == 4).all()
+    # The framework times every step itself (the method's own 123 ns is not used).
+    assert (rec.solve_time_ns > 0).all() and (rec.solve_time_ns != 123).any()
+    assert (rec.iterations == 4).all()
     assert (rec.residual == 0.5).all()
+
+
+def test_readme_columns_table_is_the_declared_one():
+    from pathlib import Path
+
+    from torqueopt_cli.results import columns_markdown
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    assert columns_markdown() in readme  # regenerate with results.columns_markdown()

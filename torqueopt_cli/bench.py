@@ -1,14 +1,13 @@
 """Per-step cost of each method, split into its parts, beside the kernels' floor.
 
-The parts come from perf_counter_ns stamps taken inside the simulation loop
-(`simulate(profile=...)`): robot terms (Pinocchio), problem assembly, method
-solve, integration + bookkeeping. The floor is the bare Pinocchio pass
-(`computeAllTerms` + frame Jacobian and drift, timed here on the run's own
-states) plus the method's own solve time (perf_counter_ns around the backend
-call alone). On the compiled loop (path ``compiled``) the step after the
-Pinocchio pass is one kernel call; its time is the 'solve' part and the solve
-time of the floor (assembly and integration are inside it). Path ``hybrid``:
-compiled assembly and update around the method's Python solve.
+The parts come from perf_counter_ns stamps taken by the simulation's steppers
+(`simulate(profile=...)`): robot terms (Pinocchio), problem assembly (with the rank
+check), method solve, integration + records. On the compiled stepper the step after
+the Pinocchio pass is one kernel call whose assembly and solve are stamped inside it
+(on the same clock). Assembly + solve is the span of the summary's solve-time columns
+(`simulation.steppers.SOLVE_SPAN`). The floor is the bare Pinocchio pass
+(`computeAllTerms` + frame Jacobian and drift, timed here on the run's own states)
+plus that span: the step/floor ratio is what the loop adds (records, update, calls).
 """
 
 from __future__ import annotations

@@ -270,9 +270,10 @@ def bench(
     table = Table(title=f"torqueopt bench: {plan.loaded.name} ({platform.machine()}, "
                   f"{os.cpu_count()} cores) — medians (p90) in µs")  # fmt: skip
     table.caption = (
-        "path 'compiled': the Pinocchio pass from Python, then assembly, solve and "
-        "integration in one kernel call (all under 'solve'); 'hybrid': compiled assembly "
-        "and integration around the backend's Python call"
+        "solve time = assembly + solve (from the robot terms to θ̈, the span of the summary's "
+        "solve-time columns, the same in every loop); path 'compiled': the Pinocchio pass from "
+        "Python, then one kernel call (its parts stamped inside it); 'hybrid': compiled "
+        "assembly and integration around the method's Python solve"
     )
     for col in ["method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
         table.add_column(col, justify="left" if col in ("method", "path") else "right")
@@ -281,10 +282,6 @@ def bench(
             table.add_row(r["method"], r["path"], *["—"] * 7, r["status"])
             continue
         cells = [f"{r[f'{p}_median_us']:.1f} ({r[f'{p}_p90_us']:.1f})" for p in PARTS]
-        if r["path"] == "compiled":
-            cells = [
-                c if p in ("terms", "solve") else "—" for p, c in zip(PARTS, cells, strict=True)
-            ]
         table.add_row(
             r["method"], r["path"], *cells,
             f"{r['step_median_us']:.1f} ({r['step_p90_us']:.1f})",

@@ -15,6 +15,7 @@ import functools
 import json
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -58,13 +59,14 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "min_limit_margin_rad": ("rad", "smallest distance to a joint limit (negative: violated)"),
     "loop": (
         "",
-        "the simulation loop: 'compiled' (the method's kernel; its solve time is the kernel "
-        "call's, assembly and update included), 'hybrid' (compiled assembly and update around "
-        "the backend's call) or 'python'",
+        "the simulation loop: 'compiled' (the method's kernel inside one fused step "
+        "kernel), 'hybrid' (compiled assembly and update around the method's Python solve) "
+        "or 'python'",
     ),
     "solve_time_median_us": (
         "µs",
-        "median per-step solve time (perf_counter_ns around the solve, after warm-up)",
+        "median per-step solve time, measured by the loop over the same span for every "
+        "method: from the robot terms to θ̈ (rank check, assembly, solve), after warm-up",
     ),
     "solve_time_p99_us": ("µs", "99th percentile of the per-step solve time"),
     "wall_time_s": ("s", "wall-clock time of the whole run"),
@@ -85,6 +87,15 @@ TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
 TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
 #: Columns that results written by earlier versions may lack.
 OPTIONAL_COLUMNS = ("loop",)
+
+
+def columns_markdown() -> str:
+    """The README's table of the summary columns, from `SUMMARY_COLUMNS`."""
+    rows = ["| column | unit | meaning |", "| --- | --- | --- |"]
+    for name, (unit, meaning) in SUMMARY_COLUMNS.items():
+        shown = re.sub(r"'([^'\s]+)'", r"`\1`", meaning)  # 'compiled' → `compiled`
+        rows.append(f"| `{name}` | {unit} | {shown} |")
+    return "\n".join(rows) + "\n"
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -13,6 +13,7 @@ below.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -21,6 +22,12 @@ KP, KD, MU, RCOND2, DT, BOUNDED = range(6)
 SCALARS = 6
 #: Codes of a step whose θ̈ or next state is not finite.
 NONFINITE_QDD, NONFINITE_STATE = 2, 3
+
+
+def now_ns():
+    """The loop's clock in [ns]: ``time.perf_counter_ns`` (in the kernels, the same clock,
+    CLOCK_MONOTONIC, read from compiled code; see `kernels`)."""
+    return time.perf_counter_ns()
 
 
 def finite(v):

@@ -18,21 +18,67 @@ numba is imported with this module, i.e. only when a run uses a compiled stepper
 
 from __future__ import annotations
 
+import sys
+import time
 import types as _pytypes
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import types
-from numba.extending import overload
+from numba.core import cgutils
+from numba.extending import intrinsic, overload
 
 from ..methods.compiled import method_step
 from . import formulas
 from .formulas import BOUNDED, DT, RCOND2
 
 
+@intrinsic
+def _clock_gettime(typingctx, clock, buf):
+    """libc ``clock_gettime(clock, buf)`` from compiled code (buf: two int64, a timespec)."""
+    sig = types.int32(types.int32, buf)
+
+    def codegen(context, builder, signature, args):
+        clock_value, array = args
+        data = context.make_array(signature.args[1])(context, builder, array).data
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), ir.IntType(8).as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        return builder.call(fn, [clock_value, builder.bitcast(data, ir.IntType(8).as_pointer())])
+
+    return sig, codegen
+
+
+#: perf_counter_ns reads CLOCK_MONOTONIC on Linux: stamps taken in a kernel and in Python
+#: are then differences on one clock (checked below; elsewhere the kernels' stamps are 0
+#: and the steppers time the kernel call from Python).
+_CLOCK = np.int32(getattr(time, "CLOCK_MONOTONIC", 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def now_ns():
+    """CLOCK_MONOTONIC in [ns], read from compiled code (0 where not on Linux)."""
+    buf = np.zeros(2, dtype=np.int64)
+    if _clock_gettime(_CLOCK, buf) != 0:
+        return 0
+    return buf[0] * 1000000000 + buf[1]
+
+
+def _shared_clock() -> bool:
+    """Whether a kernel's stamps and ``time.perf_counter_ns`` read one clock."""
+    if not sys.platform.startswith("linux"):
+        return False
+    now_ns()  # compiled (or loaded) before timing
+    a = time.perf_counter_ns()
+    b = now_ns()
+    c = time.perf_counter_ns()
+    return a <= b <= c
+
+
 def _compile(module, names):
     """njit-compiled copies of `module`'s functions that call each other's compiled copies."""
     scope = dict(vars(module))
+    scope["now_ns"] = now_ns
     for name in names:
         fn = getattr(module, name)
         clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
@@ -43,6 +89,7 @@ def _compile(module, names):
 
 
 _compiled = _compile(formulas, formulas.COMPILED)
+SHARED_CLOCK = _shared_clock()
 finite = _compiled["finite"]
 rank_ratio = _compiled["rank_ratio"]
 assemble = _compiled["assemble"]
@@ -83,7 +130,7 @@ def _call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate
 
 
 def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params, state, istate,
-                QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID):  # fmt: skip
+                QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID, stamps):  # fmt: skip
     """Euler step k from X[k] with the Pinocchio terms at X[k]; returns 0 (committed) or 1.
 
     Rank check and assembly (`formulas.prepare`), the method's kernel, the finiteness
@@ -104,6 +151,7 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params
         scalars: See `formulas`.
         params, state, istate: The method's `CompiledStep` arrays.
         QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID: Records, row k written.
+        stamps: Clock stamps (2,) in [ns] written: after assembly, after the method.
     """
     n = HT.shape[0]
     m = jd.shape[0]
@@ -112,6 +160,7 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params
     hi = np.empty(n)
     if not prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
         return 1
+    stamps[0] = now_ns()
     dt = scalars[DT]
     qdd = np.empty(n)
     s_out = np.empty(state.size)
@@ -120,6 +169,7 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params
         kernel, HT, nle, J6[:m], rdd, lo, hi, scalars[BOUNDED] != 0.0, 0.0 if k == 0 else dt,
         params, state, istate, qdd, s_out, i_out,
     )  # fmt: skip
+    stamps[1] = now_ns()
     if code != 0:
         return 1
     if euler_advance(k, X, qdd, dt) != 0:  # the Python step redoes it (and rewrites X[k + 1])
@@ -133,7 +183,7 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params
 
 def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scalars, params,
                state, istate, ACC, CS, CI, QDD, HH, BB, JJ, JD, POS, STATE, ITERS,
-               RESID):  # fmt: skip
+               RESID, stamps):  # fmt: skip
     """Stage s (0–3) of the classical RK4 step k, as the Python stepper's; 0 or 1.
 
     Stage 0 is the committed evaluation at X[k] (rank check, records; the method's
@@ -147,6 +197,7 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
         XS: Stage states (4, 2n); XS[0] is X[k] (written here), XS[s + 1] is written.
         ACC: Stage accelerations (4, n).
         CS, CI: The method's state after stage 0 (float and integer).
+        stamps: As `fused_step`'s, written by stage 0.
         Others: as `fused_step`.
     """
     n = HT.shape[0]
@@ -165,6 +216,8 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
     hi = np.empty(n)
     assemble(XS[s], J, jd, src[row, 0] - pos, src[row, 1], src[row, 2], edges, scalars, rdd, lo,
              hi)  # fmt: skip
+    if s == 0:
+        stamps[0] = now_ns()
     qdd = ACC[s]
     if s == 0:
         T = 0.0 if k == 0 else h
@@ -179,6 +232,8 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
         kernel, HT, nle, J, rdd, lo, hi, scalars[BOUNDED] != 0.0, T, params, st, ist, qdd,
         s_out, i_out,
     )  # fmt: skip
+    if s == 0:
+        stamps[1] = now_ns()
     if code != 0 or not finite(qdd):
         return 1
     if s == 0:

@@ -102,13 +102,9 @@ class Recorder:
         if self.ROT is not None:
             self.ROT[k] = terms.rotation
 
-    def diagnostics(self, k: int, sol) -> None:
-        """Row k of the method's solve time, iterations, residual and state."""
-        self.SOLVE[k], self.ITERS[k], self.RESID[k] = (
-            sol.solve_time_ns,
-            sol.iterations,
-            sol.residual,
-        )
+    def diagnostics(self, k: int, sol, solve_ns: int) -> None:
+        """Row k of the solve time (the loop's span, in [ns]), iterations, residual, state."""
+        self.SOLVE[k], self.ITERS[k], self.RESID[k] = solve_ns, sol.iterations, sol.residual
         if self.state is not None and sol.state is not None:
             self.state[k, : len(sol.state)] = sol.state
 

@@ -12,6 +12,12 @@ returns True, returns False when this step must be run by the Python stepper
 * `CompiledStepper`: the Pinocchio pass from Python and one kernel call
   (`kernels.fused_step`; with rk4, `kernels.rk4_stage` per stage) running the
   method's compiled kernel; it owns the hand-over of the method's state.
+
+Every stepper measures a step's solve time over the same span, `SOLVE_SPAN`: from
+the robot terms at the step's state (the Pinocchio pass done) to the method's θ̈
+(rank check, assembly of the step's QP and the method's solve, with whatever call
+overhead the loop has between them); the records and the state update are outside it.
+A method's own `StepSolution.solve_time_ns` is not used.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ from .records import Recorder, orientation_error
 from .setup import LoopData
 
 _clock = time.perf_counter_ns
+#: What a step's solve time measures (the summary's solve-time columns, `bench`'s
+#: assembly + solve parts).
+SOLVE_SPAN = "robot terms ready → θ̈ returned (rank check, assembly, method)"
 
 
 class Stop(Exception):  # noqa: N818 - a control-flow signal of the loop, not an error
@@ -143,24 +152,24 @@ class PythonStepper:
                 raise unreachable(k, d)
             # Views of the Pinocchio data, stored below before the next call.
             terms = self.robot_terms(xk[:n], xk[n:], False)
+            t0 = _clock()
             if d.rcond2:
                 check_rank(terms.jacobian, d.rcond2, d.threshold)
-            if prof is not None:
-                prof[k, 1] = _clock()
             prob = self.problem(xk, terms, d.t_list[k], 0.0 if k == 0 else d.dt, d.pos_d[k],
                                 d.vel_d[k], d.acc_d[k])  # fmt: skip
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
+            t1 = _clock()
             if prof is not None:
-                prof[k, 3] = _clock()
+                prof[k, 1], prof[k, 3] = t0, t1
         except StepFailure as exc:
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
             raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
         qdd = sol.qdd
         rec.store(k, terms, qdd)
-        rec.diagnostics(k, sol)
+        rec.diagnostics(k, sol, t1 - t0)
         if d.euler or k == d.steps:
             code = formulas.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
         elif not formulas.finite(qdd):
@@ -223,8 +232,7 @@ class HybridStepper(PythonStepper):
             if k == d.k_unreachable:
                 raise unreachable(k, d)
             terms = self.robot_terms(xk[:n], xk[n:], False)
-            if prof is not None:
-                prof[k, 1] = _clock()
+            t0 = _clock()
             J = terms.jacobian
             # Fresh arrays each step: a method may keep its problem's arrays.
             rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
@@ -244,8 +252,9 @@ class HybridStepper(PythonStepper):
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
+            t1 = _clock()
             if prof is not None:
-                prof[k, 3] = _clock()
+                prof[k, 1], prof[k, 3] = t0, t1
         except StepFailure as exc:
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
@@ -261,7 +270,7 @@ class HybridStepper(PythonStepper):
             code = formulas.euler_advance(k, X, qdd, d.dt)
             if code != NONFINITE_QDD:
                 rec.store(k, terms, qdd)
-        rec.diagnostics(k, sol)
+        rec.diagnostics(k, sol, t1 - t0)
         if prof is not None:
             prof[k, 4] = _clock()
         if code:
@@ -296,6 +305,8 @@ class CompiledStepper:
             n = data.n
             self.XS, self.ACC = np.empty((4, 2 * n)), np.empty((4, n))
             self.CS, self.CI = np.empty_like(compiled.state), np.empty_like(compiled.istate)
+        self.stamps = np.zeros(2, dtype=np.int64)  # the kernel's: after assembly, after method
+        self.shared_clock = kernels.SHARED_CLOCK
         self.pending = 0  # compiled steps not yet handed back to the method
         self.loaded = False
         self.off = False
@@ -321,8 +332,6 @@ class CompiledStepper:
         n, X = d.n, rec.X
         xk = X[k]
         oMf, jac, acc = self.pinocchio_pass(xk[:n], xk[n:])
-        if prof is not None:
-            prof[k, 1] = prof[k, 2] = _clock()
         H, nle = self.robot_data.M.T, self.robot_data.nle
         t0 = _clock()
         try:
@@ -330,7 +339,7 @@ class CompiledStepper:
                 code = self.fused(
                     self.kernel, k, X, H, nle, jac, acc.linear, oMf.translation, d.path, d.edges,
                     d.scalars, c.params, c.state, c.istate, rec.QDD, rec.HH, rec.BB, rec.JJ,
-                    rec.JD, rec.POS, rec.STATE, rec.ITERS, rec.RESID,
+                    rec.JD, rec.POS, rec.STATE, rec.ITERS, rec.RESID, self.stamps,
                 )  # fmt: skip
                 t1 = _clock()
             else:
@@ -342,9 +351,13 @@ class CompiledStepper:
         if code:
             self.hand_back()
             return False
-        rec.SOLVE[k] = t1 - t0
+        if self.shared_clock:  # θ̈ ready inside the kernel
+            assembled, solved = int(self.stamps[0]), int(self.stamps[1])
+        else:  # the whole kernel call, timed from here
+            assembled = solved = t1
+        rec.SOLVE[k] = solved - t0
         if prof is not None:
-            prof[k, 3] = prof[k, 4] = t1
+            prof[k, 1], prof[k, 2], prof[k, 3], prof[k, 4] = t0, assembled, solved, t1
         self.pending += 1
         return True
 
@@ -361,7 +374,7 @@ class CompiledStepper:
                 self.kernel, s, k, X, self.XS, H, nle, jac, acc.linear, oMf.translation, d.path,
                 d.mid_path, d.edges, d.scalars, c.params, c.state, c.istate, self.ACC, self.CS,
                 self.CI, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD, rec.POS, rec.STATE, rec.ITERS,
-                rec.RESID,
+                rec.RESID, self.stamps,
             )  # fmt: skip
             if not s:
                 t1 = _clock()  # the committed evaluation: the step's solve time
