@@ -4,6 +4,7 @@ At each control step the simulation hands a method one `StepProblem`: the
 QP (9) of SPEC §1,
 
     min ½ θ̈ᵀHθ̈ + bᵀθ̈   s.t.  J θ̈ = r̈_d,   ξ⁻ ≤ θ̈ ≤ ξ⁺   (bounds optional),
+                                   l ≤ A θ̈ ≤ u   (general rows, optional),
 
 and the method returns a `StepSolution` with θ̈. A stateful method (the dual
 network) keeps its state between calls: `dt` is the real time elapsed since
@@ -35,6 +36,11 @@ class StepProblem:
         upper: Joint-acceleration upper bounds ξ⁺ in [rad/s²], shape (n,), or None.
         t: Time of the step in [s].
         dt: Time elapsed since the method's last committed state in [s].
+        q: Joint positions θ the problem was built from in [rad], shape (n,), or None.
+        qd: Joint velocities θ̇ the problem was built from in [rad/s], shape (n,), or None.
+        rows: General inequality rows A, shape (p, n), or None (none: the loop does not
+            build any yet; the constraint families of later versions fill them).
+        rows_lower, rows_upper: Their bounds l, u (−∞/+∞ for a one-sided row), shape (p,).
     """
 
     inertia: np.ndarray
@@ -45,6 +51,11 @@ class StepProblem:
     upper: np.ndarray | None = None
     t: float = 0.0
     dt: float = 0.0
+    q: np.ndarray | None = None
+    qd: np.ndarray | None = None
+    rows: np.ndarray | None = None
+    rows_lower: np.ndarray | None = None
+    rows_upper: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -57,6 +68,10 @@ class StepProblem:
     @property
     def bounded(self) -> bool:
         return self.lower is not None
+
+    @property
+    def has_rows(self) -> bool:
+        return self.rows is not None and self.rows.shape[0] > 0
 
 
 @dataclass(slots=True)
@@ -136,8 +151,22 @@ class Method(ABC):
     Settings: ClassVar[type[MethodSettings]] = MethodSettings
     #: True when the method keeps state across steps (time series then record it).
     stateful: ClassVar[bool] = False
-    #: True when the method honours the joint-acceleration bounds.
+    #: The constraint kinds the method honours: "bounds" (ξ⁻ ≤ θ̈ ≤ ξ⁺) and "rows"
+    #: (l ≤ Aθ̈ ≤ u). The loop hands a method only what it honours; `list` shows it; a
+    #: method that ignores a kind has its violations measured like everyone else's.
+    constraints: ClassVar[frozenset[str]] = frozenset({"bounds"})
+    #: True when the method honours the joint-acceleration bounds ("bounds" in
+    #: `constraints`; a subclass may set either, the other follows).
     uses_bounds: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "constraints" in cls.__dict__:
+            cls.uses_bounds = "bounds" in cls.constraints
+        elif "uses_bounds" in cls.__dict__:
+            kinds = set(cls.constraints) - {"bounds"}
+            cls.constraints = frozenset(kinds | ({"bounds"} if cls.uses_bounds else set()))
+
     #: Short description shown by ``torqueopt list``.
     description: ClassVar[str] = ""
 

@@ -172,3 +172,47 @@ def test_readme_columns_table_is_the_declared_one():
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     assert columns_markdown() in readme  # regenerate with results.columns_markdown()
+
+
+def test_step_problem_carries_its_state_and_no_rows():
+    seen = []
+
+    class Spy(Method):
+        name = "spy"
+        constraints = frozenset({"bounds"})
+
+        def reset(self, n, m):
+            cls = METHODS["qp:proxqp"]
+            self.inner = cls(cls.Settings())
+            self.inner.reset(n, m)
+
+        def solve(self, problem, commit=True):
+            seen.append((problem.t, problem.q.copy(), problem.qd.copy(), problem.has_rows))
+            return self.inner.solve(problem, commit)
+
+    plan = make_plan(load_config("configs/paper/line_limits.toml"))
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    traj = build_trajectory(sc, plan.robot.tip_position(q0))
+    for compiled in (True, False):  # the hybrid and the Python stepper
+        seen.clear()
+        rec = simulate(
+            plan.robot,
+            traj,
+            Spy(),
+            dt=1e-2,
+            duration=0.3,
+            q0=q0,
+            qd0=qd0,
+            limits=sc.joint_limits,
+            feedback=sc.feedback,
+            use_compiled=compiled,
+        )
+        assert rec.status == "ok" and rec.loop == ("hybrid" if compiled else "python")
+        for k, (t, q, qd, rows) in enumerate(seen):
+            assert t == pytest.approx(rec.t[k]) and not rows
+            np.testing.assert_array_equal(q, rec.q[k])
+            np.testing.assert_array_equal(qd, rec.qd[k])
+    assert Spy.uses_bounds and not METHODS["pseudoinverse"].uses_bounds
+    assert METHODS["pseudoinverse"].constraints == frozenset()
+    assert METHODS["dual_network"].constraints == frozenset({"bounds"})

@@ -223,10 +223,12 @@ def list_cmd() -> None:
     out.print(table)
     table = Table(title="methods")
     table.add_column("name")
-    table.add_column("joint limits")
+    table.add_column("honours")
     table.add_column("description")
     for name, cls in METHODS.items():
-        table.add_row(name, "yes" if cls.uses_bounds else "ignored", cls.description)
+        kinds = {"bounds": "joint limits", "rows": "inequality rows"}
+        honoured = ", ".join(kinds[k] for k in sorted(cls.constraints) if k in kinds)
+        table.add_row(name, honoured or "no constraints (limits ignored)", cls.description)
     out.print(table)
     installed = set(installed_backends())
     table = Table(title="QP backends")

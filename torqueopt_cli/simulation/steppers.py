@@ -120,7 +120,8 @@ class PythonStepper:
             self.XS, self.ACC = np.empty((4, 2 * n)), np.empty((4, n))
 
     def problem(self, x, terms, ts, elapsed, pd, vd, ad) -> StepProblem:
-        """The QP of a state from its robot terms (fresh arrays: a method may keep them)."""
+        """The QP of state x = [θ; θ̇] from its robot terms (fresh arrays: a method may keep
+        them; θ and θ̇ are views of x, which must not change afterwards)."""
         d = self.data
         if d.use_feedback:
             if d.m == 6:
@@ -135,11 +136,13 @@ class PythonStepper:
             lo, hi = np.empty(d.n), np.empty(d.n)
             formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars,
                               rdd, lo, hi)  # fmt: skip
-            return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed)
+            return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed,
+                               x[: d.n], x[d.n :])  # fmt: skip
         s = self._scratch
         formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars, rdd,
                           s, s)  # fmt: skip
-        return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed)
+        return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed,
+                           x[: d.n], x[d.n :])  # fmt: skip
 
     def step(self, k: int) -> bool:
         d, rec, prof = self.data, self.rec, self.profile
@@ -195,7 +198,7 @@ class PythonStepper:
             xs = XS[s]
             try:
                 terms = self.robot_terms(xs[:n], xs[n:], False)
-                prob = self.problem(xs, terms, t_mid if half else d.t_list[k + 1], frac * h,
+                prob = self.problem(xs.copy(), terms, t_mid if half else d.t_list[k + 1], frac * h,
                                     pos[row], vel[row], acc[row])  # fmt: skip
                 out = self.solve(prob, False).qdd
                 if not formulas.finite(out):
@@ -248,7 +251,7 @@ class HybridStepper(PythonStepper):
             if not d.bounded:
                 lo = hi = None
             prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
-                               0.0 if k == 0 else d.dt)  # fmt: skip
+                               0.0 if k == 0 else d.dt, xk[:n], xk[n:])  # fmt: skip
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
