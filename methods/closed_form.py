@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
-from ..exceptions import StepFailure
+from ..exceptions import Status, StepFailure
 
 #: A KKT matrix whose LU factor has min |u_ii| / max |u_ii| below this is treated as
 #: singular (an estimate of its reciprocal condition number): the methods then stop
@@ -39,7 +39,7 @@ class EqualityQP:
         self._rhs = np.zeros(n + m)
 
     def solve(self, Q: np.ndarray, c: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The minimiser x, shape (n,); `StepFailure("singular")` for a singular system."""
+        """The minimiser x, shape (n,); `StepFailure(Status.SINGULAR)` for a singular system."""
         n = self.n
         K, rhs = self._kkt, self._rhs
         K[:n, :n] = Q
@@ -53,7 +53,7 @@ class EqualityQP:
         lo, hi = min(d), max(d)
         if info != 0 or not lo >= RCOND_SINGULAR * hi:  # also catches NaN
             raise StepFailure(
-                "singular",
+                Status.SINGULAR,
                 "the KKT matrix [[Q, Jᵀ], [J, 0]] is singular (Jacobian rank loss; "
                 f"rcond ~{lo / hi if hi else 0.0:.1e})",
             )

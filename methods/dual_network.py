@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from ..exceptions import ConfigError, StepFailure
+from ..exceptions import ConfigError, Status, StepFailure
 from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 
 _FREE, _LOW, _HIGH, _EQ = 0, 1, 2, 3
@@ -143,8 +143,8 @@ def _layout(lo_l: list[float], hi_l: list[float]):
     for i, (lo_i, hi_i) in enumerate(zip(lo_l, hi_l, strict=True)):
         if not lo_i <= hi_i:
             if lo_i != lo_i or hi_i != hi_i:
-                raise StepFailure("error", f"bounds of component {i} are NaN")
-            raise StepFailure("no_equilibrium", f"empty box: r⁻ > r⁺ in component {i}")
+                raise StepFailure(Status.ERROR, f"bounds of component {i} are NaN")
+            raise StepFailure(Status.NO_EQUILIBRIUM, f"empty box: r⁻ > r⁺ in component {i}")
         if lo_i == hi_i:
             eq.append(i)
         elif lo_i > -_INF or hi_i < _INF:
@@ -174,7 +174,7 @@ def _prepare(problem: StepProblem) -> _StepData:
     rhs[:, N] = problem.bias
     _, x, info = lapack.dposv(H, rhs)  # x is a new array; the identity block stays
     if info != 0:
-        raise StepFailure("singular", "inertia matrix is not positive definite")
+        raise StepFailure(Status.SINGULAR, "inertia matrix is not positive definite")
     d = _StepData()
     d.N = N
     # G = [[A, q], [H⁻¹J_Eᵀ, H⁻¹b]] = [J_E; I]·[H⁻¹J_Eᵀ | H⁻¹b]: one matvec G[:, :N]·u − G[:, N]
@@ -193,9 +193,9 @@ def _prepare(problem: StepProblem) -> _StepData:
     hi_l = rdd + ([_INF] * n if problem.upper is None else problem.upper.tolist())
     d.trA = trA = sum(A.diagonal().tolist())
     if not (math.isfinite(trA) and math.isfinite(sum(q_l))):
-        raise StepFailure("error", "problem data are not finite")
+        raise StepFailure(Status.ERROR, "problem data are not finite")
     if not math.isfinite(sum(rdd)):
-        raise StepFailure("error", "required task acceleration is not finite")
+        raise StepFailure(Status.ERROR, "required task acceleration is not finite")
     lower = lo_l[m:]
     upper = hi_l[m:]
     if problem.lower is None and problem.upper is None:  # common case 1: no joint limits
@@ -269,7 +269,7 @@ class _Piece:
         if s:
             lam_a, V, info = lapack.dsyev(A_S[:, S_idx])
             if info != 0:
-                raise StepFailure("error", f"eigendecomposition failed (info {info})")
+                raise StepFailure(Status.ERROR, f"eigendecomposition failed (info {info})")
         else:
             lam_a, V = np.zeros(0), np.zeros((0, 0))
         lo_l, hi_l, q_l = d.lo_l, d.hi_l, d.q_l
@@ -555,7 +555,8 @@ class DualNeuralNetwork(Method):
             pieces += 1
             if pieces > st.max_pieces:
                 raise StepFailure(
-                    "error", f"dual network: more than {st.max_pieces} linear pieces in one step"
+                    Status.ERROR,
+                    f"dual network: more than {st.max_pieces} linear pieces in one step",
                 )
             S, F = self._indices(mode)
             if S.size:
@@ -661,7 +662,7 @@ class DualNeuralNetwork(Method):
             safe = P.range_excess(tau, w, z, _INF, P.w_inf) <= 0.0
         if safe:
             raise StepFailure(
-                "no_equilibrium",
+                Status.NO_EQUILIBRIUM,
                 "dual network state grows without bound: the saturated constraints are "
                 "inconsistent (the QP (9) is infeasible)",
             )
@@ -685,7 +686,7 @@ class DualNeuralNetwork(Method):
             it += 1
             if it > budget:
                 raise StepFailure(
-                    "error", "dual network: event location exceeded its iteration budget"
+                    Status.ERROR, "dual network: event location exceeded its iteration budget"
                 )
             if T == _INF:
                 if P.range_excess(a, wa, za, _INF, P.w_inf) <= 0.0:
@@ -703,11 +704,11 @@ class DualNeuralNetwork(Method):
                 # Rigorous second-order step from a (Newton-like near a crossing).
                 L = P.newton_step(a, wda, za)
                 if not L > 0.0:
-                    raise StepFailure("error", "dual network: event location stalled")
+                    raise StepFailure(Status.ERROR, "dual network: event location stalled")
                 h = max(2.0 * L, min(0.5 * (b - a), 16.0 * L))
                 a2 = a + L
                 if a2 <= a:
-                    raise StepFailure("error", "dual network: event location stalled")
+                    raise StepFailure(Status.ERROR, "dual network: event location stalled")
                 if a2 >= T:
                     a2 = T
                 a = a2
@@ -753,7 +754,7 @@ class DualNeuralNetwork(Method):
             self.reset(problem.n, problem.m)
         dt = float(problem.dt)
         if not (dt >= 0.0 and math.isfinite(dt)):
-            raise StepFailure("error", f"dual network: invalid elapsed time dt = {dt!r}")
+            raise StepFailure(Status.ERROR, f"dual network: invalid elapsed time dt = {dt!r}")
         if self._kernels is not None and not (self._first and st.warm_start):
             out = self._compiled_step(problem, dt, commit, start)
             if out is not None:
@@ -776,7 +777,7 @@ class DualNeuralNetwork(Method):
     def _finish(self, u, mode, qdd, residual: float, pieces: int, commit: bool, start: int):
         """Check the output, commit the state if asked and package the step's solution."""
         if not math.isfinite(residual):
-            raise StepFailure("diverged", "dual network state became non-finite")
+            raise StepFailure(Status.DIVERGED, "dual network state became non-finite")
         if commit:
             self._u = u
             self._mode = mode
@@ -913,11 +914,11 @@ class DiscreteDualNetwork(Method):
                     break
                 if not res < _INF or not float(np.abs(u).max()) < blow:
                     raise StepFailure(
-                        "diverged", f"discrete dual network diverged after {it} iterations"
+                        Status.DIVERGED, f"discrete dual network diverged after {it} iterations"
                     )
             if it >= st.max_iter:
                 raise StepFailure(
-                    "no_equilibrium",
+                    Status.NO_EQUILIBRIUM,
                     f"discrete dual network not converged after {it} iterations "
                     f"(residual {res:.3e} > {tol:.3e})",
                 )

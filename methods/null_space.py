@@ -23,7 +23,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from ..exceptions import ConfigError, StepFailure
+from ..exceptions import ConfigError, Status, StepFailure
 from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
 from .closed_form import RCOND_SINGULAR, EqualityQP
 
@@ -95,7 +95,7 @@ class NullSpace(Method):
         # J Jᵀ must be safely invertible for J⁺ (the same test as the closed form's).
         w = np.linalg.eigvalsh(J @ J.T)
         if not w[0] >= RCOND_SINGULAR * w[-1] or not w[-1] > 0.0:
-            raise StepFailure("singular", "J Jᵀ is singular (Jacobian rank loss)")
+            raise StepFailure(Status.SINGULAR, "J Jᵀ is singular (Jacobian rank loss)")
         J_pinv = np.linalg.pinv(J, rcond=RCOND_SINGULAR)
         N = np.eye(p.n) - J_pinv @ J
         WH = H if self._w is None else self._w[:, None] * H

@@ -17,7 +17,7 @@ import numpy as np
 import qpsolvers
 from pydantic import Field
 
-from ..exceptions import StepFailure
+from ..exceptions import Status, StepFailure
 from .base import Method, MethodSettings, StepProblem, StepSolution
 
 #: Backends that torqueopt knows, with the pip extra or package that brings each.
@@ -123,16 +123,18 @@ class DirectQP(Method):
                     qp, solver=self.backend, initvals=self._x0, **self._options
                 )
         except Exception as exc:  # backends raise their own types
-            raise StepFailure("error", f"{self.backend}: {type(exc).__name__}: {exc}") from exc
+            raise StepFailure(Status.ERROR, f"{self.backend}: {type(exc).__name__}: {exc}") from exc
         elapsed = time.perf_counter_ns() - start
         if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
             # qpsolvers does not say why a backend failed: tell an infeasible problem
             # from a backend failure by checking the constraints alone.
             if constraints_feasible(problem):
                 raise StepFailure(
-                    "error", f"{self.backend} found no solution although the QP is feasible"
+                    Status.ERROR, f"{self.backend} found no solution although the QP is feasible"
                 )
-            raise StepFailure("infeasible", f"{self.backend}: the QP constraints are infeasible")
+            raise StepFailure(
+                Status.INFEASIBLE, f"{self.backend}: the QP constraints are infeasible"
+            )
         if commit:
             self._x0 = sol.x
         state = None if sol.y is None else np.asarray(sol.y, dtype=float)
@@ -182,7 +184,7 @@ class _DaqpNative:
         )
         elapsed = time.perf_counter_ns() - start
         if exitflag < 1:
-            status = "infeasible" if exitflag in (-1, -2) else "error"
+            status = Status.INFEASIBLE if exitflag in (-1, -2) else Status.ERROR
             raise StepFailure(status, f"daqp exit flag {exitflag}")
         # The multipliers are not recorded (state_size is 0 for the QP variants).
         return StepSolution(x, elapsed, iterations=int(info["iterations"]))
@@ -236,13 +238,13 @@ class _ProxqpNative:
         elapsed = time.perf_counter_ns() - start
         if info.status != self._proxqp.QPSolverOutput.PROXQP_SOLVED:
             status = (
-                "infeasible"
+                Status.INFEASIBLE
                 if info.status
                 in (
                     self._proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE,
                     self._proxqp.QPSolverOutput.PROXQP_DUAL_INFEASIBLE,
                 )
-                else "error"
+                else Status.ERROR
             )
             self.ready = False  # the next step starts from a fresh setup
             raise StepFailure(status, f"proxqp: {info.status.name}")
@@ -331,7 +333,9 @@ class _OsqpNative(_SparseNative):
                 self._status.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
             )
             self.solver = None  # start the next step from a fresh setup
-            raise StepFailure("infeasible" if infeasible else "error", f"osqp: {res.info.status}")
+            raise StepFailure(
+                Status.INFEASIBLE if infeasible else Status.ERROR, f"osqp: {res.info.status}"
+            )
         return np.array(res.x), int(res.info.iter)
 
 
@@ -366,7 +370,7 @@ class _ClarabelNative(_SparseNative):
         status = str(sol.status)
         if status != "Solved":
             self.solver = None
-            kind = "infeasible" if "PrimalInfeasible" in status else "error"
+            kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
             raise StepFailure(kind, f"clarabel: {status}")
         return np.array(sol.x), int(sol.iterations)
 
@@ -402,7 +406,7 @@ class _QuadprogNative:
         try:  # min ½xᵀGx − aᵀx s.t. Cᵀx ≥ b, the first m rows equalities
             x, _, _, iterations, _, _ = self._solve(p.inertia, -p.bias, C, bvec, m)
         except ValueError as exc:
-            status = "infeasible" if "inconsistent" in str(exc) else "error"
+            status = Status.INFEASIBLE if "inconsistent" in str(exc) else Status.ERROR
             raise StepFailure(status, f"quadprog: {exc}") from exc
         return StepSolution(x, time.perf_counter_ns() - start, iterations=int(iterations[0]))
 
@@ -436,7 +440,7 @@ class _PiqpNative:
         elapsed = time.perf_counter_ns() - start
         if status != piqp.PIQP_SOLVED:
             self.solver = None  # the next step starts from a fresh setup
-            kind = "infeasible" if status == piqp.PIQP_PRIMAL_INFEASIBLE else "error"
+            kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
         return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter))
@@ -543,7 +547,7 @@ class _HighsNative:
         elapsed = time.perf_counter_ns() - start
         if status != hs.HighsModelStatus.kOptimal:
             self.solver = None  # the next step starts from a fresh model
-            kind = "infeasible" if status == hs.HighsModelStatus.kInfeasible else "error"
+            kind = Status.INFEASIBLE if status == hs.HighsModelStatus.kInfeasible else Status.ERROR
             raise StepFailure(kind, f"highs: {h.modelStatusToString(status)}")
         x = np.array(h.getSolution().col_value)
         return StepSolution(x, elapsed, iterations=int(h.getInfo().qp_iteration_count))

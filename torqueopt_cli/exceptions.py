@@ -6,6 +6,28 @@ one-line message and a run can record a precise status.
 
 from __future__ import annotations
 
+from enum import StrEnum
+
+
+class Status(StrEnum):
+    """How a run ended: the `status` column of the summary (a str, so it compares and
+    writes as its value)."""
+
+    #: The whole task ran.
+    OK = "ok"
+    #: The QP's constraints have no solution (bounds contradict the task).
+    INFEASIBLE = "infeasible"
+    #: The Jacobian's σ_min/σ_max fell below the threshold, or a task matrix lost its factor.
+    SINGULAR = "singular"
+    #: The desired point left the robot's reach.
+    UNREACHABLE = "unreachable"
+    #: The dual network's flow provably has no resting point.
+    NO_EQUILIBRIUM = "no_equilibrium"
+    #: Non-finite accelerations or joint state.
+    DIVERGED = "diverged"
+    #: A backend failed on a feasible problem, or a method raised an unexpected exception.
+    ERROR = "error"
+
 
 class TorqueoptError(Exception):
     """Base class of every error raised on purpose by torqueopt."""
@@ -49,12 +71,11 @@ class StepFailure(TorqueoptError):
     """A control step could not be computed; ends only the run it happens in.
 
     Attributes:
-        status: Short machine-readable status (``infeasible``, ``singular``,
-            ``unreachable``, ``no_equilibrium``, ``diverged``, ``error``).
+        status: Why the step failed (a `Status` other than ``ok``).
         message: Human-readable detail.
     """
 
-    def __init__(self, status: str, message: str):
-        self.status = status
+    def __init__(self, status: Status | str, message: str):
+        self.status = Status(status)
         self.message = message
         super().__init__(f"{status}: {message}")

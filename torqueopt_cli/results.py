@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .exceptions import ResultsError
+from .exceptions import ResultsError, Status
 
 SCHEMA_VERSION = 1
 
@@ -39,8 +39,7 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "method": ("", "method row label"),
     "status": (
         "",
-        "ok, or why the run stopped: infeasible, singular, unreachable, no_equilibrium, "
-        "diverged, error",
+        "ok, or why the run stopped: " + ", ".join(s for s in Status if s is not Status.OK),
     ),
     "failure_time_s": ("s", "simulated time of the failing step (empty when ok)"),
     "message": ("", "detail of the failure"),

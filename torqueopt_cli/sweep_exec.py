@@ -26,7 +26,7 @@ import numpy as np
 
 from .build import build_methods, initial_state
 from .config import parse_config
-from .exceptions import TorqueoptError
+from .exceptions import Status, TorqueoptError
 from .results import SUMMARY_COLUMNS, timeseries_frame
 from .robots import Robot, load_robot
 from .runner import Plan, run_case, state_names
@@ -77,7 +77,7 @@ def _error_row(config: dict[str, Any], exc: BaseException) -> dict[str, Any]:
     row.update(
         scenario=config["scenarios"][0]["name"],
         method=entry.get("label") or entry["name"],
-        status="error",
+        status=Status.ERROR,
         message=f"internal error: {type(exc).__name__}: {exc}",
         steps=0,
         dt_s=config["simulation"]["dt"],

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from ..config import FeedbackConfig, JointLimitsConfig
+from ..exceptions import Status
 from ..methods import Method
 from ..robots import Robot
 from ..trajectories import Trajectory
@@ -80,7 +81,7 @@ def simulate(
     python = PythonStepper(robot, method, data, rec, profile)
     fast = _fast_stepper(robot, method, data, rec, profile) if use_compiled else None
     stepper = fast or python
-    outcome = {"status": "ok", "message": "", "failure_time": float("nan")}
+    outcome = {"status": Status.OK, "message": "", "failure_time": float("nan")}
     last = -1
     wall0 = time.perf_counter()
     # A diverging run overflows on its way to the explicit finiteness checks.

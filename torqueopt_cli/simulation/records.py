@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ..exceptions import Status
 from ..limits import bounds_from_edges
 
 
@@ -49,7 +50,7 @@ class RunRecord:
     residual: np.ndarray
     state: np.ndarray | None
     dt: float
-    status: str = "ok"
+    status: str = Status.OK
     failure_time: float = float("nan")
     message: str = ""
     wall_time: float = 0.0

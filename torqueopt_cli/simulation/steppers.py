@@ -27,7 +27,7 @@ import warnings
 
 import numpy as np
 
-from ..exceptions import StepFailure
+from ..exceptions import Status, StepFailure
 from ..methods import Method, StepProblem
 from ..methods.base import CompiledStep
 from ..robots import Robot
@@ -59,23 +59,25 @@ class Stop(Exception):  # noqa: N818 - a control-flow signal of the loop, not an
 def diverged(code: int, k: int, data: LoopData) -> Stop:
     """The `Stop` of step k whose θ̈ (`NONFINITE_QDD`) or next state is not finite."""
     if code == NONFINITE_QDD:
-        return Stop("diverged", "method returned non-finite accelerations", data.t_list[k], k - 1)
-    return Stop("diverged", "joint state became non-finite", data.t_list[k + 1], k)
+        return Stop(
+            Status.DIVERGED, "method returned non-finite accelerations", data.t_list[k], k - 1
+        )
+    return Stop(Status.DIVERGED, "joint state became non-finite", data.t_list[k + 1], k)
 
 
 def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
-    """`StepFailure("singular")` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
+    """`StepFailure(Status.SINGULAR)` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
     ok, ratio = formulas.rank_ratio(jacobian, rcond2)
     if not ok:
         raise StepFailure(
-            "singular", f"Jacobian σ_min/σ_max = {ratio:.2e} below the threshold {threshold:g}"
+            Status.SINGULAR, f"Jacobian σ_min/σ_max = {ratio:.2e} below the threshold {threshold:g}"
         )
 
 
 def unreachable(k: int, data: LoopData) -> StepFailure:
     """The failure of step k whose desired point is beyond the robot's reach."""
     return StepFailure(
-        "unreachable",
+        Status.UNREACHABLE,
         f"desired point is {data.distance[k]:.4f} m from the base, beyond the reach "
         f"{data.reach:.4f} m",
     )
@@ -169,7 +171,7 @@ class PythonStepper:
         except StepFailure as exc:
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
-            raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+            raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
         qdd = sol.qdd
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
@@ -202,11 +204,11 @@ class PythonStepper:
                                     pos[row], vel[row], acc[row])  # fmt: skip
                 out = self.solve(prob, False).qdd
                 if not formulas.finite(out):
-                    raise StepFailure("diverged", "method returned non-finite accelerations")
+                    raise StepFailure(Status.DIVERGED, "method returned non-finite accelerations")
             except StepFailure as exc:
                 raise Stop(exc.status, exc.message, d.t_list[k], k) from None
             except Exception as exc:
-                raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k) from None
+                raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k) from None
             ACC[s] = out
         return 0 if formulas.rk4_combine(XS, ACC, h, self.rec.X[k + 1]) else NONFINITE_STATE
 
@@ -261,7 +263,7 @@ class HybridStepper(PythonStepper):
         except StepFailure as exc:
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
-            raise Stop("error", f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+            raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
         qdd = np.ascontiguousarray(sol.qdd, dtype=float)
         try:
             code = kern.commit(k, X, terms.inertia.T, terms.bias, J, terms.jdot_qd,
