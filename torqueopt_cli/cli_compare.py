@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from .cli import app, err, guarded
-from .reports import CompareError
+from .exceptions import CompareError
 
 
 class Format(StrEnum):

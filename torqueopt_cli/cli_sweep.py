@@ -94,7 +94,8 @@ def sweep(
     Each finished case is saved at once in OUT/cases/, so an interrupted sweep
     loses only the cases in flight; --resume runs the rest.
     """
-    from .sweep import SweepError, load_sweep
+    from .exceptions import SweepError
+    from .sweep import load_sweep
     from .sweep_exec import execute, payload
     from .sweep_store import SweepStore, report_frame
 

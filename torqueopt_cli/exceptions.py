@@ -67,6 +67,14 @@ class ResultsError(TorqueoptError):
         super().__init__(f"{path}: {reason}")
 
 
+class CompareError(TorqueoptError):
+    """A comparison request does not fit the results (unknown metric, method, scenario…)."""
+
+
+class SweepError(TorqueoptError):
+    """A sweep could not be carried out (lost workers, unreachable scheduler, …)."""
+
+
 class StepFailure(TorqueoptError):
     """A control step could not be computed; ends only the run it happens in.
 

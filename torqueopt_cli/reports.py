@@ -29,15 +29,11 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from .exceptions import ResultsError, TorqueoptError
+from .exceptions import CompareError, ResultsError
 from .results import SUMMARY_COLUMNS
 
 Better = Literal["lower", "higher"] | None
 Relative = Literal["ratio", "difference"]
-
-
-class CompareError(TorqueoptError):
-    """A comparison request does not fit the results (unknown metric, method, scenario…)."""
 
 
 @dataclass(frozen=True)

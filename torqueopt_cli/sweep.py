@@ -49,7 +49,7 @@ from .config import (
     read_toml,
     validation_to_config_error,
 )
-from .exceptions import ConfigError, TorqueoptError
+from .exceptions import ConfigError
 from .limits import critical_boundaries
 from .methods import METHODS
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
@@ -71,10 +71,6 @@ _SECTIONS: dict[str, type[BaseModel]] = {
 }
 _SCENARIO_SECTIONS = ("simulation", "joint_limits", "feedback")
 _TRAJECTORIES: dict[str, type[BaseModel]] = {"line": LineConfig, "circle": CircleConfig}
-
-
-class SweepError(TorqueoptError):
-    """A sweep could not be carried out (lost workers, unreachable scheduler, …)."""
 
 
 # --------------------------------------------------------------------------- the [sweep] table

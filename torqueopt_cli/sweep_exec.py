@@ -26,11 +26,11 @@ import numpy as np
 
 from .build import build_methods, initial_state
 from .config import parse_config
-from .exceptions import Status, TorqueoptError
+from .exceptions import Status, SweepError, TorqueoptError
 from .results import SUMMARY_COLUMNS, timeseries_frame
 from .robots import Robot, load_robot
 from .runner import Plan, run_case, state_names
-from .sweep import Case, SweepError
+from .sweep import Case
 
 EXECUTORS = ("local", "dask")
 
