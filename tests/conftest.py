@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+import qpsolvers
+from torqueopt_cli.methods import METHODS, StepProblem
 
+from torqueopt_cli.config import JointLimitsConfig
+from torqueopt_cli.limits import acceleration_bounds
 from torqueopt_cli.robots import load_robot
 
 
@@ -16,6 +21,74 @@ def random_state(robot, rng, speed=1.0):
     q = rng.uniform(0.9 * robot.lower, 0.9 * robot.upper)
     qd = rng.uniform(-speed, speed, robot.n)
     return q, qd
+
+
+# Step problems of the PUMA 560 at random states, their reference solutions and the KKT
+# residual of (9) (tests of the methods and of the QP backends).
+QP_METHODS = [name for name in METHODS if name.startswith("qp:")]
+
+
+def make_method(name):
+    cls = METHODS[name]
+    method = cls(cls.Settings())
+    method.reset(6, 3)
+    return method
+
+
+def step_problems(puma, count, bounded, seed=0, tight=False):
+    rng = np.random.default_rng(seed)
+    out = []
+    limits = JointLimitsConfig(mu=20.0, eta=0.9)
+    for _ in range(count):
+        q, qd = random_state(puma, rng)
+        t = puma.terms(q, qd)
+        rdd = rng.normal(scale=0.5, size=3)
+        lo = hi = None
+        if bounded:
+            lo, hi = acceleration_bounds(q, puma.lower, puma.upper, limits)
+            if tight:  # bounds that bind: a box around 0 narrower than the free optimum
+                lo, hi = np.maximum(lo, -2.0), np.minimum(hi, 2.0)
+        p = StepProblem(t.inertia, t.bias, t.jacobian, rdd, lo, hi)
+        if tight and _solve_reference(p) is None:
+            continue  # the box made this one infeasible: not a test of agreement
+        out.append(p)
+    return out
+
+
+def _solve_reference(p: StepProblem) -> np.ndarray | None:
+    return qpsolvers.solve_qp(
+        p.inertia, p.bias, A=p.jacobian, b=p.rdd, lb=p.lower, ub=p.upper,
+        solver="proxqp", eps_abs=1e-12, eps_rel=0.0,
+    )  # fmt: skip
+
+
+def reference(p: StepProblem) -> np.ndarray:
+    x = _solve_reference(p)
+    assert x is not None
+    return x
+
+
+def kkt_residual(p: StepProblem, qdd: np.ndarray) -> float:
+    """Residual of the KKT conditions of (9), with multipliers recovered by least squares."""
+    grad = p.inertia @ qdd + p.bias  # = Jᵀλ + ν, ν ≥ 0 at upper, ≤ 0 at lower bounds
+    n = p.n
+    if p.lower is None:
+        active = np.zeros(n, bool)
+    else:
+        active = (qdd <= p.lower + 1e-7) | (qdd >= p.upper - 1e-7)
+    A = np.hstack([p.jacobian.T, np.eye(n)[:, active]])
+    mult, *_ = np.linalg.lstsq(A, grad, rcond=None)
+    stationarity = np.abs(A @ mult - grad).max()
+    nu = mult[p.m :]
+    dual = 0.0
+    if active.any():
+        # Hθ̈ + b = Jᵀλ + ν_lower − ν_upper with ν ≥ 0: ν ≥ 0 at a lower bound, ≤ 0 at an upper.
+        sign = np.where(qdd[active] >= p.upper[active] - 1e-7, -1.0, 1.0)
+        dual = max(0.0, (-(sign * nu)).max())
+    primal = np.abs(p.jacobian @ qdd - p.rdd).max()
+    if p.lower is not None:
+        primal = max(primal, (p.lower - qdd).max(), (qdd - p.upper).max())
+    return max(stationarity, dual, primal)
 
 
 # A `torqueopt` process that stops at a chosen point of its own code, so that a test can
