@@ -43,6 +43,8 @@ import pandas as pd  # noqa: E402
 
 from .config import JointLimitsConfig  # noqa: E402
 from .exceptions import ResultsError, TorqueoptError  # noqa: E402
+from .paths import inside, safe_component  # noqa: E402
+from .reports import plain_text  # noqa: E402
 from .results import timeseries_name  # noqa: E402
 from .simulation import critical_boundaries  # noqa: E402
 
@@ -274,12 +276,22 @@ def _keep(y: np.ndarray) -> np.ndarray:
     return np.unique(idx)
 
 
+def _stem(run: Run, kind: str) -> str:
+    """File stem of a per-scenario figure: the scenario as one safe name, then the kind."""
+    return f"{safe_component(run.scenario)}_{kind}"
+
+
 def _save(fig, out_dir: Path, stem: str, formats: Iterable[str]) -> list[Path]:
+    """Write `fig` as ``out_dir/<stem>.<format>`` for each format.
+
+    Raises:
+        ResultsError: A name would leave `out_dir`.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for fmt in formats:
-        path = out_dir / f"{stem}.{fmt}"
-        tmp = out_dir / f".{stem}.tmp.{fmt}"
+        path = inside(out_dir, f"{stem}.{fmt}")
+        tmp = inside(out_dir, f".{stem}.tmp.{fmt}")
         fig.savefig(
             tmp, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
         )
@@ -316,7 +328,7 @@ def _fit_ylim(
     pad = 0.06 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.1 + 1e-15
     ax.set_ylim(lo - pad, hi + pad)
     if clipped:
-        ax.text(0.01, 0.98, "off scale: " + ", ".join(dict.fromkeys(clipped)),
+        ax.text(0.01, 0.98, plain_text("off scale: " + ", ".join(dict.fromkeys(clipped))),
                 transform=ax.transAxes, ha="left", va="top", fontsize=6,
                 color="#555555")  # fmt: skip
 
@@ -334,13 +346,13 @@ def _legend(fig, runs: list[Run], extra: list[tuple[str, dict]] = ()) -> None:
         st = method_style(r.method)
         st.pop("zorder", None)
         handles.append(plt.Line2D([], [], **st))
-        labels.append(r.method)
+        labels.append(plain_text(r.method))
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7,
                frameon=False)  # fmt: skip
 
 
 def _title(fig, run: Run, what: str) -> None:
-    fig.suptitle(f"{run.scenario}: {what}  [{run.limits_label()}]", fontsize=10)
+    fig.suptitle(f"{plain_text(run.scenario)}: {what}  [{run.limits_label()}]", fontsize=10)
 
 
 def _near_limits(y: np.ndarray, lo: float, hi: float, e_lo: float, e_hi: float) -> list[float]:
@@ -402,7 +414,7 @@ def plot_path(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _title(fig, ref, "tool-tip path")
     _legend(fig, runs, [("desired", DESIRED_STYLE)])
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_path", formats)
+    return _save(fig, out_dir, _stem(ref, "path"), formats)
 
 
 def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -420,7 +432,7 @@ def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
             ax_p.plot(t[k], e[k], color=colour, ls=dashes[a], lw=1.0, label=f"$e_{a}$")
             ax_a.plot(t[kk], edd[kk], color=colour, ls=dashes[a], lw=1.0,
                       label=rf"$\ddot e_{a}$")  # fmt: skip
-        ax_p.set_ylabel(f"{r.method}\ne [mm]", fontsize=8)
+        ax_p.set_ylabel(f"{plain_text(r.method)}\ne [mm]", fontsize=8)
         ax_a.set_ylabel("ë [mm/s²]", fontsize=8)
         for ax in (ax_p, ax_a):
             ax.grid(alpha=0.3)
@@ -432,7 +444,7 @@ def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     axes[-1, 1].set_xlabel("t [s]")
     _title(fig, ref, "tracking errors (desired − actual)")
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_errors", formats)
+    return _save(fig, out_dir, _stem(ref, "errors"), formats)
 
 
 def _joint_grid(n: int, figsize=(11, 6.5)):
@@ -474,7 +486,7 @@ def plot_joints(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _legend(fig, runs, [("limit θ±", {"color": LIMIT_COLOUR, "linewidth": 0.9}),
                         ("critical area", band)])  # fmt: skip
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_joints", formats)
+    return _save(fig, out_dir, _stem(ref, "joints"), formats)
 
 
 def plot_joint_rates(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -503,7 +515,7 @@ def plot_joint_rates(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Pa
     _title(fig, ref, "joint velocities and accelerations")
     _legend(fig, runs)
     fig.tight_layout(rect=(0, 0.04, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_joint_rates", formats)
+    return _save(fig, out_dir, _stem(ref, "joint_rates"), formats)
 
 
 def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -526,7 +538,7 @@ def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _title(fig, ref, "joint torques")
     _legend(fig, runs)
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_torques", formats)
+    return _save(fig, out_dir, _stem(ref, "torques"), formats)
 
 
 def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -546,7 +558,7 @@ def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
             y = r.col(c)
             k = _keep(y)
             ax.plot(r.t[k], y[k], color=cmap(c_i % 10), lw=1.0, label=c)
-        ax_t.set_ylabel(f"{r.method}\nu1…u{m} [N]", fontsize=8)
+        ax_t.set_ylabel(f"{plain_text(r.method)}\nu1…u{m} [N]", fontsize=8)
         ax_j.set_ylabel(f"u{m + 1}…u{len(cols)} [N·m]", fontsize=8)
         for ax in (ax_t, ax_j):
             ax.grid(alpha=0.3)
@@ -557,7 +569,7 @@ def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     axes[-1, 1].set_xlabel("t [s]")
     _title(fig, ref, "dual decision variables u")
     fig.tight_layout(rect=(0, 0, 1, 0.95))
-    return _save(fig, out_dir, f"{ref.scenario}_dual", formats)
+    return _save(fig, out_dir, _stem(ref, "dual"), formats)
 
 
 #: The per-scenario figures by kind (`plot --kind`), in drawing order.
@@ -654,7 +666,7 @@ def plot_joint_comparison(
         where = (
             r.scenario if r.results_dir.name == r.scenario else f"{r.results_dir.name}/{r.scenario}"
         )
-        ax.set_title(f"{where}: {r.limits_label()}", fontsize=8)
+        ax.set_title(f"{plain_text(where)}: {r.limits_label()}", fontsize=8)
         ax.set_ylabel(f"θ{joint} [rad]")
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
@@ -679,7 +691,8 @@ def plot_joint_comparison(
     )
     overlay.grid(alpha=0.3)
     overlay.legend(fontsize=7, loc="upper left", ncol=3, frameon=False)
-    fig.suptitle(f"joint {joint}: effect of the joint-limit settings ({runs[0].method})",
+    fig.suptitle(f"joint {joint}: effect of the joint-limit settings "
+                 f"({plain_text(runs[0].method)})",
                  fontsize=10)  # fmt: skip
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     return _save(fig, out_dir, stem, tuple(formats))
@@ -808,7 +821,7 @@ def plot_tree(
             )
     written: list[Path] = []
     for d, runs in loaded:
-        target = out / d.name if tree else out
+        target = inside(out, safe_component(d.name)) if tree else out
         for scenario in dict.fromkeys(r.scenario for r in runs):
             sel = [r for r in runs if r.scenario == scenario]
             for fig in figures:

@@ -980,6 +980,12 @@ def report(
 _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p")
 
 
+def plain_text(text: object) -> str:
+    """`text` as matplotlib shows it literally: ``$`` escaped, so that names from results
+    (``a$\\frac{$b``) are never parsed as mathtext (a parse error would end the command)."""
+    return str(text).replace("$", r"\$")
+
+
 def scatter_figure(frame: pd.DataFrame):
     """Median per-step solve time [µs] (x) vs max position error [mm] (y), log axes.
 
@@ -1027,14 +1033,12 @@ def scatter_figure(frame: pd.DataFrame):
     ax.set_xlabel("median per-step solve time [µs]")
     ax.set_ylabel("max position error [mm]")
     ax.grid(True, which="both", alpha=0.3)
+    marker = {"linestyle": "", "markeredgecolor": "black"}
     method_handles = [
-        Line2D([], [], linestyle="", marker="o", color=colors[m], markeredgecolor="black", label=m)
-        for m in methods
+        Line2D([], [], marker="o", color=colors[m], label=plain_text(m), **marker) for m in methods
     ]
     scenario_handles = [
-        Line2D(
-            [], [], linestyle="", marker=markers[s], color="0.6", markeredgecolor="black", label=s
-        )
+        Line2D([], [], marker=markers[s], color="0.6", label=plain_text(s), **marker)
         for s in scenarios
     ]
     fig.legend(handles=method_handles, title="method", loc="outside right upper", fontsize="small")
@@ -1045,7 +1049,7 @@ def scatter_figure(frame: pd.DataFrame):
         shown = "; ".join(left_out[:4]) + (
             f"; … ({len(left_out)} in all)" if len(left_out) > 4 else ""
         )
-        ax.set_title(f"not shown: {shown}", fontsize="x-small", loc="left")
+        ax.set_title(plain_text(f"not shown: {shown}"), fontsize="x-small", loc="left")
     return fig
 
 

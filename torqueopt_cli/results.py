@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from .exceptions import ResultsError
+from .paths import safe_component
 
 SCHEMA_VERSION = 1
 
@@ -252,8 +253,12 @@ def timeseries_frame(rec, joint_names: list[str], state_names: list[str] | None)
 
 
 def timeseries_name(scenario: str, method: str) -> str:
-    """File name of one run's time series (':' is not portable in file names)."""
-    return f"{scenario}__{method.replace(':', '-')}.csv"
+    """File name of one run's time series, one safe component (`paths.safe_component`).
+
+    ``:`` (not portable in file names) becomes ``-`` in the method, so ordinary
+    names keep their form: ``line__qp-proxqp.csv``.
+    """
+    return f"{safe_component(scenario)}__{safe_component(str(method).replace(':', '-'))}.csv"
 
 
 def expand_results(paths: list[Path]) -> list[Path]:

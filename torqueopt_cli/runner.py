@@ -23,6 +23,7 @@ from .build import (
     initial_state,
 )
 from .config import LoadedConfig, Scenario, parse_config
+from .exceptions import ConfigError
 from .metrics import critical_events, summarize
 from .results import (
     EVENT_COLUMNS,
@@ -68,7 +69,32 @@ def make_plan(loaded: LoadedConfig) -> Plan:
         check_limit_reference(robot, sc, source)
     for spec in methods:
         spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+    check_file_names(loaded, methods, source)
     return Plan(loaded, robot, methods, initial)
+
+
+def check_file_names(loaded: LoadedConfig, methods: list[MethodSpec], source: str) -> None:
+    """Refuse two runs whose time series would have the same file name.
+
+    ``timeseries_name`` maps ``:`` to ``-`` and joins scenario and method with
+    ``__``, so e.g. the label ``qp-daqp`` beside the method ``qp:daqp`` would share
+    a file.
+
+    Raises:
+        ConfigError: Two (scenario, method) pairs give the same file name.
+    """
+    seen: dict[str, str] = {}
+    for sc in loaded.scenarios:
+        for spec in methods:
+            name = timeseries_name(sc.name, spec.label)
+            run = f"{sc.name} / {spec.label}"
+            if name in seen:
+                raise ConfigError(
+                    f"{source}: methods",
+                    f"runs {seen[name]} and {run} would write the same time series file "
+                    f"{name}; give one of them another label or name",
+                )
+            seen[name] = run
 
 
 @dataclass

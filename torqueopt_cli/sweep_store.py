@@ -27,6 +27,7 @@ import pandas as pd
 import tomli_w
 
 from .exceptions import ConfigError, ResultsError
+from .paths import inside, safe_component
 from .results import (
     EVENT_COLUMNS,
     SUMMARY_COLUMNS,
@@ -94,7 +95,12 @@ class SweepStore:
         return store
 
     def case_path(self, case_id: str) -> Path:
-        return self.cases_dir / f"{case_id}.json"
+        """``cases/<case_id>.json`` (the id as one safe file name, `paths.safe_component`)."""
+        return inside(self.cases_dir, f"{safe_component(case_id)}.json")
+
+    def timeseries_path(self, case_id: str) -> Path:
+        """``timeseries/<case_id>.csv`` (the id as one safe file name)."""
+        return inside(self.timeseries_dir, f"{safe_component(case_id)}.csv")
 
     def done(self) -> set[str]:
         """Ids of the cases that have a readable file."""
@@ -113,7 +119,7 @@ class SweepStore:
     def write_case(self, case: Case, result: dict[str, Any]) -> None:
         """Save one finished case (its time series first, so a case file implies it)."""
         if result.get("timeseries") is not None:
-            atomic_write_text(self.timeseries_dir / f"{case.case_id}.csv", result["timeseries"])
+            atomic_write_text(self.timeseries_path(case.case_id), result["timeseries"])
         data = {
             "case_id": case.case_id,
             "scenario": case.scenario,
