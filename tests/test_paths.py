@@ -8,7 +8,9 @@ one-line ``error:`` with exit 2, never an internal error.
 from __future__ import annotations
 
 import os
+import pickle
 import shutil
+import stat
 from pathlib import Path
 
 import pandas as pd
@@ -198,3 +200,115 @@ def test_names_with_dollars_are_drawn_as_text(results, tmp_path):
     assert result.exit_code == 0, (result.output, result.exception)
     result = invoke("compare", res, "--plot", tmp_path / "scatter.png")
     assert result.exit_code == 0, (result.output, result.exception)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def test_atomic_write_errors_name_the_path_and_the_reason(tmp_path):
+    from torqueopt_cli.exceptions import ResultsError
+    from torqueopt_cli.results import atomic_write_text
+
+    (tmp_path / "file.txt").write_text("x")
+    with pytest.raises(ResultsError, match="file.txt is not a folder"):
+        atomic_write_text(tmp_path / "file.txt" / "out.csv", "a\n")
+    with pytest.raises(ResultsError, match="is a folder"):
+        atomic_write_text(tmp_path, "a\n")
+    atomic_write_text(tmp_path / "new" / "sub" / "out.csv", "a\n")
+    assert (tmp_path / "new" / "sub" / "out.csv").read_text() == "a\n"
+    assert [p.name for p in (tmp_path / "new" / "sub").iterdir()] == ["out.csv"]
+
+
+@needs_non_root
+def test_atomic_write_into_a_read_only_folder(tmp_path):
+    from torqueopt_cli.exceptions import ResultsError
+    from torqueopt_cli.results import atomic_write_text
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        with pytest.raises(ResultsError, match="cannot write: Permission denied"):
+            atomic_write_text(ro / "out.csv", "a\n")
+        assert not list(ro.iterdir())
+    finally:
+        ro.chmod(0o755)
+
+
+def _unwritable_cases(tmp_path: Path, results: Path):
+    """(arguments, fragments of the error) for outputs that hold for root too."""
+    file = tmp_path / "file.txt"
+    file.write_text("x")
+    folder = tmp_path / "folder.png"
+    folder.mkdir()
+    report = results  # a finished results directory reads as a sweep summary too
+    return [
+        (["compare", results, "-o", file / "out.md"], ["file.txt is not a folder"]),
+        (["compare", results, "-o", folder], ["folder.png", "is a folder"]),
+        (["compare", results, "--plot", file / "x.png"], ["file.txt is not a folder"]),
+        (["compare", results, "--plot", folder], ["folder.png", "is a folder"]),
+        (["plot", results, "--out", file], ["file.txt", "not a folder"]),
+        (["plot", results, "--out", file / "sub"], ["file.txt", "not a folder"]),
+        (["bench", "--smoke", "--csv", file / "b.csv"], ["file.txt is not a folder"]),
+        (["bench", "--smoke", "--json", folder], ["folder.png", "is a folder"]),
+        (["sweep-report", report, "--csv", folder], ["folder.png", "is a folder"]),
+    ]
+
+
+def test_unwritable_outputs_are_one_line_errors(results, tmp_path):
+    for args, fragments in _unwritable_cases(tmp_path, results):
+        assert_one_line_error(invoke(*args), *fragments)
+
+
+@needs_non_root
+def test_read_only_outputs_are_one_line_errors(results, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        for args in (["compare", results, "-o", ro / "t.md"], ["plot", results, "--out", ro / "f"],
+                     ["bench", "--smoke", "--csv", ro / "b.csv"]):  # fmt: skip
+            assert_one_line_error(invoke(*args), str(ro), "Permission denied")
+    finally:
+        ro.chmod(0o755)
+
+
+def test_compare_never_overwrites_the_results_it_reads(results, tmp_path):
+    res = copy_of(results, tmp_path)
+    before = (res / "summary.csv").read_bytes()
+    result = invoke("compare", res, "-f", "csv", "-o", res / "summary.csv")
+    assert_one_line_error(result, "summary.csv", "results being compared")
+    assert (res / "summary.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_files_and_folders_follow_the_umask(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        cfg = tmp_path / "small.toml"
+        cfg.write_text(SMALL)
+        out = tmp_path / "res"
+        assert invoke("run", cfg, "--out", out, "-q").exit_code == 0
+        assert invoke("plot", out, "--format", "png", "--kind", "joints").exit_code == 0
+        assert invoke("compare", out, "-o", tmp_path / "new" / "t.md").exit_code == 0
+    finally:
+        os.umask(old)
+    files = [out / "summary.csv", out / "events.csv", out / "metadata.json", out / "config.toml",
+             *(out / "timeseries").iterdir(), *(out / "figures").iterdir(),
+             tmp_path / "new" / "t.md"]  # fmt: skip
+    folders = [out / "timeseries", out / "figures", tmp_path / "new"]
+    for path in files:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask, path
+    for path in folders:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o777 & ~umask, path
+
+
+def test_errors_cross_process_boundaries():
+    """A worker's error reaches the command intact (pickled as its fields)."""
+    from torqueopt_cli.exceptions import ConfigError, ResultsError, StepFailure
+
+    errors = [ResultsError("a/b.csv", "cannot write: Permission denied"),
+              ConfigError("cfg.toml: x", "bad", 3), StepFailure("singular", "σ small")]  # fmt: skip
+    for exc in errors:
+        back = pickle.loads(pickle.dumps(exc))
+        assert type(back) is type(exc) and str(back) == str(exc)

@@ -259,9 +259,13 @@ def bench(
     from .bench import PARTS, bench_plan
     from .config import load_config
     from .paper import CONFIG_DIR
+    from .paths import check_output_file
     from .results import atomic_write_text
     from .runner import make_plan
 
+    for target in (csv, json_out):  # before the benchmark runs: a bad path fails at once
+        if target is not None:
+            check_output_file(target)
     path = config or CONFIG_DIR / "line_limits.toml"
     plan = make_plan(load_config(path))
     if smoke:

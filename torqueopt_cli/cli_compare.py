@@ -33,6 +33,18 @@ def _split(values: list[str] | None) -> list[str] | None:
     return [part.strip() for v in values for part in v.split(",") if part.strip()]
 
 
+def _refuse_overwriting(target: Path, results: Path) -> None:
+    """Refuse an output file that is one of the results' own files.
+
+    Raises:
+        CompareError: `target` is the summary or metadata being read.
+    """
+    folder = results if results.is_dir() else results.parent
+    own = [folder / "summary.csv", folder / "metadata.json", results]
+    if any(target.resolve() == p.resolve() for p in own):
+        raise CompareError(f"{target}: is a file of the results being compared; choose another")
+
+
 @app.command()
 @guarded
 def compare(
@@ -91,6 +103,7 @@ def compare(
     ] = None,
 ) -> None:
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
+    from .paths import check_output_file
     from .reports import (
         combine,
         figure_bytes,
@@ -109,11 +122,16 @@ def compare(
                 f"--plot: {plot}: unsupported file type '{plot.suffix}' "
                 f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
             )
+    outputs = [p for p in (output, plot) if p is not None]
+    for target in outputs:  # before reading anything: a bad path fails at once
+        check_output_file(target)
     summaries, metas = [], []
     for path in expand_results(results):
         frame, meta = read_summary(path)
         summaries.append((str(path), frame))
         metas.append((str(path), meta))
+        for target in outputs:
+            _refuse_overwriting(target, Path(path))
     frame = combine(summaries)
     warning = version_warning(metas)
     if warning:

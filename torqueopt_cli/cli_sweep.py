@@ -203,9 +203,12 @@ def sweep_report(
     ] = None,
 ) -> None:
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
+    from .paths import check_output_file
     from .results import atomic_write_text
     from .sweep_store import check_by, read_sweep_summary, report_frame
 
+    if csv is not None:
+        check_output_file(csv)
     summary = read_sweep_summary(results)
     keys = check_by(summary, [p.strip() for b in by or [] for p in b.split(",") if p.strip()])
     frame = report_frame(summary, keys)

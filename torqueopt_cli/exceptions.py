@@ -27,6 +27,10 @@ class ConfigError(TorqueoptError):
         shown = f" (got {value!r})" if value is not None else ""
         super().__init__(f"{where}: {reason}{shown}")
 
+    def __reduce__(self):
+        # Rebuilt from its fields when it crosses a process boundary (a worker's error).
+        return (type(self), (self.where, self.reason, self.value))
+
 
 class RobotError(ConfigError):
     """A robot could not be loaded or does not fit the requested task."""
@@ -44,6 +48,10 @@ class ResultsError(TorqueoptError):
         self.reason = reason
         super().__init__(f"{path}: {reason}")
 
+    def __reduce__(self):
+        # Rebuilt from its fields when it crosses a process boundary (a worker's error).
+        return (type(self), (self.path, self.reason))
+
 
 class StepFailure(TorqueoptError):
     """A control step could not be computed; ends only the run it happens in.
@@ -58,3 +66,6 @@ class StepFailure(TorqueoptError):
         self.status = status
         self.message = message
         super().__init__(f"{status}: {message}")
+
+    def __reduce__(self):
+        return (type(self), (self.status, self.message))

@@ -76,4 +76,56 @@ def inside(folder: str | Path, name: str) -> Path:
     return path
 
 
-__all__ = ["HASH_DIGITS", "MAX_COMPONENT", "inside", "safe_component"]
+def _first_existing(path: Path) -> Path:
+    """`path` or its nearest ancestor that exists."""
+    for candidate in (path, *path.parents):
+        if os.path.lexists(candidate):
+            return candidate
+    return Path(".")
+
+
+def make_dir(folder: str | Path) -> Path:
+    """Create `folder` and its parents as needed (modes follow the umask).
+
+    Raises:
+        ResultsError: A part of the path is a file, or the folder cannot be created
+            (the reason given, e.g. "Permission denied").
+    """
+    folder = Path(folder)
+    if folder.is_dir():
+        return folder
+    existing = _first_existing(folder)
+    if not existing.is_dir():
+        raise ResultsError(str(folder), f"cannot create the folder: {existing} is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ResultsError(
+            str(folder), f"cannot create the folder: {exc.strerror or exc}"
+        ) from None
+    return folder
+
+
+def check_output_file(path: str | Path) -> Path:
+    """Check, before any work, that a file can be written at a user-given `path`.
+
+    Args:
+        path: Where the user asked for a file (``compare -o``, ``--plot``, ``--csv``…).
+
+    Raises:
+        ResultsError: `path` is a folder, a part of it is a file, or its nearest
+            existing folder is not writable.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ResultsError(str(path), "is a folder; give a file name")
+    existing = _first_existing(path.parent)
+    if not existing.is_dir():
+        raise ResultsError(str(path), f"cannot write: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ResultsError(str(path), f"cannot write: {existing}: Permission denied")
+    return path
+
+
+__all__ = ["HASH_DIGITS", "MAX_COMPONENT", "check_output_file", "inside", "make_dir",
+           "safe_component"]  # fmt: skip

@@ -25,6 +25,7 @@ samples, keeping each stretch's extremes, to keep the files small.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import tomllib
@@ -43,9 +44,9 @@ import pandas as pd  # noqa: E402
 
 from .config import JointLimitsConfig  # noqa: E402
 from .exceptions import ResultsError, TorqueoptError  # noqa: E402
-from .paths import inside, safe_component  # noqa: E402
+from .paths import inside, make_dir, safe_component  # noqa: E402
 from .reports import plain_text  # noqa: E402
-from .results import timeseries_name  # noqa: E402
+from .results import atomic_write_bytes, timeseries_name  # noqa: E402
 from .simulation import critical_boundaries  # noqa: E402
 
 #: Fixed colour of each known method, the same in every figure.
@@ -282,22 +283,25 @@ def _stem(run: Run, kind: str) -> str:
 
 
 def _save(fig, out_dir: Path, stem: str, formats: Iterable[str]) -> list[Path]:
-    """Write `fig` as ``out_dir/<stem>.<format>`` for each format.
+    """Write `fig` as ``out_dir/<stem>.<format>`` for each format, each file atomically.
 
     Raises:
-        ResultsError: A name would leave `out_dir`.
+        ResultsError: The folder or a file cannot be written, or a name would leave
+            `out_dir`.
     """
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for fmt in formats:
-        path = inside(out_dir, f"{stem}.{fmt}")
-        tmp = inside(out_dir, f".{stem}.tmp.{fmt}")
-        fig.savefig(
-            tmp, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
-        )
-        tmp.replace(path)
-        paths.append(path)
-    plt.close(fig)
+    try:
+        make_dir(out_dir)
+        paths = []
+        for fmt in formats:
+            path = inside(out_dir, f"{stem}.{fmt}")
+            buf = io.BytesIO()
+            fig.savefig(
+                buf, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
+            )
+            atomic_write_bytes(path, buf.getvalue())
+            paths.append(path)
+    finally:
+        plt.close(fig)
     return paths
 
 

@@ -11,10 +11,12 @@ name and renamed.
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import json
 import os
 import platform
+import secrets
 import shutil
 import subprocess
 import sys
@@ -29,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from .exceptions import ResultsError
-from .paths import safe_component
+from .paths import make_dir, safe_component
 
 SCHEMA_VERSION = 1
 
@@ -88,25 +90,68 @@ TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
 OPTIONAL_COLUMNS = ("loop",)
 
 
+#: Attempts at a fresh temporary name before giving up (each is 64 random bits).
+_TMP_ATTEMPTS = 16
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file by writing a temporary sibling and renaming it over `path`."""
+    """Write a file by writing a temporary sibling and renaming it over `path`.
+
+    The temporary file is created with mode 0o666 less the process umask (as
+    `open` would create it), written, flushed to disk and renamed over `path`,
+    so that a reader sees either the old file or the whole new one. Missing
+    parent folders are created (their modes follow the umask too).
+
+    Raises:
+        ResultsError: `path` is a folder, a part of it is a file, or the file
+            cannot be written; the message names the path and the reason
+            (e.g. "cannot write: Permission denied", "No space left on device").
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    if path.is_dir():
+        raise ResultsError(str(path), "is a folder; give a file name")
+    make_dir(path.parent)
+    try:
+        fd, tmp = _create_temporary(path)
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
         raise
 
 
+def _create_temporary(path: Path) -> tuple[int, str]:
+    """A new hidden file beside `path` (``O_EXCL``: never an existing one), opened for writing.
+
+    Unlike `tempfile.mkstemp` (always 0o600), the mode is 0o666 less the umask,
+    applied by the kernel, so results are as readable as any file the user makes.
+    """
+    prefix = f".{path.name[:100]}."
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(_TMP_ATTEMPTS):
+        tmp = str(path.parent / f"{prefix}{secrets.token_hex(8)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no free temporary file name", str(path.parent))
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    """`atomic_write_bytes` of UTF-8 text (newlines written as given)."""
+    """`atomic_write_bytes` of UTF-8 text (newlines written as given).
+
+    Raises:
+        ResultsError: As `atomic_write_bytes`.
+    """
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
@@ -116,6 +161,9 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     Floats are written as Python's shortest round-trip repr (read back bit for
     bit), NaN as an empty field. An all-numeric frame (the time series) takes a
     path that is several times faster than pandas' writer, same text.
+
+    Raises:
+        ResultsError: As `atomic_write_bytes`.
     """
     if all(dtype.kind in "fiu" for dtype in frame.dtypes) and len(frame.columns):
         atomic_write_text(path, _numeric_csv(frame))
