@@ -7,6 +7,7 @@ one-line ``error:`` with exit 2, never an internal error.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import shutil
@@ -312,3 +313,244 @@ def test_errors_cross_process_boundaries():
     for exc in errors:
         back = pickle.loads(pickle.dumps(exc))
         assert type(back) is type(exc) and str(back) == str(exc)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def test_odd_scenario_names_round_trip(tmp_path):
+    """Scenarios named null, NA, None, nan, 007, 1e3 come back verbatim from the files:
+    in read_summary, compare (Markdown and CSV), events and plot's file names."""
+    from torqueopt_cli.results import read_summary
+
+    text = 'name = "odd"\n[simulation]\ndt = 0.05\nduration = 0.2\n'
+    for name in ODD_NAMES:
+        text += (f'[[scenarios]]\nname = "{name}"\n'
+                 'trajectory = { kind = "line", length = 0.05, duration = 0.2 }\n')  # fmt: skip
+    text += '[[methods]]\nname = "pseudoinverse"\n[[methods]]\nname = "qp:daqp"\nlabel = "NaN"\n'
+    cfg = tmp_path / "odd.toml"
+    cfg.write_text(text)
+    out = tmp_path / "odd"
+    assert invoke("run", cfg, "--out", out, "-q").exit_code == 0
+    summary, _ = read_summary(out)
+    assert list(dict.fromkeys(summary["scenario"])) == ODD_NAMES
+    assert list(dict.fromkeys(summary["method"])) == ["pseudoinverse", "NaN"]
+    markdown = invoke("compare", out)
+    assert markdown.exit_code == 0, markdown.output
+    table = [[c.strip() for c in line.split("|")[1:-1]]
+             for line in markdown.stdout.splitlines() if line.startswith("|")]  # fmt: skip
+    assert table[0][1:] == ["pseudoinverse", "NaN"]
+    assert [row[0] for row in table[2 : 2 + len(ODD_NAMES)]] == ODD_NAMES
+    tidy = invoke("compare", out, "-f", "csv", "-o", tmp_path / "tidy.csv")
+    assert tidy.exit_code == 0, tidy.output
+    frame = pd.read_csv(tmp_path / "tidy.csv", dtype=str, keep_default_na=False)
+    assert set(ODD_NAMES) <= set(frame["scenario"]) and set(frame["method"]) >= {"NaN"}
+    # Events: the same names in a crafted events file come back as text too.
+    from torqueopt_cli.results import EVENT_COLUMNS, read_events
+
+    events = pd.DataFrame([{c: "1" for c in EVENT_COLUMNS} | {"scenario": n, "method": "nan",
+                           "side": "lower"} for n in ODD_NAMES])  # fmt: skip
+    events.to_csv(tmp_path / "events.csv", index=False)
+    back = read_events(tmp_path / "events.csv")
+    assert list(back["scenario"]) == ODD_NAMES and set(back["method"]) == {"nan"}
+    plotted = invoke("plot", out, "--format", "png", "--kind", "joints")
+    assert plotted.exit_code == 0, plotted.output
+    assert sorted(p.name for p in (out / "figures").iterdir()) == sorted(
+        f"{n}_joints.png" for n in ODD_NAMES
+    )
+    assert {p.name for p in (out / "timeseries").iterdir()} == {
+        f"{n}__{m}.csv" for n in ODD_NAMES for m in ("pseudoinverse", "NaN")
+    }
+
+
+def test_sweep_text_columns_come_back_as_written(results, tmp_path):
+    from torqueopt_cli.results import read_summary
+
+    res = copy_of(results, tmp_path)
+    frame = pd.read_csv(res / "summary.csv", dtype=str, keep_default_na=False)
+    frame["case_id"] = ["000123456789", "123456789012"]
+    frame["odd"] = ["007", "1e3"]
+    frame["mu"] = ["20", "200"]
+    frame["c"] = ["1e-06", "0.5"]
+    frame.to_csv(res / "summary.csv", index=False)
+    back, _ = read_summary(res)
+    assert list(back["case_id"]) == ["000123456789", "123456789012"]
+    assert list(back["odd"]) == ["007", "1e3"]
+    assert list(back["mu"]) == [20, 200] and list(back["c"]) == [1e-06, 0.5]
+
+
+@pytest.mark.parametrize(
+    ("text", "fragments"),
+    [
+        ("[1, 2]", ["must hold a JSON object, not an array"]),
+        ('"x"', ["must hold a JSON object, not a string"]),
+        ("{nope", ["not valid JSON"]),
+        ("[" * 100_000, ["not valid JSON"]),
+        ('{"schema_version": "1"}', ["field 'schema_version' must be a number"]),
+        ('{"schema_version": true}', ["field 'schema_version' must be a number"]),
+        ('{"schema_version": 1, "packages": []}', ["field 'packages' must be an object"]),
+        ('{"schema_version": 1, "packages": {"numpy": 2}}', ["'packages.numpy'"]),
+        ('{"schema_version": 1, "config_path": 5}', ["field 'config_path'"]),
+        ('{"schema_version": 1, "git_commit": null}', ["field 'git_commit'"]),
+    ],
+)
+def test_malformed_metadata_is_a_one_line_error(results, tmp_path, text, fragments):
+    res = copy_of(results, tmp_path)
+    (res / "metadata.json").write_text(text)
+    for command in ("compare", "plot", "sweep-report"):
+        assert_one_line_error(invoke(command, res), "metadata.json", *fragments)
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "fragment"),
+    [
+        ("torque_cost", "-1", "cannot be negative"),
+        ("max_position_error_m", "-1e-3", "cannot be negative"),
+        ("peak_torque_Nm", "-inf", "cannot be negative"),
+        ("solve_time_median_us", "-5", "cannot be negative"),
+        ("failure_time_s", "-0.5", "cannot be negative"),
+        ("limit_violation_rad", "-0.1", "cannot be negative"),
+        ("steps", "-3", "cannot be negative"),
+        ("steps", "2.5", "not a whole number"),
+        ("steps", "1e300", "out of range"),
+        ("status", "weird", "unknown value ('weird')"),
+        ("status", "", "unknown value"),
+        ("loop", "gpu", "unknown value ('gpu')"),
+        ("dt_s", "fast", "not a number"),
+    ],
+)
+def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column, value, fragment):
+    res = copy_of(results, tmp_path)
+    edit_summary(res, 1, column, value)
+    for command in ("compare", "plot", "sweep-report"):
+        assert_one_line_error(invoke(command, res), "summary.csv", f"'{column}' row 2", fragment)
+
+
+def test_a_negative_limit_margin_is_a_value(results, tmp_path):
+    res = copy_of(results, tmp_path)
+    edit_summary(res, 0, "min_limit_margin_rad", "-0.25")
+    result = invoke("compare", res, "-m", "min_limit_margin_rad")
+    assert result.exit_code == 0, result.output
+    assert "-0.25" in result.stdout
+
+
+def _header_only(text: str) -> str:
+    return text.splitlines()[0] + "\n"
+
+
+def _drop_q1(text: str) -> str:
+    lines = [line.split(",") for line in text.splitlines()]
+    col = lines[0].index("q1_rad")
+    return "\n".join(",".join(c for i, c in enumerate(row) if i != col) for row in lines) + "\n"
+
+
+def _not_a_number(text: str) -> str:
+    lines = text.splitlines()
+    cells = lines[3].split(",")
+    cells[lines[0].split(",").index("tau2_Nm")] = "abc"
+    lines[3] = ",".join(cells)
+    return "\n".join(lines) + "\n"
+
+
+def _extra_joint(text: str) -> str:
+    lines = text.splitlines()
+    return "\n".join([lines[0] + ",q7_rad", *(line + ",0.0" for line in lines[1:])]) + "\n"
+
+
+def _bad_time(text: str) -> str:
+    lines = text.splitlines()
+    lines[2] = "inf" + lines[2][lines[2].index(",") :]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda text: "", "empty time series"),
+        (_header_only, "empty time series (no rows)"),
+        (_drop_q1, "missing column 'q1_rad'"),
+        (_not_a_number, "column 'tau2_Nm' row 3: not a number ('abc')"),
+        (_extra_joint, "column 'q7_rad': the robot has 6 joints"),
+        (_bad_time, "column 't_s' row 2: not a finite time"),
+        (lambda text: 'a,b\n"open\n', "not a readable CSV"),
+    ],
+)
+def test_malformed_time_series_are_one_line_errors(results, tmp_path, edit, fragment):
+    res = copy_of(results, tmp_path)
+    path = res / "timeseries" / "line__qp-daqp.csv"
+    path.write_text(edit(path.read_text()))
+    assert_one_line_error(invoke("plot", res), "line__qp-daqp.csv", fragment)
+
+
+def test_binary_time_series_is_a_one_line_error(results, tmp_path):
+    res = copy_of(results, tmp_path)
+    (res / "timeseries" / "line__qp-daqp.csv").write_bytes(b"\xff\xfe\x00\x81garbage")
+    assert_one_line_error(invoke("plot", res), "line__qp-daqp.csv", "not a readable CSV")
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("robot = 3\n", "'robot' must be a table"),
+        ("scenarios = 3\n", "'scenarios' must be an array of tables"),
+        ('[[scenarios]]\nname = "line"\njoint_limits = { mu = -1 }\n',
+         "scenario 'line': joint_limits.mu: input should be greater than 0"),
+    ],
+)  # fmt: skip
+def test_malformed_config_toml_in_results_is_a_one_line_error(results, tmp_path, text, fragment):
+    res = copy_of(results, tmp_path)
+    (res / "config.toml").write_text(text)
+    assert_one_line_error(invoke("plot", res), "config.toml", fragment)
+
+
+@needs_non_root
+def test_unreadable_results_are_one_line_errors(results, tmp_path):
+    res = copy_of(results, tmp_path)
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    shutil.move(res, locked / "res")
+    locked.chmod(0o000)
+    try:
+        for command in ("compare", "plot", "sweep-report"):
+            assert_one_line_error(invoke(command, locked / "res"), "Permission denied")
+    finally:
+        locked.chmod(0o755)
+
+
+SWEEP = SMALL + '\n[sweep.grid]\n"joint_limits.mu" = [20, 200]\n'
+
+
+@pytest.fixture(scope="module")
+def finished_sweep(tmp_path_factory):
+    """A finished sweep's results directory and config (never modified: copy it first)."""
+    root = tmp_path_factory.mktemp("sweep")
+    cfg = root / "sweep.toml"
+    cfg.write_text(SWEEP)
+    out = root / "sweep"
+    res = invoke("sweep", cfg, "--out", out, "-q", "-j", "1")
+    assert res.exit_code == 0, res.output
+    return cfg, out
+
+
+@pytest.mark.parametrize(
+    ("edit", "fragment"),
+    [
+        (lambda d: d.pop("row"), "field 'row' missing"),
+        (lambda d: d.update(row=[1]), "field 'row' missing or not an object"),
+        (lambda d: d["row"].pop("status"), "field 'row.status' missing"),
+        (lambda d: d["row"].update(status=3), "field 'row.status' must be a string"),
+        (lambda d: d["row"].update(steps="many"), "field 'row.steps' must be a number"),
+        (lambda d: d.update(events={}), "field 'events'"),
+    ],
+)
+def test_sweep_case_file_without_its_row_is_a_one_line_error(
+    finished_sweep, tmp_path, edit, fragment
+):
+    cfg, done = finished_sweep
+    out = copy_of(done, tmp_path, "sweep")
+    case = sorted((out / "cases").glob("*.json"))[0]
+    data = json.loads(case.read_text())
+    edit(data)
+    case.write_text(json.dumps(data))
+    result = invoke("sweep", cfg, "--out", out, "-q", "-j", "1", "--resume")
+    assert_one_line_error(result, case.name, fragment, "--resume")

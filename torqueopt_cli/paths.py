@@ -8,9 +8,11 @@ goes through `safe_component` (one file-name component, never a path) and
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
+from collections.abc import Iterator
 from pathlib import Path
 
 from .exceptions import ResultsError
@@ -76,6 +78,22 @@ def inside(folder: str | Path, name: str) -> Path:
     return path
 
 
+@contextlib.contextmanager
+def reading(where: str | Path) -> Iterator[None]:
+    """Turn an `OSError` raised while reading (e.g. a folder one may not enter) into a
+    `ResultsError` naming the file and the reason.
+
+    Args:
+        where: What is being read (named when the error does not say which file).
+    """
+    try:
+        yield
+    except OSError as exc:
+        raise ResultsError(
+            str(exc.filename or where), f"cannot read: {exc.strerror or exc}"
+        ) from None
+
+
 def _first_existing(path: Path) -> Path:
     """`path` or its nearest ancestor that exists."""
     for candidate in (path, *path.parents):
@@ -128,4 +146,4 @@ def check_output_file(path: str | Path) -> Path:
 
 
 __all__ = ["HASH_DIGITS", "MAX_COMPONENT", "check_output_file", "inside", "make_dir",
-           "safe_component"]  # fmt: skip
+           "reading", "safe_component"]  # fmt: skip

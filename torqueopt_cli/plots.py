@@ -41,12 +41,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from pydantic import ValidationError  # noqa: E402
 
 from .config import JointLimitsConfig  # noqa: E402
 from .exceptions import ResultsError, TorqueoptError  # noqa: E402
-from .paths import inside, make_dir, safe_component  # noqa: E402
+from .paths import inside, make_dir, reading, safe_component  # noqa: E402
 from .reports import plain_text  # noqa: E402
-from .results import atomic_write_bytes, timeseries_name  # noqa: E402
+from .results import (  # noqa: E402
+    atomic_write_bytes,
+    read_summary,
+    read_timeseries,
+    timeseries_name,
+)
 from .simulation import critical_boundaries  # noqa: E402
 
 #: Fixed colour of each known method, the same in every figure.
@@ -153,30 +159,47 @@ class Run:
 
 
 def _read_config(results_dir: Path) -> dict:
+    """The results' ``config.toml``: its robot table and its scenarios by name.
+
+    Raises:
+        ResultsError: Missing, unreadable, or a robot or scenarios entry of the wrong type.
+    """
     path = results_dir / "config.toml"
-    if not path.is_file():
+    with reading(path):
+        found = path.is_file()
+    if not found:
         raise ResultsError(str(path), "no config.toml here (not a torqueopt results directory)")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        cfg = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+    for key in ("robot", "joint_limits"):
+        if not isinstance(cfg.get(key, {}), dict):
+            raise ResultsError(str(path), f"'{key}' must be a table")
+    scenarios = cfg.get("scenarios", [])
+    if not isinstance(scenarios, list) or not all(
+        isinstance(sc, dict) and isinstance(sc.get("name"), str) for sc in scenarios
+    ):
+        raise ResultsError(str(path), "'scenarios' must be an array of tables with a name")
+    for sc in scenarios:
+        for key in ("joint_limits", "trajectory"):
+            if not isinstance(sc.get(key, {}), dict):
+                raise ResultsError(str(path), f"scenario '{sc['name']}': '{key}' must be a table")
+    return cfg
 
 
-def _robot_limits(results_dir: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]:
+def _robot_limits(results_dir: Path, cfg: dict, meta: dict) -> tuple[np.ndarray, np.ndarray]:
     from .robots import BUILTIN_ROBOTS, load_robot
 
     rc = cfg.get("robot", {})
     name = str(rc.get("name", "puma560"))
     if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
         base = results_dir
-        meta = results_dir / "metadata.json"
-        if meta.is_file():
-            try:
-                cfg_path = json.loads(meta.read_text(encoding="utf-8")).get("config_path")
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                cfg_path = None
-            if cfg_path:
-                base = Path(cfg_path).parent
+        cfg_path = meta.get("config_path")
+        if cfg_path:
+            base = Path(cfg_path).parent
         name = str(base / name)
     robot = load_robot(
         name,
@@ -185,6 +208,18 @@ def _robot_limits(results_dir: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]
         rotor_inertia=rc.get("rotor_inertia", True),
     )
     return np.asarray(robot.lower, dtype=float), np.asarray(robot.upper, dtype=float)
+
+
+def _limits(path: Path, scenario: str, table: dict) -> JointLimitsConfig:
+    """A scenario's joint-limit settings from the results' config.toml."""
+    try:
+        return JointLimitsConfig(**table)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(map(str, first["loc"]))
+        raise ResultsError(
+            str(path), f"scenario '{scenario}': joint_limits.{field}: {first['msg'].lower()}"
+        ) from None
 
 
 def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> list[Run]:
@@ -196,21 +231,21 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
         methods: Keep only these method labels (default: all).
 
     Raises:
-        ResultsError: Not a results directory, or no time series in it.
+        ResultsError: Not a results directory, a malformed summary, metadata,
+            config or time series, or no time series in it.
     """
     results_dir = Path(results_dir)
     summary_path = results_dir / "summary.csv"
-    if not summary_path.is_file():
+    with reading(results_dir):
+        found = summary_path.is_file()
+    if not found:
         raise ResultsError(
             str(results_dir), "no summary.csv here (not a torqueopt results directory)"
         )
     cfg = _read_config(results_dir)
+    summary, meta = read_summary(results_dir)
     try:
-        summary = pd.read_csv(summary_path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(summary_path), f"not a readable CSV ({exc})") from None
-    try:
-        lower, upper = _robot_limits(results_dir, cfg)
+        lower, upper = _robot_limits(results_dir, cfg, meta)
     except TorqueoptError as exc:
         raise ResultsError(
             str(results_dir / "config.toml"), f"cannot load the robot: {exc}"
@@ -218,18 +253,23 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
     scenarios = {s["name"]: s for s in cfg.get("scenarios", [])}
     wanted = None if methods is None else list(methods)
     runs = []
-    for row in summary[["scenario", "method"]].astype(str).to_dict("records"):
+    folder = results_dir / "timeseries"
+    for row in summary[["scenario", "method"]].to_dict("records"):
         scenario, method = row["scenario"], row["method"]
         if wanted is not None and method not in wanted:
             continue
-        path = results_dir / "timeseries" / timeseries_name(scenario, method)
-        if not path.is_file():
+        path = inside(folder, timeseries_name(scenario, method))
+        with reading(path):
+            found = path.is_file()
+        if not found:
             continue
-        frame = pd.read_csv(path)
-        if frame.empty:
-            continue
+        frame = read_timeseries(path, len(lower))
         sc = scenarios.get(scenario, {})
-        limits = JointLimitsConfig(**sc.get("joint_limits", cfg.get("joint_limits", {})))
+        limits = _limits(
+            results_dir / "config.toml",
+            scenario,
+            sc.get("joint_limits", cfg.get("joint_limits", {})),
+        )
         runs.append(
             Run(
                 results_dir, scenario, method, frame, lower, upper, limits, sc.get("trajectory", {})
@@ -721,11 +761,12 @@ def _parting_time(runs: list[Run], joint: int, tol: float = 1e-3) -> float | Non
 
 def _results_dirs(root: Path) -> list[Path]:
     """`root` itself when it is a results directory, else its result sub-directories."""
-    if (root / "summary.csv").is_file():
-        return [root]
-    if not root.is_dir():
-        raise ResultsError(str(root), "no such directory")
-    subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
+    with reading(root):
+        if (root / "summary.csv").is_file():
+            return [root]
+        if not root.is_dir():
+            raise ResultsError(str(root), "no such directory")
+        subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
     if not subs:
         raise ResultsError(str(root), "no summary.csv here or in its sub-directories "
                            "(not a torqueopt results directory)")  # fmt: skip

@@ -14,6 +14,7 @@ import contextlib
 import errno
 import functools
 import json
+import math
 import os
 import platform
 import secrets
@@ -31,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from .exceptions import ResultsError
-from .paths import make_dir, safe_component
+from .paths import make_dir, reading, safe_component
 
 SCHEMA_VERSION = 1
 
@@ -88,6 +89,47 @@ TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
 TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
 #: Columns that results written by earlier versions may lack.
 OPTIONAL_COLUMNS = ("loop",)
+#: Values of the summary's ``status`` column (the README's "Statuses").
+STATUSES = ("ok", "infeasible", "singular", "unreachable", "no_equilibrium", "diverged", "error")
+#: Values of the summary's ``loop`` column.
+LOOPS = ("compiled", "hybrid", "python")
+#: Summary columns that are magnitudes, durations or counts, never negative (the limit
+#: margin is signed: negative when a limit is violated).
+NON_NEGATIVE_COLUMNS = tuple(
+    c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS and c != "min_limit_margin_rad"
+)
+#: Summary columns that hold whole numbers.
+INTEGER_COLUMNS = ("steps",)
+#: Event columns that hold text, and the values of ``side``.
+EVENT_TEXT_COLUMNS = ("scenario", "method", "side")
+EVENT_SIDES = ("lower", "upper")
+#: Columns of a sweep's summary that hold text whatever they look like (its grid columns
+#: are read as numbers when every value is written as torqueopt writes a number).
+SWEEP_TEXT_COLUMNS = ("case_id", "task_kind")
+#: Fields of ``metadata.json`` that torqueopt writes and reads, and their JSON types
+#: (absent fields are accepted: results of earlier versions may lack some).
+METADATA_TYPES: dict[str, tuple[type, ...]] = {
+    "schema_version": (int,),
+    "created": (str,),
+    "config_sha256": (str,),
+    "git_commit": (str,),
+    "python": (str,),
+    "platform": (str,),
+    "machine": (str,),
+    "cpu_count": (int, type(None)),
+    "packages": (dict,),
+    "config_name": (str,),
+    "config_path": (str, type(None)),
+    "robot": (str,),
+    "cases": (int,),
+    "failed": (int,),
+    "sweep": (dict,),
+}
+#: Texts read as a missing number (pandas' defaults): a summary writes NaN as an empty field.
+NA_TEXTS = frozenset(
+    ["", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN",
+     "<NA>", "N/A", "NA", "NULL", "NaN", "None", "n/a", "nan", "null"]
+)  # fmt: skip
 
 
 #: Attempts at a fresh temporary name before giving up (each is 64 random bits).
@@ -309,71 +351,298 @@ def timeseries_name(scenario: str, method: str) -> str:
     return f"{safe_component(scenario)}__{safe_component(str(method).replace(':', '-'))}.csv"
 
 
+def timeseries_columns(joints: int) -> list[str]:
+    """The time-series columns every position-task run has, for a robot of `joints` joints."""
+    cols = ["t_s"]
+    for prefix, unit in (("q", "rad"), ("qd", "rad_s"), ("qdd", "rad_s2"), ("tau", "Nm")):
+        cols += [f"{prefix}{i + 1}_{unit}" for i in range(joints)]
+    for prefix, unit in (("r_desired", "m"), ("e", "m"), ("edd", "m_s2")):
+        cols += [f"{prefix}_{a}_{unit}" for a in ("x", "y", "z")]
+    return cols
+
+
+def read_timeseries(path: str | Path, joints: int) -> pd.DataFrame:
+    """Read one run's time series and check it.
+
+    Args:
+        path: A ``timeseries/*.csv`` file.
+        joints: The robot's number of joints.
+
+    Returns:
+        The frame, every column numeric (NaN for an empty field).
+
+    Raises:
+        ResultsError: Unreadable, no rows, a missing column (`timeseries_columns`),
+            a joint more than the robot has, a field that is not a number, or a
+            time ``t_s`` that is not finite.
+    """
+    path = Path(path)
+    try:
+        frame = pd.read_csv(path)
+    except OSError as exc:
+        raise ResultsError(
+            str(path), f"cannot read the time series: {exc.strerror or exc}"
+        ) from None
+    except pd.errors.EmptyDataError:
+        raise ResultsError(str(path), "empty time series (no header, no rows)") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise ResultsError(str(path), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+    if frame.empty:
+        raise ResultsError(str(path), "empty time series (no rows)")
+    missing = [c for c in timeseries_columns(joints) if c not in frame.columns]
+    if missing:
+        raise ResultsError(
+            str(path), f"missing column '{missing[0]}' (not a torqueopt time series)"
+        )
+    if f"q{joints + 1}_rad" in frame.columns:
+        raise ResultsError(str(path), f"column 'q{joints + 1}_rad': the robot has {joints} joints")
+    for col in frame.columns:
+        if frame[col].dtype.kind not in "fiu":
+            frame[col] = _numbers(frame.astype({col: str}), col, path)
+    if not np.isfinite(frame["t_s"].to_numpy(dtype=float)).all():
+        bad = ~np.isfinite(frame["t_s"])
+        raise _row_error(path, "t_s", bad, frame, "not a finite time")
+    return frame
+
+
 def expand_results(paths: list[Path]) -> list[Path]:
     """Each path as given, or, for a directory without ``summary.csv``, its sub-directories
     that have one (e.g. ``results/paper`` → one results directory per experiment)."""
     out: list[Path] = []
     for path in map(Path, paths):
         children = []
-        if path.is_dir() and not (path / "summary.csv").exists():
-            children = sorted(p.parent for p in path.glob("*/summary.csv"))
+        with reading(path):
+            if path.is_dir() and not (path / "summary.csv").exists():
+                children = sorted(p.parent for p in path.glob("*/summary.csv"))
         out.extend(children or [path])
     return out
 
 
+def read_json_object(path: Path, what: str) -> dict[str, Any]:
+    """A JSON file that must hold an object.
+
+    Args:
+        path: The file.
+        what: What it is, for messages (e.g. ``"metadata.json"``).
+
+    Raises:
+        ResultsError: Unreadable, not JSON, or not a JSON object.
+    """
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
+    except (ValueError, RecursionError, UnicodeDecodeError):  # JSONDecodeError is a ValueError
+        raise ResultsError(str(path), f"{what} is not valid JSON") from None
+    if not isinstance(data, dict):
+        raise ResultsError(str(path), f"{what} must hold a JSON object, not {_json_type(data)}")
+    return data
+
+
+def _json_type(value: Any) -> str:
+    """The JSON name of a decoded value's type."""
+    if isinstance(value, bool):
+        return "a boolean"
+    names = {dict: "an object", list: "an array", str: "a string", int: "a number",
+             float: "a number", type(None): "null"}  # fmt: skip
+    return names.get(type(value), type(value).__name__)
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """``metadata.json`` of a results directory, type-checked, its schema version supported.
+
+    Raises:
+        ResultsError: Not a JSON object, a field of the wrong type (the field named),
+            or a schema version other than `SCHEMA_VERSION`.
+    """
+    meta = read_json_object(path, "metadata.json")
+    for name, types in METADATA_TYPES.items():
+        if name not in meta:
+            continue
+        value = meta[name]
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            wanted = " or ".join(_json_type(t()) if t is not type(None) else "null" for t in types)
+            raise ResultsError(
+                str(path), f"field '{name}' must be {wanted}, not {_json_type(value)}"
+            )
+    bad = [k for k, v in meta.get("packages", {}).items() if not isinstance(v, str)]
+    if bad:
+        raise ResultsError(str(path), f"field 'packages.{bad[0]}' must be a string (a version)")
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ResultsError(
+            str(path),
+            f"results schema version {version!r} is not supported (expected {SCHEMA_VERSION})",
+        )
+    return meta
+
+
+def _read_text_csv(path: Path, what: str) -> pd.DataFrame:
+    """A CSV file with every field as text, exactly as written (no NA guessing)."""
+    try:
+        return pd.read_csv(path, dtype=str, keep_default_na=False)
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ResultsError(str(path), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+
+
+def _numbers(frame: pd.DataFrame, col: str, path: Path) -> pd.Series:
+    """Column `col` as numbers (NaN for an empty field).
+
+    Raises:
+        ResultsError: A field is not a number (the column and row named).
+    """
+    text = frame[col].str.strip()
+    missing = text.isin(NA_TEXTS)
+    converted = pd.to_numeric(text.where(~missing), errors="coerce")
+    bad = converted.isna() & ~missing
+    if bad.any():
+        raise _row_error(path, col, bad, frame, "not a number")
+    return converted.astype(float)
+
+
+def _row_error(
+    path: Path, col: str, mask: pd.Series, frame: pd.DataFrame, what: str, after: str = ""
+) -> ResultsError:
+    """The error for the first row of `mask` in column `col` (data rows counted from 1)."""
+    row = int(np.flatnonzero(mask.to_numpy())[0])
+    value = frame[col].iloc[row]
+    if isinstance(value, np.generic):
+        value = value.item()
+    return ResultsError(str(path), f"column '{col}' row {row + 1}: {what} ({value!r}){after}")
+
+
+def _check_non_negative(frame: pd.DataFrame, cols, path: Path) -> None:
+    """Columns that cannot be negative (a missing value is accepted)."""
+    for col in cols:
+        negative = frame[col] < 0
+        if negative.any():
+            raise _row_error(path, col, negative, frame, "cannot be negative")
+
+
+def _check_integers(frame: pd.DataFrame, cols, path: Path) -> None:
+    """Columns of whole numbers: int64 when none is missing."""
+    for col in cols:
+        values = frame[col]
+        fractional = values.notna() & (~np.isfinite(values) | (values % 1 != 0))
+        if fractional.any():
+            raise _row_error(path, col, fractional, frame, "not a whole number")
+        huge = values.abs() > 2**53  # beyond exact integers in a float (and near int64's end)
+        if huge.any():
+            raise _row_error(path, col, huge, frame, "out of range")
+        if values.notna().all():
+            frame[col] = values.astype(np.int64)
+
+
+def _check_choice(frame: pd.DataFrame, col: str, allowed, path: Path) -> None:
+    """A text column whose values must be among `allowed`."""
+    unknown = ~frame[col].isin(allowed)
+    if unknown.any():
+        shown = ", ".join(repr(a) for a in allowed)
+        raise _row_error(path, col, unknown, frame, "unknown value", f"; expected one of {shown}")
+
+
+def _written_number(text: str) -> bool:
+    """Whether `text` is a number as torqueopt writes one (``str`` of an int, float repr)."""
+    try:
+        return str(int(text)) == text
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        return False
+    return not math.isnan(value) and repr(value) == text
+
+
+def _extra_column(frame: pd.DataFrame, col: str) -> pd.Series:
+    """A column outside the schema (a sweep's grid column): numbers if every non-empty
+    field is a number as torqueopt writes it, else text exactly as written."""
+    text = frame[col]
+    if col in SWEEP_TEXT_COLUMNS:
+        return text
+    present = text[text != ""]
+    if all(_written_number(v) for v in present):
+        return pd.to_numeric(text.where(text != ""), errors="coerce")
+    return text
+
+
 def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a results directory or a summary CSV and check its schema.
+
+    Text columns (`TEXT_COLUMNS`, a sweep's `SWEEP_TEXT_COLUMNS`) come back
+    exactly as written: a scenario named ``null``, ``NA``, ``nan``, ``007`` or
+    ``1e3`` stays that string. Numeric columns are numbers (NaN for an empty
+    field); `NON_NEGATIVE_COLUMNS` are not negative, `INTEGER_COLUMNS` whole,
+    ``status`` one of `STATUSES` and ``loop`` one of `LOOPS`. Columns outside the
+    schema (a sweep's grid columns) are numbers when every field is a number as
+    torqueopt writes it, else text.
 
     Returns:
         The summary frame and the metadata (empty when there is none).
 
     Raises:
         ResultsError: Missing file, not a CSV, missing columns, wrong types or
-            an incompatible schema version.
+            values, malformed ``metadata.json`` or an incompatible schema
+            version; the message names the file, and the column and row or the
+            field.
     """
     path = Path(path)
     meta: dict[str, Any] = {}
-    if path.is_dir():
-        summary = path / "summary.csv"
-        meta_path = path / "metadata.json"
-    else:
-        summary = path
-        meta_path = path.parent / "metadata.json"
-    if not summary.is_file():
-        raise ResultsError(str(summary), "no summary.csv here (not a torqueopt results directory)")
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise ResultsError(str(meta_path), "metadata.json is not valid JSON") from None
-        version = meta.get("schema_version")
-        if version != SCHEMA_VERSION:
+    with reading(path):
+        if path.is_dir():
+            summary = path / "summary.csv"
+            meta_path = path / "metadata.json"
+        else:
+            summary = path
+            meta_path = path.parent / "metadata.json"
+        if not summary.is_file():
             raise ResultsError(
-                str(meta_path),
-                f"results schema version {version!r} is not supported (expected {SCHEMA_VERSION})",
+                str(summary), "no summary.csv here (not a torqueopt results directory)"
             )
-    try:
-        frame = pd.read_csv(summary, keep_default_na=True)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ResultsError(
-            str(summary), f"not a readable CSV ({str(exc).splitlines()[0]})"
-        ) from None
+        has_meta = meta_path.is_file()
+    if has_meta:
+        meta = read_metadata(meta_path)
+    frame = _read_text_csv(summary, "summary.csv")
     missing = [c for c in SUMMARY_COLUMNS if c not in frame.columns and c not in OPTIONAL_COLUMNS]
     if missing:
         raise ResultsError(str(summary), f"missing column '{missing[0]}' (not a torqueopt summary)")
     numeric = [c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS]
     for col in numeric:
-        converted = pd.to_numeric(frame[col], errors="coerce")
-        bad = converted.isna() & frame[col].notna()
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0])
-            raise ResultsError(
-                str(summary),
-                f"column '{col}' row {row + 1}: not a number ({frame[col].iloc[row]!r})",
-            )
-        frame[col] = converted
-    frame["scenario"] = frame["scenario"].astype(str)
-    frame["method"] = frame["method"].astype(str)
-    frame["status"] = frame["status"].astype(str)
-    frame["message"] = frame["message"].fillna("").astype(str)
+        frame[col] = _numbers(frame, col, summary)
+    _check_non_negative(frame, NON_NEGATIVE_COLUMNS, summary)
+    _check_integers(frame, INTEGER_COLUMNS, summary)
+    _check_choice(frame, "status", STATUSES, summary)
+    if "loop" in frame.columns:
+        _check_choice(frame, "loop", ("", *LOOPS), summary)
+    for col in frame.columns:
+        if col not in SUMMARY_COLUMNS:
+            frame[col] = _extra_column(frame, col)
     return frame, meta
+
+
+def read_events(path: str | Path) -> pd.DataFrame:
+    """Read an ``events.csv`` and check it (text columns exactly as written).
+
+    Raises:
+        ResultsError: Not a CSV, a missing column, a field that is not a number,
+            a negative time or joint number, or an unknown ``side``.
+    """
+    path = Path(path)
+    frame = _read_text_csv(path, "events.csv")
+    missing = [c for c in EVENT_COLUMNS if c not in frame.columns]
+    if missing:
+        raise ResultsError(
+            str(path), f"missing column '{missing[0]}' (not a torqueopt events file)"
+        )
+    for col in EVENT_COLUMNS:
+        if col not in EVENT_TEXT_COLUMNS:
+            frame[col] = _numbers(frame, col, path)
+    _check_non_negative(frame, ("joint", "enter_s", "reverse_s", "leave_s"), path)
+    _check_integers(frame, ("joint",), path)
+    _check_choice(frame, "side", EVENT_SIDES, path)
+    for col in frame.columns:
+        if col not in EVENT_COLUMNS:
+            frame[col] = _extra_column(frame, col)
+    return frame

@@ -27,12 +27,15 @@ import pandas as pd
 import tomli_w
 
 from .exceptions import ConfigError, ResultsError
-from .paths import inside, safe_component
+from .paths import inside, reading, safe_component
 from .results import (
     EVENT_COLUMNS,
+    OPTIONAL_COLUMNS,
     SUMMARY_COLUMNS,
+    TEXT_COLUMNS,
     atomic_write_text,
     metadata,
+    read_json_object,
     read_summary,
     write_csv,
 )
@@ -132,11 +135,20 @@ class SweepStore:
         atomic_write_text(self.case_path(case.case_id), json.dumps(data, indent=1) + "\n")
 
     def read_case(self, case_id: str) -> dict[str, Any]:
+        """A case file, checked: an object with its id, a ``row`` and its ``events``.
+
+        Raises:
+            ResultsError: Unreadable, not a JSON object, or a field missing or of the
+                wrong type (the field named).
+        """
         path = self.case_path(case_id)
-        try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ResultsError(str(path), f"unreadable case file ({exc})") from None
+        data = read_json_object(path, "case file")
+        problem = _case_problem(data, case_id)
+        if problem:
+            raise ResultsError(
+                str(path), f"{problem}; delete the file and run the sweep with --resume to redo it"
+            )
+        return data
 
     def gather(self, plan: SweepPlan) -> tuple[pd.DataFrame, pd.DataFrame]:
         """Summary and events frames of the plan's cases, in plan order.
@@ -191,6 +203,30 @@ class SweepStore:
         """Number of case files that belong to no case of `plan` (ignored)."""
         planned = {c.case_id for c in plan.cases}
         return sum(1 for p in self.cases_dir.glob("*.json") if p.stem not in planned)
+
+
+def _case_problem(data: dict[str, Any], case_id: str) -> str | None:
+    """What is wrong with a case file's contents (the field named), or None."""
+    if data.get("case_id") != case_id:
+        return f"field 'case_id' must be {case_id!r}"
+    row = data.get("row")
+    if not isinstance(row, dict):
+        return "field 'row' missing or not an object"
+    for col in SUMMARY_COLUMNS:
+        if col not in row:
+            if col in OPTIONAL_COLUMNS:
+                continue
+            return f"field 'row.{col}' missing"
+        value = row[col]
+        if col in TEXT_COLUMNS:
+            if not isinstance(value, str):
+                return f"field 'row.{col}' must be a string"
+        elif isinstance(value, bool) or not isinstance(value, int | float | type(None)):
+            return f"field 'row.{col}' must be a number or null"
+    events = data.get("events")
+    if not isinstance(events, list) or not all(isinstance(e, dict) for e in events):
+        return "field 'events' missing or not an array of objects"
+    return None
 
 
 # --------------------------------------------------------------------------- report
@@ -276,7 +312,10 @@ def read_sweep_summary(out: Path) -> pd.DataFrame:
         ResultsError: Not a results directory (or an unfinished sweep: run it with --resume).
     """
     out = Path(out)
-    if out.is_dir() and not (out / "summary.csv").exists() and (out / "cases").is_dir():
+    with reading(out):
+        unfinished = out.is_dir() and not (out / "summary.csv").exists()
+        unfinished = unfinished and (out / "cases").is_dir()
+    if unfinished:
         raise ResultsError(
             str(out), "the sweep has not finished (no summary.csv); complete it with --resume"
         )
