@@ -220,6 +220,29 @@ def test_atomic_write_errors_name_the_path_and_the_reason(tmp_path):
     assert [p.name for p in (tmp_path / "new" / "sub").iterdir()] == ["out.csv"]
 
 
+def test_a_named_pipe_or_device_is_written_in_place_not_replaced(tmp_path):
+    """``compare -o /dev/null`` (or a pipe) writes into it: a rename over it would have
+    replaced the device node by a regular file (as root, /dev/null itself)."""
+    import threading
+
+    from torqueopt_cli.results import atomic_write_text
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()), daemon=True)
+    reader.start()
+    atomic_write_text(fifo, "a,b\n")
+    reader.join(timeout=60)
+    assert got == ["a,b\n"] and stat.S_ISFIFO(fifo.stat().st_mode)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["pipe"]  # no temporary left
+    if AS_ROOT:  # a null device of our own (mknod needs root), never the system's
+        null = tmp_path / "null"
+        os.mknod(null, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+        atomic_write_text(null, "nothing\n")
+        assert stat.S_ISCHR(null.stat().st_mode)
+
+
 @needs_non_root
 def test_atomic_write_into_a_read_only_folder(tmp_path):
     from torqueopt_cli.exceptions import ResultsError

@@ -19,6 +19,7 @@ import os
 import platform
 import secrets
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -144,6 +145,10 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     so that a reader sees either the old file or the whole new one. Missing
     parent folders are created (their modes follow the umask too).
 
+    An existing target that is not a regular file (``/dev/null``, a named pipe,
+    ``/dev/stdout``) is written in place: renaming over it would replace the
+    device or pipe itself by a regular file.
+
     Raises:
         ResultsError: `path` is a folder, a part of it is a file, or the file
             cannot be written; the message names the path and the reason
@@ -152,6 +157,13 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     if path.is_dir():
         raise ResultsError(str(path), "is a folder; give a file name")
+    if _is_special_file(path):
+        try:
+            with open(path, "wb") as fh:
+                fh.write(data)
+        except OSError as exc:
+            raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
+        return
     make_dir(path.parent)
     try:
         fd, tmp = _create_temporary(path)
@@ -169,6 +181,15 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if isinstance(exc, OSError):
             raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
         raise
+
+
+def _is_special_file(path: Path) -> bool:
+    """Whether `path` exists (links followed) and is neither a regular file nor a folder."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
 
 
 def _create_temporary(path: Path) -> tuple[int, str]:
