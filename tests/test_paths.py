@@ -169,6 +169,20 @@ def test_plot_writes_only_inside_its_figures_folder(results, tmp_path):
         assert not p.name.startswith((".", "-")) and "\n" not in p.name
 
 
+def test_plot_refuses_a_figures_link_that_leads_out_of_the_results(results, tmp_path):
+    res = copy_of(results, tmp_path)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (res / "figures").symlink_to(elsewhere, target_is_directory=True)
+    assert_one_line_error(invoke("plot", res), "figures", "resolves outside")
+    assert not list(elsewhere.iterdir())
+    (res / "figures").unlink()
+    (res / "figures").mkdir()
+    (res / "figures" / "line_path.png").symlink_to(elsewhere / "line_path.png")
+    assert_one_line_error(invoke("plot", res, "--format", "png"), "line_path.png", "outside")
+    assert not list(elsewhere.iterdir())
+
+
 def test_timeseries_names_of_two_runs_never_collide(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(SMALL + '[[methods]]\nname = "pseudoinverse"\nlabel = "qp-daqp"\n')

@@ -662,7 +662,7 @@ def plot_results(
         ResultsError: Not a results directory, or no time series.
     """
     results_dir = Path(results_dir)
-    out = Path(out_dir) if out_dir is not None else results_dir / "figures"
+    out = Path(out_dir) if out_dir is not None else inside(results_dir, "figures")
     figures = _figures(kinds)
     runs = load_runs(results_dir, methods)
     formats = tuple(formats)
@@ -837,7 +837,8 @@ def plot_tree(
     """
     figures = _figures(kinds)
     root = Path(root)
-    out = Path(out_dir) if out_dir is not None else root / "figures"
+    # The default folder is part of the results: refused if it is a link that leads out.
+    out = Path(out_dir) if out_dir is not None else inside(root, "figures")
     dirs = _results_dirs(root)
     tree = dirs != [root]
     wanted = None if methods is None else list(dict.fromkeys(methods))
