@@ -49,6 +49,10 @@ class ConfigError(TorqueoptError):
         shown = f" (got {value!r})" if value is not None else ""
         super().__init__(f"{where}: {reason}{shown}")
 
+    def __reduce__(self):
+        # Rebuilt from its fields when it crosses a process boundary (a worker's error).
+        return (type(self), (self.where, self.reason, self.value))
+
 
 class RobotError(ConfigError):
     """A robot could not be loaded or does not fit the requested task."""
@@ -65,6 +69,10 @@ class ResultsError(TorqueoptError):
         self.path = path
         self.reason = reason
         super().__init__(f"{path}: {reason}")
+
+    def __reduce__(self):
+        # Rebuilt from its fields when it crosses a process boundary (a worker's error).
+        return (type(self), (self.path, self.reason))
 
 
 class CompareError(TorqueoptError):
@@ -87,3 +95,6 @@ class StepFailure(TorqueoptError):
         self.status = Status(status)
         self.message = message
         super().__init__(f"{status}: {message}")
+
+    def __reduce__(self):
+        return (type(self), (self.status, self.message))

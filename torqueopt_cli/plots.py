@@ -25,6 +25,7 @@ samples, keeping each stretch's extremes, to keep the files small.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import tomllib
@@ -40,11 +41,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from pydantic import ValidationError  # noqa: E402
 
 from .config import JointLimitsConfig  # noqa: E402
 from .exceptions import ResultsError, TorqueoptError  # noqa: E402
 from .limits import critical_boundaries  # noqa: E402
-from .results import timeseries_name  # noqa: E402
+from .paths import inside, make_dir, reading, safe_component  # noqa: E402
+from .reports import plain_text  # noqa: E402
+from .results import (  # noqa: E402
+    atomic_write_bytes,
+    read_summary,
+    read_timeseries,
+    timeseries_name,
+)
 
 #: Fixed colour of each known method, the same in every figure.
 METHOD_COLOURS: dict[str, str] = {
@@ -150,30 +159,47 @@ class Run:
 
 
 def _read_config(results_dir: Path) -> dict:
+    """The results' ``config.toml``: its robot table and its scenarios by name.
+
+    Raises:
+        ResultsError: Missing, unreadable, or a robot or scenarios entry of the wrong type.
+    """
     path = results_dir / "config.toml"
-    if not path.is_file():
+    with reading(path):
+        found = path.is_file()
+    if not found:
         raise ResultsError(str(path), "no config.toml here (not a torqueopt results directory)")
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        cfg = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+    for key in ("robot", "joint_limits"):
+        if not isinstance(cfg.get(key, {}), dict):
+            raise ResultsError(str(path), f"'{key}' must be a table")
+    scenarios = cfg.get("scenarios", [])
+    if not isinstance(scenarios, list) or not all(
+        isinstance(sc, dict) and isinstance(sc.get("name"), str) for sc in scenarios
+    ):
+        raise ResultsError(str(path), "'scenarios' must be an array of tables with a name")
+    for sc in scenarios:
+        for key in ("joint_limits", "trajectory"):
+            if not isinstance(sc.get(key, {}), dict):
+                raise ResultsError(str(path), f"scenario '{sc['name']}': '{key}' must be a table")
+    return cfg
 
 
-def _robot_limits(results_dir: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]:
+def _robot_limits(results_dir: Path, cfg: dict, meta: dict) -> tuple[np.ndarray, np.ndarray]:
     from .robots import BUILTIN_ROBOTS, load_robot
 
     rc = cfg.get("robot", {})
     name = str(rc.get("name", "puma560"))
     if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
         base = results_dir
-        meta = results_dir / "metadata.json"
-        if meta.is_file():
-            try:
-                cfg_path = json.loads(meta.read_text(encoding="utf-8")).get("config_path")
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                cfg_path = None
-            if cfg_path:
-                base = Path(cfg_path).parent
+        cfg_path = meta.get("config_path")
+        if cfg_path:
+            base = Path(cfg_path).parent
         name = str(base / name)
     robot = load_robot(
         name,
@@ -182,6 +208,18 @@ def _robot_limits(results_dir: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]
         rotor_inertia=rc.get("rotor_inertia", True),
     )
     return np.asarray(robot.lower, dtype=float), np.asarray(robot.upper, dtype=float)
+
+
+def _limits(path: Path, scenario: str, table: dict) -> JointLimitsConfig:
+    """A scenario's joint-limit settings from the results' config.toml."""
+    try:
+        return JointLimitsConfig(**table)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        field = ".".join(map(str, first["loc"]))
+        raise ResultsError(
+            str(path), f"scenario '{scenario}': joint_limits.{field}: {first['msg'].lower()}"
+        ) from None
 
 
 def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> list[Run]:
@@ -193,21 +231,21 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
         methods: Keep only these method labels (default: all).
 
     Raises:
-        ResultsError: Not a results directory, or no time series in it.
+        ResultsError: Not a results directory, a malformed summary, metadata,
+            config or time series, or no time series in it.
     """
     results_dir = Path(results_dir)
     summary_path = results_dir / "summary.csv"
-    if not summary_path.is_file():
+    with reading(results_dir):
+        found = summary_path.is_file()
+    if not found:
         raise ResultsError(
             str(results_dir), "no summary.csv here (not a torqueopt results directory)"
         )
     cfg = _read_config(results_dir)
+    summary, meta = read_summary(results_dir)
     try:
-        summary = pd.read_csv(summary_path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(summary_path), f"not a readable CSV ({exc})") from None
-    try:
-        lower, upper = _robot_limits(results_dir, cfg)
+        lower, upper = _robot_limits(results_dir, cfg, meta)
     except TorqueoptError as exc:
         raise ResultsError(
             str(results_dir / "config.toml"), f"cannot load the robot: {exc}"
@@ -215,18 +253,23 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
     scenarios = {s["name"]: s for s in cfg.get("scenarios", [])}
     wanted = None if methods is None else list(methods)
     runs = []
-    for row in summary[["scenario", "method"]].astype(str).to_dict("records"):
+    folder = results_dir / "timeseries"
+    for row in summary[["scenario", "method"]].to_dict("records"):
         scenario, method = row["scenario"], row["method"]
         if wanted is not None and method not in wanted:
             continue
-        path = results_dir / "timeseries" / timeseries_name(scenario, method)
-        if not path.is_file():
+        path = inside(folder, timeseries_name(scenario, method))
+        with reading(path):
+            found = path.is_file()
+        if not found:
             continue
-        frame = pd.read_csv(path)
-        if frame.empty:
-            continue
+        frame = read_timeseries(path, len(lower))
         sc = scenarios.get(scenario, {})
-        limits = JointLimitsConfig(**sc.get("joint_limits", cfg.get("joint_limits", {})))
+        limits = _limits(
+            results_dir / "config.toml",
+            scenario,
+            sc.get("joint_limits", cfg.get("joint_limits", {})),
+        )
         runs.append(
             Run(
                 results_dir, scenario, method, frame, lower, upper, limits, sc.get("trajectory", {})
@@ -274,18 +317,31 @@ def _keep(y: np.ndarray) -> np.ndarray:
     return np.unique(idx)
 
 
+def _stem(run: Run, kind: str) -> str:
+    """File stem of a per-scenario figure: the scenario as one safe name, then the kind."""
+    return f"{safe_component(run.scenario)}_{kind}"
+
+
 def _save(fig, out_dir: Path, stem: str, formats: Iterable[str]) -> list[Path]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for fmt in formats:
-        path = out_dir / f"{stem}.{fmt}"
-        tmp = out_dir / f".{stem}.tmp.{fmt}"
-        fig.savefig(
-            tmp, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
-        )
-        tmp.replace(path)
-        paths.append(path)
-    plt.close(fig)
+    """Write `fig` as ``out_dir/<stem>.<format>`` for each format, each file atomically.
+
+    Raises:
+        ResultsError: The folder or a file cannot be written, or a name would leave
+            `out_dir`.
+    """
+    try:
+        make_dir(out_dir)
+        paths = []
+        for fmt in formats:
+            path = inside(out_dir, f"{stem}.{fmt}")
+            buf = io.BytesIO()
+            fig.savefig(
+                buf, dpi=100, format=fmt, metadata={"CreationDate": None} if fmt == "pdf" else None
+            )
+            atomic_write_bytes(path, buf.getvalue())
+            paths.append(path)
+    finally:
+        plt.close(fig)
     return paths
 
 
@@ -316,7 +372,7 @@ def _fit_ylim(
     pad = 0.06 * (hi - lo) if hi > lo else max(abs(hi), 1e-12) * 0.1 + 1e-15
     ax.set_ylim(lo - pad, hi + pad)
     if clipped:
-        ax.text(0.01, 0.98, "off scale: " + ", ".join(dict.fromkeys(clipped)),
+        ax.text(0.01, 0.98, plain_text("off scale: " + ", ".join(dict.fromkeys(clipped))),
                 transform=ax.transAxes, ha="left", va="top", fontsize=6,
                 color="#555555")  # fmt: skip
 
@@ -334,13 +390,13 @@ def _legend(fig, runs: list[Run], extra: list[tuple[str, dict]] = ()) -> None:
         st = method_style(r.method)
         st.pop("zorder", None)
         handles.append(plt.Line2D([], [], **st))
-        labels.append(r.method)
+        labels.append(plain_text(r.method))
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=7,
                frameon=False)  # fmt: skip
 
 
 def _title(fig, run: Run, what: str) -> None:
-    fig.suptitle(f"{run.scenario}: {what}  [{run.limits_label()}]", fontsize=10)
+    fig.suptitle(f"{plain_text(run.scenario)}: {what}  [{run.limits_label()}]", fontsize=10)
 
 
 def _near_limits(y: np.ndarray, lo: float, hi: float, e_lo: float, e_hi: float) -> list[float]:
@@ -402,7 +458,7 @@ def plot_path(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _title(fig, ref, "tool-tip path")
     _legend(fig, runs, [("desired", DESIRED_STYLE)])
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_path", formats)
+    return _save(fig, out_dir, _stem(ref, "path"), formats)
 
 
 def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -420,7 +476,7 @@ def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
             ax_p.plot(t[k], e[k], color=colour, ls=dashes[a], lw=1.0, label=f"$e_{a}$")
             ax_a.plot(t[kk], edd[kk], color=colour, ls=dashes[a], lw=1.0,
                       label=rf"$\ddot e_{a}$")  # fmt: skip
-        ax_p.set_ylabel(f"{r.method}\ne [mm]", fontsize=8)
+        ax_p.set_ylabel(f"{plain_text(r.method)}\ne [mm]", fontsize=8)
         ax_a.set_ylabel("ë [mm/s²]", fontsize=8)
         for ax in (ax_p, ax_a):
             ax.grid(alpha=0.3)
@@ -432,7 +488,7 @@ def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     axes[-1, 1].set_xlabel("t [s]")
     _title(fig, ref, "tracking errors (desired − actual)")
     fig.tight_layout(rect=(0, 0, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_errors", formats)
+    return _save(fig, out_dir, _stem(ref, "errors"), formats)
 
 
 def _joint_grid(n: int, figsize=(11, 6.5)):
@@ -474,7 +530,7 @@ def plot_joints(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _legend(fig, runs, [("limit θ±", {"color": LIMIT_COLOUR, "linewidth": 0.9}),
                         ("critical area", band)])  # fmt: skip
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_joints", formats)
+    return _save(fig, out_dir, _stem(ref, "joints"), formats)
 
 
 def plot_joint_rates(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -503,7 +559,7 @@ def plot_joint_rates(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Pa
     _title(fig, ref, "joint velocities and accelerations")
     _legend(fig, runs)
     fig.tight_layout(rect=(0, 0.04, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_joint_rates", formats)
+    return _save(fig, out_dir, _stem(ref, "joint_rates"), formats)
 
 
 def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -526,7 +582,7 @@ def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     _title(fig, ref, "joint torques")
     _legend(fig, runs)
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
-    return _save(fig, out_dir, f"{ref.scenario}_torques", formats)
+    return _save(fig, out_dir, _stem(ref, "torques"), formats)
 
 
 def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
@@ -546,7 +602,7 @@ def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
             y = r.col(c)
             k = _keep(y)
             ax.plot(r.t[k], y[k], color=cmap(c_i % 10), lw=1.0, label=c)
-        ax_t.set_ylabel(f"{r.method}\nu1…u{m} [N]", fontsize=8)
+        ax_t.set_ylabel(f"{plain_text(r.method)}\nu1…u{m} [N]", fontsize=8)
         ax_j.set_ylabel(f"u{m + 1}…u{len(cols)} [N·m]", fontsize=8)
         for ax in (ax_t, ax_j):
             ax.grid(alpha=0.3)
@@ -557,7 +613,7 @@ def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS) -> list[Path]:
     axes[-1, 1].set_xlabel("t [s]")
     _title(fig, ref, "dual decision variables u")
     fig.tight_layout(rect=(0, 0, 1, 0.95))
-    return _save(fig, out_dir, f"{ref.scenario}_dual", formats)
+    return _save(fig, out_dir, _stem(ref, "dual"), formats)
 
 
 #: The per-scenario figures by kind (`plot --kind`), in drawing order.
@@ -606,7 +662,7 @@ def plot_results(
         ResultsError: Not a results directory, or no time series.
     """
     results_dir = Path(results_dir)
-    out = Path(out_dir) if out_dir is not None else results_dir / "figures"
+    out = Path(out_dir) if out_dir is not None else inside(results_dir, "figures")
     figures = _figures(kinds)
     runs = load_runs(results_dir, methods)
     formats = tuple(formats)
@@ -654,7 +710,7 @@ def plot_joint_comparison(
         where = (
             r.scenario if r.results_dir.name == r.scenario else f"{r.results_dir.name}/{r.scenario}"
         )
-        ax.set_title(f"{where}: {r.limits_label()}", fontsize=8)
+        ax.set_title(f"{plain_text(where)}: {r.limits_label()}", fontsize=8)
         ax.set_ylabel(f"θ{joint} [rad]")
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
@@ -679,7 +735,8 @@ def plot_joint_comparison(
     )
     overlay.grid(alpha=0.3)
     overlay.legend(fontsize=7, loc="upper left", ncol=3, frameon=False)
-    fig.suptitle(f"joint {joint}: effect of the joint-limit settings ({runs[0].method})",
+    fig.suptitle(f"joint {joint}: effect of the joint-limit settings "
+                 f"({plain_text(runs[0].method)})",
                  fontsize=10)  # fmt: skip
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     return _save(fig, out_dir, stem, tuple(formats))
@@ -704,11 +761,12 @@ def _parting_time(runs: list[Run], joint: int, tol: float = 1e-3) -> float | Non
 
 def _results_dirs(root: Path) -> list[Path]:
     """`root` itself when it is a results directory, else its result sub-directories."""
-    if (root / "summary.csv").is_file():
-        return [root]
-    if not root.is_dir():
-        raise ResultsError(str(root), "no such directory")
-    subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
+    with reading(root):
+        if (root / "summary.csv").is_file():
+            return [root]
+        if not root.is_dir():
+            raise ResultsError(str(root), "no such directory")
+        subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
     if not subs:
         raise ResultsError(str(root), "no summary.csv here or in its sub-directories "
                            "(not a torqueopt results directory)")  # fmt: skip
@@ -779,7 +837,8 @@ def plot_tree(
     """
     figures = _figures(kinds)
     root = Path(root)
-    out = Path(out_dir) if out_dir is not None else root / "figures"
+    # The default folder is part of the results: refused if it is a link that leads out.
+    out = Path(out_dir) if out_dir is not None else inside(root, "figures")
     dirs = _results_dirs(root)
     tree = dirs != [root]
     wanted = None if methods is None else list(dict.fromkeys(methods))
@@ -808,7 +867,7 @@ def plot_tree(
             )
     written: list[Path] = []
     for d, runs in loaded:
-        target = out / d.name if tree else out
+        target = inside(out, safe_component(d.name)) if tree else out
         for scenario in dict.fromkeys(r.scenario for r in runs):
             sel = [r for r in runs if r.scenario == scenario]
             for fig in figures:

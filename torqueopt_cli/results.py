@@ -11,12 +11,16 @@ name and renamed.
 from __future__ import annotations
 
 import contextlib
+import errno
 import functools
 import json
+import math
 import os
 import platform
 import re
+import secrets
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -30,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from .exceptions import ResultsError, Status
+from .paths import make_dir, reading, safe_component
 
 SCHEMA_VERSION = 1
 
@@ -86,6 +91,51 @@ TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
 TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
 #: Columns that results written by earlier versions may lack.
 OPTIONAL_COLUMNS = ("loop",)
+#: Values of the summary's ``status`` column (the README's "Statuses").
+STATUSES = tuple(s.value for s in Status)
+#: Values of the summary's ``loop`` column.
+LOOPS = ("compiled", "hybrid", "python")
+#: Summary columns that are magnitudes, durations or counts, never negative (the limit
+#: margin is signed: negative when a limit is violated).
+NON_NEGATIVE_COLUMNS = tuple(
+    c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS and c != "min_limit_margin_rad"
+)
+#: Summary columns that hold whole numbers.
+INTEGER_COLUMNS = ("steps",)
+#: Event columns that hold text, and the values of ``side``.
+EVENT_TEXT_COLUMNS = ("scenario", "method", "side")
+EVENT_SIDES = ("lower", "upper")
+#: Columns of a sweep's summary that hold text whatever they look like (its grid columns
+#: are read as numbers when every value is written as torqueopt writes a number).
+SWEEP_TEXT_COLUMNS = ("case_id", "task_kind")
+#: Fields of ``metadata.json`` that torqueopt writes and reads, and their JSON types
+#: (absent fields are accepted: results of earlier versions may lack some).
+METADATA_TYPES: dict[str, tuple[type, ...]] = {
+    "schema_version": (int,),
+    "created": (str,),
+    "config_sha256": (str,),
+    "git_commit": (str,),
+    "python": (str,),
+    "platform": (str,),
+    "machine": (str,),
+    "cpu_count": (int, type(None)),
+    "packages": (dict,),
+    "config_name": (str,),
+    "config_path": (str, type(None)),
+    "robot": (str,),
+    "cases": (int,),
+    "failed": (int,),
+    "sweep": (dict,),
+}
+#: Texts read as a missing number (pandas' defaults): a summary writes NaN as an empty field.
+NA_TEXTS = frozenset(
+    ["", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN",
+     "<NA>", "N/A", "NA", "NULL", "NaN", "None", "n/a", "nan", "null"]
+)  # fmt: skip
+
+
+#: Attempts at a fresh temporary name before giving up (each is 64 random bits).
+_TMP_ATTEMPTS = 16
 
 
 def columns_markdown() -> str:
@@ -98,24 +148,83 @@ def columns_markdown() -> str:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file by writing a temporary sibling and renaming it over `path`."""
+    """Write a file by writing a temporary sibling and renaming it over `path`.
+
+    The temporary file is created with mode 0o666 less the process umask (as
+    `open` would create it), written, flushed to disk and renamed over `path`,
+    so that a reader sees either the old file or the whole new one. Missing
+    parent folders are created (their modes follow the umask too).
+
+    An existing target that is not a regular file (``/dev/null``, a named pipe,
+    ``/dev/stdout``) is written in place: renaming over it would replace the
+    device or pipe itself by a regular file.
+
+    Raises:
+        ResultsError: `path` is a folder, a part of it is a file, or the file
+            cannot be written; the message names the path and the reason
+            (e.g. "cannot write: Permission denied", "No space left on device").
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    if path.is_dir():
+        raise ResultsError(str(path), "is a folder; give a file name")
+    if _is_special_file(path):
+        try:
+            with open(path, "wb") as fh:
+                fh.write(data)
+        except OSError as exc:
+            raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
+        return
+    make_dir(path.parent)
+    try:
+        fd, tmp = _create_temporary(path)
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise ResultsError(str(path), f"cannot write: {exc.strerror or exc}") from None
         raise
 
 
+def _is_special_file(path: Path) -> bool:
+    """Whether `path` exists (links followed) and is neither a regular file nor a folder."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat.S_ISREG(mode) or stat.S_ISDIR(mode))
+
+
+def _create_temporary(path: Path) -> tuple[int, str]:
+    """A new hidden file beside `path` (``O_EXCL``: never an existing one), opened for writing.
+
+    Unlike `tempfile.mkstemp` (always 0o600), the mode is 0o666 less the umask,
+    applied by the kernel, so results are as readable as any file the user makes.
+    """
+    prefix = f".{path.name[:100]}."
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(_TMP_ATTEMPTS):
+        tmp = str(path.parent / f"{prefix}{secrets.token_hex(8)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no free temporary file name", str(path.parent))
+
+
 def atomic_write_text(path: Path, text: str) -> None:
-    """`atomic_write_bytes` of UTF-8 text (newlines written as given)."""
+    """`atomic_write_bytes` of UTF-8 text (newlines written as given).
+
+    Raises:
+        ResultsError: As `atomic_write_bytes`.
+    """
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
@@ -125,6 +234,9 @@ def write_csv(path: Path, frame: pd.DataFrame) -> None:
     Floats are written as Python's shortest round-trip repr (read back bit for
     bit), NaN as an empty field. An all-numeric frame (the time series) takes a
     path that is several times faster than pandas' writer, same text.
+
+    Raises:
+        ResultsError: As `atomic_write_bytes`.
     """
     if all(dtype.kind in "fiu" for dtype in frame.dtypes) and len(frame.columns):
         atomic_write_text(path, _numeric_csv(frame))
@@ -262,8 +374,66 @@ def timeseries_frame(rec, joint_names: list[str], state_names: list[str] | None)
 
 
 def timeseries_name(scenario: str, method: str) -> str:
-    """File name of one run's time series (':' is not portable in file names)."""
-    return f"{scenario}__{method.replace(':', '-')}.csv"
+    """File name of one run's time series, one safe component (`paths.safe_component`).
+
+    ``:`` (not portable in file names) becomes ``-`` in the method, so ordinary
+    names keep their form: ``line__qp-proxqp.csv``.
+    """
+    return f"{safe_component(scenario)}__{safe_component(str(method).replace(':', '-'))}.csv"
+
+
+def timeseries_columns(joints: int) -> list[str]:
+    """The time-series columns every position-task run has, for a robot of `joints` joints."""
+    cols = ["t_s"]
+    for prefix, unit in (("q", "rad"), ("qd", "rad_s"), ("qdd", "rad_s2"), ("tau", "Nm")):
+        cols += [f"{prefix}{i + 1}_{unit}" for i in range(joints)]
+    for prefix, unit in (("r_desired", "m"), ("e", "m"), ("edd", "m_s2")):
+        cols += [f"{prefix}_{a}_{unit}" for a in ("x", "y", "z")]
+    return cols
+
+
+def read_timeseries(path: str | Path, joints: int) -> pd.DataFrame:
+    """Read one run's time series and check it.
+
+    Args:
+        path: A ``timeseries/*.csv`` file.
+        joints: The robot's number of joints.
+
+    Returns:
+        The frame, every column numeric (NaN for an empty field).
+
+    Raises:
+        ResultsError: Unreadable, no rows, a missing column (`timeseries_columns`),
+            a joint more than the robot has, a field that is not a number, or a
+            time ``t_s`` that is not finite.
+    """
+    path = Path(path)
+    try:
+        frame = pd.read_csv(path)
+    except OSError as exc:
+        raise ResultsError(
+            str(path), f"cannot read the time series: {exc.strerror or exc}"
+        ) from None
+    except pd.errors.EmptyDataError:
+        raise ResultsError(str(path), "empty time series (no header, no rows)") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise ResultsError(str(path), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+    if frame.empty:
+        raise ResultsError(str(path), "empty time series (no rows)")
+    missing = [c for c in timeseries_columns(joints) if c not in frame.columns]
+    if missing:
+        raise ResultsError(
+            str(path), f"missing column '{missing[0]}' (not a torqueopt time series)"
+        )
+    if f"q{joints + 1}_rad" in frame.columns:
+        raise ResultsError(str(path), f"column 'q{joints + 1}_rad': the robot has {joints} joints")
+    for col in frame.columns:
+        if frame[col].dtype.kind not in "fiu":
+            frame[col] = _numbers(frame.astype({col: str}), col, path)
+    if not np.isfinite(frame["t_s"].to_numpy(dtype=float)).all():
+        bad = ~np.isfinite(frame["t_s"])
+        raise _row_error(path, "t_s", bad, frame, "not a finite time")
+    return frame
 
 
 def expand_results(paths: list[Path]) -> list[Path]:
@@ -272,65 +442,238 @@ def expand_results(paths: list[Path]) -> list[Path]:
     out: list[Path] = []
     for path in map(Path, paths):
         children = []
-        if path.is_dir() and not (path / "summary.csv").exists():
-            children = sorted(p.parent for p in path.glob("*/summary.csv"))
+        with reading(path):
+            if path.is_dir() and not (path / "summary.csv").exists():
+                children = sorted(p.parent for p in path.glob("*/summary.csv"))
         out.extend(children or [path])
     return out
 
 
+def read_json_object(path: Path, what: str) -> dict[str, Any]:
+    """A JSON file that must hold an object.
+
+    Args:
+        path: The file.
+        what: What it is, for messages (e.g. ``"metadata.json"``).
+
+    Raises:
+        ResultsError: Unreadable, not JSON, or not a JSON object.
+    """
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
+    except (ValueError, RecursionError, UnicodeDecodeError):  # JSONDecodeError is a ValueError
+        raise ResultsError(str(path), f"{what} is not valid JSON") from None
+    if not isinstance(data, dict):
+        raise ResultsError(str(path), f"{what} must hold a JSON object, not {_json_type(data)}")
+    return data
+
+
+def _json_type(value: Any) -> str:
+    """The JSON name of a decoded value's type."""
+    if isinstance(value, bool):
+        return "a boolean"
+    names = {dict: "an object", list: "an array", str: "a string", int: "a number",
+             float: "a number", type(None): "null"}  # fmt: skip
+    return names.get(type(value), type(value).__name__)
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """``metadata.json`` of a results directory, type-checked, its schema version supported.
+
+    Raises:
+        ResultsError: Not a JSON object, a field of the wrong type (the field named),
+            or a schema version other than `SCHEMA_VERSION`.
+    """
+    meta = read_json_object(path, "metadata.json")
+    for name, types in METADATA_TYPES.items():
+        if name not in meta:
+            continue
+        value = meta[name]
+        if not isinstance(value, types) or (isinstance(value, bool) and bool not in types):
+            wanted = " or ".join(_json_type(t()) if t is not type(None) else "null" for t in types)
+            raise ResultsError(
+                str(path), f"field '{name}' must be {wanted}, not {_json_type(value)}"
+            )
+    bad = [k for k, v in meta.get("packages", {}).items() if not isinstance(v, str)]
+    if bad:
+        raise ResultsError(str(path), f"field 'packages.{bad[0]}' must be a string (a version)")
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ResultsError(
+            str(path),
+            f"results schema version {version!r} is not supported (expected {SCHEMA_VERSION})",
+        )
+    return meta
+
+
+def _read_text_csv(path: Path, what: str) -> pd.DataFrame:
+    """A CSV file with every field as text, exactly as written (no NA guessing)."""
+    try:
+        return pd.read_csv(path, dtype=str, keep_default_na=False)
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ResultsError(str(path), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+
+
+def _numbers(frame: pd.DataFrame, col: str, path: Path) -> pd.Series:
+    """Column `col` as numbers (NaN for an empty field).
+
+    Raises:
+        ResultsError: A field is not a number (the column and row named).
+    """
+    text = frame[col].str.strip()
+    missing = text.isin(NA_TEXTS)
+    converted = pd.to_numeric(text.where(~missing), errors="coerce")
+    bad = converted.isna() & ~missing
+    if bad.any():
+        raise _row_error(path, col, bad, frame, "not a number")
+    return converted.astype(float)
+
+
+def _row_error(
+    path: Path, col: str, mask: pd.Series, frame: pd.DataFrame, what: str, after: str = ""
+) -> ResultsError:
+    """The error for the first row of `mask` in column `col` (data rows counted from 1)."""
+    row = int(np.flatnonzero(mask.to_numpy())[0])
+    value = frame[col].iloc[row]
+    if isinstance(value, np.generic):
+        value = value.item()
+    return ResultsError(str(path), f"column '{col}' row {row + 1}: {what} ({value!r}){after}")
+
+
+def _check_non_negative(frame: pd.DataFrame, cols, path: Path) -> None:
+    """Columns that cannot be negative (a missing value is accepted)."""
+    for col in cols:
+        negative = frame[col] < 0
+        if negative.any():
+            raise _row_error(path, col, negative, frame, "cannot be negative")
+
+
+def _check_integers(frame: pd.DataFrame, cols, path: Path) -> None:
+    """Columns of whole numbers: int64 when none is missing."""
+    for col in cols:
+        values = frame[col]
+        fractional = values.notna() & (~np.isfinite(values) | (values % 1 != 0))
+        if fractional.any():
+            raise _row_error(path, col, fractional, frame, "not a whole number")
+        huge = values.abs() > 2**53  # beyond exact integers in a float (and near int64's end)
+        if huge.any():
+            raise _row_error(path, col, huge, frame, "out of range")
+        if values.notna().all():
+            frame[col] = values.astype(np.int64)
+
+
+def _check_choice(frame: pd.DataFrame, col: str, allowed, path: Path) -> None:
+    """A text column whose values must be among `allowed`."""
+    unknown = ~frame[col].isin(allowed)
+    if unknown.any():
+        shown = ", ".join(repr(a) for a in allowed)
+        raise _row_error(path, col, unknown, frame, "unknown value", f"; expected one of {shown}")
+
+
+def _written_number(text: str) -> bool:
+    """Whether `text` is a number as torqueopt writes one (``str`` of an int, float repr)."""
+    try:
+        return str(int(text)) == text
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        return False
+    return not math.isnan(value) and repr(value) == text
+
+
+def _extra_column(frame: pd.DataFrame, col: str) -> pd.Series:
+    """A column outside the schema (a sweep's grid column): numbers if every non-empty
+    field is a number as torqueopt writes it, else text exactly as written."""
+    text = frame[col]
+    if col in SWEEP_TEXT_COLUMNS:
+        return text
+    present = text[text != ""]
+    if all(_written_number(v) for v in present):
+        return pd.to_numeric(text.where(text != ""), errors="coerce")
+    return text
+
+
 def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Read a results directory or a summary CSV and check its schema.
+
+    Text columns (`TEXT_COLUMNS`, a sweep's `SWEEP_TEXT_COLUMNS`) come back
+    exactly as written: a scenario named ``null``, ``NA``, ``nan``, ``007`` or
+    ``1e3`` stays that string. Numeric columns are numbers (NaN for an empty
+    field); `NON_NEGATIVE_COLUMNS` are not negative, `INTEGER_COLUMNS` whole,
+    ``status`` one of `STATUSES` and ``loop`` one of `LOOPS`. Columns outside the
+    schema (a sweep's grid columns) are numbers when every field is a number as
+    torqueopt writes it, else text.
 
     Returns:
         The summary frame and the metadata (empty when there is none).
 
     Raises:
         ResultsError: Missing file, not a CSV, missing columns, wrong types or
-            an incompatible schema version.
+            values, malformed ``metadata.json`` or an incompatible schema
+            version; the message names the file, and the column and row or the
+            field.
     """
     path = Path(path)
     meta: dict[str, Any] = {}
-    if path.is_dir():
-        summary = path / "summary.csv"
-        meta_path = path / "metadata.json"
-    else:
-        summary = path
-        meta_path = path.parent / "metadata.json"
-    if not summary.is_file():
-        raise ResultsError(str(summary), "no summary.csv here (not a torqueopt results directory)")
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            raise ResultsError(str(meta_path), "metadata.json is not valid JSON") from None
-        version = meta.get("schema_version")
-        if version != SCHEMA_VERSION:
+    with reading(path):
+        if path.is_dir():
+            summary = path / "summary.csv"
+            meta_path = path / "metadata.json"
+        else:
+            summary = path
+            meta_path = path.parent / "metadata.json"
+        if not summary.is_file():
             raise ResultsError(
-                str(meta_path),
-                f"results schema version {version!r} is not supported (expected {SCHEMA_VERSION})",
+                str(summary), "no summary.csv here (not a torqueopt results directory)"
             )
-    try:
-        frame = pd.read_csv(summary, keep_default_na=True)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ResultsError(
-            str(summary), f"not a readable CSV ({str(exc).splitlines()[0]})"
-        ) from None
+        has_meta = meta_path.is_file()
+    if has_meta:
+        meta = read_metadata(meta_path)
+    frame = _read_text_csv(summary, "summary.csv")
     missing = [c for c in SUMMARY_COLUMNS if c not in frame.columns and c not in OPTIONAL_COLUMNS]
     if missing:
         raise ResultsError(str(summary), f"missing column '{missing[0]}' (not a torqueopt summary)")
     numeric = [c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS]
     for col in numeric:
-        converted = pd.to_numeric(frame[col], errors="coerce")
-        bad = converted.isna() & frame[col].notna()
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0])
-            raise ResultsError(
-                str(summary),
-                f"column '{col}' row {row + 1}: not a number ({frame[col].iloc[row]!r})",
-            )
-        frame[col] = converted
-    frame["scenario"] = frame["scenario"].astype(str)
-    frame["method"] = frame["method"].astype(str)
-    frame["status"] = frame["status"].astype(str)
-    frame["message"] = frame["message"].fillna("").astype(str)
+        frame[col] = _numbers(frame, col, summary)
+    _check_non_negative(frame, NON_NEGATIVE_COLUMNS, summary)
+    _check_integers(frame, INTEGER_COLUMNS, summary)
+    _check_choice(frame, "status", STATUSES, summary)
+    if "loop" in frame.columns:
+        _check_choice(frame, "loop", ("", *LOOPS), summary)
+    for col in frame.columns:
+        if col not in SUMMARY_COLUMNS:
+            frame[col] = _extra_column(frame, col)
     return frame, meta
+
+
+def read_events(path: str | Path) -> pd.DataFrame:
+    """Read an ``events.csv`` and check it (text columns exactly as written).
+
+    Raises:
+        ResultsError: Not a CSV, a missing column, a field that is not a number,
+            a negative time or joint number, or an unknown ``side``.
+    """
+    path = Path(path)
+    frame = _read_text_csv(path, "events.csv")
+    missing = [c for c in EVENT_COLUMNS if c not in frame.columns]
+    if missing:
+        raise ResultsError(
+            str(path), f"missing column '{missing[0]}' (not a torqueopt events file)"
+        )
+    for col in EVENT_COLUMNS:
+        if col not in EVENT_TEXT_COLUMNS:
+            frame[col] = _numbers(frame, col, path)
+    _check_non_negative(frame, ("joint", "enter_s", "reverse_s", "leave_s"), path)
+    _check_integers(frame, ("joint",), path)
+    _check_choice(frame, "side", EVENT_SIDES, path)
+    for col in frame.columns:
+        if col not in EVENT_COLUMNS:
+            frame[col] = _extra_column(frame, col)
+    return frame
