@@ -74,37 +74,20 @@ def progress_bar(quiet: bool) -> Progress:
 
 
 def print_summary(summary, console: Console = out) -> None:
-    """The end-of-run table: errors in mm, torque, limits and solve time."""
+    """The end-of-run table: the `columns.RUN_TABLE` columns in their display units."""
+    from .columns import RUN_TABLE, SUMMARY
+
     table = Table(title="torqueopt summary", show_lines=False)
-    for col, justify in [
-        ("scenario", "left"),
-        ("method", "left"),
-        ("status", "left"),
-        ("max pos err [mm]", "right"),
-        ("max acc err [mm/s²]", "right"),
-        ("peak τ [N·m]", "right"),
-        ("∫½τᵀH⁻¹τ [J·s]", "right"),
-        ("limit viol. [rad]", "right"),
-        ("min margin [rad]", "right"),
-        ("solve med [µs]", "right"),
-    ]:
-        table.add_column(escape(col), justify=justify)  # "[mm]" is not rich markup
+    for col in ("scenario", "method", "status"):
+        table.add_column(col, justify="left")
+    for name in RUN_TABLE:
+        table.add_column(escape(SUMMARY[name].header(name)), justify="right")  # "[mm]" is text
     for row in summary.to_dict("records"):
         status = row["status"]
         if status != "ok":
             status = f"{status} @ {row['failure_time_s']:.3f} s"
-        table.add_row(
-            row["scenario"],
-            row["method"],
-            status,
-            format_sig(row["max_position_error_m"], 1e3),
-            format_sig(row["max_acceleration_error_m_s2"], 1e3),
-            format_sig(row["peak_torque_Nm"]),
-            format_sig(row["torque_cost"]),
-            format_sig(row["limit_violation_rad"]),
-            format_sig(row["min_limit_margin_rad"]),
-            format_sig(row["solve_time_median_us"]),
-        )
+        cells = [format_sig(row[name], SUMMARY[name].display[1]) for name in RUN_TABLE]
+        table.add_row(escape(str(row["scenario"])), escape(str(row["method"])), status, *cells)
     console.print(table)
 
 

@@ -22,6 +22,7 @@ from rich.progress import (
 from rich.table import Table
 
 from .cli import app, err, guarded, out
+from .columns import REPORT
 from .reports import format_sig
 
 
@@ -30,32 +31,30 @@ class Executor(StrEnum):
     dask = "dask"
 
 
+def _report_cell(name: str, value) -> str:
+    """One cell of the sweep report in its column's display unit."""
+    if name == "success_rate":
+        return f"{100 * value:.1f} %"
+    if REPORT[name].kind == "int":
+        return str(value)
+    return format_sig(value, REPORT[name].display[1])
+
+
 def print_report(frame, by: list[str], console: Console = out, title: str = "") -> None:
     """The per-method aggregate table of a sweep (errors in mm, times in µs)."""
     table = Table(title=title or "torqueopt sweep report (error and time statistics: ok cases)")
     table.add_column("method")
     for col in by:
         table.add_column(escape(col))
-    for col in (
-        "runs",
-        "success",
-        "max pos err median [mm]",
-        "max pos err worst [mm]",
-        "solve med: median [µs]",
-        "solve med: p90 [µs]",
-    ):
-        table.add_column(escape(col), justify="right")
+    shown = [name for name in REPORT if name not in ("ok", "failures")]
+    for name in shown:
+        table.add_column(escape(REPORT[name].header(name)), justify="right")
     table.add_column("failures")
     for row in frame.to_dict("records"):
         table.add_row(
             escape(str(row["method"])),
             *[escape(str(row[c])) for c in by],
-            str(row["runs"]),
-            f"{100 * row['success_rate']:.1f} %",
-            format_sig(row["max_position_error_median_m"], 1e3),
-            format_sig(row["max_position_error_worst_m"], 1e3),
-            format_sig(row["solve_time_median_us"]),
-            format_sig(row["solve_time_p90_us"]),
+            *[_report_cell(name, row[name]) for name in shown],
             escape(row["failures"]),
         )
     console.print(table)

@@ -29,11 +29,12 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from . import columns
 from .exceptions import CompareError, ResultsError
 from .results import SUMMARY_COLUMNS
 
-Better = Literal["lower", "higher"] | None
-Relative = Literal["ratio", "difference"]
+Better = columns.Better
+Relative = columns.Relative
 
 
 @dataclass(frozen=True)
@@ -52,30 +53,15 @@ class MetricSpec:
     relative: Relative
 
 
-#: Every numeric summary column that can be reported (the direction is declared here only).
+#: Every numeric summary column that can be reported (declared in `columns.SUMMARY`).
 METRICS: dict[str, MetricSpec] = {
-    "max_position_error_m": MetricSpec("max pos. err.", "lower", "ratio"),
-    "rms_position_error_m": MetricSpec("RMS pos. err.", "lower", "ratio"),
-    "final_position_error_m": MetricSpec("final pos. err.", "lower", "ratio"),
-    "max_acceleration_error_m_s2": MetricSpec("max acc. err.", "lower", "ratio"),
-    "peak_torque_Nm": MetricSpec("peak torque", "lower", "ratio"),
-    "rms_torque_Nm": MetricSpec("RMS torque", "lower", "ratio"),
-    "torque_cost": MetricSpec("torque cost", "lower", "difference"),
-    "kinetic_energy_integral": MetricSpec("kinetic energy integral", "lower", "difference"),
-    "max_joint_speed_rad_s": MetricSpec("max joint speed", "lower", "ratio"),
-    "limit_violation_rad": MetricSpec("limit violation", "lower", "difference"),
-    "min_limit_margin_rad": MetricSpec("min limit margin", "higher", "difference"),
-    "solve_time_median_us": MetricSpec("solve time (median)", "lower", "ratio"),
-    "solve_time_p99_us": MetricSpec("solve time (p99)", "lower", "ratio"),
-    "wall_time_s": MetricSpec("wall time", "lower", "ratio"),
-    "steps": MetricSpec("steps", None, "difference"),
-    "dt_s": MetricSpec("control period", None, "ratio"),
-    "failure_time_s": MetricSpec("failure time", None, "difference"),
+    name: MetricSpec(c.label, c.better, c.relative)
+    for name, c in columns.SUMMARY.items()
+    if c.label is not None
 }
-assert set(METRICS) <= set(SUMMARY_COLUMNS)
 
 #: SI unit of `SUMMARY_COLUMNS` → (unit shown in tables, factor applied to the value).
-DISPLAY_UNITS: dict[str, tuple[str, float]] = {"m": ("mm", 1e3), "m/s²": ("mm/s²", 1e3)}
+DISPLAY_UNITS = columns.DISPLAY_UNITS
 
 #: Significant figures of every number shown in a Markdown or LaTeX table.
 SIGNIFICANT = 3

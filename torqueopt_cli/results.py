@@ -17,7 +17,6 @@ import json
 import math
 import os
 import platform
-import re
 import secrets
 import shutil
 import stat
@@ -33,64 +32,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from . import columns
 from .exceptions import ResultsError, Status
 from .paths import make_dir, reading, safe_component
 
 SCHEMA_VERSION = 1
 
-#: Summary columns, their unit and meaning (the README's table is generated from this).
-SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
-    "scenario": ("", "scenario name"),
-    "method": ("", "method row label"),
-    "status": (
-        "",
-        "ok, or why the run stopped: " + ", ".join(s for s in Status if s is not Status.OK),
-    ),
-    "failure_time_s": ("s", "simulated time of the failing step (empty when ok)"),
-    "message": ("", "detail of the failure"),
-    "steps": ("", "control steps completed"),
-    "dt_s": ("s", "control period"),
-    "max_position_error_m": ("m", "max over time of ‖r_desired − r‖"),
-    "rms_position_error_m": ("m", "root mean square of ‖r_desired − r‖"),
-    "final_position_error_m": ("m", "‖r_desired − r‖ at the last step"),
-    "max_acceleration_error_m_s2": ("m/s²", "max of ‖r̈_desired − (Jθ̈ + J̇θ̇)‖"),
-    "peak_torque_Nm": ("N·m", "max |τᵢ| over joints and time"),
-    "rms_torque_Nm": ("N·m", "root mean square of τ over joints and time"),
-    "torque_cost": ("J·s", "∫ ½ τᵀH⁻¹τ dt"),
-    "kinetic_energy_integral": ("J·s", "∫ ½ θ̇ᵀHθ̇ dt"),
-    "max_joint_speed_rad_s": ("rad/s", "max |θ̇ᵢ|"),
-    "limit_violation_rad": ("rad", "largest excursion beyond [θ⁻, θ⁺] (0 if none)"),
-    "min_limit_margin_rad": ("rad", "smallest distance to a joint limit (negative: violated)"),
-    "loop": (
-        "",
-        "the simulation loop: 'compiled' (the method's kernel inside one fused step "
-        "kernel), 'hybrid' (compiled assembly and update around the method's Python solve) "
-        "or 'python'",
-    ),
-    "solve_time_median_us": (
-        "µs",
-        "median per-step solve time, measured by the loop over the same span for every "
-        "method: from the robot terms to θ̈ (rank check, assembly, solve), after warm-up",
-    ),
-    "solve_time_p99_us": ("µs", "99th percentile of the per-step solve time"),
-    "wall_time_s": ("s", "wall-clock time of the whole run"),
-}
-EVENT_COLUMNS: dict[str, tuple[str, str]] = {
-    "scenario": ("", "scenario name"),
-    "method": ("", "method row label"),
-    "joint": ("", "joint number, 1-based"),
-    "side": ("", "lower or upper critical area"),
-    "enter_s": ("s", "instant θᵢ enters [θᵢ⁻, ηθᵢ⁻] or [ηθᵢ⁺, θᵢ⁺]"),
-    "reverse_s": ("s", "first sign change of θ̇ᵢ inside the area (empty if none)"),
-    "leave_s": ("s", "instant θᵢ leaves the area (empty if it never does)"),
-    "deepest_rad": ("rad", "extreme θᵢ reached inside the area"),
-    "margin_rad": ("rad", "distance from the deepest point to the physical limit"),
-}
+#: Summary and event columns, their unit and meaning (declared in `columns`).
+SUMMARY_COLUMNS: dict[str, tuple[str, str]] = columns.units(columns.SUMMARY)
+EVENT_COLUMNS: dict[str, tuple[str, str]] = columns.units(columns.EVENTS)
 TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
 #: Summary columns that hold text.
-TEXT_COLUMNS = ("scenario", "method", "status", "message", "loop")
+TEXT_COLUMNS = columns.of_kind(columns.SUMMARY, "text")
 #: Columns that results written by earlier versions may lack.
-OPTIONAL_COLUMNS = ("loop",)
+OPTIONAL_COLUMNS = tuple(name for name, c in columns.SUMMARY.items() if c.optional)
 #: Values of the summary's ``status`` column (the README's "Statuses").
 STATUSES = tuple(s.value for s in Status)
 #: Values of the summary's ``loop`` column.
@@ -98,12 +53,12 @@ LOOPS = ("compiled", "hybrid", "python")
 #: Summary columns that are magnitudes, durations or counts, never negative (the limit
 #: margin is signed: negative when a limit is violated).
 NON_NEGATIVE_COLUMNS = tuple(
-    c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS and c != "min_limit_margin_rad"
+    name for name, c in columns.SUMMARY.items() if c.kind != "text" and not c.signed
 )
 #: Summary columns that hold whole numbers.
-INTEGER_COLUMNS = ("steps",)
+INTEGER_COLUMNS = columns.of_kind(columns.SUMMARY, "int")
 #: Event columns that hold text, and the values of ``side``.
-EVENT_TEXT_COLUMNS = ("scenario", "method", "side")
+EVENT_TEXT_COLUMNS = columns.of_kind(columns.EVENTS, "text")
 EVENT_SIDES = ("lower", "upper")
 #: Columns of a sweep's summary that hold text whatever they look like (its grid columns
 #: are read as numbers when every value is written as torqueopt writes a number).
@@ -139,12 +94,8 @@ _TMP_ATTEMPTS = 16
 
 
 def columns_markdown() -> str:
-    """The README's table of the summary columns, from `SUMMARY_COLUMNS`."""
-    rows = ["| column | unit | meaning |", "| --- | --- | --- |"]
-    for name, (unit, meaning) in SUMMARY_COLUMNS.items():
-        shown = re.sub(r"'([^'\s]+)'", r"`\1`", meaning)  # 'compiled' → `compiled`
-        rows.append(f"| `{name}` | {unit} | {shown} |")
-    return "\n".join(rows) + "\n"
+    """The README's table of the summary columns (`columns.columns_markdown`)."""
+    return columns.columns_markdown()
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 import tomli_w
 
+from . import columns
 from .exceptions import ConfigError, ResultsError
 from .paths import inside, reading, safe_component
 from .results import (
@@ -232,16 +233,7 @@ def _case_problem(data: dict[str, Any], case_id: str) -> str | None:
 # --------------------------------------------------------------------------- report
 
 
-REPORT_COLUMNS: dict[str, tuple[str, str]] = {
-    "runs": ("", "cases"),
-    "ok": ("", "cases with status ok"),
-    "success_rate": ("", "ok / runs"),
-    "max_position_error_median_m": ("m", "median over ok cases of max_position_error_m"),
-    "max_position_error_worst_m": ("m", "largest max_position_error_m over ok cases"),
-    "solve_time_median_us": ("µs", "median over ok cases of solve_time_median_us"),
-    "solve_time_p90_us": ("µs", "90th percentile over ok cases of solve_time_median_us"),
-    "failures": ("", "count of each failure status"),
-}
+REPORT_COLUMNS: dict[str, tuple[str, str]] = columns.units(columns.REPORT)
 
 
 def sweep_columns(summary: pd.DataFrame) -> list[str]:

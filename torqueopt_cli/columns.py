@@ -1,0 +1,195 @@
+"""Every column of torqueopt's tables, declared once.
+
+A `Column` holds what is known of it — unit, meaning, short label, the unit and
+scale it is shown in, which way is better, how `--baseline` compares it, its
+kind, whether it may be negative or absent — and everything else derives from
+these declarations: the CSV schemas and their checks on reading (`results`), the
+README's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
+tables (`reports`) and the sweep report (`cli_sweep`, `sweep_store`).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+from .exceptions import Status
+
+Better = Literal["lower", "higher"] | None
+Relative = Literal["ratio", "difference"]
+
+#: SI unit → (unit shown in tables, factor applied to the value).
+DISPLAY_UNITS: dict[str, tuple[str, float]] = {"m": ("mm", 1e3), "m/s²": ("mm/s²", 1e3)}
+
+
+@dataclass(frozen=True)
+class Column:
+    """One column.
+
+    Attributes:
+        unit: SI unit of the values as written ("" for none).
+        meaning: What it holds (one line; the README's table).
+        label: Short header in tables (None: not a metric a table reports).
+        better: ``"lower"`` or ``"higher"`` is better, or None (not ranked).
+        relative: How `--baseline` compares a value with the baseline's: ``"ratio"``
+            (value / baseline) or ``"difference"`` (value − baseline).
+        kind: ``"text"``, ``"float"`` or ``"int"``.
+        signed: Values may be negative (else a negative value is a malformed file).
+        optional: Results written by earlier versions may lack it.
+    """
+
+    unit: str
+    meaning: str
+    label: str | None = None
+    better: Better = None
+    relative: Relative = "ratio"
+    kind: Literal["text", "float", "int"] = "float"
+    signed: bool = False
+    optional: bool = False
+
+    @property
+    def display(self) -> tuple[str, float]:
+        """(unit shown in tables, factor from the SI value)."""
+        return DISPLAY_UNITS.get(self.unit, (self.unit, 1.0))
+
+    def header(self, name: str = "") -> str:
+        """`label [display unit]` (the label defaults to the column name)."""
+        unit = self.display[0]
+        label = self.label or name
+        return f"{label} [{unit}]" if unit else label
+
+
+def _text(meaning: str, optional: bool = False) -> Column:
+    return Column("", meaning, kind="text", optional=optional)
+
+
+_FAILURES = ", ".join(s for s in Status if s is not Status.OK)
+
+#: The summary: one row per scenario × method.
+SUMMARY: dict[str, Column] = {
+    "scenario": _text("scenario name"),
+    "method": _text("method row label"),
+    "status": _text(f"ok, or why the run stopped: {_FAILURES}"),
+    "failure_time_s": Column(
+        "s",
+        "simulated time of the failing step (empty when ok)",
+        "failure time",
+        relative="difference",
+    ),  # fmt: skip
+    "message": _text("detail of the failure"),
+    "steps": Column("", "control steps completed", "steps", relative="difference", kind="int"),
+    "dt_s": Column("s", "control period", "control period"),
+    "max_position_error_m": Column(
+        "m", "max over time of ‖r_desired − r‖", "max pos. err.", "lower"
+    ),  # fmt: skip
+    "rms_position_error_m": Column(
+        "m", "root mean square of ‖r_desired − r‖", "RMS pos. err.", "lower"
+    ),  # fmt: skip
+    "final_position_error_m": Column(
+        "m", "‖r_desired − r‖ at the last step", "final pos. err.", "lower"
+    ),  # fmt: skip
+    "max_acceleration_error_m_s2": Column(
+        "m/s²", "max of ‖r̈_desired − (Jθ̈ + J̇θ̇)‖", "max acc. err.", "lower"
+    ),  # fmt: skip
+    "peak_torque_Nm": Column("N·m", "max |τᵢ| over joints and time", "peak torque", "lower"),
+    "rms_torque_Nm": Column(
+        "N·m", "root mean square of τ over joints and time", "RMS torque", "lower"
+    ),  # fmt: skip
+    "torque_cost": Column("J·s", "∫ ½ τᵀH⁻¹τ dt", "torque cost", "lower", "difference"),
+    "kinetic_energy_integral": Column(
+        "J·s", "∫ ½ θ̇ᵀHθ̇ dt", "kinetic energy integral", "lower", "difference"
+    ),  # fmt: skip
+    "max_joint_speed_rad_s": Column("rad/s", "max |θ̇ᵢ|", "max joint speed", "lower"),
+    "limit_violation_rad": Column(
+        "rad",
+        "largest excursion beyond [θ⁻, θ⁺] (0 if none)",
+        "limit violation",
+        "lower",
+        "difference",
+    ),  # fmt: skip
+    "min_limit_margin_rad": Column(
+        "rad",
+        "smallest distance to a joint limit (negative: violated)",
+        "min limit margin",
+        "higher",
+        "difference",
+        signed=True,
+    ),  # fmt: skip
+    "loop": _text(
+        "the simulation loop: 'compiled' (the method's kernel inside one fused step kernel), "
+        "'hybrid' (compiled assembly and update around the method's Python solve) or 'python'",
+        optional=True,
+    ),
+    "solve_time_median_us": Column(
+        "µs",
+        "median per-step solve time, measured by the loop over the same span for every "
+        "method: from the robot terms to θ̈ (rank check, assembly, solve), after warm-up",
+        "solve time (median)",
+        "lower",
+    ),  # fmt: skip
+    "solve_time_p99_us": Column(
+        "µs", "99th percentile of the per-step solve time", "solve time (p99)", "lower"
+    ),  # fmt: skip
+    "wall_time_s": Column("s", "wall-clock time of the whole run", "wall time", "lower"),
+}
+
+#: The critical-area episodes: one row per (scenario, method, joint, side) episode.
+EVENTS: dict[str, Column] = {
+    "scenario": _text("scenario name"),
+    "method": _text("method row label"),
+    "joint": Column("", "joint number, 1-based", kind="int"),
+    "side": _text("lower or upper critical area"),
+    "enter_s": Column("s", "instant θᵢ enters [θᵢ⁻, ηθᵢ⁻] or [ηθᵢ⁺, θᵢ⁺]"),
+    "reverse_s": Column("s", "first sign change of θ̇ᵢ inside the area (empty if none)"),
+    "leave_s": Column("s", "instant θᵢ leaves the area (empty if it never does)"),
+    "deepest_rad": Column("rad", "extreme θᵢ reached inside the area", signed=True),
+    "margin_rad": Column(
+        "rad", "distance from the deepest point to the physical limit", signed=True
+    ),  # fmt: skip
+}
+
+#: A sweep's per-method report (`sweep_store.report_frame`).
+REPORT: dict[str, Column] = {
+    "runs": Column("", "cases", "runs", kind="int"),
+    "ok": Column("", "cases with status ok", "ok", kind="int"),
+    "success_rate": Column("", "ok / runs", "success", "higher"),
+    "max_position_error_median_m": Column(
+        "m", "median over ok cases of max_position_error_m", "max pos err median", "lower"
+    ),  # fmt: skip
+    "max_position_error_worst_m": Column(
+        "m", "largest max_position_error_m over ok cases", "max pos err worst", "lower"
+    ),  # fmt: skip
+    "solve_time_median_us": Column(
+        "µs", "median over ok cases of solve_time_median_us", "solve med: median", "lower"
+    ),  # fmt: skip
+    "solve_time_p90_us": Column(
+        "µs", "90th percentile over ok cases of solve_time_median_us", "solve med: p90", "lower"
+    ),  # fmt: skip
+    "failures": _text("count of each failure status"),
+}
+
+#: The columns of `torqueopt run`'s end-of-run table, after scenario, method and status.
+RUN_TABLE = (
+    "max_position_error_m", "max_acceleration_error_m_s2", "peak_torque_Nm", "torque_cost",
+    "limit_violation_rad", "min_limit_margin_rad", "solve_time_median_us",
+)  # fmt: skip
+
+
+def units(columns: dict[str, Column]) -> dict[str, tuple[str, str]]:
+    """name → (unit, meaning), the plain schema of a table."""
+    return {name: (c.unit, c.meaning) for name, c in columns.items()}
+
+
+def of_kind(columns: dict[str, Column], kind: str) -> tuple[str, ...]:
+    """Names of the columns of one kind ("text", "float", "int")."""
+    return tuple(name for name, c in columns.items() if c.kind == kind)
+
+
+def columns_markdown(columns: dict[str, Column] | None = None) -> str:
+    """The README's table of the summary columns (or of `columns`)."""
+    rows = ["| column | unit | meaning |", "| --- | --- | --- |"]
+    for name, c in (SUMMARY if columns is None else columns).items():
+        shown = re.sub(r"'([^'\s]+)'", r"`\1`", c.meaning)  # 'compiled' → `compiled`
+        rows.append(f"| `{name}` | {c.unit} | {shown} |")
+    return "\n".join(rows) + "\n"
