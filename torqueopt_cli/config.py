@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -27,6 +28,41 @@ from pydantic import (
 
 from .exceptions import ConfigError
 from .trajectories import TIMING_LAWS
+
+
+def check_path_component(value: str) -> str:
+    """Check that a name can be one file or folder name of its own.
+
+    Config, scenario and method names become parts of paths (``results/<name>/``,
+    ``timeseries/<scenario>__<method>.csv``), so each must stay inside the folder
+    it is written in and must not be hidden there.
+
+    Args:
+        value: The name.
+
+    Returns:
+        `value`, unchanged.
+
+    Raises:
+        ValueError: Empty, ``.`` or ``..``, starting with ``.`` (a hidden name),
+            or holding a path separator (``/``, ``\\``) or NUL.
+    """
+    if value in ("", ".", ".."):
+        raise ValueError("must be a file or folder name, not '', '.' or '..'")
+    if any(c in value for c in ("/", "\\", "\0")):
+        raise ValueError("must be a single path component (no '/', '\\' or NUL)")
+    if value.startswith("."):
+        raise ValueError("must not start with '.' (a hidden file or folder name)")
+    return value
+
+
+#: A name that becomes (part of) a file or folder name: the allowed characters, one component.
+SafeName = Annotated[
+    str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$"), AfterValidator(check_path_component)
+]
+SafeLabel = Annotated[
+    str, Field(min_length=1, pattern=r"^[A-Za-z0-9_:.\-]+$"), AfterValidator(check_path_component)
+]
 
 # strict: a TOML boolean or string is not a number (pydantic would coerce true to 1.0).
 Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
@@ -121,7 +157,7 @@ TrajectoryConfig = Annotated[LineConfig | CircleConfig, Field(discriminator="kin
 
 
 class ScenarioConfig(Strict):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
+    name: SafeName
     trajectory: TrajectoryConfig
     simulation: dict[str, Any] = Field(default_factory=dict)
     joint_limits: dict[str, Any] = Field(default_factory=dict)
@@ -133,7 +169,7 @@ class MethodConfig(BaseModel):
 
     model_config = ConfigDict(extra="allow", frozen=True)
     name: Annotated[str, Field(min_length=1)]
-    label: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_:.\-]+$")] | None = None
+    label: SafeLabel | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -141,7 +177,7 @@ class MethodConfig(BaseModel):
 
 
 class BenchmarkConfig(Strict):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")] | None = None
+    name: SafeName | None = None
     description: str = ""
     robot: RobotConfig = RobotConfig()
     simulation: SimulationConfig = SimulationConfig()
@@ -220,6 +256,8 @@ def validation_to_config_error(exc: ValidationError, source: str) -> ConfigError
         field = str(loc[-1])
         return ConfigError(where, "unknown field" + _did_you_mean(field, _model_for(loc)))
     msg = err["msg"]
+    if kind == "value_error" and "error" in err.get("ctx", {}):
+        msg = str(err["ctx"]["error"])  # without pydantic's "Value error, " prefix
     if kind == "missing":
         return ConfigError(where, "required field is missing")
     value = err.get("input")
@@ -294,6 +332,16 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
             )
         )
     name = cfg.name or (path.stem if path else "benchmark")
+    if cfg.name is None:
+        try:
+            check_path_component(name)
+        except ValueError as exc:
+            raise ConfigError(
+                f"{source}: name",
+                f"no `name` given and the file name is no safe results folder name ({exc}); "
+                "set `name`",
+                name,
+            ) from None
     return LoadedConfig(name=name, path=path, raw=raw, config=cfg, scenarios=scenarios)
 
 
