@@ -7,16 +7,28 @@ $HOME are moved there where the case needs them).
 from __future__ import annotations
 
 import copy
+import os
+import re
+import stat
+from pathlib import Path
 
 import pytest
 import tomli_w
 from typer.testing import CliRunner
 
+from torqueopt_cli import paper
 from torqueopt_cli.cli import app
 from torqueopt_cli.config import parse_config
-from torqueopt_cli.exceptions import ConfigError
+from torqueopt_cli.exceptions import ConfigError, ResultsError
+from torqueopt_cli.outdir import (
+    MARKER,
+    check_target,
+    read_marker,
+    write_marker,
+)
 
 runner = CliRunner()
+ROOT = Path(__file__).resolve().parent.parent
 
 TINY = {
     "name": "tiny",
@@ -94,3 +106,221 @@ def test_safe_names_still_accepted():
     data["scenarios"][0]["name"] = "line.v2"
     data["methods"][0]["label"] = "pinv:fast.1"
     assert parse_config(data, "c.toml").name == "a.b-c_1"
+
+
+# --------------------------------------------------------------------------- --force
+
+SWEEP = """
+name = "tinysweep"
+[simulation]
+dt = 0.05
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.01, duration = 0.1 }
+[[methods]]
+name = "pseudoinverse"
+[sweep.grid]
+"joint_limits.mu" = [20, 200]
+"""
+
+
+@pytest.fixture
+def configs(tmp_path):
+    """A tiny run config, a tiny sweep config and a one-experiment paper config dir (0.05 s)."""
+    cfg = tmp_path / "cfg"
+    (cfg / "paper").mkdir(parents=True)
+    run = _config(cfg)
+    sweep = cfg / "sweep.toml"
+    sweep.write_text(SWEEP)
+    text = (paper.CONFIG_DIR / "line_limits.toml").read_text(encoding="utf-8")
+    text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.05", text)
+    assert k == 1
+    (cfg / "paper" / "line_limits.toml").write_text(text, encoding="utf-8")
+    return {"run": run, "sweep": sweep, "paper": cfg / "paper"}
+
+
+def _write_args(command, configs, out, *extra):
+    """Arguments of `command` (run, reproduce or sweep) writing to `out`."""
+    if command == "run":
+        return ["run", str(configs["run"]), "--out", str(out), "-q", *extra]
+    if command == "sweep":
+        return ["sweep", str(configs["sweep"]), "--out", str(out), "-q", "-j", "1", *extra]
+    return ["reproduce", "--quick", "--configs", str(configs["paper"]), "-e", "line_limits",
+            "--no-figures", "--jobs", "1", "--out", str(out), "-q", *extra]  # fmt: skip
+
+
+def _tree(root: Path) -> dict[str, bytes | None]:
+    """Every path under `root` with its content (None for directories)."""
+    return {
+        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
+        for p in sorted(root.rglob("*"))
+    }
+
+
+COMMANDS = ["run", "reproduce", "sweep"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_force_refuses_a_folder_torqueopt_did_not_write(tmp_path, configs, command):
+    # sweep --force deleted any folder holding a config.toml; run/reproduce any folder at all.
+    project = tmp_path / "project"
+    (project / "src").mkdir(parents=True)
+    (project / "config.toml").write_text("mine")
+    (project / "thesis.tex").write_text("years of work")
+    (project / "src" / "main.py").write_text("print()")
+    before = _tree(project)
+    result = runner.invoke(app, _write_args(command, configs, project, "--force"))
+    assert result.exit_code == 2
+    line = _one_error_line(result)
+    assert "not a torqueopt results directory (no .torqueopt-results file)" in line
+    assert _tree(project) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg", "project"]  # no leftovers
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_force_refuses_a_file(tmp_path, configs, command):
+    target = tmp_path / "notes.txt"
+    target.write_text("precious")
+    result = runner.invoke(app, _write_args(command, configs, target, "--force"))
+    assert result.exit_code == 2
+    assert "exists and is not a directory" in _one_error_line(result)
+    assert target.read_text() == "precious"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_force_never_replaces_cwd_its_parents_or_home(tmp_path, configs, command, monkeypatch):
+    # Each of them even carries a marker: the place alone is refused.
+    home, work = tmp_path / "home", tmp_path / "home" / "work" / "sub"
+    work.mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.chdir(work)
+    for d in (work, work.parent, home):
+        write_marker(d, "run")
+        (d / "summary.csv").write_text("keep")
+    before = _tree(tmp_path)
+    cases = {
+        ".": "is the working directory",
+        str(work): "is the working directory",
+        "..": "is a parent of the working directory",
+        "../..": "is a parent of the working directory",
+        str(home): "is a parent of the working directory",  # home is above the cwd here
+    }
+    for out, why in cases.items():
+        result = runner.invoke(app, _write_args(command, configs, out, "--force"))
+        assert result.exit_code == 2, (out, result.output)
+        assert f"{why}; torqueopt never writes results there" in _one_error_line(result)
+    monkeypatch.chdir(tmp_path)  # home is then no parent of the working directory
+    result = runner.invoke(app, _write_args(command, configs, home, "--force"))
+    assert result.exit_code == 2
+    assert "is the home directory" in _one_error_line(result)
+    assert _tree(tmp_path) == before
+
+
+def test_root_is_never_a_target():
+    # Checked only (check_target never deletes): no command is pointed at / in a test.
+    for force in (False, True):
+        with pytest.raises(ResultsError, match="is a parent of the working directory"):
+            check_target(Path("/"), force)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_force_replaces_what_torqueopt_wrote(tmp_path, configs, command):
+    out = tmp_path / "res"
+    for _ in range(2):  # written, then replaced with --force
+        result = runner.invoke(app, _write_args(command, configs, out, "--force"))
+        assert result.exit_code == 0, result.output
+        marker = read_marker(out)
+        assert marker is not None and marker["kind"] == command
+        assert marker["schema_version"] == 1 and marker["created"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg", "res"]  # no lock, no stage
+    if command == "reproduce":  # every experiment directory is marked too
+        for sub in ("line_limits", "line_limits/half_dt", "line_limits/rk4"):
+            assert read_marker(out / sub)["kind"] == "run"
+    # An empty directory holds nothing to lose: --force may replace it as well.
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert runner.invoke(app, _write_args(command, configs, empty)).exit_code == 2
+    result = runner.invoke(app, _write_args(command, configs, empty, "--force"))
+    assert result.exit_code == 0, result.output
+    assert read_marker(empty)["kind"] == command
+
+
+def test_results_without_marker_are_still_read_but_not_replaced(tmp_path, configs):
+    out = tmp_path / "old"
+    assert runner.invoke(app, _write_args("run", configs, out)).exit_code == 0
+    (out / MARKER).unlink()  # as written before the marker existed
+    assert runner.invoke(app, ["compare", str(out)]).exit_code == 0
+    assert (
+        runner.invoke(app, ["plot", str(out), "--format", "png", "--kind", "joints"]).exit_code == 0
+    )
+    result = runner.invoke(app, _write_args("run", configs, out, "--force"))
+    assert result.exit_code == 2 and "no .torqueopt-results file" in _one_error_line(result)
+
+
+def test_committed_paper_results_carry_the_marker():
+    # `torqueopt reproduce --force` regenerates results/paper, as the README says.
+    root = ROOT / "results" / "paper"
+    assert read_marker(root)["kind"] == "reproduce"
+    experiments = [p.parent for p in root.rglob("summary.csv")]
+    assert len(experiments) == 4 * len(paper.EXPERIMENTS)
+    for d in experiments:
+        assert read_marker(d)["kind"] == "run", d
+    assert check_target(root, force=True) is True
+
+
+# --------------------------------------------------------------------------- where OUT can be
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_out_under_a_regular_file_is_a_one_line_error(tmp_path, configs, command):
+    (tmp_path / "file").write_text("x")
+    for out in (tmp_path / "file" / "res", tmp_path / "file" / "deeper" / "res"):
+        result = runner.invoke(app, _write_args(command, configs, out))
+        assert result.exit_code == 2
+        assert f"cannot be created: {tmp_path / 'file'} is not a directory" in _one_error_line(
+            result
+        )
+    assert (tmp_path / "file").read_text() == "x"
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_out_in_a_read_only_directory_is_a_one_line_error(tmp_path, configs, command, monkeypatch):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.geteuid() == 0:  # root may write anyway: answer as the kernel would for a user
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, m: False if Path(p) == locked else real(p, m))
+    try:
+        result = runner.invoke(app, _write_args(command, configs, locked / "res"))
+    finally:
+        locked.chmod(0o700)
+    assert result.exit_code == 2
+    assert f"cannot be created: {locked} is not writable" in _one_error_line(result)
+    assert not any(locked.iterdir())
+
+
+@pytest.fixture
+def umask():
+    """Set the process umask for one test."""
+    previous = os.umask(0o022)
+    try:
+        yield os.umask
+    finally:
+        os.umask(previous)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027])
+@pytest.mark.parametrize("command", COMMANDS)
+def test_results_directories_follow_the_umask(tmp_path, configs, command, umask, mask):
+    umask(mask)
+    out = tmp_path / "res"
+    extra = ["--timeseries"] if command == "sweep" else []
+    result = runner.invoke(app, _write_args(command, configs, out, *extra))
+    assert result.exit_code == 0, result.output
+    sub = {
+        "run": ["timeseries"],
+        "sweep": ["cases", "timeseries"],
+        "reproduce": ["line_limits", "line_limits/timeseries", "line_limits/rk4"],
+    }[command]
+    for d in [out, *(out / s for s in sub)]:
+        assert stat.S_IMODE(d.stat().st_mode) == 0o777 & ~mask, d

@@ -15,7 +15,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .exceptions import ResultsError, TorqueoptError
+from .exceptions import TorqueoptError
 from .reports import format_sig
 
 app = typer.Typer(
@@ -116,7 +116,10 @@ def run(
         Path | None,
         typer.Option("--out", "-o", help="Results directory (default results/<config name>)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT if it is a torqueopt results directory."),
+    ] = False,
     strict: Annotated[bool, typer.Option("--strict", help="Exit 1 if any run failed.")] = False,
     no_timeseries: Annotated[
         bool, typer.Option("--no-timeseries", help="Do not write per-run time series.")
@@ -135,6 +138,7 @@ def run(
 ) -> None:
     """Run every scenario × method of each CONFIG and write the results."""
     from .config import load_config
+    from .outdir import check_target
     from .runner import auto_jobs, make_plan, run_plan
 
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
@@ -146,8 +150,7 @@ def run(
             target = out_dir
         else:
             target = out_dir / plan.loaded.name
-        if target.exists() and not force:
-            raise ResultsError(str(target), "results directory exists; use --force to replace it")
+        check_target(target, force)  # every target before anything runs
         targets.append(target)
     if len(set(targets)) != len(targets):
         fail("two configs would write the same results directory; give them distinct names")

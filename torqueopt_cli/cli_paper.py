@@ -52,7 +52,10 @@ def reproduce(
     out_dir: Annotated[Path, typer.Option("--out", "-o", help="Results directory.")] = Path(
         "results/paper"
     ),
-    force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT if it is a torqueopt results directory."),
+    ] = False,
     quick: Annotated[
         bool, typer.Option("--quick", help="Only the paper's method (for tests and CI).")
     ] = False,
@@ -77,12 +80,11 @@ def reproduce(
 ) -> None:
     """Run Zhang & Wang's experiments and print the claims table (paper vs measured)."""
     from . import paper
-    from .exceptions import ResultsError
+    from .outdir import check_target
 
     config_dir = configs if configs is not None else paper.CONFIG_DIR
     plans = paper.plan_experiments(config_dir, experiment, quick)  # everything checked first
-    if out_dir.exists() and not force:
-        raise ResultsError(str(out_dir), "results directory exists; use --force to replace it")
+    check_target(out_dir, force)
     total = paper.case_count(plans[0])
     with progress_bar(quiet) as progress:
         task = progress.add_task("reproduce", total=total, last="")

@@ -83,7 +83,10 @@ def sweep(
         Path | None,
         typer.Option("--out", "-o", help="Results directory (default results/<name>-sweep)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace an existing OUT.")] = False,
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Delete OUT first if it is a torqueopt results directory."),
+    ] = False,
     timeseries: Annotated[
         bool, typer.Option("--timeseries", help="Keep each case's time series in OUT/timeseries/.")
     ] = False,

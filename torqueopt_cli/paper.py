@@ -58,8 +58,9 @@ import pandas as pd
 
 from .config import LoadedConfig, load_config, parse_config
 from .exceptions import ConfigError
+from .outdir import staging_dir
 from .reports import format_sig
-from .results import atomic_write_text, git_commit, staging_dir, write_csv
+from .results import atomic_write_text, git_commit, write_csv
 from .runner import CaseResult, Plan, make_plan, run_plan
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
@@ -711,7 +712,7 @@ def reproduce(
 
     Args:
         out: Results directory.
-        force: Replace an existing `out`.
+        force: Replace `out` if it is a torqueopt results directory (`outdir.check_target`).
         quick: Only the claim method (dt and dt/2).
         experiments: Subset of `EXPERIMENTS`; the other claims show "not run".
         config_dir: Directory of the experiment configs.
@@ -723,7 +724,8 @@ def reproduce(
 
     Raises:
         ConfigError: A config is invalid (nothing has run then).
-        ResultsError: `out` exists and `force` is False.
+        ResultsError: `out` may not be written (`outdir.check_target`), or another
+            torqueopt process is writing it.
     """
     exp_plans, method, note = plans or plan_experiments(config_dir, experiments, quick)
     at_dt: dict[str, Measurement] = {}
@@ -744,7 +746,7 @@ def reproduce(
     figure_methods = chosen if figures else None
     tasks = _tasks(exp_plans)
     measured: dict[str, dict[str, Measurement]] = {ep.name: {} for ep in exp_plans}
-    with staging_dir(Path(out), force) as stage:
+    with staging_dir(Path(out), force, kind="reproduce") as stage:
         if jobs > 1 and len(tasks) > 1:
             # Runs are independent: one per worker process at a time, the costliest first,
             # each re-planned there from the same configs (Pinocchio models do not cross

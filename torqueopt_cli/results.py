@@ -2,10 +2,10 @@
 
 A results directory holds ``summary.csv`` (one row per scenario × method),
 ``events.csv``, ``timeseries/<scenario>__<method>.csv``, ``config.toml`` (the
-resolved config) and ``metadata.json``. It is assembled in a hidden sibling
-directory and renamed into place at the end, so a killed run never leaves a
-directory that looks complete; each file is itself written to a temporary
-name and renamed.
+resolved config), ``metadata.json`` and the marker ``.torqueopt-results``. It is
+assembled in a hidden sibling directory and renamed into place at the end, so a
+killed run never leaves a directory that looks complete (`outdir.staging_dir`);
+each file is itself written to a temporary name and renamed.
 """
 
 from __future__ import annotations
@@ -15,11 +15,9 @@ import functools
 import json
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
 from datetime import UTC, datetime
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -189,32 +187,6 @@ def metadata(config_digest: str, extra: dict[str, Any] | None = None) -> dict[st
         "packages": package_versions(),
         **(extra or {}),
     }
-
-
-@contextlib.contextmanager
-def staging_dir(out: Path, force: bool) -> Iterator[Path]:
-    """A hidden directory beside `out` that replaces `out` only on success.
-
-    Raises:
-        ResultsError: `out` exists and `force` is False.
-    """
-    out = Path(out)
-    if out.exists() and not force:
-        raise ResultsError(str(out), "results directory exists; use --force to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.partial-"))
-    try:
-        yield stage
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-    os.replace(stage, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def timeseries_frame(rec, joint_names: list[str], state_names: list[str] | None) -> pd.DataFrame:

@@ -24,12 +24,12 @@ from .build import (
 )
 from .config import LoadedConfig, Scenario, parse_config
 from .metrics import critical_events, summarize
+from .outdir import staging_dir
 from .results import (
     EVENT_COLUMNS,
     SUMMARY_COLUMNS,
     atomic_write_text,
     metadata,
-    staging_dir,
     timeseries_frame,
     timeseries_name,
     write_csv,
@@ -207,7 +207,7 @@ def run_plan(
     Args:
         plan: From `make_plan`.
         out: Results directory, or None to keep results in memory only.
-        force: Replace an existing results directory.
+        force: Replace `out` if it is a torqueopt results directory (`outdir.check_target`).
         on_case: Called after each case (progress).
         timeseries: Write per-run time series (default: the scenario's setting).
         jobs: Worker processes; above 1 the cases run in parallel (each worker re-plans
@@ -215,6 +215,10 @@ def run_plan(
 
     Returns:
         The summary and events frames, rows in the plan's case order.
+
+    Raises:
+        ResultsError: `out` may not be written (`outdir.check_target`), or another
+            torqueopt process is writing it.
     """
 
     def execute(stage: Path | None) -> list[CaseResult]:

@@ -2,7 +2,8 @@
 
 Layout of ``OUT``:
 
-* ``config.toml``: the config as given, ``[sweep]`` table included (written first);
+* ``.torqueopt-results``: the marker of a torqueopt results directory (written first);
+* ``config.toml``: the config as given, ``[sweep]`` table included;
 * ``cases/<case_id>.json``: one file per finished case (row, events, the case's
   resolved config), each written atomically as soon as the case ends;
 * ``timeseries/<case_id>.csv``: with ``--timeseries`` only, written before the case file;
@@ -18,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import difflib
 import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ import pandas as pd
 import tomli_w
 
 from .exceptions import ConfigError, ResultsError
+from .outdir import check_target, discard, read_marker, refuse_forbidden, write_marker
 from .results import (
     EVENT_COLUMNS,
     SUMMARY_COLUMNS,
@@ -36,9 +37,6 @@ from .results import (
     write_csv,
 )
 from .sweep import Case, SweepPlan
-
-#: Files whose presence marks a directory that ``--force`` may replace.
-_MARKERS = ("cases", "metadata.json", "summary.csv", "config.toml")
 
 
 class SweepStore:
@@ -55,42 +53,42 @@ class SweepStore:
 
     @classmethod
     def prepare(cls, out: Path, resume: bool = False, force: bool = False) -> SweepStore:
-        """Check `out` against the flags and create it.
+        """Check `out` against the flags and create it, its marker first.
+
+        The caller holds `out`'s writer lock (`outdir.writer_lock`) until the
+        sweep is finished.
 
         Args:
             out: Results directory.
             resume: Keep an existing sweep's case files (run only the missing cases).
-            force: Delete an existing results directory first.
+            force: Delete `out` first if it is a torqueopt results directory (or empty).
 
         Raises:
-            ResultsError: `out` exists without --resume/--force, is not a results
-                directory, or is a file.
+            ResultsError: Both flags; `out` exists without either; `out` is not a
+                sweep (--resume) or not a torqueopt results directory (--force);
+                `out` is a file, a symbolic link, the working directory, a parent
+                of it or the home directory; or it cannot be created.
         """
         out = Path(out)
         if resume and force:
             raise ResultsError(str(out), "--resume and --force exclude each other")
-        if out.exists() and not out.is_dir():
-            raise ResultsError(str(out), "exists and is not a directory")
-        if out.exists():
-            if not resume and not force:
-                raise ResultsError(
-                    str(out),
-                    "results directory exists; use --resume to complete it "
-                    "or --force to replace it",
-                )
+        if resume and out.is_dir() and not out.is_symlink():
             empty = not any(out.iterdir())
-            if resume and not empty and not (out / "cases").is_dir():
+            if not empty and not (out / "cases").is_dir():
                 raise ResultsError(
                     str(out), "not a sweep results directory (no cases/); cannot resume"
                 )
-            if force and not empty and not any((out / m).exists() for m in _MARKERS):
-                raise ResultsError(
-                    str(out), "not a torqueopt results directory; refusing to replace it"
-                )
-            if force:
-                shutil.rmtree(out)
+            refuse_forbidden(out)
+        elif check_target(out, force, hint="use --resume to complete it or --force to replace it"):
+            discard(out)
         store = cls(out)
-        store.cases_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            if read_marker(out) is None:  # an empty directory, or a sweep written before it
+                write_marker(out, "sweep")
+            store.cases_dir.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise ResultsError(str(out), f"cannot write here ({exc.strerror or exc})") from None
         return store
 
     def case_path(self, case_id: str) -> Path:

@@ -1,0 +1,251 @@
+"""Results directories that torqueopt owns: a marker, and what ``--force`` may replace.
+
+Every results directory torqueopt writes (``run``; ``reproduce``, its top
+directory and each experiment's; ``sweep``) holds a marker file,
+`MARKER` (``.torqueopt-results``, JSON: schema version, kind, creation time),
+written before anything else. ``--force`` replaces (a sweep: deletes) only a
+directory that has the marker, or an empty one; it never touches a file, a
+symbolic link, any other directory, the working directory, a parent of it or
+the home directory, and says why in one line.
+
+Results are assembled in a hidden sibling ``.<name>.partial-<hex>`` and renamed
+into place when complete, so a killed run never leaves a directory that looks
+complete. Directories are created with mode ``0o777 & ~umask``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import shutil
+from collections.abc import Iterator
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from .exceptions import ResultsError
+from .results import atomic_write_text
+
+#: The marker file of a results directory written by torqueopt.
+MARKER = ".torqueopt-results"
+MARKER_SCHEMA_VERSION = 1
+#: What wrote the directory.
+KINDS = ("run", "reproduce", "sweep")
+#: The usual advice when a results directory exists.
+FORCE_HINT = "use --force to replace it"
+
+
+# --------------------------------------------------------------------------- marker
+
+
+def write_marker(directory: Path, kind: str) -> None:
+    """Mark `directory` as a results directory of `kind` (one of `KINDS`)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown results kind {kind!r}")
+    data = {
+        "schema_version": MARKER_SCHEMA_VERSION,
+        "kind": kind,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    atomic_write_text(Path(directory) / MARKER, json.dumps(data) + "\n")
+
+
+def read_marker(directory: Path) -> dict[str, Any] | None:
+    """The marker of `directory`, or None when it has none (or not one torqueopt wrote)."""
+    path = Path(directory) / MARKER
+    if path.is_symlink() or not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict) or data.get("kind") not in KINDS:
+        return None
+    return data
+
+
+def is_results_dir(directory: Path) -> bool:
+    """True when `directory` is a real directory carrying a torqueopt marker."""
+    directory = Path(directory)
+    return directory.is_dir() and not directory.is_symlink() and read_marker(directory) is not None
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _forbidden(out: Path) -> str | None:
+    """Why torqueopt must never write or replace `out`, or None.
+
+    The working directory, any parent of it (``/`` included) and the home
+    directory, however they are spelled (``.``, ``..``, a symbolic link).
+    """
+    try:
+        real = out.resolve()
+        cwd = Path.cwd().resolve()
+    except (OSError, RuntimeError):
+        return None
+    if real == cwd:
+        return "is the working directory"
+    if real in cwd.parents:
+        return "is a parent of the working directory"
+    with contextlib.suppress(OSError, RuntimeError, KeyError):
+        if real == Path.home().resolve():
+            return "is the home directory"
+    return None
+
+
+def refuse_forbidden(out: Path) -> None:
+    """Raise unless `out` is a place results may be written at all (`_forbidden`).
+
+    Raises:
+        ResultsError: `out` is the working directory, a parent of it or the home directory.
+    """
+    why = _forbidden(Path(out))
+    if why:
+        raise ResultsError(str(out), f"{why}; torqueopt never writes results there")
+
+
+def _check_creatable(out: Path) -> None:
+    """Raise unless `out` could be created: its nearest existing ancestor is a writable dir."""
+    ancestor = out.parent
+    while not os.path.lexists(ancestor) and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ResultsError(str(out), f"cannot be created: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ResultsError(str(out), f"cannot be created: {ancestor} is not writable")
+
+
+def check_target(out: Path, force: bool, hint: str = FORCE_HINT) -> bool:
+    """Check that results may be written to `out`, before anything runs.
+
+    Args:
+        out: The results directory.
+        force: Replace `out` if it is a torqueopt results directory (or empty).
+        hint: What to tell the user when `out` exists and `force` is False.
+
+    Returns:
+        True when `out` exists (and `force` allows replacing it), False when it
+        does not exist yet.
+
+    Raises:
+        ResultsError: `out` is the working directory, a parent of it or the
+            home directory; a symbolic link; a file; a directory that is not
+            a torqueopt results directory (with or without `force`); a
+            results directory and `force` is False; or it cannot be created.
+    """
+    out = Path(out)
+    refuse_forbidden(out)
+    if out.is_symlink():
+        raise ResultsError(str(out), "is a symbolic link; refusing to replace it")
+    if not out.exists():
+        _check_creatable(out)
+        return False
+    if not out.is_dir():
+        raise ResultsError(str(out), "exists and is not a directory; refusing to replace it")
+    try:
+        empty = not any(out.iterdir())
+    except OSError as exc:
+        raise ResultsError(str(out), f"cannot be read ({exc.strerror or exc})") from None
+    if not empty and read_marker(out) is None:
+        raise ResultsError(
+            str(out),
+            f"exists and is not a torqueopt results directory (no {MARKER} file); --force "
+            "replaces only those: remove it yourself or choose another --out",
+        )
+    if not force:
+        what = "directory" if empty else "results directory"
+        raise ResultsError(str(out), f"{what} exists; {hint}")
+    return True
+
+
+def _ensure_parent(out: Path) -> None:
+    if not out.parent.is_dir():
+        _check_creatable(out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        reason = exc.strerror or exc
+        raise ResultsError(str(out), f"cannot create its directory ({reason})") from None
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _sibling(out: Path, tag: str) -> Path:
+    return out.parent / f".{out.name}.{tag}-{secrets.token_hex(4)}"
+
+
+def _new_stage(out: Path) -> Path:
+    """A new hidden, empty sibling of `out` (mode 0o777 & ~umask)."""
+    for _ in range(100):
+        stage = _sibling(out, "partial")
+        try:
+            os.mkdir(stage, 0o777)
+            return stage
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise ResultsError(str(out), f"cannot write here ({exc.strerror or exc})") from None
+    raise ResultsError(str(out), "cannot create a staging directory")  # pragma: no cover
+
+
+def discard(out: Path) -> None:
+    """Delete results directory `out`: renamed out of the way first, then removed.
+
+    The caller has checked it with `check_target`.
+    """
+    out = Path(out)
+    old = _sibling(out, "old")
+    os.rename(out, old)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _commit(stage: Path, out: Path, replace: bool) -> None:
+    """Rename `stage` to `out`, replacing `out` only when `replace` (checked before)."""
+    if not replace:
+        try:
+            os.rename(stage, out)  # fails if something non-empty appeared at `out` meanwhile
+        except OSError as exc:
+            raise ResultsError(
+                str(out), f"appeared while results were being written; not replaced ({exc})"
+            ) from None
+        return
+    old = _sibling(out, "old")
+    os.rename(out, old)
+    try:
+        os.rename(stage, out)
+    except BaseException:
+        os.rename(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
+    """A hidden directory beside `out` that becomes `out` only on success.
+
+    The stage gets the marker of `kind` first. On any exception (an interrupt
+    included) the stage is removed and `out` is left as it was.
+
+    Args:
+        out: The results directory.
+        force: Replace `out` if it is a torqueopt results directory (`check_target`).
+        kind: What writes it (`KINDS`).
+
+    Raises:
+        ResultsError: `check_target` refuses `out`.
+    """
+    out = Path(out)
+    existed = check_target(out, force)
+    _ensure_parent(out)
+    stage = _new_stage(out)
+    try:
+        write_marker(stage, kind)
+        yield stage
+        _commit(stage, out, existed)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
