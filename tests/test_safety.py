@@ -7,6 +7,7 @@ $HOME are moved there where the case needs them).
 from __future__ import annotations
 
 import copy
+import fcntl
 import os
 import re
 import stat
@@ -23,8 +24,10 @@ from torqueopt_cli.exceptions import ConfigError, ResultsError
 from torqueopt_cli.outdir import (
     MARKER,
     check_target,
+    lock_path,
     read_marker,
     write_marker,
+    writer_lock,
 )
 
 runner = CliRunner()
@@ -324,3 +327,105 @@ def test_results_directories_follow_the_umask(tmp_path, configs, command, umask,
     }[command]
     for d in [out, *(out / s for s in sub)]:
         assert stat.S_IMODE(d.stat().st_mode) == 0o777 & ~mask, d
+
+
+# --------------------------------------------------------------------------- one writer
+
+
+def test_writer_lock_is_exclusive_and_removes_its_file(tmp_path):
+    out = tmp_path / "res"
+    with writer_lock(out):
+        assert lock_path(out).is_file()
+        with pytest.raises(ResultsError, match="another torqueopt process is writing"):
+            with writer_lock(out):
+                pass
+    assert not lock_path(out).exists()
+    lock_path(out).write_text("")  # left by a killed writer: its lock died with it
+    with writer_lock(out):
+        pass
+    assert not lock_path(out).exists()
+
+
+def test_writer_lock_retries_when_its_file_was_replaced(tmp_path, monkeypatch):
+    # The previous holder deletes the lock file just after we opened it: the lock we then
+    # get is on a file nobody else will open, so we must lock the one on disk instead.
+    out = tmp_path / "res"
+    real, calls = fcntl.flock, []
+
+    def flock(fd, op):
+        real(fd, op)
+        calls.append(fd)
+        if len(calls) == 1:
+            os.unlink(lock_path(out))
+            lock_path(out).write_text("")
+
+    monkeypatch.setattr(fcntl, "flock", flock)
+    with writer_lock(out):
+        assert len(calls) == 2
+        with open(lock_path(out)) as other, pytest.raises(BlockingIOError):
+            real(other.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+
+
+LONG = """
+name = "long"
+[simulation]
+dt = 1e-3
+duration = 0.2
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.3 }
+[[methods]]
+name = "pseudoinverse"
+[[methods]]
+name = "qp:daqp"
+"""
+
+
+def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs, start_paused):
+    config = tmp_path / "long.toml"
+    config.write_text(LONG)
+    out = tmp_path / "res"
+    args = ["run", str(config), "--out", str(out), "-q", "-j", "1"]
+    paused = ("torqueopt_cli.runner:simulate_scenario", "before")
+    # A new OUT: the first writer is paused while simulating, holding the lock.
+    first = start_paused(args, *paused)
+    second = runner.invoke(app, args)
+    assert second.exit_code == 2
+    assert _one_error_line(second) == (
+        f"error: {out}: another torqueopt process is writing this results directory"
+    )
+    first.kill()
+    first.wait()
+    assert not out.exists()
+    # An existing result, both writers with --force: the loser removes nothing, and neither
+    # does the killed winner.
+    assert runner.invoke(app, args).exit_code == 0  # the lock the killed run left is harmless
+    before = _tree(out)
+    first = start_paused([*args, "--force"], *paused)
+    for command in COMMANDS:
+        result = runner.invoke(app, _write_args(command, configs, out, "--force"))
+        assert result.exit_code == 2
+        assert "another torqueopt process is writing this results directory" in (
+            _one_error_line(result)
+        )
+    assert _tree(out) == before
+    first.kill()
+    first.wait()
+    assert _tree(out) == before
+
+
+def test_sweep_holds_the_lock_until_its_summary(tmp_path, configs, start_paused):
+    out = tmp_path / "sw"
+    proc = start_paused(
+        _write_args("sweep", configs, out), "torqueopt_cli.sweep_store:SweepStore.write_case"
+    )
+    for extra in (["--resume"], ["--force"]):
+        result = runner.invoke(app, _write_args("sweep", configs, out, *extra))
+        assert result.exit_code == 2
+        assert "another torqueopt process is writing" in _one_error_line(result)
+    assert len(list((out / "cases").glob("*.json"))) == 1  # the paused sweep's case is kept
+    proc.kill()
+    proc.wait()
+    result = runner.invoke(app, _write_args("sweep", configs, out, "--resume"))
+    assert result.exit_code == 0, result.output
+    assert (out / "summary.csv").is_file() and read_marker(out)["kind"] == "sweep"

@@ -97,6 +97,8 @@ def sweep(
     Each finished case is saved at once in OUT/cases/, so an interrupted sweep
     loses only the cases in flight; --resume runs the rest.
     """
+    from .exceptions import ResultsError
+    from .outdir import writer_lock
     from .sweep import SweepError, load_sweep
     from .sweep_exec import execute, payload
     from .sweep_store import SweepStore, report_frame
@@ -108,87 +110,90 @@ def sweep(
     workers = jobs or os.cpu_count() or 1
     plan = load_sweep(config)
     target = out_dir if out_dir is not None else Path("results") / f"{plan.name}-sweep"
-    store = SweepStore.prepare(target, resume=resume, force=force)
-    store.write_description(plan)
-    done = store.done()
-    pending = [c for c in plan.cases if c.case_id not in done]
-    reused = len(plan.cases) - len(pending)
-    by_id = {c.case_id: c for c in pending}
-    if not quiet:
-        note = f", {reused} already done" if reused else ""
-        dup = f", {plan.duplicates} duplicate cases run once" if plan.duplicates else ""
-        err.print(
-            f"{plan.name}: {len(plan.cases)} cases ({plan.grid_points} grid points{dup}{note})",
-            highlight=False,
-        )
-        stale = store.stale(plan)
-        if stale:
-            err.print(f"note: {stale} case files in {store.cases_dir} are not in this sweep")
-    counts = {"done": 0, "failed": 0}
-    progress = Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("failed {task.fields[failed]}"),
-        TextColumn("remaining {task.fields[remaining]}"),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        console=err,
-        disable=quiet,
-        transient=True,
-    )
-
-    def on_result(result: dict) -> None:
-        store.write_case(by_id[result["case_id"]], result)
-        counts["done"] += 1
-        counts["failed"] += result["row"]["status"] != "ok"
-        progress.update(
-            task,
-            advance=1,
-            failed=counts["failed"],
-            remaining=len(pending) - counts["done"],
+    if resume and force:
+        raise ResultsError(str(target), "--resume and --force exclude each other")
+    with writer_lock(target):  # from the check of OUT to its summary: one writer at a time
+        store = SweepStore.prepare(target, resume=resume, force=force)
+        store.write_description(plan)
+        done = store.done()
+        pending = [c for c in plan.cases if c.case_id not in done]
+        reused = len(plan.cases) - len(pending)
+        by_id = {c.case_id: c for c in pending}
+        if not quiet:
+            note = f", {reused} already done" if reused else ""
+            dup = f", {plan.duplicates} duplicate cases run once" if plan.duplicates else ""
+            err.print(
+                f"{plan.name}: {len(plan.cases)} cases ({plan.grid_points} grid points{dup}{note})",
+                highlight=False,
+            )
+            stale = store.stale(plan)
+            if stale:
+                err.print(f"note: {stale} case files in {store.cases_dir} are not in this sweep")
+        counts = {"done": 0, "failed": 0}
+        progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("failed {task.fields[failed]}"),
+            TextColumn("remaining {task.fields[remaining]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=err,
+            disable=quiet,
+            transient=True,
         )
 
-    task = progress.add_task(plan.name, total=len(pending), failed=0, remaining=len(pending))
-    start = time.perf_counter()
-    try:
-        execute(
-            [payload(c, timeseries) for c in pending],
-            on_result,
-            executor=executor.value,
-            workers=workers,
-            scheduler=scheduler,
-            on_start=progress.start,  # its refresh thread only once the workers exist
+        def on_result(result: dict) -> None:
+            store.write_case(by_id[result["case_id"]], result)
+            counts["done"] += 1
+            counts["failed"] += result["row"]["status"] != "ok"
+            progress.update(
+                task,
+                advance=1,
+                failed=counts["failed"],
+                remaining=len(pending) - counts["done"],
+            )
+
+        task = progress.add_task(plan.name, total=len(pending), failed=0, remaining=len(pending))
+        start = time.perf_counter()
+        try:
+            execute(
+                [payload(c, timeseries) for c in pending],
+                on_result,
+                executor=executor.value,
+                workers=workers,
+                scheduler=scheduler,
+                on_start=progress.start,  # its refresh thread only once the workers exist
+            )
+        except (KeyboardInterrupt, SweepError):
+            progress.stop()
+            err.print(
+                f"{reused + counts['done']} of {len(plan.cases)} cases saved in {target}; "
+                "run the same command with --resume to finish",
+                highlight=False,
+            )
+            raise
+        finally:
+            progress.stop()
+        wall = time.perf_counter() - start
+        summary, events = store.gather(plan)
+        store.finish(
+            plan,
+            summary,
+            events,
+            {
+                "executor": executor.value,
+                "jobs": None if scheduler else workers,
+                "scheduler": scheduler,
+                "cases_run": len(pending),
+                "cases_reused": reused,
+                "wall_time_s": wall,
+            },
         )
-    except (KeyboardInterrupt, SweepError):
-        progress.stop()
-        err.print(
-            f"{reused + counts['done']} of {len(plan.cases)} cases saved in {target}; "
-            "run the same command with --resume to finish",
-            highlight=False,
-        )
-        raise
-    finally:
-        progress.stop()
-    wall = time.perf_counter() - start
-    summary, events = store.gather(plan)
-    store.finish(
-        plan,
-        summary,
-        events,
-        {
-            "executor": executor.value,
-            "jobs": None if scheduler else workers,
-            "scheduler": scheduler,
-            "cases_run": len(pending),
-            "cases_reused": reused,
-            "wall_time_s": wall,
-        },
-    )
-    if not quiet:
-        print_report(report_frame(summary), [])
-        err.print(f"results written to {target}", highlight=False)
+        if not quiet:
+            print_report(report_frame(summary), [])
+            err.print(f"results written to {target}", highlight=False)
 
 
 @app.command("sweep-report")

@@ -1,4 +1,4 @@
-"""Results directories that torqueopt owns: a marker, and what ``--force`` may replace.
+"""Results directories that torqueopt owns: a marker, a lock, and what ``--force`` may replace.
 
 Every results directory torqueopt writes (``run``; ``reproduce``, its top
 directory and each experiment's; ``sweep``) holds a marker file,
@@ -8,6 +8,15 @@ directory that has the marker, or an empty one; it never touches a file, a
 symbolic link, any other directory, the working directory, a parent of it or
 the home directory, and says why in one line.
 
+A writer holds an exclusive, non-blocking `fcntl.flock` on
+``<parent>/.<name>.lock`` from its check of the target to its final rename,
+so of two processes writing one results directory the second fails at once
+with a one-line error and removes nothing. The lock file is deleted on
+release (while still locked, and a new holder checks that the file it locked
+is the one on disk, so deleting it cannot let two holders in); one left by a
+killed process is harmless: the kernel released its lock, and the next writer
+reuses it.
+
 Results are assembled in a hidden sibling ``.<name>.partial-<hex>`` and renamed
 into place when complete, so a killed run never leaves a directory that looks
 complete. Directories are created with mode ``0o777 & ~umask``.
@@ -16,6 +25,7 @@ complete. Directories are created with mode ``0o777 & ~umask``.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import secrets
@@ -171,6 +181,57 @@ def _ensure_parent(out: Path) -> None:
         raise ResultsError(str(out), f"cannot create its directory ({reason})") from None
 
 
+# --------------------------------------------------------------------------- lock
+
+
+def lock_path(out: Path) -> Path:
+    """The lock file of results directory `out`: ``<parent>/.<name>.lock``."""
+    out = Path(out)
+    return out.parent / f".{out.name}.lock"
+
+
+@contextlib.contextmanager
+def writer_lock(out: Path) -> Iterator[None]:
+    """Hold the exclusive writer lock of `out` (its parent is created if needed).
+
+    Raises:
+        ResultsError: Another process holds it ("another torqueopt process is
+            writing `out`"), `out` is a place torqueopt never writes, or the
+            lock file cannot be created.
+    """
+    out = Path(out)
+    refuse_forbidden(out)
+    _ensure_parent(out)
+    path = lock_path(out)
+    for _ in range(100):
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+        except OSError as exc:
+            raise ResultsError(str(out), f"cannot write here ({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ResultsError(
+                str(out), "another torqueopt process is writing this results directory"
+            ) from None
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # locked a file its previous holder had just deleted: lock the new one
+    else:  # pragma: no cover - 100 holders in a row deleting the file under us
+        raise ResultsError(str(out), "could not take the writer lock")
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(path)  # still locked: whoever opened it before retries on the new file
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------- writing
 
 
@@ -195,7 +256,7 @@ def _new_stage(out: Path) -> Path:
 def discard(out: Path) -> None:
     """Delete results directory `out`: renamed out of the way first, then removed.
 
-    The caller has checked it with `check_target`.
+    The caller holds `out`'s writer lock and has checked it with `check_target`.
     """
     out = Path(out)
     old = _sibling(out, "old")
@@ -204,7 +265,7 @@ def discard(out: Path) -> None:
 
 
 def _commit(stage: Path, out: Path, replace: bool) -> None:
-    """Rename `stage` to `out`, replacing `out` only when `replace` (checked before)."""
+    """Rename `stage` to `out`, replacing `out` only when `replace` (checked under the lock)."""
     if not replace:
         try:
             os.rename(stage, out)  # fails if something non-empty appeared at `out` meanwhile
@@ -227,8 +288,9 @@ def _commit(stage: Path, out: Path, replace: bool) -> None:
 def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
     """A hidden directory beside `out` that becomes `out` only on success.
 
-    The stage gets the marker of `kind` first. On any exception (an interrupt
-    included) the stage is removed and `out` is left as it was.
+    The writer lock of `out` is held throughout; the stage gets the marker of
+    `kind` first. On any exception (an interrupt included) the stage is
+    removed and `out` is left as it was.
 
     Args:
         out: The results directory.
@@ -236,16 +298,17 @@ def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
         kind: What writes it (`KINDS`).
 
     Raises:
-        ResultsError: `check_target` refuses `out`.
+        ResultsError: `check_target` refuses `out`, or another process is writing it.
     """
     out = Path(out)
-    existed = check_target(out, force)
-    _ensure_parent(out)
-    stage = _new_stage(out)
-    try:
-        write_marker(stage, kind)
-        yield stage
-        _commit(stage, out, existed)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
+    check_target(out, force)  # before creating anything
+    with writer_lock(out):
+        existed = check_target(out, force)  # again: only now can no other writer change it
+        stage = _new_stage(out)
+        try:
+            write_marker(stage, kind)
+            yield stage
+            _commit(stage, out, existed)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
