@@ -65,6 +65,7 @@ def _start_paused(tmp_path, args, target, when="after", nth=1, match="", timeout
         nth: Pause at the nth call (counting only calls whose arguments contain `match`).
         match: Substring of the call's arguments that makes a call count ('' counts all).
         timeout: Seconds to wait for the pause before failing the test, in [s].
+        popen: Further `subprocess.Popen` arguments (stdout and stderr default to DEVNULL).
 
     Returns:
         The process, paused (it sleeps until killed).
@@ -74,10 +75,11 @@ def _start_paused(tmp_path, args, target, when="after", nth=1, match="", timeout
     import time
 
     signal_file = tmp_path / f".paused-{time.monotonic_ns()}"
+    popen = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, **popen}
     proc = subprocess.Popen(
         [sys.executable, "-c", _PAUSE_HOOK, str(signal_file), target, when, str(nth), match,
          *map(str, args)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, **popen,
+        **popen,
     )  # fmt: skip
     deadline = time.monotonic() + timeout
     while not signal_file.exists():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 import traceback
 from pathlib import Path
@@ -15,6 +16,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from . import interrupts
 from .exceptions import TorqueoptError
 from .reports import format_sig
 
@@ -39,6 +41,9 @@ def guarded(func):
         try:
             return func(*args, **kwargs)
         except TorqueoptError as exc:
+            signum = interrupts.received()
+            if signum is not None:  # a consequence of the signal (a worker it ended, …)
+                raise interrupts.Interrupted(signum) from None
             if _state["debug"]:
                 traceback.print_exc()
             fail(str(exc))
@@ -317,32 +322,58 @@ def _click_exceptions():
         return ClickException, Abort
 
 
-def main() -> None:
-    """Console entry point: one-line errors, exit code 2, no tracebacks."""
+def _run_app() -> int:
+    """Run the app; print what went wrong in one line (unless a signal is the reason).
+
+    Returns:
+        The exit code: 0, 1 (--strict failures, or a bug), 2 (errors), 130 when
+        typer saw a KeyboardInterrupt (it turns one into exit code 130; older
+        versions raise Abort).
+    """
     click_exception, abort = _click_exceptions()
     try:
         code = app(standalone_mode=False)
-    except TorqueoptError as exc:
-        if _state["debug"]:
-            traceback.print_exc()
-        err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
-        sys.exit(2)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
     except (KeyboardInterrupt, abort):
-        err.print("interrupted", highlight=False)
-        sys.exit(130)
+        return 130
+    except typer.Exit as exc:
+        return exc.exit_code
+    except TorqueoptError as exc:
+        if interrupts.received() is None:
+            if _state["debug"]:
+                traceback.print_exc()
+            err.print(f"error: {exc}", markup=False, highlight=False, soft_wrap=True)
+        return 2
     except click_exception as exc:  # usage errors: bad option, missing argument
         message = exc.format_message()
         if message:  # empty when help was shown for a bare `torqueopt`
             err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
-        sys.exit(exc.exit_code)
+        return exc.exit_code
     except Exception as exc:  # a bug: say so in one line; --debug shows where
-        if _state["debug"]:
-            traceback.print_exc()
-        err.print(f"error: internal error: {type(exc).__name__}: {exc}", markup=False)
-        sys.exit(1)
-    sys.exit(code if isinstance(code, int) else 0)
+        if interrupts.received() is None:
+            if _state["debug"]:
+                traceback.print_exc()
+            err.print(f"error: internal error: {type(exc).__name__}: {exc}", markup=False)
+        return 1
+    return code if isinstance(code, int) else 0
+
+
+def main() -> None:
+    """Console entry point: one-line errors, exit code 2, no tracebacks.
+
+    SIGINT and SIGTERM stop the command (its partial results removed, its worker
+    processes ended: `interrupts`), print one line, ``interrupted`` or
+    ``terminated``, and exit 130 or 143 (128 + the signal number), whatever the
+    command was doing when the signal came.
+    """
+    interrupts.install()
+    code = _run_app()
+    signum = interrupts.received()
+    if signum is None and code == 130:  # a KeyboardInterrupt that no signal raised
+        signum = signal.SIGINT
+    if signum is not None:
+        err.print(interrupts.message(signum), markup=False, highlight=False, soft_wrap=True)
+        code = 128 + signum
+    sys.exit(code)
 
 
 # Commands defined in their own modules register themselves on `app`.

@@ -21,6 +21,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from . import interrupts
 from .cli import app, err, guarded, out
 from .reports import format_sig
 
@@ -168,11 +169,15 @@ def sweep(
             )
         except (KeyboardInterrupt, SweepError):
             progress.stop()
-            err.print(
-                f"{reused + counts['done']} of {len(plan.cases)} cases saved in {target}; "
-                "run the same command with --resume to finish",
-                highlight=False,
+            on_disk = store.done()  # what --resume will find (a case may stop mid-count)
+            saved = (
+                f"{sum(c.case_id in on_disk for c in plan.cases)} of {len(plan.cases)} cases "
+                f"saved in {target}; run the same command with --resume to finish"
             )
+            if interrupts.received() is not None:
+                interrupts.note(saved)  # part of the one "interrupted" line
+            else:
+                err.print(saved, highlight=False)
             raise
         finally:
             progress.stop()

@@ -35,6 +35,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from . import interrupts
 from .exceptions import ResultsError
 from .results import atomic_write_text
 
@@ -290,7 +291,8 @@ def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
 
     The writer lock of `out` is held throughout; the stage gets the marker of
     `kind` first. On any exception (an interrupt included) the stage is
-    removed and `out` is left as it was.
+    removed and `out` is left as it was; a SIGINT/SIGTERM during the final
+    renames takes effect once they are done (`interrupts.deferred`).
 
     Args:
         out: The results directory.
@@ -305,10 +307,17 @@ def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
     with writer_lock(out):
         existed = check_target(out, force)  # again: only now can no other writer change it
         stage = _new_stage(out)
+        committed = False
         try:
             write_marker(stage, kind)
             yield stage
-            _commit(stage, out, existed)
-        except BaseException:
-            shutil.rmtree(stage, ignore_errors=True)
+            with interrupts.deferred():  # the renames are not stopped half-way
+                _commit(stage, out, existed)
+                committed = True
+        except BaseException as exc:
+            if not committed:
+                shutil.rmtree(stage, ignore_errors=True)
+            if isinstance(exc, KeyboardInterrupt):
+                done = "written" if committed else "not replaced" if existed else "not written"
+                interrupts.note(f"{out} {done}")
             raise

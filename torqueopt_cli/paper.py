@@ -58,6 +58,7 @@ import pandas as pd
 
 from .config import LoadedConfig, load_config, parse_config
 from .exceptions import ConfigError
+from .interrupts import stop_pool, worker_init, workers_starting
 from .outdir import staging_dir
 from .reports import format_sig
 from .results import atomic_write_text, git_commit, write_csv
@@ -752,23 +753,30 @@ def reproduce(
             # each re-planned there from the same configs (Pinocchio models do not cross
             # process boundaries). A main run draws its experiment's figures in its worker.
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
-                futures = {
-                    pool.submit(
-                        _run_task_in_worker, config_dir, ep.name, kind, quick, method, stage,
-                        figure_methods,
-                    ): (ep, kind)
-                    for ep, kind in tasks
-                }  # fmt: skip
-                for future in as_completed(futures):
-                    ep, kind = futures[future]
-                    name, kind, summary, meas = future.result()
-                    measured[name][kind] = meas
-                    if kind == "main":
-                        summaries[name] = summary
-                    if on_case:
-                        for _ in range(len(_plan_of(ep, kind).cases)):
-                            on_case(name, None)
+            with ProcessPoolExecutor(
+                max_workers=min(jobs, len(tasks)), mp_context=context, initializer=worker_init
+            ) as pool:
+                try:
+                    with workers_starting():
+                        futures = {
+                            pool.submit(
+                                _run_task_in_worker, config_dir, ep.name, kind, quick, method,
+                                stage, figure_methods,
+                            ): (ep, kind)
+                            for ep, kind in tasks
+                        }  # fmt: skip
+                    for future in as_completed(futures):
+                        ep, kind = futures[future]
+                        name, kind, summary, meas = future.result()
+                        measured[name][kind] = meas
+                        if kind == "main":
+                            summaries[name] = summary
+                        if on_case:
+                            for _ in range(len(_plan_of(ep, kind).cases)):
+                                on_case(name, None)
+                except BaseException:  # an interrupt, a failed run: end the others now
+                    stop_pool(pool)
+                    raise
         else:
             for ep, kind in tasks:
 

@@ -23,6 +23,7 @@ from .build import (
     initial_state,
 )
 from .config import LoadedConfig, Scenario, parse_config
+from .interrupts import stop_pool, worker_init, workers_starting
 from .metrics import critical_events, summarize
 from .outdir import staging_dir
 from .results import (
@@ -234,17 +235,25 @@ def run_plan(
         source = str(loaded.path) if loaded.path else loaded.name
         done: dict[int, CaseResult] = {}
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, count), mp_context=context) as pool:
-            futures = {
-                pool.submit(
-                    _case_in_worker, loaded.raw, source, loaded.path, index, stage, timeseries
-                ): index
-                for index in range(count)
-            }
-            for future in as_completed(futures):
-                res = done[futures[future]] = future.result()
-                if on_case:
-                    on_case(res)
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, count), mp_context=context, initializer=worker_init
+        ) as pool:
+            try:
+                with workers_starting():
+                    futures = {
+                        pool.submit(
+                            _case_in_worker, loaded.raw, source, loaded.path, index, stage,
+                            timeseries,
+                        ): index
+                        for index in range(count)
+                    }  # fmt: skip
+                for future in as_completed(futures):
+                    res = done[futures[future]] = future.result()
+                    if on_case:
+                        on_case(res)
+            except BaseException:  # an interrupt, a failed case: end the others now
+                stop_pool(pool)
+                raise
         return [done[i] for i in range(count)]
 
     if out is None:

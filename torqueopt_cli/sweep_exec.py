@@ -27,6 +27,7 @@ import numpy as np
 from .build import build_methods, initial_state
 from .config import parse_config
 from .exceptions import TorqueoptError
+from .interrupts import stop_pool, worker_init, workers_starting
 from .results import SUMMARY_COLUMNS, timeseries_frame
 from .robots import Robot, load_robot
 from .runner import Plan, run_case, state_names
@@ -121,11 +122,6 @@ def run_payload(job: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _ignore_sigint() -> None:
-    """Pool initializer: Ctrl-C is the parent's to handle (it stops the workers)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _pool_context():
     """How the local pool starts its workers.
 
@@ -142,18 +138,6 @@ def _pool_context():
         ctx.set_forkserver_preload([__name__])
         return ctx
     return multiprocessing.get_context("spawn")
-
-
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel queued cases and end the workers now (in-flight cases are lost)."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python ≥ 3.14
-    if terminate is not None:
-        terminate()
-        return
-    procs = list((getattr(pool, "_processes", None) or {}).values())  # shutdown() drops it
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.terminate()
 
 
 @contextlib.contextmanager
@@ -185,21 +169,22 @@ def _run_local(
     on_start: Callable[[], None],
 ) -> None:
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=_pool_context(), initializer=_ignore_sigint
+        max_workers=workers, mp_context=_pool_context(), initializer=worker_init
     )
     try:
-        futures = [pool.submit(run_payload, job) for job in jobs]  # workers start here
+        with workers_starting():
+            futures = [pool.submit(run_payload, job) for job in jobs]  # workers start here
         on_start()
         for fut in as_completed(futures):
             on_result(fut.result())
     except BrokenProcessPool:
-        _stop_pool(pool)
+        stop_pool(pool)
         raise SweepError(
             "a worker process died (killed or out of memory); finished cases are saved, "
             "run again with --resume"
         ) from None
     except BaseException:
-        _stop_pool(pool)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)
 
