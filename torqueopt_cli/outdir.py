@@ -77,12 +77,6 @@ def read_marker(directory: Path) -> dict[str, Any] | None:
     return data
 
 
-def is_results_dir(directory: Path) -> bool:
-    """True when `directory` is a real directory carrying a torqueopt marker."""
-    directory = Path(directory)
-    return directory.is_dir() and not directory.is_symlink() and read_marker(directory) is not None
-
-
 # --------------------------------------------------------------------------- checks
 
 
