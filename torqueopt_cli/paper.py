@@ -58,8 +58,10 @@ import pandas as pd
 
 from .config import LoadedConfig, load_config, parse_config
 from .exceptions import ConfigError
+from .interrupts import stop_pool, worker_init, workers_starting
+from .outdir import staging_dir
 from .reports import format_sig
-from .results import atomic_write_text, git_commit, staging_dir, write_csv
+from .results import atomic_write_text, git_commit, write_csv
 from .runner import CaseResult, Plan, make_plan, run_plan
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
@@ -713,7 +715,7 @@ def reproduce(
 
     Args:
         out: Results directory.
-        force: Replace an existing `out`.
+        force: Replace `out` if it is a torqueopt results directory (`outdir.check_target`).
         quick: Only the claim method (dt and dt/2).
         experiments: Subset of `EXPERIMENTS`; the other claims show "not run".
         config_dir: Directory of the experiment configs.
@@ -725,7 +727,8 @@ def reproduce(
 
     Raises:
         ConfigError: A config is invalid (nothing has run then).
-        ResultsError: `out` exists and `force` is False.
+        ResultsError: `out` may not be written (`outdir.check_target`), or another
+            torqueopt process is writing it.
     """
     exp_plans, method, note = plans or plan_experiments(config_dir, experiments, quick)
     at_dt: dict[str, Measurement] = {}
@@ -746,29 +749,36 @@ def reproduce(
     figure_methods = chosen if figures else None
     tasks = _tasks(exp_plans)
     measured: dict[str, dict[str, Measurement]] = {ep.name: {} for ep in exp_plans}
-    with staging_dir(Path(out), force) as stage:
+    with staging_dir(Path(out), force, kind="reproduce") as stage:
         if jobs > 1 and len(tasks) > 1:
             # Runs are independent: one per worker process at a time, the costliest first,
             # each re-planned there from the same configs (Pinocchio models do not cross
             # process boundaries). A main run draws its experiment's figures in its worker.
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=context) as pool:
-                futures = {
-                    pool.submit(
-                        _run_task_in_worker, config_dir, ep.name, kind, quick, method, stage,
-                        figure_methods,
-                    ): (ep, kind)
-                    for ep, kind in tasks
-                }  # fmt: skip
-                for future in as_completed(futures):
-                    ep, kind = futures[future]
-                    name, kind, summary, meas = future.result()
-                    measured[name][kind] = meas
-                    if kind == "main":
-                        summaries[name] = summary
-                    if on_case:
-                        for _ in range(len(_plan_of(ep, kind).cases)):
-                            on_case(name, None)
+            with ProcessPoolExecutor(
+                max_workers=min(jobs, len(tasks)), mp_context=context, initializer=worker_init
+            ) as pool:
+                try:
+                    with workers_starting():
+                        futures = {
+                            pool.submit(
+                                _run_task_in_worker, config_dir, ep.name, kind, quick, method,
+                                stage, figure_methods,
+                            ): (ep, kind)
+                            for ep, kind in tasks
+                        }  # fmt: skip
+                    for future in as_completed(futures):
+                        ep, kind = futures[future]
+                        name, kind, summary, meas = future.result()
+                        measured[name][kind] = meas
+                        if kind == "main":
+                            summaries[name] = summary
+                        if on_case:
+                            for _ in range(len(_plan_of(ep, kind).cases)):
+                                on_case(name, None)
+                except BaseException:  # an interrupt, a failed run: end the others now
+                    stop_pool(pool)
+                    raise
         else:
             for ep, kind in tasks:
 

@@ -24,13 +24,14 @@ from .build import (
 )
 from .config import LoadedConfig, Scenario, parse_config
 from .exceptions import ConfigError
+from .interrupts import stop_pool, worker_init, workers_starting
 from .metrics import critical_events, summarize
+from .outdir import staging_dir
 from .results import (
     EVENT_COLUMNS,
     SUMMARY_COLUMNS,
     atomic_write_text,
     metadata,
-    staging_dir,
     timeseries_frame,
     timeseries_name,
     write_csv,
@@ -233,7 +234,7 @@ def run_plan(
     Args:
         plan: From `make_plan`.
         out: Results directory, or None to keep results in memory only.
-        force: Replace an existing results directory.
+        force: Replace `out` if it is a torqueopt results directory (`outdir.check_target`).
         on_case: Called after each case (progress).
         timeseries: Write per-run time series (default: the scenario's setting).
         jobs: Worker processes; above 1 the cases run in parallel (each worker re-plans
@@ -241,6 +242,10 @@ def run_plan(
 
     Returns:
         The summary and events frames, rows in the plan's case order.
+
+    Raises:
+        ResultsError: `out` may not be written (`outdir.check_target`), or another
+            torqueopt process is writing it.
     """
 
     def execute(stage: Path | None) -> list[CaseResult]:
@@ -256,17 +261,25 @@ def run_plan(
         source = str(loaded.path) if loaded.path else loaded.name
         done: dict[int, CaseResult] = {}
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, count), mp_context=context) as pool:
-            futures = {
-                pool.submit(
-                    _case_in_worker, loaded.raw, source, loaded.path, index, stage, timeseries
-                ): index
-                for index in range(count)
-            }
-            for future in as_completed(futures):
-                res = done[futures[future]] = future.result()
-                if on_case:
-                    on_case(res)
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, count), mp_context=context, initializer=worker_init
+        ) as pool:
+            try:
+                with workers_starting():
+                    futures = {
+                        pool.submit(
+                            _case_in_worker, loaded.raw, source, loaded.path, index, stage,
+                            timeseries,
+                        ): index
+                        for index in range(count)
+                    }  # fmt: skip
+                for future in as_completed(futures):
+                    res = done[futures[future]] = future.result()
+                    if on_case:
+                        on_case(res)
+            except BaseException:  # an interrupt, a failed case: end the others now
+                stop_pool(pool)
+                raise
         return [done[i] for i in range(count)]
 
     if out is None:
