@@ -17,6 +17,24 @@ def puma():
     return load_robot("puma560")
 
 
+#: The smallest useful config (one short line, one method): tests derive theirs from it.
+TINY = {
+    "name": "tiny",
+    "simulation": {"dt": 0.05, "duration": 0.1},
+    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.01}}],
+    "methods": [{"name": "pseudoinverse"}],
+}
+
+
+def tiny(**changes) -> dict:
+    """A deep copy of `TINY` with top-level tables replaced (None: removed)."""
+    import copy
+
+    data = copy.deepcopy(TINY)
+    data.update(changes)
+    return {k: v for k, v in data.items() if v is not None}
+
+
 def random_state(robot, rng, speed=1.0):
     q = rng.uniform(0.9 * robot.lower, 0.9 * robot.upper)
     qd = rng.uniform(-speed, speed, robot.n)

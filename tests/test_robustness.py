@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
+from conftest import tiny
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from torqueopt_cli.methods.base import Method, StepSolution
@@ -24,15 +25,11 @@ from torqueopt_cli.runner import make_plan, run_plan
 
 runner = CliRunner()
 
-VALID = {
-    "name": "tiny",
-    "robot": {"name": "puma560"},
-    "simulation": {"dt": 0.05, "duration": 0.1},
-    "joint_limits": {"enabled": True, "mu": 20.0, "eta": 0.9},
-    "feedback": {"kp": 0.0, "kd": 0.0},
-    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.01}}],
-    "methods": [{"name": "pseudoinverse"}],
-}
+VALID = tiny(
+    robot={"name": "puma560"},
+    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
+    feedback={"kp": 0.0, "kd": 0.0},
+)
 
 # (path, invalid values) — each value is invalid for that field by construction.
 INVALID_VALUES = [

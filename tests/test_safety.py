@@ -6,7 +6,6 @@ $HOME are moved there where the case needs them).
 
 from __future__ import annotations
 
-import copy
 import fcntl
 import os
 import re
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
+from conftest import tiny
 from typer.testing import CliRunner
 
 from torqueopt_cli import interrupts, paper
@@ -35,18 +35,9 @@ from torqueopt_cli.outdir import (
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parent.parent
 
-TINY = {
-    "name": "tiny",
-    "simulation": {"dt": 0.05, "duration": 0.1},
-    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.01}}],
-    "methods": [{"name": "pseudoinverse"}],
-}
-
 
 def _config(tmp_path, filename="tiny.toml", **changes):
-    data = copy.deepcopy(TINY)
-    data.update(changes)
-    data = {k: v for k, v in data.items() if v is not None}
+    data = tiny(**changes)
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
     return path
@@ -68,7 +59,7 @@ UNSAFE = [".", "..", ".hidden", "a/b", "a\\b", "a\0b", ""]
 @pytest.mark.parametrize("value", UNSAFE)
 @pytest.mark.parametrize("field", ["name", "scenario", "label"])
 def test_names_must_be_one_safe_path_component(field, value):
-    data = copy.deepcopy(TINY)
+    data = tiny()
     where = {"name": "name", "scenario": "scenarios[0].name", "label": "methods[0].label"}[field]
     if field == "name":
         data["name"] = value
@@ -106,7 +97,7 @@ def test_dot_dot_name_with_force_wipes_nothing(tmp_path, monkeypatch):
 
 
 def test_safe_names_still_accepted():
-    data = copy.deepcopy(TINY)
+    data = tiny()
     data["name"] = "a.b-c_1"
     data["scenarios"][0]["name"] = "line.v2"
     data["methods"][0]["label"] = "pinv:fast.1"
