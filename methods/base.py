@@ -118,9 +118,17 @@ class CompiledStep:
 
 
 class MethodSettings(BaseModel):
-    """Settings of a method; subclasses add fields. Unknown fields are errors."""
+    """Settings of a method; subclasses add fields.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    As strict as the rest of the config (`torqueopt_cli.config.STRICT`), for built-in
+    and plug-in methods alike (a subclass inherits this config): unknown fields are
+    errors, values are not coerced (a TOML boolean or string is not a number, a
+    number or string is not a boolean, a float is not an integer; an integer is a
+    float) and floats are finite (NaN and ±inf are refused). A tuple field takes a
+    TOML array with ``Field(strict=False)`` (its items stay strict).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 @dataclass

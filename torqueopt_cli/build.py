@@ -44,7 +44,7 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
         ConfigError: Unknown method, missing backend, invalid or duplicate settings.
     """
     specs: list[MethodSpec] = []
-    source = str(loaded.path) if loaded.path else loaded.name
+    source = loaded.where
     for i, entry in enumerate(loaded.config.methods):
         where = f"{source}: methods[{i}]"
         names = [entry.name]
@@ -57,7 +57,9 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
             try:
                 settings = cls.Settings.model_validate(entry.settings)
             except ValidationError as exc:
-                raise validation_to_config_error(exc, where) from None
+                raise validation_to_config_error(
+                    exc, source, ("methods", i), cls.Settings
+                ) from None
             specs.append(MethodSpec(entry.label or name, cls, settings))
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})

@@ -32,9 +32,17 @@ from .trajectories import TIMING_LAWS
 Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
 
+#: The strictness of every config table and of method settings (`methods.base.MethodSettings`):
+#: unknown fields are errors and values are not coerced (a TOML boolean or string is not a
+#: number, a number or string is not a boolean, a float is not an integer; an integer is a
+#: float). A tuple field takes a TOML array with ``Field(strict=False)`` (its items stay strict).
+STRICT = ConfigDict(extra="forbid", frozen=True, strict=True)
+
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """A config table: unknown fields are errors, values are not coerced (see `STRICT`)."""
+
+    model_config = STRICT
 
 
 class RobotConfig(Strict):
@@ -96,7 +104,7 @@ class FeedbackConfig(Strict):
 class LineConfig(Strict):
     kind: Literal["line"]
     length: PositiveFinite = 0.30
-    direction: tuple[Finite, Finite, Finite] = (1.0, 1.0, 1.0)
+    direction: Annotated[tuple[Finite, Finite, Finite], Field(strict=False)] = (1.0, 1.0, 1.0)
     duration: PositiveFinite = 10.0
     timing: Literal[TIMING_LAWS] = "sin2"  # type: ignore[valid-type]
 
@@ -131,7 +139,7 @@ class ScenarioConfig(Strict):
 class MethodConfig(BaseModel):
     """A method entry: `name`, optional `label`, the rest are the method's settings."""
 
-    model_config = ConfigDict(extra="allow", frozen=True)
+    model_config = ConfigDict(extra="allow", frozen=True, strict=True)
     name: Annotated[str, Field(min_length=1)]
     label: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_:.\-]+$")] | None = None
 
@@ -210,15 +218,30 @@ def _model_for(loc: tuple) -> type[BaseModel] | None:
     return _SECTION_MODELS.get(parent[-1])
 
 
-def validation_to_config_error(exc: ValidationError, source: str) -> ConfigError:
-    """The first pydantic error as a one-line `ConfigError`."""
+def validation_to_config_error(
+    exc: ValidationError,
+    source: str,
+    prefix: tuple = (),
+    model: type[BaseModel] | None = None,
+) -> ConfigError:
+    """The first pydantic error as a one-line `ConfigError`.
+
+    Args:
+        exc: The pydantic error.
+        source: Where the data comes from (usually the file path).
+        prefix: Location of the validated data inside the config, e.g. ``("methods", 0)``
+            for a method's settings (shown as ``methods[0].<field>``).
+        model: The model validated (for a did-you-mean on an unknown field of `prefix`);
+            default: found from the location.
+    """
     err = exc.errors()[0]
-    loc = err["loc"]
+    loc = tuple(prefix) + tuple(err["loc"])
     where = f"{source}: {_format_loc(loc) or '(top level)'}"
     kind = err["type"]
     if kind == "extra_forbidden":
         field = str(loc[-1])
-        return ConfigError(where, "unknown field" + _did_you_mean(field, _model_for(loc)))
+        owner = model if model is not None and len(err["loc"]) == 1 else _model_for(loc)
+        return ConfigError(where, "unknown field" + _did_you_mean(field, owner))
     msg = err["msg"]
     if kind == "missing":
         return ConfigError(where, "required field is missing")
@@ -245,6 +268,12 @@ class LoadedConfig(BaseModel):
     raw: dict[str, Any]
     config: BenchmarkConfig
     scenarios: list[Scenario]
+    source: str | None = None
+
+    @property
+    def where(self) -> str:
+        """The name of the config in error messages (as given to `parse_config`)."""
+        return self.source or (str(self.path) if self.path else self.name)
 
     @property
     def base_dir(self) -> Path:
@@ -294,7 +323,9 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
             )
         )
     name = cfg.name or (path.stem if path else "benchmark")
-    return LoadedConfig(name=name, path=path, raw=raw, config=cfg, scenarios=scenarios)
+    return LoadedConfig(
+        name=name, path=path, raw=raw, config=cfg, scenarios=scenarios, source=source
+    )
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

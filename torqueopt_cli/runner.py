@@ -58,7 +58,7 @@ def make_plan(loaded: LoadedConfig) -> Plan:
     Raises:
         ConfigError: Robot, methods, initial states or limit conversion invalid.
     """
-    source = str(loaded.path) if loaded.path else loaded.name
+    source = loaded.where
     robot = build_robot(loaded)
     methods = build_methods(loaded)
     initial = {}
@@ -227,7 +227,7 @@ def run_plan(
                     on_case(results[-1])
             return results
         loaded = plan.loaded
-        source = str(loaded.path) if loaded.path else loaded.name
+        source = loaded.where
         done: dict[int, CaseResult] = {}
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(jobs, count), mp_context=context) as pool:

@@ -93,13 +93,20 @@ def _ordered(pair: tuple[float, float]) -> tuple[float, float]:
     return pair
 
 
-_PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-_Finite = Annotated[float, Field(allow_inf_nan=False)]
+_PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+_Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+# strict=False on the pair only: a TOML array is a range (its numbers stay strict).
 PositiveRange = Annotated[
-    tuple[_PositiveFinite, _PositiveFinite], BeforeValidator(_as_pair), AfterValidator(_ordered)
+    tuple[_PositiveFinite, _PositiveFinite],
+    Field(strict=False),
+    BeforeValidator(_as_pair),
+    AfterValidator(_ordered),
 ]
 FiniteRange = Annotated[
-    tuple[_Finite, _Finite], BeforeValidator(_as_pair), AfterValidator(_ordered)
+    tuple[_Finite, _Finite],
+    Field(strict=False),
+    BeforeValidator(_as_pair),
+    AfterValidator(_ordered),
 ]
 
 
