@@ -2,15 +2,29 @@
 
 from __future__ import annotations
 
+import sys
 import textwrap
+import warnings
 
+import numpy as np
+import pandas as pd
 import pytest
-from torqueopt_cli.methods.base import MethodSettings
+from torqueopt_cli.methods.base import (
+    CompiledStep,
+    Method,
+    MethodSettings,
+    StepProblem,
+    StepSolution,
+)
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
+from torqueopt_cli.config import parse_config
+from torqueopt_cli.exceptions import StepFailure
+from torqueopt_cli.runner import make_plan, run_plan
+from torqueopt_cli.simulation import checked_solution
 
 runner = CliRunner()
 
@@ -139,3 +153,235 @@ def test_sweep_method_grids_are_validated_the_same_way(tmp_path):
         assert "methods.dual_network.warm_start=yes" in error
         assert "methods[0].warm_start: input should be a valid boolean" in error
     assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- §5 broken plug-ins
+
+
+def _returns(kind: str, problem, commit: bool):
+    """What a broken `solve` returns for the step, by kind."""
+    n = problem.n
+    good = np.zeros(n)
+    if kind == "short":
+        return StepSolution(np.zeros(n - 3))
+    if kind == "matrix":
+        return StepSolution(np.zeros((n, 1)))
+    if kind == "nan":
+        return StepSolution(np.full(n, np.nan) if problem.t > 0.05 else good)
+    if kind == "inf_in_stage":  # rk4: only the uncommitted stages are broken
+        return StepSolution(good if commit else np.full(n, np.inf))
+    if kind == "complex":
+        return StepSolution(np.zeros(n, dtype=complex))
+    if kind == "strings":
+        return StepSolution(["0"] * n)
+    if kind == "none":
+        return StepSolution(None)
+    if kind == "tuple":
+        return (good, 0)
+    if kind == "dict":
+        return {"qdd": good}
+    if kind == "ragged":
+        return StepSolution([0.0, [1.0, 2.0]])
+    if kind == "float_time":
+        return StepSolution(good, solve_time_ns=1.5)
+    if kind == "negative_iterations":
+        return StepSolution(good, iterations=-1)
+    if kind == "text_residual":
+        return StepSolution(good, residual="small")
+    if kind == "long_state":
+        return StepSolution(good, state=np.zeros(50))
+    if kind == "raises_in_stage":
+        if not commit:
+            raise ZeroDivisionError("stage bug")
+        return StepSolution(good)
+    raise AssertionError(kind)
+
+
+def _broken(kind: str, kernel: bool = False, k_state: int = 0):
+    """A plug-in method whose `solve` returns a broken value; `kernel`: one that always falls
+    back to `solve` (a kernel id the compiled loop does not know)."""
+
+    class Broken(Method):
+        name = "broken"
+
+        def state_size(self, n, m):
+            return k_state
+
+        def compiled_step(self):
+            return CompiledStep(99, np.zeros(0)) if kernel else None
+
+        def solve(self, problem, commit=True):
+            return _returns(kind, problem, commit)
+
+    return Broken
+
+
+BROKEN = [
+    ("short", "solve returned θ̈ of shape (3,), expected (6,)"),
+    ("matrix", "solve returned θ̈ of shape (6, 1), expected (6,)"),
+    ("nan", "solve returned non-finite θ̈ (nan for joint 1) from finite problem data"),
+    ("complex", "θ̈ of dtype complex128"),
+    ("strings", "θ̈ of dtype <U1"),
+    ("none", "solve returned θ̈ of dtype object (NoneType)"),
+    ("tuple", "solve returned tuple"),
+    ("dict", "not a StepSolution"),
+    ("ragged", "solve returned θ̈ list"),
+    ("float_time", "solve_time_ns float 1.5, not a non-negative integer"),
+    ("negative_iterations", "iterations int -1, not a non-negative integer"),
+    ("text_residual", "residual str 'small'"),
+]
+
+LOOPS = {
+    "python": ({"compiled": False}, False),
+    "hybrid": ({}, False),
+    "compiled fallback": ({}, True),
+    "rk4": ({"integrator": "rk4"}, False),
+}
+
+
+def _two_rows(monkeypatch, cls, simulation=None, extra_methods=()):
+    """A run of the plug-in 'broken' beside the pseudoinverse (the summary)."""
+    monkeypatch.setitem(methods.METHODS, "broken", cls)
+    raw = {
+        "robot": {"name": "puma560"},
+        "simulation": {"dt": 0.02, "duration": 0.2, **(simulation or {})},
+        "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.05,
+                                                      "duration": 0.2}}],
+        "methods": [{"name": "broken"}, {"name": "pseudoinverse"}, *extra_methods],
+    }  # fmt: skip
+    summary, _ = run_plan(make_plan(parse_config(raw, "cfg")), None)
+    return summary.set_index("method")
+
+
+@pytest.mark.parametrize("loop", list(LOOPS))
+@pytest.mark.parametrize(("kind", "expected"), BROKEN, ids=[b[0] for b in BROKEN])
+def test_a_broken_return_costs_its_row_only(monkeypatch, loop, kind, expected):
+    from torqueopt_cli import simulation
+
+    monkeypatch.setattr(simulation, "_COMPILED_OFF", set())  # would warn again
+    settings, kernel = LOOPS[loop]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "compiled loop unavailable" for a broken solve
+        summary = _two_rows(monkeypatch, _broken(kind, kernel), settings)
+    row = summary.loc["broken"]
+    assert row["status"] == "error", row["message"]
+    assert row["message"].startswith("method 'broken': ") and expected in row["message"]
+    assert summary.loc["pseudoinverse", "status"] == "ok"
+    if kind == "nan" and loop != "rk4":  # the steps before are kept (rk4: stage 4 is at 0.06)
+        assert row["steps"] == 2 and row["failure_time_s"] == pytest.approx(0.06)
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [
+        ("inf_in_stage", "solve returned non-finite θ̈ (inf for joint 1)"),
+        ("raises_in_stage", "method 'broken' raised ZeroDivisionError: stage bug"),
+    ],
+)
+def test_a_broken_rk4_stage_costs_its_row_only(monkeypatch, kind, expected):
+    """Stages 2–4 (commit=False) go through the same checks; an exception there too."""
+    summary = _two_rows(monkeypatch, _broken(kind), {"integrator": "rk4"})
+    assert summary.loc["broken", "status"] == "error"
+    assert expected in summary.loc["broken", "message"]
+    assert summary.loc["pseudoinverse", "status"] == "ok"
+
+
+def test_a_state_longer_than_its_state_size_is_an_error(monkeypatch):
+    summary = _two_rows(monkeypatch, _broken("long_state", k_state=4))
+    assert summary.loc["broken", "status"] == "error"
+    assert "state of shape (50,), expected at most (4,)" in summary.loc["broken", "message"]
+
+
+def test_accepted_returns_are_converted(puma):
+    """Lists, integers and float32 are real numbers of the right length: accepted as float64."""
+    problem = StepProblem(np.eye(6), np.zeros(6), np.eye(3, 6), np.zeros(3))
+    for qdd in ([0] * 6, np.zeros(6, dtype=np.float32), np.arange(6), np.zeros(12)[::2]):
+        out, ns, it, res, state = checked_solution(
+            StepSolution(qdd, solve_time_ns=np.int64(5), iterations=2.0, residual=np.float32(1)),
+            problem, 6, 0, "method 'm'",
+        )  # fmt: skip
+        assert out.dtype == np.float64 and out.shape == (6,) and out.flags.c_contiguous
+        assert (ns, it, res, state) == (5, 2, 1.0, None)
+
+
+def test_nonfinite_from_nonfinite_data_is_divergence():
+    """θ̈ = NaN from problem data that already overflowed: the state diverged, not the method."""
+    problem = StepProblem(np.eye(6), np.full(6, np.inf), np.eye(3, 6), np.zeros(3))
+    with pytest.raises(StepFailure) as info:
+        checked_solution(StepSolution(np.full(6, np.nan)), problem, 6, 0, "method 'm'")
+    assert info.value.status == "diverged"
+
+
+@pytest.mark.parametrize("where", ["init", "reset", "state_size"])
+def test_a_plugin_that_fails_to_set_up_costs_its_row_only(monkeypatch, where):
+    class Fragile(InertiaWeightedPseudoinverse):
+        name = "broken"
+
+        def __init__(self, settings=None):
+            if where == "init" and settings is not None:
+                raise RuntimeError("init bug")
+            super().__init__(settings or self.Settings())
+
+        def reset(self, n, m):
+            super().reset(n, m)
+            if where == "reset" and not hasattr(self, "_planned"):
+                raise RuntimeError("reset bug")
+
+        def state_size(self, n, m):
+            return "many" if where == "state_size" else 0
+
+    original = make_plan
+
+    def plan_then_arm(loaded):  # make_plan's own reset passes; the run's fails
+        Fragile._planned = True
+        plan = original(loaded)
+        del Fragile._planned
+        return plan
+
+    monkeypatch.setattr(sys.modules[__name__], "make_plan", plan_then_arm)
+    summary = _two_rows(monkeypatch, Fragile)
+    row = summary.loc["broken"]
+    assert row["status"] == "error" and row["message"].startswith("method 'broken'")
+    assert {"init": "init bug", "reset": "reset bug", "state_size": "'many'"}[where] in (
+        row["message"]
+    )
+    assert row["steps"] == 0 and summary.loc["pseudoinverse", "status"] == "ok"
+
+
+def test_broken_plugin_through_the_cli(tmp_path, monkeypatch):
+    """`torqueopt run`: the other rows complete, the broken one says which method and why."""
+    from torqueopt_cli import simulation
+
+    monkeypatch.setattr(simulation, "_COMPILED_OFF", set())
+    monkeypatch.setitem(methods.METHODS, "broken", _broken("short"))
+    path = _config(
+        tmp_path, TINY + "[[methods]]\nname = 'broken'\n[[methods]]\nname = 'null_space'\n"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = runner.invoke(app, ["run", str(path), "-o", str(tmp_path / "res"), "-q"])
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(tmp_path / "res" / "summary.csv").set_index("method")
+    assert summary.loc["null_space", "status"] == "ok"
+    assert summary.loc["broken", "status"] == "error"
+    assert summary.loc["broken", "message"] == (
+        "method 'broken': solve returned θ̈ of shape (3,), expected (6,)"
+    )
+
+
+def test_broken_plugin_in_a_sweep(tmp_path, monkeypatch):
+    """A sweep case of a broken plug-in is an ordinary error row, not an 'internal error'."""
+    monkeypatch.setitem(methods.METHODS, "broken", _broken("nan"))
+    path = _config(
+        tmp_path,
+        TINY + "[[methods]]\nname = 'broken'\n[[methods]]\nname = 'pseudoinverse'\n"
+        "[sweep.grid]\n'feedback.kp' = [0, 1]\n",
+    )
+    out = tmp_path / "sw"
+    result = runner.invoke(app, ["sweep", str(path), "-o", str(out), "-j", "1", "-q"])
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(out / "summary.csv")
+    broken = summary[summary["method"] == "broken"]
+    assert len(broken) == 2 and set(broken["status"]) == {"error"}
+    assert broken["message"].str.startswith("method 'broken': solve returned non-finite").all()
+    assert set(summary.loc[summary["method"] == "pseudoinverse", "status"]) == {"ok"}

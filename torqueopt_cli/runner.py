@@ -23,6 +23,7 @@ from .build import (
     initial_state,
 )
 from .config import LoadedConfig, Scenario, parse_config
+from .exceptions import ConfigError
 from .metrics import critical_events, summarize
 from .results import (
     EVENT_COLUMNS,
@@ -35,7 +36,7 @@ from .results import (
     write_csv,
 )
 from .robots import Robot
-from .simulation import RunRecord, simulate
+from .simulation import RunRecord, failed_record, simulate
 
 
 @dataclass
@@ -67,7 +68,12 @@ def make_plan(loaded: LoadedConfig) -> Plan:
         # Checked even with limits off: the critical-area events use the same edges.
         check_limit_reference(robot, sc, source)
     for spec in methods:
-        spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+        try:
+            spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+        except ConfigError:
+            raise
+        except Exception:  # a plug-in's bug: its run's row says what (simulate)
+            pass
     return Plan(loaded, robot, methods, initial)
 
 
@@ -95,10 +101,15 @@ def simulate_scenario(
     """
     robot = plan.robot
     q0, qd0 = plan.initial[sc.name]
+    try:
+        method = spec.instantiate()
+    except Exception as exc:  # a plug-in's bug ends its own run only
+        message = f"method {spec.label!r}: setup raised {type(exc).__name__}: {exc}"
+        return failed_record(robot.n, robot.m, sc.simulation.dt, "error", message)
     return simulate(
         robot,
         build_trajectory(sc, robot.tip_position(q0)),
-        spec.instantiate(),
+        method,
         dt=sc.simulation.dt,
         duration=duration or sc.simulation.duration or sc.trajectory.duration,
         q0=q0,
@@ -109,6 +120,7 @@ def simulate_scenario(
         singularity_threshold=sc.simulation.singularity_threshold,
         profile=profile,
         use_compiled=sc.simulation.compiled,
+        label=spec.label,
     )
 
 
@@ -136,12 +148,26 @@ def events_frame(results: list[CaseResult]) -> pd.DataFrame:
 
 
 def state_names(spec: MethodSpec, n: int, m: int) -> list[str] | None:
-    method = spec.instantiate()
-    k = method.state_size(n, m)
-    if not k:
+    """Time-series column names of the method's state (None: no state recorded).
+
+    A method's own ``state_names(n, m)`` when it gives `state_size` distinct strings,
+    else ``u1, u2, …``.
+    """
+    try:
+        method = spec.instantiate()
+        k = method.state_size(n, m)
+    except Exception:  # a plug-in's bug: its run recorded no state either (simulate)
+        return None
+    if not isinstance(k, int) or isinstance(k, bool) or k <= 0:
         return None
     names = getattr(method, "state_names", None)
-    return list(names(n, m)) if callable(names) else [f"u{i + 1}" for i in range(k)]
+    try:
+        given = list(names(n, m)) if callable(names) else None
+    except Exception:  # a plug-in's bug costs its column names only
+        given = None
+    if given is None or len(given) != k or not all(isinstance(x, str) for x in given):
+        return [f"u{i + 1}" for i in range(k)]
+    return given if len(set(given)) == k else [f"u{i + 1}" for i in range(k)]
 
 
 def _finish_case(plan: Plan, index: int, stage: Path | None, timeseries: bool | None) -> CaseResult:

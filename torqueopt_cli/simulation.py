@@ -9,8 +9,10 @@ status and the time it happened; what was computed up to then is kept.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,8 +20,8 @@ import pinocchio as pin
 from scipy.linalg import lapack
 
 from .config import FeedbackConfig, JointLimitsConfig
-from .exceptions import StepFailure
-from .methods import Method, StepProblem
+from .exceptions import ConfigError, StepFailure
+from .methods import Method, StepProblem, StepSolution
 from .robots import Robot
 from .trajectories import Trajectory
 
@@ -75,6 +77,21 @@ class RunRecord:
     def steps(self) -> int:
         """Number of completed control steps."""
         return max(len(self.t) - 1, 0)
+
+
+def failed_record(n: int, m: int, dt: float, status: str, message: str) -> RunRecord:
+    """The record of a run that failed before its first step (n joints, m task rows)."""
+
+    def empty(*shape):
+        return np.zeros((0, *shape))
+
+    return RunRecord(
+        t=empty(), q=empty(n), qd=empty(n), qdd=empty(n), tau=empty(n), inertia=empty(n, n),
+        desired=empty(m), position_error=empty(m), acceleration_error=empty(m), lower=empty(n),
+        upper=empty(n), solve_time_ns=np.zeros(0, dtype=np.int64),
+        iterations=np.zeros(0, dtype=np.int64), residual=empty(), state=None, dt=dt,
+        status=status, failure_time=0.0, message=message,
+    )  # fmt: skip
 
 
 def acceleration_bounds(
@@ -184,6 +201,157 @@ class _Task:
         return np.concatenate([desired[:3] - terms.position[:3], e_rot])
 
 
+_F64 = np.dtype(np.float64)
+#: What a step's method gives the loop: θ̈, solve time [ns], iterations, residual, state.
+Checked = tuple[np.ndarray, int, int, float, "np.ndarray | None"]
+
+
+def checked_solution(sol: object, problem: StepProblem, n: int, k_state: int, who: str) -> Checked:
+    """What a method's `solve` returned, checked and in the loop's types.
+
+    The one gate between a method and every loop (Python, hybrid, the compiled loop's
+    fallback steps and the rk4 stages), so that a broken method ends its own run with a
+    message naming it instead of breaking the loop's arrays or kernels.
+
+    Args:
+        sol: The return value of `Method.solve`.
+        problem: The step's problem (to tell a method's fault from a diverged state).
+        n: Number of joints.
+        k_state: Length of the method state the time series records (0: none).
+        who: The method as named in messages, e.g. ``method 'broken'``.
+
+    Returns:
+        θ̈ in [rad/s²] (float64, shape (n,), contiguous), the solve time in [ns] and the
+        iterations (non-negative integers), the residual (a float) and the state (float64,
+        1-D, at most `k_state` values; None when not recorded).
+
+    Raises:
+        StepFailure: ``error`` when `sol` is not a `StepSolution`, θ̈ is not n real
+            numbers, is not finite although the step's problem data is (the method's
+            fault), or a diagnostic is not a number of its kind; ``diverged`` when θ̈ is
+            not finite and neither is the problem data (the simulated state blew up).
+    """
+    if not isinstance(sol, StepSolution):
+        raise StepFailure("error", f"{who}: solve returned {_kind(sol)}, not a StepSolution")
+    qdd = sol.qdd
+    if not (
+        type(qdd) is np.ndarray
+        and qdd.dtype == _F64
+        and qdd.shape == (n,)
+        and qdd.flags.c_contiguous
+    ):
+        qdd = _vector(qdd, (n,), who, "θ̈")
+    # The sum of the entries is finite if they are (a plain sum is the cheapest test here);
+    # a finite sum that overflows is told apart entry by entry.
+    values = qdd.tolist()
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+        raise _nonfinite(qdd, problem, who)
+    ns, iterations, residual = sol.solve_time_ns, sol.iterations, sol.residual
+    if type(ns) is not int or not 0 <= ns < 2**63:
+        ns = _count(ns, who, "solve_time_ns")
+    if type(iterations) is not int or not 0 <= iterations < 2**63:
+        iterations = _count(iterations, who, "iterations")
+    if type(residual) is not float:
+        if isinstance(residual, bool) or not isinstance(residual, numbers.Real):
+            raise StepFailure("error", f"{who}: solve returned residual {_kind(residual)}")
+        residual = float(residual)
+    state = sol.state
+    if state is not None and k_state:
+        if not (
+            type(state) is np.ndarray
+            and state.dtype == _F64
+            and state.ndim == 1
+            and state.shape[0] <= k_state
+        ):
+            state = _vector(state, None, who, "state", k_state)
+    else:
+        state = None
+    return qdd, ns, iterations, residual, state
+
+
+def _kind(value: object) -> str:
+    """A value as a message shows it: its type, and short values themselves."""
+    text = repr(value)
+    return f"{type(value).__name__} {text}" if len(text) <= 40 else type(value).__name__
+
+
+def _vector(
+    value: object, shape: tuple[int] | None, who: str, what: str, longest: int = 0
+) -> np.ndarray:
+    """`value` as a contiguous float64 vector of `shape` (None: 1-D of at most `longest`)."""
+    try:
+        arr = np.asarray(value)
+    except Exception:  # ragged lists and the like
+        raise StepFailure("error", f"{who}: solve returned {what} {_kind(value)}") from None
+    if arr.dtype.kind not in "fiu":  # bool, complex, object, text: not real numbers
+        raise StepFailure(
+            "error",
+            f"{who}: solve returned {what} of dtype {arr.dtype} ({type(value).__name__}), "
+            "expected float64",
+        )
+    if shape is not None and arr.shape != shape:
+        raise StepFailure(
+            "error", f"{who}: solve returned {what} of shape {arr.shape}, expected {shape}"
+        )
+    if shape is None and (arr.ndim != 1 or arr.shape[0] > longest):
+        raise StepFailure(
+            "error",
+            f"{who}: solve returned {what} of shape {arr.shape}, expected at most "
+            f"({longest},) (its state_size)",
+        )
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _count(value: object, who: str, what: str) -> int:
+    """A non-negative integer diagnostic (an integral float such as 1200.0 is accepted)."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if ok and isinstance(value, numbers.Integral):
+        number = int(value)
+    elif ok and math.isfinite(value) and float(value).is_integer():
+        number = int(value)
+    else:
+        number = -1
+    if not 0 <= number < 2**63:
+        raise StepFailure(
+            "error", f"{who}: solve returned {what} {_kind(value)}, not a non-negative integer"
+        )
+    return number
+
+
+def _nonfinite(qdd: np.ndarray, problem: StepProblem, who: str) -> StepFailure:
+    """`error` for non-finite θ̈ from finite problem data (the method's), else `diverged`."""
+    data = [problem.inertia, problem.bias, problem.jacobian, problem.rdd]
+    if problem.lower is not None:
+        data += [problem.lower, problem.upper]
+    if all(np.isfinite(np.asarray(x, dtype=float)).all() for x in data):
+        j = int(np.flatnonzero(~np.isfinite(qdd))[0])
+        return StepFailure(
+            "error",
+            f"{who}: solve returned non-finite θ̈ ({qdd[j]} for joint {j + 1}) from finite "
+            "problem data",
+        )
+    return StepFailure(
+        "diverged",
+        "method returned non-finite accelerations (the step's problem data is not finite)",
+    )
+
+
+def _gate(method: Method, n: int, k_state: int, who: str) -> Callable[[StepProblem, bool], Checked]:
+    """`method.solve` through `checked_solution`; a method's exception becomes an ``error``."""
+    solve = method.solve
+
+    def checked(problem: StepProblem, commit: bool) -> Checked:
+        try:
+            sol = solve(problem, commit)
+        except StepFailure:
+            raise
+        except Exception as exc:  # a plug-in's bug ends its own run only
+            raise StepFailure("error", f"{who} raised {type(exc).__name__}: {exc}") from exc
+        return checked_solution(sol, problem, n, k_state, who)
+
+    return checked
+
+
 def simulate(
     robot: Robot,
     trajectory: Trajectory,
@@ -199,6 +367,7 @@ def simulate(
     singularity_threshold: float = 1e-3,
     profile: np.ndarray | None = None,
     use_compiled: bool = True,
+    label: str | None = None,
 ) -> RunRecord:
     """Run one method on one trajectory.
 
@@ -230,17 +399,32 @@ def simulate(
             methods with euler get compiled assembly and update around their
             `solve` ("hybrid"). False: every step on the Python path (the tests
             compare the two).
+        label: The method's row label, naming it in failure messages (default: its name).
 
     Returns:
-        The per-step records.
+        The per-step records. Whatever the method does (raises, returns something that
+        is not a valid `StepSolution`: see `checked_solution`) ends this run only, with
+        status ``error`` and a message naming the method.
     """
     n, m = robot.n, robot.m
     steps = int(round(duration / dt))
     t = np.arange(steps + 1) * dt
     pose = m == 6  # pose task: orientation held at its initial value
     pos_d, vel_d, acc_d = _padded(trajectory.evaluate(t), pose)
-    method.reset(n, m)
-    k_state = method.state_size(n, m)
+    who = f"method {label or method.name!r}"
+    setup_failure: tuple[str, str] | None = None
+    try:
+        method.reset(n, m)
+        k_state = method.state_size(n, m)
+        if isinstance(k_state, bool) or not isinstance(k_state, numbers.Integral) or k_state < 0:
+            raise TypeError(f"state_size returned {k_state!r}, not a non-negative integer")
+        k_state = int(k_state)
+    except ConfigError:  # settings that do not fit the robot: a config problem
+        raise
+    except StepFailure as exc:
+        setup_failure, k_state = (exc.status, f"{who}: {exc.message}"), 0
+    except Exception as exc:  # a plug-in's bug ends its own run only
+        setup_failure, k_state = ("error", f"{who}: setup raised {type(exc).__name__}: {exc}"), 0
     N = steps + 1
     # State X[k] = [θ; θ̇] at t_k; the loop works on views of its rows.
     X = np.empty((N, 2 * n))
@@ -264,7 +448,7 @@ def simulate(
         # ξ± = μ(e± − θ) = μe± − μθ: the constant part once.
         mu_lo, mu_hi = mu * lo_edge, mu * hi_edge
     clock = time.perf_counter_ns
-    solve = method.solve
+    solve = _gate(method, n, k_state, who)
     # The desired path leaving the reach sphere is 'unreachable' at its first such step.
     distance = np.linalg.norm(pos_d[:, :3] - robot.base_point, axis=1)
     k_unreachable = -1
@@ -298,13 +482,13 @@ def simulate(
     t_list = t.tolist()
     # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
     compiled = None
-    if m == 3 and use_compiled:
+    if m == 3 and use_compiled and setup_failure is None:
         try:
             compiled = method.compiled_step()
         except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
-            _compiled_loop_off(exc)
+            _compiled_loop_off(exc, who)
     # Any other method: compiled assembly and update around its Python `solve`.
-    hybrid = compiled is None and euler and m == 3 and use_compiled
+    hybrid = compiled is None and euler and m == 3 and use_compiled and setup_failure is None
     if compiled is not None or hybrid:
         try:
             from . import compiled_loop as cl
@@ -333,11 +517,13 @@ def simulate(
     loop = "compiled" if compiled is not None else ("hybrid" if hybrid else "python")
     compiled_steps = 0
     status, message, failure_time = "ok", "", float("nan")
+    if setup_failure is not None:
+        (status, message), failure_time = setup_failure, float(t[0])
     last = -1
     wall0 = time.perf_counter()
     # A diverging run overflows on its way to the explicit finiteness checks below.
     with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(N):
+        for k in range(N if setup_failure is None else 0):  # no step after a failed setup
             if profile is not None:
                 profile[k, 0] = clock()
             xk = X[k]
@@ -437,16 +623,14 @@ def simulate(
                     )  # fmt: skip
                     if profile is not None:
                         profile[k, 2] = clock()
-                sol = solve(prob, True)
+                # Checked (type, shape, dtype, finite): nothing below can break on it.
+                qdd, solve_ns, iterations, residual, sol_state = solve(prob, True)
                 if profile is not None:
                     profile[k, 3] = clock()
-                qdd = sol.qdd
-                if k == steps and not math.isfinite(qdd @ qdd):  # else checked via X[k+1]
-                    raise StepFailure("diverged", "method returned non-finite accelerations")
             except StepFailure as exc:
                 status, message, failure_time = exc.status, exc.message, t_list[k]
                 break
-            except Exception as exc:  # a plug-in's bug ends its own run only
+            except Exception as exc:  # the loop's own failure (the method's are StepFailure)
                 status, message = "error", f"{type(exc).__name__}: {exc}"
                 failure_time = t_list[k]
                 break
@@ -454,16 +638,15 @@ def simulate(
                 try:
                     code = cl.commit(
                         k, X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
-                        terms.position, np.ascontiguousarray(qdd, dtype=float), dt, QDD, HH,
-                        BB, JJ, JD, POS,
+                        terms.position, qdd, dt, QDD, HH, BB, JJ, JD, POS,
                     )  # fmt: skip
                 except Exception as exc:  # a kernel that fails to compile or run
                     _compiled_loop_off(exc)
                     hybrid, loop = False, "python"  # this step's update below, in Python
             if hybrid:
-                SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
-                if state is not None and sol.state is not None:
-                    state[k, : len(sol.state)] = sol.state
+                SOLVE[k], ITERS[k], RESID[k] = solve_ns, iterations, residual
+                if sol_state is not None:
+                    state[k, : len(sol_state)] = sol_state
                 last = k
                 if profile is not None:
                     profile[k, 4] = clock()
@@ -481,9 +664,9 @@ def simulate(
             )  # fmt: skip
             if pose:
                 ROT[k] = terms.rotation
-            SOLVE[k], ITERS[k], RESID[k] = sol.solve_time_ns, sol.iterations, sol.residual
-            if state is not None and sol.state is not None:
-                state[k, : len(sol.state)] = sol.state
+            SOLVE[k], ITERS[k], RESID[k] = solve_ns, iterations, residual
+            if sol_state is not None:
+                state[k, : len(sol_state)] = sol_state
             last = k
             if k == steps:
                 break
@@ -494,7 +677,7 @@ def simulate(
             else:
                 try:
                     xn[:n], xn[n:] = _rk4_step(
-                        robot_terms, method, assemble, q, qd, qdd, k, t_list, dt, stage_data
+                        robot_terms, solve, assemble, q, qd, qdd, k, t_list, dt, stage_data
                     )
                 except StepFailure as exc:
                     status, message, failure_time = exc.status, exc.message, t_list[k]
@@ -562,13 +745,19 @@ def _diverged(code: int, k: int, t_list: list[float]) -> tuple[str, str, float]:
     return "diverged", "joint state became non-finite", t_list[k + 1]
 
 
-def _compiled_loop_off(exc: Exception) -> None:
-    """Say (once per process and reason) that a run goes on without the compiled loop."""
+def _compiled_loop_off(exc: Exception, who: str = "") -> None:
+    """Say (once per process and reason) that a run goes on without the compiled loop.
+
+    Args:
+        exc: Why.
+        who: The method whose kernel could not be had (empty: the loop's own kernels).
+    """
     key = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     if key not in _COMPILED_OFF:
         _COMPILED_OFF.add(key)
+        for_who = f" for {who}" if who else ""
         warnings.warn(
-            f"compiled loop unavailable ({key}); the steps run on the Python path",
+            f"compiled loop unavailable{for_who} ({key}); the steps run on the Python path",
             RuntimeWarning,
             stacklevel=3,
         )
@@ -584,10 +773,11 @@ def _padded(values, pose: bool):
     return tuple(np.hstack([x, np.zeros((len(x), 3))]) for x in values)
 
 
-def _rk4_step(robot_terms, method, assemble, q, qd, qdd1, k, t_list, dt, stage_data):
+def _rk4_step(robot_terms, solve, assemble, q, qd, qdd1, k, t_list, dt, stage_data):
     """Classical RK4 on (θ, θ̇) from step k; stages 2–4 evaluate the method without committing.
 
-    `stage_data` holds the desired path at the half steps and at the steps, evaluated in bulk.
+    `solve` is the method's checked solve (`_gate`); `stage_data` holds the desired path at
+    the half steps and at the steps, evaluated in bulk.
     """
     (pm, vm, am), (pn, vn, an) = stage_data
     h = dt
@@ -596,10 +786,7 @@ def _rk4_step(robot_terms, method, assemble, q, qd, qdd1, k, t_list, dt, stage_d
     def accel(qs, qds, ts, elapsed, pd, vd, ad):
         terms = robot_terms(qs, qds, False)
         prob = assemble(qs, qds, ts, terms, elapsed, pd, vd, ad)
-        out = method.solve(prob, commit=False).qdd
-        if not math.isfinite(out @ out):
-            raise StepFailure("diverged", "method returned non-finite accelerations")
-        return out
+        return solve(prob, False)[0]  # checked: finite θ̈ of the right shape
 
     k1q, k1v = qd, qdd1
     k2q = qd + 0.5 * h * k1v
