@@ -4,12 +4,14 @@
 guarded imports; QP variants are added for each installed qpsolvers backend;
 third-party methods register through the ``torqueopt.methods`` entry-point
 group (each entry point loads a `Method` subclass, or a callable returning a
-dict of them).
+dict of them). A plug-in never replaces a built-in method: a name collision
+is reported (a warning, and a note in ``torqueopt list``), the built-in kept.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
+import re
 import warnings
 
 from ..exceptions import UnknownMethodError
@@ -38,15 +40,61 @@ for _backend in installed_backends():
     METHODS[f"qp:{_backend}"] = make_variant(_backend)
 
 
-def _load_entry_points() -> None:
-    for ep in importlib.metadata.entry_points(group="torqueopt.methods"):
+#: The methods of this package (registered before any plug-in): a plug-in never replaces one.
+BUILTIN_METHODS: frozenset[str] = frozenset(METHODS)
+#: Which entry point registered each plug-in method.
+PLUGIN_SOURCES: dict[str, str] = {}
+#: What went wrong loading plug-ins (warned once, and shown by ``torqueopt list``).
+PLUGIN_NOTES: list[str] = []
+#: A method name, as a row label must be (see `torqueopt_cli.config.MethodConfig`).
+_NAME = re.compile(r"^[A-Za-z0-9_:.\-]+$")
+
+
+def _note(text: str) -> None:
+    if text not in PLUGIN_NOTES:
+        PLUGIN_NOTES.append(text)
+        warnings.warn(text, stacklevel=3)
+
+
+def _load_entry_points(entry_points=None) -> None:
+    """Register the methods of the ``torqueopt.methods`` entry points.
+
+    A broken entry point, an object that is not a `Method` subclass (with `MethodSettings`
+    settings), a name a row label cannot have, and a name that is already taken (by a
+    built-in method, which is kept, or by an earlier plug-in, which is kept) are not
+    registered: each is a warning and a line in `PLUGIN_NOTES`.
+
+    Args:
+        entry_points: The entry points to load (default: the installed ones).
+    """
+    if entry_points is None:
+        entry_points = importlib.metadata.entry_points(group="torqueopt.methods")
+    for ep in entry_points:
+        src = f"torqueopt.methods entry point {ep.name!r} ({ep.value})"
         try:
             obj = ep.load()
-            found = obj() if not isinstance(obj, type) else {obj.name: obj}
-            for name, cls in dict(found).items():
-                METHODS.setdefault(name, cls)
+            found = dict(obj()) if not isinstance(obj, type) else {obj.name: obj}
         except Exception as exc:  # a broken plug-in must not break the tool
-            warnings.warn(f"torqueopt.methods entry point {ep.name!r} failed: {exc}", stacklevel=2)
+            _note(f"{src} failed: {type(exc).__name__}: {exc}; not registered")
+            continue
+        for name, cls in found.items():
+            if not (isinstance(cls, type) and issubclass(cls, Method)):
+                _note(f"{src}: {name!r} is not a Method subclass; not registered")
+            elif not (isinstance(cls.Settings, type) and issubclass(cls.Settings, MethodSettings)):
+                _note(f"{src}: {name!r} has Settings that do not subclass MethodSettings; "
+                      "not registered")  # fmt: skip
+            elif not isinstance(name, str) or not _NAME.match(name) or name == "qp:*":
+                _note(f"{src}: method name {name!r} is not letters, digits and _:.-; "
+                      "not registered")  # fmt: skip
+            elif name in BUILTIN_METHODS:
+                _note(f"{src}: method {name!r} collides with the built-in {name!r}, which is "
+                      "kept; the plug-in's is not registered (rename it)")  # fmt: skip
+            elif PLUGIN_SOURCES.get(name, ep.name) != ep.name:
+                _note(f"{src}: method {name!r} is already registered by entry point "
+                      f"{PLUGIN_SOURCES[name]!r}, which is kept; not registered")  # fmt: skip
+            else:
+                METHODS[name] = cls
+                PLUGIN_SOURCES[name] = ep.name
 
 
 _load_entry_points()
@@ -72,7 +120,9 @@ def get_method_class(name: str, where: str = "methods") -> type[Method]:
 
 
 __all__ = [
+    "BUILTIN_METHODS",
     "METHODS",
+    "PLUGIN_NOTES",
     "Method",
     "MethodSettings",
     "StepProblem",

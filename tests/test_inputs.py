@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import sys
 import textwrap
 import warnings
@@ -385,3 +386,82 @@ def test_broken_plugin_in_a_sweep(tmp_path, monkeypatch):
     assert len(broken) == 2 and set(broken["status"]) == {"error"}
     assert broken["message"].str.startswith("method 'broken': solve returned non-finite").all()
     assert set(summary.loc[summary["method"] == "pseudoinverse", "status"]) == {"ok"}
+
+
+# --------------------------------------------------------------------------- §5 name collisions
+
+
+def _entry_point(name: str, obj) -> importlib.metadata.EntryPoint:
+    """A fake installed entry point of the torqueopt.methods group that loads `obj`."""
+
+    class FakeEntryPoint(importlib.metadata.EntryPoint):
+        def load(self):
+            if isinstance(obj, Exception):
+                raise obj
+            return obj
+
+    return FakeEntryPoint(name, f"fake_{name}:obj", "torqueopt.methods")
+
+
+@pytest.fixture
+def registry(monkeypatch):
+    """The method registry with fresh plug-in bookkeeping (restored afterwards)."""
+    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
+    monkeypatch.setattr(methods, "PLUGIN_NOTES", [])
+    monkeypatch.setattr(methods, "PLUGIN_SOURCES", {})
+    return methods
+
+
+def test_a_plugin_colliding_with_a_builtin_is_reported_and_the_builtin_kept(monkeypatch, registry):
+    class Impostor(InertiaWeightedPseudoinverse):
+        name = "pseudoinverse"
+        description = "an impostor"
+
+    ep = _entry_point("impostor", Impostor)
+    monkeypatch.setattr(
+        importlib.metadata, "entry_points", lambda group=None: [ep] if group else []
+    )
+    with pytest.warns(UserWarning, match="entry point 'impostor'.*collides with the built-in"):
+        registry._load_entry_points()
+    assert registry.METHODS["pseudoinverse"] is InertiaWeightedPseudoinverse
+    result = runner.invoke(app, ["list"])
+    assert result.exit_code == 0
+    notes = [line for line in result.stdout.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1
+    assert (
+        "'impostor' (fake_impostor:obj): method 'pseudoinverse' collides with the built-in"
+        in (notes[0])
+    )
+    assert "an impostor" not in result.stdout
+
+
+def test_plugins_that_cannot_be_registered_are_reported(monkeypatch, registry):
+    class First(InertiaWeightedPseudoinverse):
+        name = "shared"
+
+    class Second(InertiaWeightedPseudoinverse):
+        name = "shared"
+
+    class LaxSettings(InertiaWeightedPseudoinverse):
+        name = "lax"
+        Settings = pd.DataFrame
+
+    eps = [
+        _entry_point("first", First),
+        _entry_point("second", Second),
+        _entry_point("notamethod", lambda: {"thing": object}),
+        _entry_point("badname", lambda: {"my method": First}),
+        _entry_point("lax", LaxSettings),
+        _entry_point("crash", ImportError("no module named fake")),
+    ]
+    with pytest.warns(UserWarning):
+        registry._load_entry_points(eps)
+    assert registry.METHODS["shared"] is First
+    assert not {"thing", "my method", "lax"} & set(registry.METHODS)
+    text = "\n".join(registry.PLUGIN_NOTES)
+    assert "'second'" in text and "already registered by entry point 'first'" in text
+    assert "'thing' is not a Method subclass" in text
+    assert "name 'my method' is not letters" in text
+    assert "'lax' has Settings that do not subclass MethodSettings" in text
+    assert "'crash' (fake_crash:obj) failed: ImportError: no module named fake" in text
+    assert len(registry.PLUGIN_NOTES) == 5

@@ -210,7 +210,7 @@ def validate(
 @guarded
 def list_cmd() -> None:
     """Show robots, methods and installed QP backends."""
-    from .methods import METHODS
+    from .methods import METHODS, PLUGIN_NOTES
     from .methods.qp import KNOWN_BACKENDS, installed_backends
     from .robots import BUILTIN_ROBOTS
 
@@ -228,6 +228,8 @@ def list_cmd() -> None:
     for name, cls in METHODS.items():
         table.add_row(name, "yes" if cls.uses_bounds else "ignored", cls.description)
     out.print(table)
+    for note in PLUGIN_NOTES:  # plug-ins not registered, and why
+        out.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
     installed = set(installed_backends())
     table = Table(title="QP backends")
     table.add_column("backend")
