@@ -465,3 +465,76 @@ def test_plugins_that_cannot_be_registered_are_reported(monkeypatch, registry):
     assert "'lax' has Settings that do not subclass MethodSettings" in text
     assert "'crash' (fake_crash:obj) failed: ImportError: no module named fake" in text
     assert len(registry.PLUGIN_NOTES) == 5
+
+
+# --------------------------------------------------------------------------- §6 robots
+
+
+def _chain_urdf(joints: int, name: str = "chain") -> str:
+    """A serial chain of `joints` revolute joints (alternating z and y axes) with a tip frame."""
+    links = ['  <link name="base"/>']
+    parent = "base"
+    for i in range(joints):
+        links.append(
+            f'  <link name="l{i}"><inertial><mass value="1"/><origin xyz="0 0 0.2"/>'
+            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>'
+            "</link>"
+        )
+        links.append(
+            f'  <joint name="j{i}" type="revolute"><parent link="{parent}"/>'
+            f'<child link="l{i}"/><origin xyz="0 0 {0.4 if i else 0}"/>'
+            f'<axis xyz="{"0 0 1" if i % 2 == 0 else "0 1 0"}"/>'
+            '<limit lower="-2" upper="2" effort="10" velocity="1"/></joint>'
+        )
+        parent = f"l{i}"
+    links.append('  <link name="tip"/>')
+    links.append(
+        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>'
+        '<origin xyz="0.1 0 0.4"/></joint>'
+    )
+    return f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links) + "\n</robot>\n"
+
+
+ROBOT_TOML = """
+[robot]
+name = "{urdf}"
+tip_frame = "tip"
+task = "{task}"
+[joint_limits]
+reference = "midpoint"
+[simulation]
+dt = 0.01
+duration = 0.1
+[[scenarios]]
+name = "line"
+trajectory = {{ kind = "line", length = 0.02, duration = 0.1 }}
+[[methods]]
+name = "pseudoinverse"
+"""
+
+
+@pytest.mark.parametrize(
+    ("joints", "task", "expected"),
+    [
+        (0, "position", "has no movable joints, fewer than the 3 coordinates of a position task"),
+        (2, "position", "has 2 movable joints, fewer than the 3 coordinates of a position task"),
+        (4, "pose", "has 4 movable joints, fewer than the 6 coordinates of a pose task"),
+    ],
+)
+def test_a_robot_with_too_few_joints_is_refused_at_validation(tmp_path, joints, task, expected):
+    (tmp_path / "arm.urdf").write_text(_chain_urdf(joints, "arm"))
+    path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task=task))
+    sweep = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task=task)
+                    + "[sweep.grid]\n'feedback.kp' = [0, 1]\n", "sweep.toml")  # fmt: skip
+    for args in (["validate", str(path)], ["run", str(path), "-o", str(tmp_path / "o")],
+                 ["validate", str(sweep)]):  # fmt: skip
+        error = _one_line_error(runner.invoke(app, args))
+        assert f"{args[1]}: robot.name: robot 'arm' {expected}" in error
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_robot_with_enough_joints_runs(tmp_path):
+    (tmp_path / "arm.urdf").write_text(_chain_urdf(4, "arm"))
+    path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
+    result = runner.invoke(app, ["validate", str(path)])
+    assert result.exit_code == 0, result.output

@@ -10,7 +10,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from .config import LoadedConfig, Scenario, validation_to_config_error
-from .exceptions import ConfigError
+from .exceptions import ConfigError, RobotError
 from .methods import METHODS, Method, get_method_class
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
 from .trajectories import Circle, Line, Trajectory
@@ -34,7 +34,12 @@ def build_robot(loaded: LoadedConfig) -> Robot:
     name = rc.name
     if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
         name = str(loaded.base_dir / name)
-    return load_robot(name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia)
+    try:
+        return load_robot(
+            name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia
+        )
+    except RobotError as exc:  # name the config file too
+        raise RobotError(f"{loaded.where}: {exc.where}", exc.reason, exc.value) from None
 
 
 def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:

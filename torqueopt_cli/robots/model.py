@@ -56,6 +56,13 @@ class Robot:
             raise RobotError(
                 "robot", "only robots with nq == nv (revolute/prismatic joints) are supported"
             )
+        if model.nv < TASKS[task]:  # J (m × n) would have rank n < m: no step could be taken
+            what = "no movable joints" if model.nv == 0 else f"{model.nv} movable joints"
+            raise RobotError(
+                "robot.name",
+                f"robot '{name or model.name}' has {what}, fewer than the {TASKS[task]} "
+                f"coordinates of a {task} task (robot.task); it needs at least {TASKS[task]}",
+            )
         if not model.existFrame(tip_frame):
             frames = [f.name for f in model.frames if f.name != "universe"]
             raise RobotError(
