@@ -538,3 +538,145 @@ def test_a_robot_with_enough_joints_runs(tmp_path):
     path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 0, result.output
+
+
+# --------------------------------------------------------------------------- §6 step cap, memory
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Fail the test if anything is simulated (a refusal must come before any allocation)."""
+    from torqueopt_cli import runner as runner_module
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("simulate was called")
+
+    monkeypatch.setattr(runner_module, "simulate", refuse)
+
+
+LONG = """
+[simulation]
+dt = 1e-4
+{duration}
+[[scenarios]]
+name = "long"
+trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
+[[methods]]
+name = "pseudoinverse"
+"""
+
+
+@pytest.mark.parametrize(
+    ("duration", "trajectory", "field"),
+    [("", "1e6", "trajectory.duration"), ("duration = 1e6", "10.0", "simulation.duration")],
+)
+def test_the_step_cap_holds_for_the_effective_duration(
+    tmp_path, no_simulation, duration, trajectory, field
+):
+    """1e6 s at dt = 1e-4 s: refused whether the duration is set or the trajectory's."""
+    path = _config(tmp_path, LONG.format(duration=duration, trajectory=trajectory))
+    for args in (["validate", str(path)], ["run", str(path), "-o", str(tmp_path / "o")]):
+        error = _one_line_error(runner.invoke(app, args))
+        assert f"scenarios[0].{field}: 1e+06 s at dt = 0.0001 s is 1e+10 control steps" in error
+        assert "above the cap of 5e+07 per run" in error
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_simulation):
+    """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~205 GB with time series."""
+    path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
+    out = tmp_path / "o"
+    error = _one_line_error(runner.invoke(app, ["run", str(path), "-o", str(out)]))
+    assert "scenarios.long × pseudoinverse: its records need ~205 GB" in error
+    assert "raise the limit with --max-memory GB" in error and "--no-timeseries" in error
+    error = _one_line_error(
+        runner.invoke(app, ["run", str(path), "-o", str(out), "--no-timeseries",
+                            "--max-memory", "40"])
+    )  # fmt: skip
+    assert "need ~48.6 GB, above the memory limit of 40 GB (--max-memory)" in error
+    assert "--no-timeseries" not in error
+    error = _one_line_error(runner.invoke(app, ["validate", str(path), "--max-memory", "100"]))
+    assert "~205 GB, above the memory limit of 100 GB" in error
+    result = runner.invoke(app, ["validate", str(path), "--max-memory", "300"])
+    assert result.exit_code == 0, result.output
+    assert not out.exists()
+
+
+def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
+    """-j N holds N runs' records at once: refused past the limit; the default -j fits it."""
+    from torqueopt_cli import runner as runner_module
+    from torqueopt_cli.config import load_config
+
+    text = LONG.format(duration="", trajectory="60.0")
+    path = _config(tmp_path, text + "[[methods]]\nname = 'null_space'\n")
+    plan = make_plan(load_config(path))
+    sizes = [b for _, b in runner_module.case_bytes(plan, False)]
+    assert len(sizes) == 2 and sizes[0] == sizes[1]
+    limit_gb = 1.5 * sizes[0] / 1e9  # one run fits, not two
+    args = ["run", str(path), "-o", str(tmp_path / "o"), "--no-timeseries"]
+    error = _one_line_error(runner.invoke(app, [*args, "-j", "2", "--max-memory", str(limit_gb)]))
+    assert "2 runs at once (--jobs 2) need ~" in error
+    assert "run at most 1 at once (--jobs 1)" in error
+    monkeypatch.setattr(runner_module.os, "cpu_count", lambda: 8)
+    assert runner_module.auto_jobs(plan, False, limit_gb) == 1
+    assert runner_module.auto_jobs(plan, False, 2 * limit_gb) == 2
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("method", "settings", "task", "timeseries"),
+    [
+        ("pseudoinverse", {}, "position", True),  # compiled loop
+        ("pseudoinverse", {}, "position", False),
+        ("qp:daqp", {}, "position", True),  # hybrid loop
+        ("dual_network", {"warm_start": True}, "position", True),  # method state recorded
+        ("pseudoinverse", {"integrator": "rk4"}, "position", False),
+        ("pseudoinverse", {"q0": [0.1, 0.5, -0.5, 0.3, 0.5, 0.2]}, "pose", True),  # Python loop
+    ],
+)
+def test_the_memory_estimate_bounds_a_real_run(tmp_path, method, settings, task, timeseries):
+    """The estimate is above the traced peak of a run (records, metrics, CSV), by < 35 %."""
+    import tracemalloc
+
+    from torqueopt_cli.runner import _finish_case, run_size
+
+    simulation = {"dt": 1e-3, "duration": 2.0, **settings}
+    raw = {
+        "robot": {"name": "puma560", "task": task},
+        "simulation": {k: v for k, v in simulation.items() if k != "warm_start"},
+        "joint_limits": {"reference": "midpoint"},
+        "scenarios": [{"name": "l", "trajectory": {"kind": "line", "length": 0.02,
+                                                   "duration": 2.0}}],
+        "methods": [{"name": method, **({"warm_start": True} if "warm_start" in settings
+                                        else {})}],
+    }  # fmt: skip
+    plan = make_plan(parse_config(raw, "cfg"))
+    _finish_case(plan, 0, tmp_path, timeseries)  # compiles what it needs first
+    tracemalloc.start()
+    try:
+        res = _finish_case(plan, 0, tmp_path, timeseries)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.row["status"] == "ok" and res.row["steps"] == 2000
+    estimate = run_size(plan, plan.loaded.scenarios[0], plan.methods[0]).bytes(timeseries)
+    assert peak <= estimate <= 1.35 * peak, (peak, estimate)
+
+
+def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
+    tmp_path, monkeypatch, no_simulation
+):
+    from torqueopt_cli import sweep_exec
+
+    path = _config(
+        tmp_path,
+        LONG.format(duration="", trajectory="200.0") + "[sweep.grid]\n'feedback.kp' = [0, 1]\n",
+    )
+    out = tmp_path / "sw"
+    monkeypatch.setattr(sweep_exec, "run_payload", None)  # a case that ran would fail loudly
+    args = ["sweep", str(path), "-o", str(out), "-j", "2", "--max-memory", "4"]  # 2.4 GB each
+    error = _one_line_error(runner.invoke(app, args))
+    assert "2 runs at once (--jobs 2) need ~" in error and "(--jobs 1)" in error
+    error = _one_line_error(runner.invoke(app, [*args[:-2], "--max-memory", "1", "--timeseries"]))
+    assert "its records need ~" in error and "leave out --timeseries" in error
+    assert not (out / "cases").exists() or not any((out / "cases").iterdir())

@@ -50,7 +50,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
     sc = plan.loaded.scenarios[0]
     robot = plan.robot
     dt = sc.simulation.dt
-    full = sc.simulation.duration or sc.trajectory.duration
+    full = sc.duration
     duration = full if steps is None else min(full, steps * dt)
     rows = []
     for spec in plan.methods:

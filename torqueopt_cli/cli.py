@@ -46,6 +46,17 @@ def guarded(func):
     return wrapper
 
 
+def max_memory_option(what: str):
+    """The ``--max-memory GB`` option (`runner.memory_limit`)."""
+    return typer.Option(
+        "--max-memory",
+        min=1e-3,
+        metavar="GB",
+        help=f"Memory the records of {what} may take, in GB (default: half the RAM); "
+        "larger runs are refused before they start.",
+    )
+
+
 def fail(message: str, code: int = 2) -> None:
     """Print one line on stderr and exit."""
     err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
@@ -129,15 +140,20 @@ def run(
             "-j",
             min=1,
             help="Worker processes for the cases, same results (default: the CPU count when "
-            "the config has 50 000 steps or more in all, else 1).",
+            "the config has 50 000 steps or more in all, else 1; fewer if memory is short).",
         ),
     ] = None,
+    max_memory: Annotated[float | None, max_memory_option("the runs in flight")] = None,
 ) -> None:
     """Run every scenario × method of each CONFIG and write the results."""
     from .config import load_config
-    from .runner import auto_jobs, make_plan, run_plan
+    from .runner import auto_jobs, check_plan_memory, make_plan, run_plan
 
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
+    keep = False if no_timeseries else None
+    workers = [jobs if jobs is not None else auto_jobs(p, keep, max_memory) for p in plans]
+    for plan, n_jobs in zip(plans, workers, strict=True):  # before anything runs
+        check_plan_memory(plan, n_jobs, keep, max_memory)
     targets = []
     for plan in plans:
         if out_dir is None:
@@ -152,7 +168,7 @@ def run(
     if len(set(targets)) != len(targets):
         fail("two configs would write the same results directory; give them distinct names")
     any_failed = False
-    for plan, target in zip(plans, targets, strict=True):
+    for plan, target, n_jobs in zip(plans, targets, workers, strict=True):
         with progress_bar(quiet) as progress:
             task = progress.add_task(plan.loaded.name, total=len(plan.cases), last="")
 
@@ -164,8 +180,9 @@ def run(
                 target,
                 force=force,
                 on_case=tick,
-                timeseries=False if no_timeseries else None,
-                jobs=jobs if jobs is not None else auto_jobs(plan),
+                timeseries=keep,
+                jobs=n_jobs,
+                max_memory=max_memory,
             )
         any_failed |= bool((summary["status"] != "ok").any())
         if not quiet:
@@ -179,10 +196,11 @@ def run(
 @guarded
 def validate(
     configs: Annotated[list[Path], typer.Argument(help="TOML config files.")],
+    max_memory: Annotated[float | None, max_memory_option("one run")] = None,
 ) -> None:
-    """Check CONFIG files without running them."""
+    """Check CONFIG files without running them (a run too large for memory is an error)."""
     from .config import parse_config, read_toml
-    from .runner import make_plan
+    from .runner import check_memory, check_plan_memory, make_plan
 
     for c in configs:
         raw = read_toml(c)
@@ -190,6 +208,7 @@ def validate(
             from .sweep import plan_sweep
 
             sweep = plan_sweep(raw, str(c), Path(c))
+            check_memory(sweep.case_bytes(False), str(c), 1, max_memory)
             out.print(
                 f"{c}: ok (sweep: {sweep.grid_points} grid points, {len(sweep.cases)} cases "
                 f"on {sweep.robot})",
@@ -198,6 +217,7 @@ def validate(
             )
             continue
         plan = make_plan(parse_config(raw, str(c), Path(c)))
+        check_plan_memory(plan, 1, None, max_memory)
         out.print(
             f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
             f"= {len(plan.cases)} runs on {plan.robot.name})",

@@ -21,7 +21,7 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from .cli import app, err, guarded, out
+from .cli import app, err, guarded, max_memory_option, out
 from .reports import format_sig
 
 
@@ -88,12 +88,14 @@ def sweep(
         bool, typer.Option("--timeseries", help="Keep each case's time series in OUT/timeseries/.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no report.")] = False,
+    max_memory: Annotated[float | None, max_memory_option("the cases in flight")] = None,
 ) -> None:
     """Run every case of CONFIG's \\[sweep] (grid × random tasks × methods), in parallel.
 
     Each finished case is saved at once in OUT/cases/, so an interrupted sweep
     loses only the cases in flight; --resume runs the rest.
     """
+    from .runner import check_memory, memory_limit
     from .sweep import SweepError, load_sweep
     from .sweep_exec import execute, payload
     from .sweep_store import SweepStore, report_frame
@@ -102,8 +104,19 @@ def sweep(
         raise SweepError("--scheduler needs --executor dask")
     if scheduler and jobs is not None:
         raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
-    workers = jobs or os.cpu_count() or 1
     plan = load_sweep(config)
+    sizes = plan.case_bytes(timeseries)
+    if jobs is None:  # the CPU count, fewer if that many cases at once would not fit
+        workers = os.cpu_count() or 1
+        ranked = sorted((b for _, b in sizes), reverse=True)
+        limit, _ = memory_limit(max_memory)
+        while workers > 1 and sum(ranked[:workers]) > limit:
+            workers -= 1
+    else:
+        workers = jobs
+    # With --scheduler each case runs on a worker of the cluster (its memory is not ours).
+    check_memory(sizes, str(config), 1 if scheduler else workers, max_memory,
+                 drop="leave out --timeseries" if timeseries else "")  # fmt: skip
     target = out_dir if out_dir is not None else Path("results") / f"{plan.name}-sweep"
     store = SweepStore.prepare(target, resume=resume, force=force)
     store.write_description(plan)

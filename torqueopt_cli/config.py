@@ -39,6 +39,10 @@ PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
 STRICT = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
+#: Most control steps of one run (the memory a run may take is checked too: `runner.check_memory`).
+MAX_STEPS = 50_000_000
+
+
 class Strict(BaseModel):
     """A config table: unknown fields are errors, values are not coerced (see `STRICT`)."""
 
@@ -77,12 +81,6 @@ class SimulationConfig(Strict):
         "numba kernel, and compiled assembly/update around the QP backends with euler); "
         "false: every step on the Python path",
     )
-
-    @model_validator(mode="after")
-    def _steps(self):
-        if self.duration is not None and self.duration / self.dt > 5e7:
-            raise ValueError("duration/dt exceeds 5e7 steps")
-        return self
 
 
 class JointLimitsConfig(Strict):
@@ -176,6 +174,16 @@ class Scenario(BaseModel):
     simulation: SimulationConfig
     joint_limits: JointLimitsConfig
     feedback: FeedbackConfig
+
+    @property
+    def duration(self) -> float:
+        """Simulated time in [s]: ``simulation.duration``, else the trajectory's."""
+        return self.simulation.duration or self.trajectory.duration
+
+    @property
+    def steps(self) -> int:
+        """Control steps of the run (its records have one more row)."""
+        return int(round(self.duration / self.simulation.dt))
 
 
 def _format_loc(loc: tuple) -> str:
@@ -313,18 +321,34 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
         sim = _merge(SimulationConfig, cfg.simulation, sc.simulation, f"{where}.simulation")
         lim = _merge(JointLimitsConfig, cfg.joint_limits, sc.joint_limits, f"{where}.joint_limits")
         fb = _merge(FeedbackConfig, cfg.feedback, sc.feedback, f"{where}.feedback")
-        scenarios.append(
-            Scenario(
-                name=sc.name,
-                trajectory=sc.trajectory,
-                simulation=sim,
-                joint_limits=lim,
-                feedback=fb,
-            )
+        scenario = Scenario(
+            name=sc.name, trajectory=sc.trajectory, simulation=sim, joint_limits=lim, feedback=fb
         )
+        _check_steps(scenario, where)
+        scenarios.append(scenario)
     name = cfg.name or (path.stem if path else "benchmark")
     return LoadedConfig(
         name=name, path=path, raw=raw, config=cfg, scenarios=scenarios, source=source
+    )
+
+
+def _check_steps(scenario: Scenario, where: str) -> None:
+    """At most `MAX_STEPS` control steps, with the effective duration (set or the trajectory's).
+
+    Raises:
+        ConfigError: Naming the duration that sets the run's length.
+    """
+    steps = scenario.steps
+    if steps <= MAX_STEPS:
+        return
+    sim = scenario.simulation
+    field = "simulation.duration" if sim.duration is not None else "trajectory.duration"
+    raise ConfigError(
+        f"{where}.{field}",
+        f"{scenario.duration:g} s at dt = {sim.dt:g} s is {steps:.3g} control steps, above "
+        f"the cap of {MAX_STEPS:.3g} per run; shorten the run (simulation.duration) or raise "
+        "simulation.dt",
+        scenario.duration,
     )
 
 

@@ -36,7 +36,7 @@ from .results import (
     write_csv,
 )
 from .robots import Robot
-from .simulation import RunRecord, failed_record, simulate
+from .simulation import RunRecord, RunSize, failed_record, simulate
 
 
 @dataclass
@@ -111,7 +111,7 @@ def simulate_scenario(
         build_trajectory(sc, robot.tip_position(q0)),
         method,
         dt=sc.simulation.dt,
-        duration=duration or sc.simulation.duration or sc.trajectory.duration,
+        duration=duration or sc.duration,
         q0=q0,
         qd0=qd0,
         limits=sc.joint_limits,
@@ -207,17 +207,145 @@ def total_steps(plan: Plan) -> int:
     """Control steps of every case of the plan (rk4 counted four times)."""
     total = 0
     for sc in plan.loaded.scenarios:
-        duration = sc.simulation.duration or sc.trajectory.duration
         stages = 4 if sc.simulation.integrator == "rk4" else 1
-        total += stages * int(round(duration / sc.simulation.dt)) * len(plan.methods)
+        total += stages * sc.steps * len(plan.methods)
     return total
 
 
-def auto_jobs(plan: Plan) -> int:
-    """The CPU count for a plan of `PARALLEL_MIN_STEPS` steps or more in all, else 1."""
+def auto_jobs(plan: Plan, timeseries: bool | None = None, max_memory: float | None = None) -> int:
+    """The CPU count for a plan of `PARALLEL_MIN_STEPS` steps or more in all, else 1.
+
+    Fewer when that many runs at once would need more memory than the limit (see
+    `check_memory`; `timeseries` and `max_memory` [GB] as there).
+    """
     if len(plan.cases) < 2 or total_steps(plan) < PARALLEL_MIN_STEPS:
         return 1
-    return min(os.cpu_count() or 1, len(plan.cases))
+    jobs = min(os.cpu_count() or 1, len(plan.cases))
+    sizes = sorted((b for _, b in case_bytes(plan, timeseries)), reverse=True)
+    limit, _ = memory_limit(max_memory)
+    while jobs > 1 and sum(sizes[:jobs]) > limit:
+        jobs -= 1
+    return jobs
+
+
+# --------------------------------------------------------------------------- memory
+
+#: The memory limit when the machine's RAM cannot be read, in [B].
+FALLBACK_MEMORY_LIMIT = 8e9
+
+
+def physical_memory() -> int | None:
+    """The machine's RAM in [B], or None where the OS does not say (os.sysconf)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+    return total if total > 0 else None
+
+
+def memory_limit(max_memory: float | None = None) -> tuple[float, str]:
+    """The memory the records of the runs in flight may take, in [B], and where it comes from.
+
+    Args:
+        max_memory: The limit in [GB] (``--max-memory``); default: half the machine's RAM
+            (`FALLBACK_MEMORY_LIMIT` where it cannot be read).
+    """
+    if max_memory is not None:
+        return max_memory * 1e9, "--max-memory"
+    ram = physical_memory()
+    if ram is None:
+        return FALLBACK_MEMORY_LIMIT, "the default"
+    return ram / 2, f"the default: half of the {ram / 1e9:.3g} GB of RAM"
+
+
+def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
+    """What sets the memory of one case of the plan (`simulation.RunSize`)."""
+    n, m = plan.robot.n, plan.robot.m
+    try:
+        k_state = spec.instantiate().state_size(n, m)
+        k_state = k_state if isinstance(k_state, int) and k_state > 0 else 0
+    except Exception:  # a plug-in's bug: its run records no state (simulate)
+        k_state = 0
+    rk4 = sc.simulation.integrator == "rk4"
+    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled)
+
+
+def case_bytes(plan: Plan, timeseries: bool | None = None) -> list[tuple[str, int]]:
+    """(case name, estimated peak memory of its records in [B]) for every case of the plan.
+
+    Args:
+        timeseries: The time series are written (default: each scenario's setting).
+    """
+    out = []
+    by_name = {s.name: s for s in plan.loaded.scenarios}
+    for name, spec in plan.cases:
+        sc = by_name[name]
+        keep = sc.simulation.timeseries if timeseries is None else timeseries
+        out.append((f"scenarios.{name} × {spec.label}", run_size(plan, sc, spec).bytes(keep)))
+    return out
+
+
+def check_plan_memory(
+    plan: Plan, jobs: int = 1, timeseries: bool | None = None, max_memory: float | None = None
+) -> None:
+    """`check_memory` of a plan's cases (`timeseries` as in `case_bytes`)."""
+    writes = any(s.simulation.timeseries for s in plan.loaded.scenarios)
+    writes = writes if timeseries is None else timeseries
+    drop = "--no-timeseries or simulation.timeseries = false" if writes else ""
+    check_memory(case_bytes(plan, timeseries), plan.loaded.where, jobs, max_memory, drop=drop)
+
+
+def check_memory(
+    cases: list[tuple[str, int]],
+    where: str,
+    jobs: int = 1,
+    max_memory: float | None = None,
+    *,
+    drop: str = "",
+    jobs_option: str = "--jobs",
+) -> None:
+    """Refuse, before anything runs, runs whose records would not fit in memory.
+
+    The records of a run are held in memory until its metrics and time series are
+    written (`simulation.RunSize.bytes` estimates their peak); with `jobs` runs at once,
+    the `jobs` largest count together.
+
+    Args:
+        cases: (name, bytes) per case (`case_bytes`).
+        where: The config, for the message.
+        jobs: Runs at once.
+        max_memory: The limit in [GB] (default: see `memory_limit`).
+        drop: How to drop the time series, when some case keeps it (e.g. ``--no-timeseries``).
+        jobs_option: The option that sets `jobs`, for the message.
+
+    Raises:
+        ConfigError: One line with the estimate, the limit and how to raise it.
+    """
+    if not cases:
+        return
+    limit, origin = memory_limit(max_memory)
+    ranked = sorted(cases, key=lambda c: c[1], reverse=True)
+    name, largest = ranked[0]
+    fix = "raise the limit with --max-memory GB, or shorten the run (simulation.duration), "
+    fix += "raise simulation.dt" + (f" or drop the time series ({drop})" if drop else "")
+    if largest > limit:
+        raise ConfigError(
+            f"{where}: {name}",
+            f"its records need ~{largest / 1e9:.3g} GB, above the memory limit of "
+            f"{limit / 1e9:.3g} GB ({origin}); {fix}",
+        )
+    jobs = min(jobs, len(ranked))
+    together = sum(b for _, b in ranked[:jobs])
+    if jobs > 1 and together > limit:
+        fits = 1
+        while sum(b for _, b in ranked[: fits + 1]) <= limit:
+            fits += 1
+        raise ConfigError(
+            where,
+            f"{jobs} runs at once ({jobs_option} {jobs}) need ~{together / 1e9:.3g} GB of "
+            f"records, above the memory limit of {limit / 1e9:.3g} GB ({origin}); run at most "
+            f"{fits} at once ({jobs_option} {fits}) or raise the limit with --max-memory GB",
+        )
 
 
 def run_plan(
@@ -227,6 +355,7 @@ def run_plan(
     on_case: Callable[[CaseResult], None] | None = None,
     timeseries: bool | None = None,
     jobs: int = 1,
+    max_memory: float | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run every case; write the results directory when `out` is given.
 
@@ -238,10 +367,17 @@ def run_plan(
         timeseries: Write per-run time series (default: the scenario's setting).
         jobs: Worker processes; above 1 the cases run in parallel (each worker re-plans
             the config and writes its cases' time series), with the same results.
+        max_memory: Memory limit of the records of the runs in flight in [GB] (default:
+            half the RAM; see `check_memory`).
 
     Returns:
         The summary and events frames, rows in the plan's case order.
+
+    Raises:
+        ConfigError: The runs would need more memory than the limit (nothing is run).
     """
+    keep = False if out is None else timeseries  # no results directory: no time series
+    check_plan_memory(plan, jobs, keep, max_memory)
 
     def execute(stage: Path | None) -> list[CaseResult]:
         count = len(plan.cases)

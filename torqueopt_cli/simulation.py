@@ -79,6 +79,79 @@ class RunRecord:
         return max(len(self.t) - 1, 0)
 
 
+#: Bytes per time-series value while it is written (`results.write_csv`): the frame's float
+#: (8 B), the value as a Python float in the writer's column lists (32 B) and its text (up to
+#: 24 characters, ~18 on average) in the CSV text and its copies; measured 65–70 B.
+TIMESERIES_BYTES_PER_VALUE = 80
+
+
+@dataclass(frozen=True)
+class RunSize:
+    """What sets the memory one run takes (see `bytes`).
+
+    Attributes:
+        n: Joints.
+        m: Task coordinates.
+        state: Recorded method state per step (`Method.state_size`).
+        steps: Control steps (the records have ``steps + 1`` rows).
+        rk4: The rk4 integrator (the path at the half steps is kept too).
+        limits: Joint limits on (ξ± columns in the time series).
+    """
+
+    n: int
+    m: int
+    state: int
+    steps: int
+    rk4: bool = False
+    limits: bool = True
+
+    def floats_per_step(self) -> int:
+        """8-byte values per record row that `simulate` and the metrics hold at their peak.
+
+        Counted from `simulate`: every array of length steps + 1 it allocates, live until
+        the metrics are computed (the records are views of them).
+        """
+        n, m, pose = self.n, self.m, self.m == 6
+        loop = (
+            1  # t
+            + 4  # t as a Python list: a float object and its slot (32 B)
+            + 3 * m  # desired position, velocity, acceleration
+            + (9 if pose else 0)  # a pose task: their 3-column form, while padded to 6
+            + 3 * n  # the state X = [θ; θ̇] and θ̈
+            + n * n
+            + n  # H, b
+            + m * n
+            + 2 * m  # J, J̇θ̇, task position
+            + 9  # pose: the tip rotations; position: the path stacked for the compiled loop
+            + 3  # solve time, iterations, residual
+            + self.state
+            + 1  # distance of the desired point from the base
+        )
+        if self.rk4:
+            loop += 3 * m + 9  # the path at the half steps (and its other form)
+        # Derived in bulk: τ, Jθ̈ + J̇θ̇, position and acceleration errors, ξ± (and one
+        # temporary), then the metrics' temporaries (limit excess and margin, error norms).
+        derived = 3 * n + 3 * m + 2 * n + 2
+        return loop + derived
+
+    def timeseries_columns(self) -> int:
+        """Columns of the run's time series (`results.timeseries_frame`)."""
+        limits = 2 * self.n if self.limits else 0
+        return 1 + 4 * self.n + 3 * self.m + limits + 3 + self.state
+
+    def bytes(self, timeseries: bool = False) -> int:
+        """Estimated peak memory of the run's records in [B] (an upper estimate, ~10 % over).
+
+        Args:
+            timeseries: The time series is written as CSV (`TIMESERIES_BYTES_PER_VALUE`).
+        """
+        rows = self.steps + 1
+        total = 8 * self.floats_per_step() * rows
+        if timeseries:
+            total += TIMESERIES_BYTES_PER_VALUE * self.timeseries_columns() * rows
+        return total
+
+
 def failed_record(n: int, m: int, dt: float, status: str, message: str) -> RunRecord:
     """The record of a run that failed before its first step (n joints, m task rows)."""
 

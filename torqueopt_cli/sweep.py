@@ -52,8 +52,8 @@ from .config import (
 from .exceptions import ConfigError, TorqueoptError
 from .methods import METHODS
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
-from .runner import make_plan
-from .simulation import critical_boundaries
+from .runner import make_plan, run_size
+from .simulation import RunSize, critical_boundaries
 from .trajectories import TIMING_LAWS, Circle, Line
 
 #: Hex digits of the case digest used as the case id.
@@ -528,6 +528,7 @@ class Case:
             grid values, e.g. ``dual_network[c=1e-06]``.
         params: Sweep columns of the row (grid paths, task columns).
         config: The resolved stand-alone config of the case (what the id hashes).
+        size: What sets the memory of its run (`simulation.RunSize`).
     """
 
     case_id: str
@@ -537,6 +538,7 @@ class Case:
     method_label: str
     params: dict[str, Any]
     config: dict[str, Any]
+    size: RunSize | None = None
 
 
 @dataclass
@@ -566,6 +568,18 @@ class SweepPlan:
     grid_points: int
     duplicates: int
     robot: str
+
+    def case_bytes(self, timeseries: bool) -> list[tuple[str, int]]:
+        """(case, estimated peak memory of its records in [B]) per case (`runner.check_memory`).
+
+        Args:
+            timeseries: The time series are kept (``--timeseries``).
+        """
+        return [
+            (f"case {c.case_id} ({c.scenario_label} × {c.method_label})", c.size.bytes(timeseries))
+            for c in self.cases
+            if c.size is not None
+        ]
 
     def digest(self) -> str:
         """SHA-256 of the config as given (canonical JSON), ``[sweep]`` table included."""
@@ -670,12 +684,13 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
         )
         where = f"{source} (sweep: {shown})" if params else source
         point_loaded = parse_config(point, where, path)
-        make_plan(point_loaded)
+        point_plan = make_plan(point_loaded)
         resolved = point_loaded.resolved()
         raw_scenarios = {sc["name"]: sc for sc in point["scenarios"]}
-        for sc in resolved["scenarios"]:
+        entries = _method_entries(resolved)  # in the order of `build_methods`' rows
+        for sc, scenario in zip(resolved["scenarios"], point_loaded.scenarios, strict=True):
             raw_sc = raw_scenarios[sc["name"]]
-            for written, entry in _method_entries(resolved):
+            for (written, entry), method in zip(entries, point_plan.methods, strict=True):
                 case_loaded = parse_config(_case_config(resolved, sc, entry), where)
                 case_id = case_loaded.digest()[:CASE_ID_LENGTH]
                 if case_id in seen:
@@ -701,6 +716,7 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
                         **task_columns.get(sc["name"], {}),
                     },
                     config=case_loaded.resolved(),
+                    size=run_size(point_plan, scenario, method),
                 )
                 key = (case.scenario_label, case.method_label)
                 if key in labels:  # cannot happen: equal labels imply equal settings
