@@ -680,3 +680,52 @@ def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
     error = _one_line_error(runner.invoke(app, [*args[:-2], "--max-memory", "1", "--timeseries"]))
     assert "its records need ~" in error and "leave out --timeseries" in error
     assert not (out / "cases").exists() or not any((out / "cases").iterdir())
+
+
+# --------------------------------------------------------------------------- §6 sweep size
+
+HUGE_GRID = "".join(
+    f"'{path}' = [{', '.join(str(0.1 * (i + 1)) for i in range(10))}]\n"
+    for path in ("feedback.kp", "feedback.kd", "joint_limits.mu", "simulation.dt",
+                 "scenarios.line.trajectory.length", "scenarios.line.trajectory.duration")
+)  # fmt: skip
+
+
+def test_a_huge_sweep_is_refused_before_it_is_planned(tmp_path, monkeypatch):
+    """10⁶ grid points × 2 methods: one line with the count, nothing planned or drawn."""
+    from torqueopt_cli import sweep as sweep_module
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("planned")
+
+    monkeypatch.setattr(sweep_module, "make_plan", refuse)
+    monkeypatch.setattr(sweep_module, "random_tasks", refuse)
+    methods_text = "[[methods]]\nname = 'pseudoinverse'\n[[methods]]\nname = 'null_space'\n"
+    path = _config(tmp_path, TINY + methods_text + "[sweep.grid]\n" + HUGE_GRID)
+    for args in (["validate", str(path)], ["sweep", str(path), "-o", str(tmp_path / "o")]):
+        error = _one_line_error(runner.invoke(app, args))
+        assert "sweep: 2000000 cases (1000000 grid points × 1 scenarios × 2 method rows), " in (
+            error
+        )
+        assert "above max_cases = 100000" in error and "raise [sweep] max_cases" in error
+    assert not (tmp_path / "o").exists()
+    random = "[sweep.random]\ncount = 1000000\n"
+    path = _config(tmp_path, "[simulation]\ndt = 0.05\n" + methods_text + random, "r.toml")
+    error = _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    assert "2000000 cases (1 grid points × 1000000 scenarios × 2 method rows)" in error
+
+
+def test_max_cases_is_the_sweeps_own_setting(tmp_path):
+    grid = "[sweep]\nmax_cases = {cap}\n[sweep.grid]\n'feedback.kp' = [0, 1]\n"
+    text = TINY + "[[methods]]\nname = 'pseudoinverse'\n[[methods]]\nname = 'null_space'\n"
+    path = _config(tmp_path, text + grid.format(cap=3))
+    assert "4 cases (2 grid points × 1 scenarios × 2 method rows), above max_cases = 3" in (
+        _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    )
+    path = _config(tmp_path, text + grid.format(cap=4))
+    result = runner.invoke(app, ["validate", str(path)])
+    assert result.exit_code == 0 and "4 cases" in result.stdout, result.output
+    path = _config(tmp_path, text + grid.format(cap="4.0"))
+    assert "sweep.max_cases: input should be a valid integer" in _one_line_error(
+        runner.invoke(app, ["validate", str(path)])
+    )

@@ -61,6 +61,32 @@ def print_report(frame, by: list[str], console: Console = out, title: str = "") 
     console.print(table)
 
 
+def planning_progress(quiet: bool, console: Console = err):
+    """A `plan_sweep` progress callback: "planning i/N grid points" on stderr, if it takes long.
+
+    Shown after one second, refreshed at most ten times a second and cleared at the end;
+    no refresh thread (the local pool may fork its workers afterwards).
+    """
+    if quiet or not console.is_terminal:
+        return None
+    state = {"start": time.perf_counter(), "shown": 0.0}
+
+    def tick(done: int, total: int) -> None:
+        now = time.perf_counter()
+        if done + 1 >= total:  # the last point: clear the line if one was shown
+            if state["shown"]:
+                console.file.write("\r" + " " * 60 + "\r")
+                console.file.flush()
+            return
+        if now - state["start"] < 1.0 or now - state["shown"] < 0.1:
+            return
+        state["shown"] = now
+        console.file.write(f"\rplanning the sweep: {done + 1}/{total} grid points")
+        console.file.flush()
+
+    return tick
+
+
 @app.command()
 @guarded
 def sweep(
@@ -104,7 +130,7 @@ def sweep(
         raise SweepError("--scheduler needs --executor dask")
     if scheduler and jobs is not None:
         raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
-    plan = load_sweep(config)
+    plan = load_sweep(config, planning_progress(quiet))
     sizes = plan.case_bytes(timeseries)
     if jobs is None:  # the CPU count, fewer if that many cases at once would not fit
         workers = os.cpu_count() or 1

@@ -30,6 +30,7 @@ import hashlib
 import itertools
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -140,11 +141,23 @@ class RandomTasks(Strict):
     max_tries: Annotated[int, Field(ge=1, le=1_000_000, description="Draws per task.")] = 1000
 
 
+#: Default of ``[sweep] max_cases``.
+MAX_CASES = 100_000
+
+
 class SweepSpec(Strict):
     """The ``[sweep]`` table."""
 
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
     random: RandomTasks | None = None
+    max_cases: Annotated[
+        int,
+        Field(
+            ge=1,
+            description="Most cases (grid points × scenarios × method rows) the sweep may have; "
+            "each is planned, validated and kept in memory before the first runs.",
+        ),
+    ] = MAX_CASES
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -628,16 +641,44 @@ def _load_robot_section(raw: dict[str, Any], source: str) -> Robot:
     return load_robot(rc.name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia)
 
 
-def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> SweepPlan:
+def count_cases(spec: SweepSpec, base: dict[str, Any]) -> tuple[int, int, int, int]:
+    """Cases of a sweep before any is made: (cases, grid points, scenarios, method rows).
+
+    An upper bound: cases with equal ids are run once (`plan_sweep`).
+    """
+    points = math.prod(len(values) for values in spec.grid.values())
+    written = base.get("scenarios")
+    scenarios = (
+        spec.random.count if spec.random else len(written) if isinstance(written, list) else 1
+    )
+    rows = 0
+    entries = base.get("methods")
+    for entry in entries if isinstance(entries, list) else []:
+        if isinstance(entry, dict) and entry.get("name") == "qp:*":
+            rows += sum(1 for n in METHODS if n.startswith("qp:"))
+        else:
+            rows += 1
+    return points * scenarios * max(rows, 1), points, scenarios, max(rows, 1)
+
+
+def plan_sweep(
+    raw: dict[str, Any],
+    source: str,
+    path: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepPlan:
     """Validate a config with a ``[sweep]`` table and expand it into cases.
 
     Every grid point's config goes through `parse_config` and `make_plan`, so
-    grid values are validated like values written in the config.
+    grid values are validated like values written in the config. The cases are
+    counted first (`count_cases`): more than ``[sweep] max_cases`` is refused
+    before any is made.
 
     Args:
         raw: The parsed TOML, ``[sweep]`` included.
         source: Name used in error messages.
         path: The config file (relative URDF paths are resolved against it).
+        progress: Called with (grid points planned, grid points) as the planning goes.
 
     Raises:
         ConfigError: The first problem found.
@@ -645,6 +686,14 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     given = copy.deepcopy(raw)
     base = copy.deepcopy(raw)
     spec = parse_sweep(base.pop("sweep", None), source)
+    count, n_points, n_scenarios, n_rows = count_cases(spec, base)
+    if count > spec.max_cases:
+        raise ConfigError(
+            f"{source}: sweep",
+            f"{count} cases ({n_points} grid points × {n_scenarios} scenarios × {n_rows} method "
+            f"rows), above max_cases = {spec.max_cases}; shrink the grid, or raise [sweep] "
+            "max_cases (every case is planned and kept in memory before the first runs)",
+        )
     base_dir = path.parent if path else Path.cwd()
     robot_sec = base.get("robot")
     if isinstance(robot_sec, dict) and isinstance(robot_sec.get("name"), str):
@@ -675,7 +724,9 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     labels: dict[tuple[str, str], str] = {}
     duplicates = 0
     points = list(itertools.product(*(p.values for p in params)))
-    for values in points:
+    for done, values in enumerate(points):
+        if progress is not None:
+            progress(done, len(points))
         point = copy.deepcopy(base)
         for param, value in zip(params, values, strict=True):
             apply_param(point, param, value)
@@ -741,12 +792,12 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     )
 
 
-def load_sweep(path: str | Path) -> SweepPlan:
-    """Read a TOML config with a ``[sweep]`` table and expand it.
+def load_sweep(path: str | Path, progress: Callable[[int, int], None] | None = None) -> SweepPlan:
+    """Read a TOML config with a ``[sweep]`` table and expand it (`progress`: see `plan_sweep`).
 
     Raises:
         ConfigError: Missing file, malformed TOML or an invalid field.
     """
     path = Path(path)
     raw = read_toml(path)
-    return plan_sweep(raw, str(path), path)
+    return plan_sweep(raw, str(path), path, progress)
