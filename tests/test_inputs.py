@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
+import json
 import sys
 import textwrap
 import warnings
@@ -729,3 +731,101 @@ def test_max_cases_is_the_sweeps_own_setting(tmp_path):
     assert "sweep.max_cases: input should be a valid integer" in _one_line_error(
         runner.invoke(app, ["validate", str(path)])
     )
+
+
+# --------------------------------------------------------------------------- §6 sweep identity
+
+URDF_SWEEP = """
+[robot]
+name = "{urdf}"
+tip_frame = "tip"
+[joint_limits]
+reference = "midpoint"
+[simulation]
+dt = 0.01
+duration = 0.1
+q0 = [0.3, 0.6, 0.3, 0.6]
+[[scenarios]]
+name = "line"
+trajectory = {{ kind = "line", length = 0.02, duration = 0.1 }}
+[[methods]]
+name = "pseudoinverse"
+[sweep.grid]
+{grid}
+"""
+
+
+def _sweep(args, cwd=None, monkeypatch=None):
+    if cwd is not None:
+        monkeypatch.chdir(cwd)
+    result = runner.invoke(app, ["sweep", *map(str, args), "-j", "1"])
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def test_resume_reruns_the_cases_whose_urdf_changed(tmp_path):
+    """The case id hashes the URDF's content: an edited URDF is not mistaken for the old one."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(_chain_urdf(4, "arm"))
+    path = _config(tmp_path, URDF_SWEEP.format(urdf="arm.urdf", grid="'feedback.kp' = [0, 1]"))
+    out = tmp_path / "sw"
+    _sweep([path, "-o", out])
+    first = pd.read_csv(out / "summary.csv")
+    again = _sweep([path, "-o", out, "--resume"])
+    assert "2 already done" in again.stderr  # unchanged: reused
+    urdf.write_text(_chain_urdf(4, "arm").replace('<mass value="1"/>', '<mass value="2"/>'))
+    changed = _sweep([path, "-o", out, "--resume"])
+    assert "already done" not in changed.stderr and "2 case files" in changed.stderr  # stale
+    second = pd.read_csv(out / "summary.csv")
+    assert not set(first["case_id"]) & set(second["case_id"])
+    assert first["status"].tolist() == second["status"].tolist() == ["ok", "ok"]
+    assert (second["peak_torque_Nm"] > 1.5 * first["peak_torque_Nm"]).all()  # the new masses
+    case = json.loads((out / "cases" / f"{second['case_id'][0]}.json").read_text())
+    assert case["inputs"] == {str(urdf.resolve()): hashlib.sha256(urdf.read_bytes()).hexdigest()}
+
+
+def test_relative_urdf_paths_on_a_grid_resolve_against_the_config(tmp_path, monkeypatch):
+    """`sweep` from any working directory; a moved copy of the sweep keeps its case ids."""
+    ids = []
+    for name in ("project", "copy"):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "a.urdf").write_text(_chain_urdf(4, "a"))
+        (folder / "b.urdf").write_text(_chain_urdf(4, "b"))
+        grid = "'robot.name' = ['a.urdf', 'b.urdf']"
+        path = _config(folder, URDF_SWEEP.format(urdf="a.urdf", grid=grid))
+        elsewhere = tmp_path / f"cwd-{name}"
+        elsewhere.mkdir()
+        _sweep([path, "-o", tmp_path / f"out-{name}"], elsewhere, monkeypatch)
+        summary = pd.read_csv(tmp_path / f"out-{name}" / "summary.csv")
+        assert summary["status"].tolist() == ["ok", "ok"], summary["message"].tolist()
+        assert summary["robot.name"].tolist() == ["a.urdf", "b.urdf"]
+        ids.append(summary["case_id"].tolist())
+    assert ids[0] == ids[1]  # identity is the content, not where the files are
+
+
+def test_a_urdf_changed_after_planning_is_an_error_row(tmp_path):
+    from torqueopt_cli.sweep import load_sweep
+    from torqueopt_cli.sweep_exec import payload, run_payload
+
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(_chain_urdf(4, "arm"))
+    path = _config(tmp_path, URDF_SWEEP.format(urdf="arm.urdf", grid="'feedback.kp' = [0]"))
+    (case,) = load_sweep(path).cases
+    urdf.write_text(_chain_urdf(4, "arm") + "\n")
+    row = run_payload(payload(case))["row"]
+    assert row["status"] == "error"
+    assert (
+        row["message"]
+        == f"{urdf.resolve()} changed after the sweep was planned; run the sweep again"
+    )
+
+
+def test_run_metadata_records_the_urdf_hash(tmp_path):
+    (tmp_path / "arm.urdf").write_text(_chain_urdf(4, "arm"))
+    path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
+    result = runner.invoke(app, ["run", str(path), "-o", str(tmp_path / "o"), "-q"])
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "o" / "metadata.json").read_text())
+    urdf = (tmp_path / "arm.urdf").resolve()
+    assert meta["inputs"] == {str(urdf): hashlib.sha256(urdf.read_bytes()).hexdigest()}

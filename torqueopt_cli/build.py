@@ -28,12 +28,18 @@ class MethodSpec:
         return self.cls(self.settings)
 
 
+def build_robot_name(loaded: LoadedConfig) -> str:
+    """The configured robot's name, a URDF path made absolute against the config's folder."""
+    name = loaded.config.robot.name
+    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+        name = str((loaded.base_dir / name).resolve())
+    return name
+
+
 def build_robot(loaded: LoadedConfig) -> Robot:
     """Load the configured robot (URDF paths are relative to the config file)."""
     rc = loaded.config.robot
-    name = rc.name
-    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
-        name = str(loaded.base_dir / name)
+    name = build_robot_name(loaded)
     try:
         return load_robot(
             name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia

@@ -18,6 +18,7 @@ from .build import (
     MethodSpec,
     build_methods,
     build_robot,
+    build_robot_name,
     build_trajectory,
     check_limit_reference,
     initial_state,
@@ -35,7 +36,7 @@ from .results import (
     timeseries_name,
     write_csv,
 )
-from .robots import Robot
+from .robots import Robot, input_hashes
 from .simulation import RunRecord, RunSize, failed_record, simulate
 
 
@@ -378,6 +379,7 @@ def run_plan(
     """
     keep = False if out is None else timeseries  # no results directory: no time series
     check_plan_memory(plan, jobs, keep, max_memory)
+    inputs = input_hashes(build_robot_name(plan.loaded))  # the files read, before the runs
 
     def execute(stage: Path | None) -> list[CaseResult]:
         count = len(plan.cases)
@@ -419,6 +421,7 @@ def run_plan(
                 "config_name": plan.loaded.name,
                 "config_path": str(plan.loaded.path) if plan.loaded.path else None,
                 "robot": plan.robot.name,
+                "inputs": inputs,
                 "cases": len(results),
                 "failed": int((summary["status"] != "ok").sum()),
             },

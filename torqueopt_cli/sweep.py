@@ -15,11 +15,14 @@ scenarios, methods) plus
 A *case* is one (grid point, scenario, method) and gives one summary row. It
 is described by a stand-alone config holding exactly that robot, scenario
 (with its simulation, joint-limit and feedback settings merged in) and method
-entry; its id is the first `CASE_ID_LENGTH` hex digits of that config's
-`LoadedConfig.digest` (SHA-256 of its canonical JSON). Names and descriptions
-of the sweep are not part of it, so renaming a sweep keeps its case ids;
-cases with equal ids (e.g. a method that a ``methods.<other>.*`` path does not
-touch) are run once.
+entry; its id is the first `CASE_ID_LENGTH` hex digits of `case_identity`: the
+SHA-256 of that config's canonical JSON (`LoadedConfig.digest`) when the case
+reads no file, else of that config with the content (SHA-256) of every file the
+case reads (a URDF) in place of its path, so that a changed file changes the id
+and a moved one does not. Names and descriptions of the sweep are not part of
+it, so renaming a sweep keeps its case ids; cases with equal ids (e.g. a method
+that a ``methods.<other>.*`` path does not touch) are run once. Relative URDF
+paths, in the config or on the grid, are relative to the config's folder.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import itertools
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -52,7 +55,7 @@ from .config import (
 )
 from .exceptions import ConfigError, TorqueoptError
 from .methods import METHODS
-from .robots import BUILTIN_ROBOTS, Robot, load_robot
+from .robots import BUILTIN_ROBOTS, Robot, input_hashes, load_robot
 from .runner import make_plan, run_size
 from .simulation import RunSize, critical_boundaries
 from .trajectories import TIMING_LAWS, Circle, Line
@@ -542,6 +545,7 @@ class Case:
         params: Sweep columns of the row (grid paths, task columns).
         config: The resolved stand-alone config of the case (what the id hashes).
         size: What sets the memory of its run (`simulation.RunSize`).
+        inputs: The files the case reads (absolute paths) → SHA-256 of their content.
     """
 
     case_id: str
@@ -552,6 +556,7 @@ class Case:
     params: dict[str, Any]
     config: dict[str, Any]
     size: RunSize | None = None
+    inputs: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -633,6 +638,37 @@ def _case_config(
     }
 
 
+def case_identity(loaded, inputs: dict[str, str]) -> str:
+    """The SHA-256 that identifies a case (its id is the first `CASE_ID_LENGTH` digits).
+
+    Args:
+        loaded: The case's stand-alone config (`LoadedConfig`).
+        inputs: The files the case reads → SHA-256 of their content (`robots.input_hashes`).
+
+    Returns:
+        `LoadedConfig.digest` when the case reads no file (the PUMA 560); else the SHA-256
+        of the resolved config with each input file's path replaced by its content hash,
+        together with those hashes.
+    """
+    if not inputs:
+        return loaded.digest()
+    config = loaded.resolved()
+    name = config["robot"]["name"]
+    if name in inputs:
+        config["robot"]["name"] = f"sha256:{inputs[name]}"
+    blob = json.dumps({"config": config, "inputs": sorted(inputs.values())}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _absolute_robot(raw: dict[str, Any], base_dir: Path) -> None:
+    """A relative URDF path in ``robot.name`` made absolute against the config's folder."""
+    robot_sec = raw.get("robot")
+    if isinstance(robot_sec, dict) and isinstance(robot_sec.get("name"), str):
+        name = robot_sec["name"]
+        if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+            robot_sec["name"] = str((base_dir / name).resolve())
+
+
 def _load_robot_section(raw: dict[str, Any], source: str) -> Robot:
     try:
         rc = RobotConfig.model_validate(raw.get("robot", {}))
@@ -695,11 +731,8 @@ def plan_sweep(
             "max_cases (every case is planned and kept in memory before the first runs)",
         )
     base_dir = path.parent if path else Path.cwd()
-    robot_sec = base.get("robot")
-    if isinstance(robot_sec, dict) and isinstance(robot_sec.get("name"), str):
-        name = robot_sec["name"]
-        if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
-            robot_sec["name"] = str((base_dir / name).resolve())
+    _absolute_robot(base, base_dir)
+    hashes: dict[str, str] = {}  # file → SHA-256, read once per sweep
     task_columns: dict[str, dict[str, Any]] = {}
     if spec.random is not None:
         if base.get("scenarios"):
@@ -730,6 +763,7 @@ def plan_sweep(
         point = copy.deepcopy(base)
         for param, value in zip(params, values, strict=True):
             apply_param(point, param, value)
+        _absolute_robot(point, base_dir)  # a grid of URDF paths: relative to the config too
         shown = ", ".join(
             f"{p.path}={format_value(v)}" for p, v in zip(params, values, strict=True)
         )
@@ -737,13 +771,14 @@ def plan_sweep(
         point_loaded = parse_config(point, where, path)
         point_plan = make_plan(point_loaded)
         resolved = point_loaded.resolved()
+        inputs = input_hashes(resolved["robot"]["name"], hashes)
         raw_scenarios = {sc["name"]: sc for sc in point["scenarios"]}
         entries = _method_entries(resolved)  # in the order of `build_methods`' rows
         for sc, scenario in zip(resolved["scenarios"], point_loaded.scenarios, strict=True):
             raw_sc = raw_scenarios[sc["name"]]
             for (written, entry), method in zip(entries, point_plan.methods, strict=True):
                 case_loaded = parse_config(_case_config(resolved, sc, entry), where)
-                case_id = case_loaded.digest()[:CASE_ID_LENGTH]
+                case_id = case_identity(case_loaded, inputs)[:CASE_ID_LENGTH]
                 if case_id in seen:
                     duplicates += 1
                     continue
@@ -768,6 +803,7 @@ def plan_sweep(
                     },
                     config=case_loaded.resolved(),
                     size=run_size(point_plan, scenario, method),
+                    inputs=inputs,
                 )
                 key = (case.scenario_label, case.method_label)
                 if key in labels:  # cannot happen: equal labels imply equal settings

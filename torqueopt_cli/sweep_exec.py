@@ -28,7 +28,7 @@ from .build import build_methods, initial_state
 from .config import parse_config
 from .exceptions import TorqueoptError
 from .results import SUMMARY_COLUMNS, timeseries_frame
-from .robots import Robot, load_robot
+from .robots import Robot, file_sha256, load_robot
 from .runner import Plan, run_case, state_names
 from .sweep import Case, SweepError
 
@@ -44,12 +44,23 @@ def payload(case: Case, timeseries: bool = False) -> dict[str, Any]:
         case: The case.
         timeseries: Also return the run's time series.
     """
-    return {"case_id": case.case_id, "config": case.config, "timeseries": timeseries}
+    return {
+        "case_id": case.case_id,
+        "config": case.config,
+        "timeseries": timeseries,
+        "inputs": case.inputs,
+    }
 
 
-def cached_robot(robot_config: dict[str, Any]) -> Robot:
-    """The robot of a case config's ``robot`` table, built once per process."""
-    key = json.dumps(robot_config, sort_keys=True)
+def cached_robot(robot_config: dict[str, Any], inputs: dict[str, str] | None = None) -> Robot:
+    """The robot of a case config's ``robot`` table, built once per process.
+
+    Args:
+        robot_config: The ``robot`` table.
+        inputs: The SHA-256 of the files it is loaded from (`Case.inputs`): part of the
+            key, so that a worker that outlives a sweep never reuses an edited URDF's model.
+    """
+    key = json.dumps([robot_config, inputs or {}], sort_keys=True)
     robot = _ROBOTS.get(key)
     if robot is None:
         robot = load_robot(
@@ -71,14 +82,14 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def _error_row(config: dict[str, Any], exc: BaseException) -> dict[str, Any]:
+def _error_row(config: dict[str, Any], exc: BaseException, internal: bool = True) -> dict[str, Any]:
     row: dict[str, Any] = dict.fromkeys(SUMMARY_COLUMNS)
     entry = config["methods"][0]
     row.update(
         scenario=config["scenarios"][0]["name"],
         method=entry.get("label") or entry["name"],
         status="error",
-        message=f"internal error: {type(exc).__name__}: {exc}",
+        message=f"internal error: {type(exc).__name__}: {exc}" if internal else str(exc),
         steps=0,
         dt_s=config["simulation"]["dt"],
     )
@@ -98,8 +109,11 @@ def run_payload(job: dict[str, Any]) -> dict[str, Any]:
     """
     case_id, config = job["case_id"], job["config"]
     try:
+        for path, sha in (job.get("inputs") or {}).items():  # the files the case id hashes
+            if file_sha256(path) != sha:
+                raise SweepError(f"{path} changed after the sweep was planned; run the sweep again")
         loaded = parse_config(config, f"case {case_id}")
-        robot = cached_robot(config["robot"])
+        robot = cached_robot(config["robot"], job.get("inputs"))
         methods = build_methods(loaded)
         sc = loaded.scenarios[0]
         plan = Plan(loaded, robot, methods, {sc.name: initial_state(robot, sc, f"case {case_id}")})
@@ -111,6 +125,8 @@ def run_payload(job: dict[str, Any]) -> dict[str, Any]:
             frame = timeseries_frame(res.record, robot.joint_names, names)
             text = frame.to_csv(index=False, float_format="%.17g")
         row, events = res.row, res.events
+    except TorqueoptError as exc:  # a changed or missing input file: said as it is
+        row, events, text = _error_row(config, exc, internal=False), [], None
     except Exception as exc:  # a bug must not stop the other cases
         row, events, text = _error_row(config, exc), [], None
     return {

@@ -4,7 +4,8 @@ Layout of ``OUT``:
 
 * ``config.toml``: the config as given, ``[sweep]`` table included (written first);
 * ``cases/<case_id>.json``: one file per finished case (row, events, the case's
-  resolved config), each written atomically as soon as the case ends;
+  resolved config, the SHA-256 of the files it read), each written atomically as soon
+  as the case ends;
 * ``timeseries/<case_id>.csv``: with ``--timeseries`` only, written before the case file;
 * ``summary.csv``, ``events.csv``, ``metadata.json``: gathered from the case files
   at the end of the sweep (``torqueopt compare`` reads them).
@@ -122,6 +123,7 @@ class SweepStore:
             "row": result["row"],
             "events": result["events"],
             "config": case.config,
+            "inputs": case.inputs,
         }
         atomic_write_text(self.case_path(case.case_id), json.dumps(data, indent=1) + "\n")
 

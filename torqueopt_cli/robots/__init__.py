@@ -6,6 +6,7 @@ resolves without a path.
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 from pathlib import Path
 
@@ -16,7 +17,17 @@ from .model import TASKS, Robot, RobotTerms
 from .puma560 import TIP_FRAME as PUMA_TIP_FRAME
 from .puma560 import build_puma560
 
-__all__ = ["BUILTIN_ROBOTS", "Robot", "RobotTerms", "TASKS", "load_robot", "panda_urdf"]
+__all__ = [
+    "BUILTIN_ROBOTS",
+    "Robot",
+    "RobotTerms",
+    "TASKS",
+    "file_sha256",
+    "input_files",
+    "input_hashes",
+    "load_robot",
+    "panda_urdf",
+]
 
 BUILTIN_ROBOTS = {
     "puma560": "PUMA 560 with a long tool (Zhang & Wang), built from DH, 6 DOF",
@@ -37,6 +48,52 @@ def panda_urdf() -> Path:
         if str(f).endswith("panda_description/urdf/panda.urdf"):
             return Path(f.locate()).resolve()
     raise RobotError("robot.name", "example-robot-data is installed but has no panda.urdf")
+
+
+def input_files(name_or_path: str | Path) -> list[Path]:
+    """The files `load_robot` reads for a robot: its URDF (none for the PUMA 560).
+
+    Meshes are not read (the dynamics come from the URDF's inertial elements).
+    """
+    key = str(name_or_path)
+    if key == "puma560":
+        return []
+    if key == "panda":
+        return [panda_urdf()]
+    return [Path(key)]
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 of a file's content (hex).
+
+    Raises:
+        RobotError: The file cannot be read.
+    """
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise RobotError(str(path), f"cannot read ({exc.strerror or exc})") from None
+    return digest.hexdigest()
+
+
+def input_hashes(name_or_path: str | Path, cache: dict[str, str] | None = None) -> dict[str, str]:
+    """The files a robot is loaded from (`input_files`) → SHA-256 of their content.
+
+    Args:
+        name_or_path: As for `load_robot` (a URDF path as it will be opened).
+        cache: Hashes already computed, by path (filled here).
+    """
+    cache = {} if cache is None else cache
+    out = {}
+    for f in input_files(name_or_path):
+        key = str(f)
+        if key not in cache:
+            cache[key] = file_sha256(f)
+        out[key] = cache[key]
+    return out
 
 
 def _load_urdf(path: Path, where: str) -> pin.Model:
