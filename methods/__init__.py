@@ -11,6 +11,7 @@ is reported (a warning, and a note in ``torqueopt list``), the built-in kept.
 from __future__ import annotations
 
 import importlib.metadata
+import multiprocessing
 import re
 import warnings
 
@@ -51,9 +52,11 @@ _NAME = re.compile(r"^[A-Za-z0-9_:.\-]+$")
 
 
 def _note(text: str) -> None:
+    """Record a plug-in problem; warn about it in the main process (workers re-import)."""
     if text not in PLUGIN_NOTES:
         PLUGIN_NOTES.append(text)
-        warnings.warn(text, stacklevel=3)
+        if multiprocessing.parent_process() is None:
+            warnings.warn(text, stacklevel=3)
 
 
 def _load_entry_points(entry_points=None) -> None:

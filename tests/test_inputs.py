@@ -829,3 +829,24 @@ def test_run_metadata_records_the_urdf_hash(tmp_path):
     meta = json.loads((tmp_path / "o" / "metadata.json").read_text())
     urdf = (tmp_path / "arm.urdf").resolve()
     assert meta["inputs"] == {str(urdf): hashlib.sha256(urdf.read_bytes()).hexdigest()}
+
+
+def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch):
+    """A plug-in derived from the pseudoinverse: its own solve runs (and is checked), not the
+    inherited kernel that would report the parent's numbers as the plug-in's."""
+    from torqueopt_cli.simulation import kernel_is_its_own
+
+    class Derived(InertiaWeightedPseudoinverse):
+        name = "broken"
+
+        def solve(self, problem, commit=True):
+            sol = super().solve(problem, commit)
+            return StepSolution(sol.qdd * np.nan if problem.t > 0.05 else sol.qdd)
+
+    assert not kernel_is_its_own(Derived())
+    for name in ("pseudoinverse", "null_space", "dual_network"):  # the built-in kernels
+        assert kernel_is_its_own(methods.METHODS[name]())
+    summary = _two_rows(monkeypatch, Derived)
+    assert summary.loc["broken", "status"] == "error"
+    assert summary.loc["broken", "loop"] == "hybrid"
+    assert summary.loc["pseudoinverse", "loop"] == "compiled"

@@ -409,6 +409,21 @@ def _nonfinite(qdd: np.ndarray, problem: StepProblem, who: str) -> StepFailure:
     )
 
 
+def kernel_is_its_own(method: Method) -> bool:
+    """Whether the method's `compiled_step` is that of its `solve`.
+
+    A subclass that overrides `solve` but inherits `compiled_step` (a plug-in derived
+    from the pseudoinverse, say) would have its steps run by its parent's kernel, its own
+    `solve` never called: such a method runs without its inherited kernel.
+    """
+    mro = type(method).__mro__
+
+    def owner(name: str) -> int:
+        return next(i for i, cls in enumerate(mro) if name in vars(cls))
+
+    return owner("compiled_step") <= owner("solve")
+
+
 def _gate(method: Method, n: int, k_state: int, who: str) -> Callable[[StepProblem, bool], Checked]:
     """`method.solve` through `checked_solution`; a method's exception becomes an ``error``."""
     solve = method.solve
@@ -555,7 +570,7 @@ def simulate(
     t_list = t.tolist()
     # The compiled loop: Pinocchio from here, the rest of the step in one kernel call.
     compiled = None
-    if m == 3 and use_compiled and setup_failure is None:
+    if m == 3 and use_compiled and setup_failure is None and kernel_is_its_own(method):
         try:
             compiled = method.compiled_step()
         except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
