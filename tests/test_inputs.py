@@ -584,6 +584,13 @@ def test_the_step_cap_holds_for_the_effective_duration(
     assert not (tmp_path / "o").exists()
 
 
+def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation):
+    """1e300 s at dt = 1e-300 s: duration/dt is inf, still one line (not an OverflowError)."""
+    text = LONG.format(duration="", trajectory="1e300").replace("dt = 1e-4", "dt = 1e-300")
+    error = _one_line_error(runner.invoke(app, ["validate", str(_config(tmp_path, text))]))
+    assert "is inf control steps, above the cap" in error
+
+
 def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_simulation):
     """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~205 GB with time series."""
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
@@ -850,3 +857,9 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
     assert summary.loc["broken", "status"] == "error"
     assert summary.loc["broken", "loop"] == "hybrid"
     assert summary.loc["pseudoinverse", "loop"] == "compiled"
+
+
+def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
+    path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
+    error = _one_line_error(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
+    assert "scenarios.long × pseudoinverse: its records need ~50.2 GB" in error

@@ -271,8 +271,10 @@ def bench(
     smoke: Annotated[bool, typer.Option("--smoke", help="A few hundred steps per method.")] = False,
     csv: Annotated[Path | None, typer.Option("--csv", help="Also write the table as CSV.")] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write JSON.")] = None,
+    max_memory: Annotated[float | None, max_memory_option("the run timed")] = None,
 ) -> None:
     """Per-step cost of each method split into parts, beside the kernels' floor."""
+    import dataclasses
     import json
     import platform
 
@@ -282,12 +284,23 @@ def bench(
     from .config import load_config
     from .paper import CONFIG_DIR
     from .results import atomic_write_text
-    from .runner import make_plan
+    from .runner import check_memory, make_plan, run_size
 
     path = config or CONFIG_DIR / "line_limits.toml"
     plan = make_plan(load_config(path))
     if smoke:
         steps = steps or 300
+    sc = plan.loaded.scenarios[0]  # the task bench times, for at most `steps` steps
+    timed = sc.steps if steps is None else min(sc.steps, steps)
+    profile = 40 * (timed + 1)  # its 5 int64 stamps per step
+    sizes = [
+        (
+            f"scenarios.{sc.name} × {spec.label}",
+            dataclasses.replace(run_size(plan, sc, spec), steps=timed).bytes() + profile,
+        )
+        for spec in plan.methods
+    ]
+    check_memory(sizes, plan.loaded.where, 1, max_memory)
     rows = bench_plan(plan, steps, repeat)
     table = Table(title=f"torqueopt bench: {plan.loaded.name} ({platform.machine()}, "
                   f"{os.cpu_count()} cores) — medians (p90) in µs")  # fmt: skip

@@ -338,7 +338,7 @@ def _check_steps(scenario: Scenario, where: str) -> None:
     Raises:
         ConfigError: Naming the duration that sets the run's length.
     """
-    steps = scenario.steps
+    steps = scenario.duration / scenario.simulation.dt  # a float: 1e300 s / 1e-300 s is inf
     if steps <= MAX_STEPS:
         return
     sim = scenario.simulation
