@@ -863,3 +863,15 @@ def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
     error = _one_line_error(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
     assert "scenarios.long × pseudoinverse: its records need ~50.2 GB" in error
+
+
+def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
+    """In a container or batch job limited below the RAM, half of that limit is the default."""
+    from torqueopt_cli import runner as runner_module
+
+    v2, v1 = tmp_path / "memory.max", tmp_path / "memory.limit_in_bytes"
+    v2.write_text("max\n")  # cgroup v2 without a limit
+    v1.write_text("3000000000\n")
+    monkeypatch.setattr(runner_module, "CGROUP_LIMITS", (str(v2), str(v1), str(tmp_path / "no")))
+    assert runner_module.memory_limit() == (1.5e9, "the default: half of the 3 GB of memory")
+    assert runner_module.memory_limit(20.0) == (20e9, "--max-memory")

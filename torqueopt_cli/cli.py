@@ -52,7 +52,8 @@ def max_memory_option(what: str):
         "--max-memory",
         min=1e-3,
         metavar="GB",
-        help=f"Memory the records of {what} may take, in GB (default: half the RAM); "
+        help=f"Memory the records of {what} may take, in GB (default: half the RAM or of "
+        "the cgroup limit); "
         "larger runs are refused before they start.",
     )
 

@@ -235,28 +235,43 @@ def auto_jobs(plan: Plan, timeseries: bool | None = None, max_memory: float | No
 FALLBACK_MEMORY_LIMIT = 8e9
 
 
+#: Memory limits of this process's control group (cgroup v2, then v1), read where present.
+CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+
+
 def physical_memory() -> int | None:
-    """The machine's RAM in [B], or None where the OS does not say (os.sysconf)."""
+    """The memory this process may use in [B]: the RAM, or a smaller cgroup limit.
+
+    A container or a batch job (SLURM, Kubernetes) is often limited below the machine's
+    RAM. None where the OS does not say (no ``os.sysconf`` and no cgroup limit).
+    """
+    sizes = []
     try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+        sizes.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (AttributeError, ValueError, OSError):
-        return None
-    return total if total > 0 else None
+        pass
+    for path in CGROUP_LIMITS:
+        try:
+            sizes.append(int(Path(path).read_text().strip()))  # "max" (no limit): ValueError
+        except (OSError, ValueError):
+            continue
+    sizes = [x for x in sizes if x > 0]
+    return min(sizes) if sizes else None
 
 
 def memory_limit(max_memory: float | None = None) -> tuple[float, str]:
     """The memory the records of the runs in flight may take, in [B], and where it comes from.
 
     Args:
-        max_memory: The limit in [GB] (``--max-memory``); default: half the machine's RAM
-            (`FALLBACK_MEMORY_LIMIT` where it cannot be read).
+        max_memory: The limit in [GB] (``--max-memory``); default: half the memory this
+            process may use (`physical_memory`; `FALLBACK_MEMORY_LIMIT` where unknown).
     """
     if max_memory is not None:
         return max_memory * 1e9, "--max-memory"
     ram = physical_memory()
     if ram is None:
         return FALLBACK_MEMORY_LIMIT, "the default"
-    return ram / 2, f"the default: half of the {ram / 1e9:.3g} GB of RAM"
+    return ram / 2, f"the default: half of the {ram / 1e9:.3g} GB of memory"
 
 
 def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
@@ -303,7 +318,6 @@ def check_memory(
     max_memory: float | None = None,
     *,
     drop: str = "",
-    jobs_option: str = "--jobs",
 ) -> None:
     """Refuse, before anything runs, runs whose records would not fit in memory.
 
@@ -317,7 +331,6 @@ def check_memory(
         jobs: Runs at once.
         max_memory: The limit in [GB] (default: see `memory_limit`).
         drop: How to drop the time series, when some case keeps it (e.g. ``--no-timeseries``).
-        jobs_option: The option that sets `jobs`, for the message.
 
     Raises:
         ConfigError: One line with the estimate, the limit and how to raise it.
@@ -343,9 +356,9 @@ def check_memory(
             fits += 1
         raise ConfigError(
             where,
-            f"{jobs} runs at once ({jobs_option} {jobs}) need ~{together / 1e9:.3g} GB of "
-            f"records, above the memory limit of {limit / 1e9:.3g} GB ({origin}); run at most "
-            f"{fits} at once ({jobs_option} {fits}) or raise the limit with --max-memory GB",
+            f"{jobs} runs at once (--jobs {jobs}) need ~{together / 1e9:.3g} GB of records, "
+            f"above the memory limit of {limit / 1e9:.3g} GB ({origin}); run at most {fits} "
+            f"at once (--jobs {fits}) or raise the limit with --max-memory GB",
         )
 
 
