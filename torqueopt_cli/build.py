@@ -10,7 +10,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from .config import LoadedConfig, Scenario, validation_to_config_error
-from .exceptions import ConfigError
+from .exceptions import ConfigError, RobotError
 from .methods import METHODS, Method, get_method_class
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
 from .trajectories import Circle, Line, Trajectory
@@ -28,13 +28,24 @@ class MethodSpec:
         return self.cls(self.settings)
 
 
+def build_robot_name(loaded: LoadedConfig) -> str:
+    """The configured robot's name, a URDF path made absolute against the config's folder."""
+    name = loaded.config.robot.name
+    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+        name = str((loaded.base_dir / name).resolve())
+    return name
+
+
 def build_robot(loaded: LoadedConfig) -> Robot:
     """Load the configured robot (URDF paths are relative to the config file)."""
     rc = loaded.config.robot
-    name = rc.name
-    if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
-        name = str(loaded.base_dir / name)
-    return load_robot(name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia)
+    name = build_robot_name(loaded)
+    try:
+        return load_robot(
+            name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia
+        )
+    except RobotError as exc:  # name the config file too
+        raise RobotError(f"{loaded.where}: {exc.where}", exc.reason, exc.value) from None
 
 
 def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
@@ -44,7 +55,7 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
         ConfigError: Unknown method, missing backend, invalid or duplicate settings.
     """
     specs: list[MethodSpec] = []
-    source = str(loaded.path) if loaded.path else loaded.name
+    source = loaded.where
     for i, entry in enumerate(loaded.config.methods):
         where = f"{source}: methods[{i}]"
         names = [entry.name]
@@ -57,7 +68,9 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
             try:
                 settings = cls.Settings.model_validate(entry.settings)
             except ValidationError as exc:
-                raise validation_to_config_error(exc, where) from None
+                raise validation_to_config_error(
+                    exc, source, ("methods", i), cls.Settings
+                ) from None
             specs.append(MethodSpec(entry.label or name, cls, settings))
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})

@@ -51,6 +51,18 @@ def guarded(func):
     return wrapper
 
 
+def max_memory_option(what: str):
+    """The ``--max-memory GB`` option (`runner.memory_limit`)."""
+    return typer.Option(
+        "--max-memory",
+        min=1e-3,
+        metavar="GB",
+        help=f"Memory the records of {what} may take, in GB (default: half the RAM or of "
+        "the cgroup limit); "
+        "larger runs are refused before they start.",
+    )
+
+
 def fail(message: str, code: int = 2) -> None:
     """Print one line on stderr and exit."""
     err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
@@ -120,16 +132,21 @@ def run(
             "-j",
             min=1,
             help="Worker processes for the cases, same results (default: the CPU count when "
-            "the config has 50 000 steps or more in all, else 1).",
+            "the config has 50 000 steps or more in all, else 1; fewer if memory is short).",
         ),
     ] = None,
+    max_memory: Annotated[float | None, max_memory_option("the runs in flight")] = None,
 ) -> None:
     """Run every scenario × method of each CONFIG and write the results."""
     from .config import load_config
     from .outdir import check_target
-    from .runner import auto_jobs, make_plan, run_plan
+    from .runner import auto_jobs, check_plan_memory, make_plan, run_plan
 
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
+    keep = False if no_timeseries else None
+    workers = [jobs if jobs is not None else auto_jobs(p, keep, max_memory) for p in plans]
+    for plan, n_jobs in zip(plans, workers, strict=True):  # before anything runs
+        check_plan_memory(plan, n_jobs, keep, max_memory)
     targets = []
     for plan in plans:
         if out_dir is None:
@@ -143,7 +160,7 @@ def run(
     if len(set(targets)) != len(targets):
         fail("two configs would write the same results directory; give them distinct names")
     any_failed = False
-    for plan, target in zip(plans, targets, strict=True):
+    for plan, target, n_jobs in zip(plans, targets, workers, strict=True):
         with progress_bar(quiet) as progress:
             task = progress.add_task(plan.loaded.name, total=len(plan.cases), last="")
 
@@ -155,8 +172,9 @@ def run(
                 target,
                 force=force,
                 on_case=tick,
-                timeseries=False if no_timeseries else None,
-                jobs=jobs if jobs is not None else auto_jobs(plan),
+                timeseries=keep,
+                jobs=n_jobs,
+                max_memory=max_memory,
             )
         any_failed |= bool((summary["status"] != "ok").any())
         if not quiet:
@@ -170,10 +188,11 @@ def run(
 @guarded
 def validate(
     configs: Annotated[list[Path], typer.Argument(help="TOML config files.")],
+    max_memory: Annotated[float | None, max_memory_option("one run")] = None,
 ) -> None:
-    """Check CONFIG files without running them."""
+    """Check CONFIG files without running them (a run too large for memory is an error)."""
     from .config import parse_config, read_toml
-    from .runner import make_plan
+    from .runner import check_memory, check_plan_memory, make_plan
 
     for c in configs:
         raw = read_toml(c)
@@ -181,6 +200,7 @@ def validate(
             from .sweep import plan_sweep
 
             sweep = plan_sweep(raw, str(c), Path(c))
+            check_memory(sweep.case_bytes(False), str(c), 1, max_memory)
             out.print(
                 f"{c}: ok (sweep: {sweep.grid_points} grid points, {len(sweep.cases)} cases "
                 f"on {sweep.robot})",
@@ -189,6 +209,7 @@ def validate(
             )
             continue
         plan = make_plan(parse_config(raw, str(c), Path(c)))
+        check_plan_memory(plan, 1, None, max_memory)
         out.print(
             f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
             f"= {len(plan.cases)} runs on {plan.robot.name})",
@@ -201,7 +222,7 @@ def validate(
 @guarded
 def list_cmd() -> None:
     """Show robots, methods and installed QP backends."""
-    from .methods import METHODS
+    from .methods import METHODS, PLUGIN_NOTES
     from .methods.qp import KNOWN_BACKENDS, installed_backends
     from .robots import BUILTIN_ROBOTS
 
@@ -221,6 +242,8 @@ def list_cmd() -> None:
         honoured = ", ".join(kinds[k] for k in sorted(cls.constraints) if k in kinds)
         table.add_row(name, honoured or "no constraints (limits ignored)", cls.description)
     out.print(table)
+    for note in PLUGIN_NOTES:  # plug-ins not registered, and why
+        out.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
     installed = set(installed_backends())
     table = Table(title="QP backends")
     table.add_column("backend")
@@ -242,8 +265,10 @@ def bench(
     smoke: Annotated[bool, typer.Option("--smoke", help="A few hundred steps per method.")] = False,
     csv: Annotated[Path | None, typer.Option("--csv", help="Also write the table as CSV.")] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write JSON.")] = None,
+    max_memory: Annotated[float | None, max_memory_option("the run timed")] = None,
 ) -> None:
     """Per-step cost of each method split into parts, beside the kernels' floor."""
+    import dataclasses
     import json
     import platform
 
@@ -254,7 +279,7 @@ def bench(
     from .paper import CONFIG_DIR
     from .paths import check_output_file
     from .results import atomic_write_text
-    from .runner import make_plan
+    from .runner import check_memory, make_plan, run_size
 
     for target in (csv, json_out):  # before the benchmark runs: a bad path fails at once
         if target is not None:
@@ -263,6 +288,17 @@ def bench(
     plan = make_plan(load_config(path))
     if smoke:
         steps = steps or 300
+    sc = plan.loaded.scenarios[0]  # the task bench times, for at most `steps` steps
+    timed = sc.steps if steps is None else min(sc.steps, steps)
+    profile = 40 * (timed + 1)  # its 5 int64 stamps per step
+    sizes = [
+        (
+            f"scenarios.{sc.name} × {spec.label}",
+            dataclasses.replace(run_size(plan, sc, spec), steps=timed).bytes() + profile,
+        )
+        for spec in plan.methods
+    ]
+    check_memory(sizes, plan.loaded.where, 1, max_memory)
     rows = bench_plan(plan, steps, repeat)
     table = Table(title=f"torqueopt bench: {plan.loaded.name} ({platform.machine()}, "
                   f"{os.cpu_count()} cores) — medians (p90) in µs")  # fmt: skip

@@ -22,7 +22,7 @@ from rich.progress import (
 from rich.table import Table
 
 from . import interrupts
-from .cli import app, err, guarded, out
+from .cli import app, err, guarded, max_memory_option, out
 from .columns import REPORT
 from .reports import format_sig
 
@@ -61,6 +61,32 @@ def print_report(frame, by: list[str], console: Console = out, title: str = "") 
     console.print(table)
 
 
+def planning_progress(quiet: bool, console: Console = err):
+    """A `plan_sweep` progress callback: "planning i/N grid points" on stderr, if it takes long.
+
+    Shown after one second, refreshed at most ten times a second and cleared at the end;
+    no refresh thread (the local pool may fork its workers afterwards).
+    """
+    if quiet or not console.is_terminal:
+        return None
+    state = {"start": time.perf_counter(), "shown": 0.0}
+
+    def tick(done: int, total: int) -> None:
+        now = time.perf_counter()
+        if done + 1 >= total:  # the last point: clear the line if one was shown
+            if state["shown"]:
+                console.file.write("\r" + " " * 60 + "\r")
+                console.file.flush()
+            return
+        if now - state["start"] < 1.0 or now - state["shown"] < 0.1:
+            return
+        state["shown"] = now
+        console.file.write(f"\rplanning the sweep: {done + 1}/{total} grid points")
+        console.file.flush()
+
+    return tick
+
+
 @app.command()
 @guarded
 def sweep(
@@ -91,6 +117,7 @@ def sweep(
         bool, typer.Option("--timeseries", help="Keep each case's time series in OUT/timeseries/.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress, no report.")] = False,
+    max_memory: Annotated[float | None, max_memory_option("the cases in flight")] = None,
 ) -> None:
     """Run every case of CONFIG's \\[sweep] (grid × random tasks × methods), in parallel.
 
@@ -99,6 +126,7 @@ def sweep(
     """
     from .exceptions import ResultsError, SweepError
     from .outdir import writer_lock
+    from .runner import check_memory, memory_limit
     from .sweep import load_sweep
     from .sweep_exec import execute, payload
     from .sweep_store import SweepStore, report_frame
@@ -107,8 +135,19 @@ def sweep(
         raise SweepError("--scheduler needs --executor dask")
     if scheduler and jobs is not None:
         raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
-    workers = jobs or os.cpu_count() or 1
-    plan = load_sweep(config)
+    plan = load_sweep(config, planning_progress(quiet))
+    sizes = plan.case_bytes(timeseries)
+    if jobs is None:  # the CPU count, fewer if that many cases at once would not fit
+        workers = os.cpu_count() or 1
+        ranked = sorted((b for _, b in sizes), reverse=True)
+        limit, _ = memory_limit(max_memory)
+        while workers > 1 and sum(ranked[:workers]) > limit:
+            workers -= 1
+    else:
+        workers = jobs
+    # With --scheduler each case runs on a worker of the cluster (its memory is not ours).
+    check_memory(sizes, str(config), 1 if scheduler else workers, max_memory,
+                 drop="leave out --timeseries" if timeseries else "")  # fmt: skip
     target = out_dir if out_dir is not None else Path("results") / f"{plan.name}-sweep"
     if resume and force:
         raise ResultsError(str(target), "--resume and --force exclude each other")

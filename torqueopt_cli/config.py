@@ -68,9 +68,21 @@ SafeLabel = Annotated[
 Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
 
+#: The strictness of every config table and of method settings (`methods.base.MethodSettings`):
+#: unknown fields are errors and values are not coerced (a TOML boolean or string is not a
+#: number, a number or string is not a boolean, a float is not an integer; an integer is a
+#: float). A tuple field takes a TOML array with ``Field(strict=False)`` (its items stay strict).
+STRICT = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+#: Most control steps of one run (the memory a run may take is checked too: `runner.check_memory`).
+MAX_STEPS = 50_000_000
+
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """A config table: unknown fields are errors, values are not coerced (see `STRICT`)."""
+
+    model_config = STRICT
 
 
 class RobotConfig(Strict):
@@ -106,12 +118,6 @@ class SimulationConfig(Strict):
         "false: every step on the Python path",
     )
 
-    @model_validator(mode="after")
-    def _steps(self):
-        if self.duration is not None and self.duration / self.dt > 5e7:
-            raise ValueError("duration/dt exceeds 5e7 steps")
-        return self
-
 
 class JointLimitsConfig(Strict):
     enabled: bool = True
@@ -132,7 +138,7 @@ class FeedbackConfig(Strict):
 class LineConfig(Strict):
     kind: Literal["line"]
     length: PositiveFinite = 0.30
-    direction: tuple[Finite, Finite, Finite] = (1.0, 1.0, 1.0)
+    direction: Annotated[tuple[Finite, Finite, Finite], Field(strict=False)] = (1.0, 1.0, 1.0)
     duration: PositiveFinite = 10.0
     timing: Literal[TIMING_LAWS] = "sin2"  # type: ignore[valid-type]
 
@@ -167,7 +173,7 @@ class ScenarioConfig(Strict):
 class MethodConfig(BaseModel):
     """A method entry: `name`, optional `label`, the rest are the method's settings."""
 
-    model_config = ConfigDict(extra="allow", frozen=True)
+    model_config = ConfigDict(extra="allow", frozen=True, strict=True)
     name: Annotated[str, Field(min_length=1)]
     label: SafeLabel | None = None
 
@@ -204,6 +210,16 @@ class Scenario(BaseModel):
     simulation: SimulationConfig
     joint_limits: JointLimitsConfig
     feedback: FeedbackConfig
+
+    @property
+    def duration(self) -> float:
+        """Simulated time in [s]: ``simulation.duration``, else the trajectory's."""
+        return self.simulation.duration or self.trajectory.duration
+
+    @property
+    def steps(self) -> int:
+        """Control steps of the run (its records have one more row)."""
+        return int(round(self.duration / self.simulation.dt))
 
 
 def _format_loc(loc: tuple) -> str:
@@ -246,15 +262,30 @@ def _model_for(loc: tuple) -> type[BaseModel] | None:
     return _SECTION_MODELS.get(parent[-1])
 
 
-def validation_to_config_error(exc: ValidationError, source: str) -> ConfigError:
-    """The first pydantic error as a one-line `ConfigError`."""
+def validation_to_config_error(
+    exc: ValidationError,
+    source: str,
+    prefix: tuple = (),
+    model: type[BaseModel] | None = None,
+) -> ConfigError:
+    """The first pydantic error as a one-line `ConfigError`.
+
+    Args:
+        exc: The pydantic error.
+        source: Where the data comes from (usually the file path).
+        prefix: Location of the validated data inside the config, e.g. ``("methods", 0)``
+            for a method's settings (shown as ``methods[0].<field>``).
+        model: The model validated (for a did-you-mean on an unknown field of `prefix`);
+            default: found from the location.
+    """
     err = exc.errors()[0]
-    loc = err["loc"]
+    loc = tuple(prefix) + tuple(err["loc"])
     where = f"{source}: {_format_loc(loc) or '(top level)'}"
     kind = err["type"]
     if kind == "extra_forbidden":
         field = str(loc[-1])
-        return ConfigError(where, "unknown field" + _did_you_mean(field, _model_for(loc)))
+        owner = model if model is not None and len(err["loc"]) == 1 else _model_for(loc)
+        return ConfigError(where, "unknown field" + _did_you_mean(field, owner))
     msg = err["msg"]
     if kind == "value_error" and "error" in err.get("ctx", {}):
         msg = str(err["ctx"]["error"])  # without pydantic's "Value error, " prefix
@@ -283,6 +314,12 @@ class LoadedConfig(BaseModel):
     raw: dict[str, Any]
     config: BenchmarkConfig
     scenarios: list[Scenario]
+    source: str | None = None
+
+    @property
+    def where(self) -> str:
+        """The name of the config in error messages (as given to `parse_config`)."""
+        return self.source or (str(self.path) if self.path else self.name)
 
     @property
     def base_dir(self) -> Path:
@@ -322,15 +359,11 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
         sim = _merge(SimulationConfig, cfg.simulation, sc.simulation, f"{where}.simulation")
         lim = _merge(JointLimitsConfig, cfg.joint_limits, sc.joint_limits, f"{where}.joint_limits")
         fb = _merge(FeedbackConfig, cfg.feedback, sc.feedback, f"{where}.feedback")
-        scenarios.append(
-            Scenario(
-                name=sc.name,
-                trajectory=sc.trajectory,
-                simulation=sim,
-                joint_limits=lim,
-                feedback=fb,
-            )
+        scenario = Scenario(
+            name=sc.name, trajectory=sc.trajectory, simulation=sim, joint_limits=lim, feedback=fb
         )
+        _check_steps(scenario, where)
+        scenarios.append(scenario)
     name = cfg.name or (path.stem if path else "benchmark")
     if cfg.name is None:
         try:
@@ -342,7 +375,29 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
                 "set `name`",
                 name,
             ) from None
-    return LoadedConfig(name=name, path=path, raw=raw, config=cfg, scenarios=scenarios)
+    return LoadedConfig(
+        name=name, path=path, raw=raw, config=cfg, scenarios=scenarios, source=source
+    )
+
+
+def _check_steps(scenario: Scenario, where: str) -> None:
+    """At most `MAX_STEPS` control steps, with the effective duration (set or the trajectory's).
+
+    Raises:
+        ConfigError: Naming the duration that sets the run's length.
+    """
+    steps = scenario.duration / scenario.simulation.dt  # a float: 1e300 s / 1e-300 s is inf
+    if steps <= MAX_STEPS:
+        return
+    sim = scenario.simulation
+    field = "simulation.duration" if sim.duration is not None else "trajectory.duration"
+    raise ConfigError(
+        f"{where}.{field}",
+        f"{scenario.duration:g} s at dt = {sim.dt:g} s is {steps:.3g} control steps, above "
+        f"the cap of {MAX_STEPS:.3g} per run; shorten the run (simulation.duration) or raise "
+        "simulation.dt",
+        scenario.duration,
+    )
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from .build import (
     MethodSpec,
     build_methods,
     build_robot,
+    build_robot_name,
     build_trajectory,
     check_limit_reference,
     initial_state,
@@ -36,8 +37,8 @@ from .results import (
     timeseries_name,
     write_csv,
 )
-from .robots import Robot
-from .simulation import RunRecord, simulate
+from .robots import Robot, input_hashes
+from .simulation import RunRecord, RunSize, failed_record, simulate
 
 
 @dataclass
@@ -60,7 +61,7 @@ def make_plan(loaded: LoadedConfig) -> Plan:
     Raises:
         ConfigError: Robot, methods, initial states or limit conversion invalid.
     """
-    source = str(loaded.path) if loaded.path else loaded.name
+    source = loaded.where
     robot = build_robot(loaded)
     methods = build_methods(loaded)
     initial = {}
@@ -69,7 +70,12 @@ def make_plan(loaded: LoadedConfig) -> Plan:
         # Checked even with limits off: the critical-area events use the same edges.
         check_limit_reference(robot, sc, source)
     for spec in methods:
-        spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+        try:
+            spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
+        except ConfigError:
+            raise
+        except Exception:  # a plug-in's bug: its run's row says what (simulate)
+            pass
     check_file_names(loaded, methods, source)
     return Plan(loaded, robot, methods, initial)
 
@@ -122,12 +128,17 @@ def simulate_scenario(
     """
     robot = plan.robot
     q0, qd0 = plan.initial[sc.name]
+    try:
+        method = spec.instantiate()
+    except Exception as exc:  # a plug-in's bug ends its own run only
+        message = f"method {spec.label!r}: setup raised {type(exc).__name__}: {exc}"
+        return failed_record(robot.n, robot.m, sc.simulation.dt, "error", message)
     return simulate(
         robot,
         build_trajectory(sc, robot.tip_position(q0)),
-        spec.instantiate(),
+        method,
         dt=sc.simulation.dt,
-        duration=duration or sc.simulation.duration or sc.trajectory.duration,
+        duration=duration or sc.duration,
         q0=q0,
         qd0=qd0,
         limits=sc.joint_limits,
@@ -136,6 +147,7 @@ def simulate_scenario(
         singularity_threshold=sc.simulation.singularity_threshold,
         profile=profile,
         use_compiled=sc.simulation.compiled,
+        label=spec.label,
     )
 
 
@@ -163,12 +175,26 @@ def events_frame(results: list[CaseResult]) -> pd.DataFrame:
 
 
 def state_names(spec: MethodSpec, n: int, m: int) -> list[str] | None:
-    method = spec.instantiate()
-    k = method.state_size(n, m)
-    if not k:
+    """Time-series column names of the method's state (None: no state recorded).
+
+    A method's own ``state_names(n, m)`` when it gives `state_size` distinct strings,
+    else ``u1, u2, …``.
+    """
+    try:
+        method = spec.instantiate()
+        k = method.state_size(n, m)
+    except Exception:  # a plug-in's bug: its run recorded no state either (simulate)
+        return None
+    if not isinstance(k, int) or isinstance(k, bool) or k <= 0:
         return None
     names = getattr(method, "state_names", None)
-    return list(names(n, m)) if callable(names) else [f"u{i + 1}" for i in range(k)]
+    try:
+        given = list(names(n, m)) if callable(names) else None
+    except Exception:  # a plug-in's bug costs its column names only
+        given = None
+    if given is None or len(given) != k or not all(isinstance(x, str) for x in given):
+        return [f"u{i + 1}" for i in range(k)]
+    return given if len(set(given)) == k else [f"u{i + 1}" for i in range(k)]
 
 
 def _finish_case(plan: Plan, index: int, stage: Path | None, timeseries: bool | None) -> CaseResult:
@@ -208,17 +234,158 @@ def total_steps(plan: Plan) -> int:
     """Control steps of every case of the plan (rk4 counted four times)."""
     total = 0
     for sc in plan.loaded.scenarios:
-        duration = sc.simulation.duration or sc.trajectory.duration
         stages = 4 if sc.simulation.integrator == "rk4" else 1
-        total += stages * int(round(duration / sc.simulation.dt)) * len(plan.methods)
+        total += stages * sc.steps * len(plan.methods)
     return total
 
 
-def auto_jobs(plan: Plan) -> int:
-    """The CPU count for a plan of `PARALLEL_MIN_STEPS` steps or more in all, else 1."""
+def auto_jobs(plan: Plan, timeseries: bool | None = None, max_memory: float | None = None) -> int:
+    """The CPU count for a plan of `PARALLEL_MIN_STEPS` steps or more in all, else 1.
+
+    Fewer when that many runs at once would need more memory than the limit (see
+    `check_memory`; `timeseries` and `max_memory` [GB] as there).
+    """
     if len(plan.cases) < 2 or total_steps(plan) < PARALLEL_MIN_STEPS:
         return 1
-    return min(os.cpu_count() or 1, len(plan.cases))
+    jobs = min(os.cpu_count() or 1, len(plan.cases))
+    sizes = sorted((b for _, b in case_bytes(plan, timeseries)), reverse=True)
+    limit, _ = memory_limit(max_memory)
+    while jobs > 1 and sum(sizes[:jobs]) > limit:
+        jobs -= 1
+    return jobs
+
+
+# --------------------------------------------------------------------------- memory
+
+#: The memory limit when the machine's RAM cannot be read, in [B].
+FALLBACK_MEMORY_LIMIT = 8e9
+
+
+#: Memory limits of this process's control group (cgroup v2, then v1), read where present.
+CGROUP_LIMITS = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+
+
+def physical_memory() -> int | None:
+    """The memory this process may use in [B]: the RAM, or a smaller cgroup limit.
+
+    A container or a batch job (SLURM, Kubernetes) is often limited below the machine's
+    RAM. None where the OS does not say (no ``os.sysconf`` and no cgroup limit).
+    """
+    sizes = []
+    try:
+        sizes.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        pass
+    for path in CGROUP_LIMITS:
+        try:
+            sizes.append(int(Path(path).read_text().strip()))  # "max" (no limit): ValueError
+        except (OSError, ValueError):
+            continue
+    sizes = [x for x in sizes if x > 0]
+    return min(sizes) if sizes else None
+
+
+def memory_limit(max_memory: float | None = None) -> tuple[float, str]:
+    """The memory the records of the runs in flight may take, in [B], and where it comes from.
+
+    Args:
+        max_memory: The limit in [GB] (``--max-memory``); default: half the memory this
+            process may use (`physical_memory`; `FALLBACK_MEMORY_LIMIT` where unknown).
+    """
+    if max_memory is not None:
+        return max_memory * 1e9, "--max-memory"
+    ram = physical_memory()
+    if ram is None:
+        return FALLBACK_MEMORY_LIMIT, "the default"
+    return ram / 2, f"the default: half of the {ram / 1e9:.3g} GB of memory"
+
+
+def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
+    """What sets the memory of one case of the plan (`simulation.RunSize`)."""
+    n, m = plan.robot.n, plan.robot.m
+    try:
+        k_state = spec.instantiate().state_size(n, m)
+        k_state = k_state if isinstance(k_state, int) and k_state > 0 else 0
+    except Exception:  # a plug-in's bug: its run records no state (simulate)
+        k_state = 0
+    rk4 = sc.simulation.integrator == "rk4"
+    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled)
+
+
+def case_bytes(plan: Plan, timeseries: bool | None = None) -> list[tuple[str, int]]:
+    """(case name, estimated peak memory of its records in [B]) for every case of the plan.
+
+    Args:
+        timeseries: The time series are written (default: each scenario's setting).
+    """
+    out = []
+    by_name = {s.name: s for s in plan.loaded.scenarios}
+    for name, spec in plan.cases:
+        sc = by_name[name]
+        keep = sc.simulation.timeseries if timeseries is None else timeseries
+        out.append((f"scenarios.{name} × {spec.label}", run_size(plan, sc, spec).bytes(keep)))
+    return out
+
+
+def check_plan_memory(
+    plan: Plan, jobs: int = 1, timeseries: bool | None = None, max_memory: float | None = None
+) -> None:
+    """`check_memory` of a plan's cases (`timeseries` as in `case_bytes`)."""
+    writes = any(s.simulation.timeseries for s in plan.loaded.scenarios)
+    writes = writes if timeseries is None else timeseries
+    drop = "--no-timeseries or simulation.timeseries = false" if writes else ""
+    check_memory(case_bytes(plan, timeseries), plan.loaded.where, jobs, max_memory, drop=drop)
+
+
+def check_memory(
+    cases: list[tuple[str, int]],
+    where: str,
+    jobs: int = 1,
+    max_memory: float | None = None,
+    *,
+    drop: str = "",
+) -> None:
+    """Refuse, before anything runs, runs whose records would not fit in memory.
+
+    The records of a run are held in memory until its metrics and time series are
+    written (`simulation.RunSize.bytes` estimates their peak); with `jobs` runs at once,
+    the `jobs` largest count together.
+
+    Args:
+        cases: (name, bytes) per case (`case_bytes`).
+        where: The config, for the message.
+        jobs: Runs at once.
+        max_memory: The limit in [GB] (default: see `memory_limit`).
+        drop: How to drop the time series, when some case keeps it (e.g. ``--no-timeseries``).
+
+    Raises:
+        ConfigError: One line with the estimate, the limit and how to raise it.
+    """
+    if not cases:
+        return
+    limit, origin = memory_limit(max_memory)
+    ranked = sorted(cases, key=lambda c: c[1], reverse=True)
+    name, largest = ranked[0]
+    fix = "raise the limit with --max-memory GB, or shorten the run (simulation.duration), "
+    fix += "raise simulation.dt" + (f" or drop the time series ({drop})" if drop else "")
+    if largest > limit:
+        raise ConfigError(
+            f"{where}: {name}",
+            f"its records need ~{largest / 1e9:.3g} GB, above the memory limit of "
+            f"{limit / 1e9:.3g} GB ({origin}); {fix}",
+        )
+    jobs = min(jobs, len(ranked))
+    together = sum(b for _, b in ranked[:jobs])
+    if jobs > 1 and together > limit:
+        fits = 1
+        while sum(b for _, b in ranked[: fits + 1]) <= limit:
+            fits += 1
+        raise ConfigError(
+            where,
+            f"{jobs} runs at once (--jobs {jobs}) need ~{together / 1e9:.3g} GB of records, "
+            f"above the memory limit of {limit / 1e9:.3g} GB ({origin}); run at most {fits} "
+            f"at once (--jobs {fits}) or raise the limit with --max-memory GB",
+        )
 
 
 def run_plan(
@@ -228,6 +395,7 @@ def run_plan(
     on_case: Callable[[CaseResult], None] | None = None,
     timeseries: bool | None = None,
     jobs: int = 1,
+    max_memory: float | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Run every case; write the results directory when `out` is given.
 
@@ -239,6 +407,8 @@ def run_plan(
         timeseries: Write per-run time series (default: the scenario's setting).
         jobs: Worker processes; above 1 the cases run in parallel (each worker re-plans
             the config and writes its cases' time series), with the same results.
+        max_memory: Memory limit of the records of the runs in flight in [GB] (default:
+            half the RAM; see `check_memory`).
 
     Returns:
         The summary and events frames, rows in the plan's case order.
@@ -246,7 +416,11 @@ def run_plan(
     Raises:
         ResultsError: `out` may not be written (`outdir.check_target`), or another
             torqueopt process is writing it.
+        ConfigError: The runs would need more memory than the limit (nothing is run).
     """
+    keep = False if out is None else timeseries  # no results directory: no time series
+    check_plan_memory(plan, jobs, keep, max_memory)
+    inputs = input_hashes(build_robot_name(plan.loaded))  # the files read, before the runs
 
     def execute(stage: Path | None) -> list[CaseResult]:
         count = len(plan.cases)
@@ -258,7 +432,7 @@ def run_plan(
                     on_case(results[-1])
             return results
         loaded = plan.loaded
-        source = str(loaded.path) if loaded.path else loaded.name
+        source = loaded.where
         done: dict[int, CaseResult] = {}
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
@@ -296,6 +470,7 @@ def run_plan(
                 "config_name": plan.loaded.name,
                 "config_path": str(plan.loaded.path) if plan.loaded.path else None,
                 "robot": plan.robot.name,
+                "inputs": inputs,
                 "cases": len(results),
                 "failed": int((summary["status"] != "ok").sum()),
             },

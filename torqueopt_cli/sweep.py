@@ -15,11 +15,14 @@ scenarios, methods) plus
 A *case* is one (grid point, scenario, method) and gives one summary row. It
 is described by a stand-alone config holding exactly that robot, scenario
 (with its simulation, joint-limit and feedback settings merged in) and method
-entry; its id is the first `CASE_ID_LENGTH` hex digits of that config's
-`LoadedConfig.digest` (SHA-256 of its canonical JSON). Names and descriptions
-of the sweep are not part of it, so renaming a sweep keeps its case ids;
-cases with equal ids (e.g. a method that a ``methods.<other>.*`` path does not
-touch) are run once.
+entry; its id is the first `CASE_ID_LENGTH` hex digits of `case_identity`: the
+SHA-256 of that config's canonical JSON (`LoadedConfig.digest`) when the case
+reads no file, else of that config with the content (SHA-256) of every file the
+case reads (a URDF) in place of its path, so that a changed file changes the id
+and a moved one does not. Names and descriptions of the sweep are not part of
+it, so renaming a sweep keeps its case ids; cases with equal ids (e.g. a method
+that a ``methods.<other>.*`` path does not touch) are run once. Relative URDF
+paths, in the config or on the grid, are relative to the config's folder.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ import hashlib
 import itertools
 import json
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -52,8 +56,9 @@ from .config import (
 from .exceptions import ConfigError
 from .limits import critical_boundaries
 from .methods import METHODS
-from .robots import BUILTIN_ROBOTS, Robot, load_robot
-from .runner import make_plan
+from .robots import BUILTIN_ROBOTS, Robot, input_hashes, load_robot
+from .runner import make_plan, run_size
+from .simulation import RunSize
 from .trajectories import TIMING_LAWS, Circle, Line
 
 #: Hex digits of the case digest used as the case id.
@@ -89,13 +94,20 @@ def _ordered(pair: tuple[float, float]) -> tuple[float, float]:
     return pair
 
 
-_PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-_Finite = Annotated[float, Field(allow_inf_nan=False)]
+_PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
+_Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+# strict=False on the pair only: a TOML array is a range (its numbers stay strict).
 PositiveRange = Annotated[
-    tuple[_PositiveFinite, _PositiveFinite], BeforeValidator(_as_pair), AfterValidator(_ordered)
+    tuple[_PositiveFinite, _PositiveFinite],
+    Field(strict=False),
+    BeforeValidator(_as_pair),
+    AfterValidator(_ordered),
 ]
 FiniteRange = Annotated[
-    tuple[_Finite, _Finite], BeforeValidator(_as_pair), AfterValidator(_ordered)
+    tuple[_Finite, _Finite],
+    Field(strict=False),
+    BeforeValidator(_as_pair),
+    AfterValidator(_ordered),
 ]
 
 
@@ -129,11 +141,23 @@ class RandomTasks(Strict):
     max_tries: Annotated[int, Field(ge=1, le=1_000_000, description="Draws per task.")] = 1000
 
 
+#: Default of ``[sweep] max_cases``.
+MAX_CASES = 100_000
+
+
 class SweepSpec(Strict):
     """The ``[sweep]`` table."""
 
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
     random: RandomTasks | None = None
+    max_cases: Annotated[
+        int,
+        Field(
+            ge=1,
+            description="Most cases (grid points × scenarios × method rows) the sweep may have; "
+            "each is planned, validated and kept in memory before the first runs.",
+        ),
+    ] = MAX_CASES
 
 
 def _flatten(table: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -517,6 +541,8 @@ class Case:
             grid values, e.g. ``dual_network[c=1e-06]``.
         params: Sweep columns of the row (grid paths, task columns).
         config: The resolved stand-alone config of the case (what the id hashes).
+        size: What sets the memory of its run (`simulation.RunSize`).
+        inputs: The files the case reads (absolute paths) → SHA-256 of their content.
     """
 
     case_id: str
@@ -526,6 +552,8 @@ class Case:
     method_label: str
     params: dict[str, Any]
     config: dict[str, Any]
+    size: RunSize | None = None
+    inputs: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -555,6 +583,18 @@ class SweepPlan:
     grid_points: int
     duplicates: int
     robot: str
+
+    def case_bytes(self, timeseries: bool) -> list[tuple[str, int]]:
+        """(case, estimated peak memory of its records in [B]) per case (`runner.check_memory`).
+
+        Args:
+            timeseries: The time series are kept (``--timeseries``).
+        """
+        return [
+            (f"case {c.case_id} ({c.scenario_label} × {c.method_label})", c.size.bytes(timeseries))
+            for c in self.cases
+            if c.size is not None
+        ]
 
     def digest(self) -> str:
         """SHA-256 of the config as given (canonical JSON), ``[sweep]`` table included."""
@@ -595,6 +635,37 @@ def _case_config(
     }
 
 
+def case_identity(loaded, inputs: dict[str, str]) -> str:
+    """The SHA-256 that identifies a case (its id is the first `CASE_ID_LENGTH` digits).
+
+    Args:
+        loaded: The case's stand-alone config (`LoadedConfig`).
+        inputs: The files the case reads → SHA-256 of their content (`robots.input_hashes`).
+
+    Returns:
+        `LoadedConfig.digest` when the case reads no file (the PUMA 560); else the SHA-256
+        of the resolved config with each input file's path replaced by its content hash,
+        together with those hashes.
+    """
+    if not inputs:
+        return loaded.digest()
+    config = loaded.resolved()
+    name = config["robot"]["name"]
+    if name in inputs:
+        config["robot"]["name"] = f"sha256:{inputs[name]}"
+    blob = json.dumps({"config": config, "inputs": sorted(inputs.values())}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _absolute_robot(raw: dict[str, Any], base_dir: Path) -> None:
+    """A relative URDF path in ``robot.name`` made absolute against the config's folder."""
+    robot_sec = raw.get("robot")
+    if isinstance(robot_sec, dict) and isinstance(robot_sec.get("name"), str):
+        name = robot_sec["name"]
+        if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
+            robot_sec["name"] = str((base_dir / name).resolve())
+
+
 def _load_robot_section(raw: dict[str, Any], source: str) -> Robot:
     try:
         rc = RobotConfig.model_validate(raw.get("robot", {}))
@@ -603,16 +674,44 @@ def _load_robot_section(raw: dict[str, Any], source: str) -> Robot:
     return load_robot(rc.name, tip_frame=rc.tip_frame, task=rc.task, rotor_inertia=rc.rotor_inertia)
 
 
-def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> SweepPlan:
+def count_cases(spec: SweepSpec, base: dict[str, Any]) -> tuple[int, int, int, int]:
+    """Cases of a sweep before any is made: (cases, grid points, scenarios, method rows).
+
+    An upper bound: cases with equal ids are run once (`plan_sweep`).
+    """
+    points = math.prod(len(values) for values in spec.grid.values())
+    written = base.get("scenarios")
+    scenarios = (
+        spec.random.count if spec.random else len(written) if isinstance(written, list) else 1
+    )
+    rows = 0
+    entries = base.get("methods")
+    for entry in entries if isinstance(entries, list) else []:
+        if isinstance(entry, dict) and entry.get("name") == "qp:*":
+            rows += sum(1 for n in METHODS if n.startswith("qp:"))
+        else:
+            rows += 1
+    return points * scenarios * max(rows, 1), points, scenarios, max(rows, 1)
+
+
+def plan_sweep(
+    raw: dict[str, Any],
+    source: str,
+    path: Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SweepPlan:
     """Validate a config with a ``[sweep]`` table and expand it into cases.
 
     Every grid point's config goes through `parse_config` and `make_plan`, so
-    grid values are validated like values written in the config.
+    grid values are validated like values written in the config. The cases are
+    counted first (`count_cases`): more than ``[sweep] max_cases`` is refused
+    before any is made.
 
     Args:
         raw: The parsed TOML, ``[sweep]`` included.
         source: Name used in error messages.
         path: The config file (relative URDF paths are resolved against it).
+        progress: Called with (grid points planned, grid points) as the planning goes.
 
     Raises:
         ConfigError: The first problem found.
@@ -620,12 +719,17 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     given = copy.deepcopy(raw)
     base = copy.deepcopy(raw)
     spec = parse_sweep(base.pop("sweep", None), source)
+    count, n_points, n_scenarios, n_rows = count_cases(spec, base)
+    if count > spec.max_cases:
+        raise ConfigError(
+            f"{source}: sweep",
+            f"{count} cases ({n_points} grid points × {n_scenarios} scenarios × {n_rows} method "
+            f"rows), above max_cases = {spec.max_cases}; shrink the grid, or raise [sweep] "
+            "max_cases (every case is planned and kept in memory before the first runs)",
+        )
     base_dir = path.parent if path else Path.cwd()
-    robot_sec = base.get("robot")
-    if isinstance(robot_sec, dict) and isinstance(robot_sec.get("name"), str):
-        name = robot_sec["name"]
-        if name not in BUILTIN_ROBOTS and not Path(name).is_absolute():
-            robot_sec["name"] = str((base_dir / name).resolve())
+    _absolute_robot(base, base_dir)
+    hashes: dict[str, str] = {}  # file → SHA-256, read once per sweep
     task_columns: dict[str, dict[str, Any]] = {}
     if spec.random is not None:
         if base.get("scenarios"):
@@ -650,23 +754,28 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     labels: dict[tuple[str, str], str] = {}
     duplicates = 0
     points = list(itertools.product(*(p.values for p in params)))
-    for values in points:
+    for done, values in enumerate(points):
+        if progress is not None:
+            progress(done, len(points))
         point = copy.deepcopy(base)
         for param, value in zip(params, values, strict=True):
             apply_param(point, param, value)
+        _absolute_robot(point, base_dir)  # a grid of URDF paths: relative to the config too
         shown = ", ".join(
             f"{p.path}={format_value(v)}" for p, v in zip(params, values, strict=True)
         )
         where = f"{source} (sweep: {shown})" if params else source
         point_loaded = parse_config(point, where, path)
-        make_plan(point_loaded)
+        point_plan = make_plan(point_loaded)
         resolved = point_loaded.resolved()
+        inputs = input_hashes(resolved["robot"]["name"], hashes)
         raw_scenarios = {sc["name"]: sc for sc in point["scenarios"]}
-        for sc in resolved["scenarios"]:
+        entries = _method_entries(resolved)  # in the order of `build_methods`' rows
+        for sc, scenario in zip(resolved["scenarios"], point_loaded.scenarios, strict=True):
             raw_sc = raw_scenarios[sc["name"]]
-            for written, entry in _method_entries(resolved):
+            for (written, entry), method in zip(entries, point_plan.methods, strict=True):
                 case_loaded = parse_config(_case_config(resolved, sc, entry), where)
-                case_id = case_loaded.digest()[:CASE_ID_LENGTH]
+                case_id = case_identity(case_loaded, inputs)[:CASE_ID_LENGTH]
                 if case_id in seen:
                     duplicates += 1
                     continue
@@ -690,6 +799,8 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
                         **task_columns.get(sc["name"], {}),
                     },
                     config=case_loaded.resolved(),
+                    size=run_size(point_plan, scenario, method),
+                    inputs=inputs,
                 )
                 key = (case.scenario_label, case.method_label)
                 if key in labels:  # cannot happen: equal labels imply equal settings
@@ -714,12 +825,12 @@ def plan_sweep(raw: dict[str, Any], source: str, path: Path | None = None) -> Sw
     )
 
 
-def load_sweep(path: str | Path) -> SweepPlan:
-    """Read a TOML config with a ``[sweep]`` table and expand it.
+def load_sweep(path: str | Path, progress: Callable[[int, int], None] | None = None) -> SweepPlan:
+    """Read a TOML config with a ``[sweep]`` table and expand it (`progress`: see `plan_sweep`).
 
     Raises:
         ConfigError: Missing file, malformed TOML or an invalid field.
     """
     path = Path(path)
     raw = read_toml(path)
-    return plan_sweep(raw, str(path), path)
+    return plan_sweep(raw, str(path), path, progress)

@@ -5,7 +5,8 @@ Layout of ``OUT``:
 * ``.torqueopt-results``: the marker of a torqueopt results directory (written first);
 * ``config.toml``: the config as given, ``[sweep]`` table included;
 * ``cases/<case_id>.json``: one file per finished case (row, events, the case's
-  resolved config), each written atomically as soon as the case ends;
+  resolved config, the SHA-256 of the files it read), each written atomically as soon
+  as the case ends;
 * ``timeseries/<case_id>.csv``: with ``--timeseries`` only, written before the case file;
 * ``summary.csv``, ``events.csv``, ``metadata.json``: gathered from the case files
   at the end of the sweep (``torqueopt compare`` reads them).
@@ -130,6 +131,7 @@ class SweepStore:
             "row": result["row"],
             "events": result["events"],
             "config": case.config,
+            "inputs": case.inputs,
         }
         atomic_write_text(self.case_path(case.case_id), json.dumps(data, indent=1) + "\n")
 

@@ -10,16 +10,18 @@ up to then is kept.
 
 from __future__ import annotations
 
+import numbers
 import time
 
 import numpy as np
 
 from ..config import FeedbackConfig, JointLimitsConfig
-from ..exceptions import Status
+from ..exceptions import ConfigError, Status, StepFailure
 from ..methods import Method
 from ..robots import Robot
 from ..trajectories import Trajectory
-from .records import Recorder, RunRecord
+from .gate import kernel_is_its_own
+from .records import Recorder, RunRecord, failed_record
 from .setup import LoopData, prepare_loop
 from .steppers import CompiledStepper, HybridStepper, PythonStepper, Stop, compiled_loop_off
 
@@ -39,6 +41,7 @@ def simulate(
     singularity_threshold: float = 1e-3,
     profile: np.ndarray | None = None,
     use_compiled: bool = True,
+    label: str | None = None,
 ) -> RunRecord:
     """Run one method on one trajectory.
 
@@ -66,20 +69,28 @@ def simulate(
             ``solve_time_ns`` is that call's (stage 1's); other methods with euler
             get compiled assembly and update around their `solve` ("hybrid").
             False: every step on the Python stepper (the tests compare the two).
+        label: The method's row label, naming it in failure messages (default: its name).
 
     Returns:
-        The per-step records.
+        The per-step records. Whatever the method does (raises, returns something that
+        is not a valid `StepSolution`: see `gate.checked_solution`) ends this run only,
+        with status ``error`` and a message naming the method.
     """
     data = prepare_loop(
         robot, trajectory, uses_bounds=method.uses_bounds, dt=dt, duration=duration, q0=q0,
         limits=limits, feedback=feedback, integrator=integrator,
         singularity_threshold=singularity_threshold,
     )  # fmt: skip
-    method.reset(robot.n, robot.m)
-    rec = Recorder(robot.n, robot.m, data.N, method.state_size(robot.n, robot.m))
+    who = f"method {label or method.name!r}"
+    try:
+        k_state = _set_up(method, robot.n, robot.m)
+    except StepFailure as exc:  # the method could not be set up: its row says why
+        failure = StepFailure(exc.status, f"{who}: {exc.message}")
+        return failed_record(robot.n, robot.m, dt, failure.status, failure.message)
+    rec = Recorder(robot.n, robot.m, data.N, k_state)
     rec.X[0, : robot.n], rec.X[0, robot.n :] = q0, qd0
-    python = PythonStepper(robot, method, data, rec, profile)
-    fast = _fast_stepper(robot, method, data, rec, profile) if use_compiled else None
+    python = PythonStepper(robot, method, data, rec, profile, who)
+    fast = _fast_stepper(robot, method, data, rec, profile, who) if use_compiled else None
     stepper = fast or python
     outcome = {"status": Status.OK, "message": "", "failure_time": float("nan")}
     last = -1
@@ -115,16 +126,36 @@ def _finish(rec: Recorder, data: LoopData, fast, last: int, outcome: dict, wall:
                       **outcome)  # fmt: skip
 
 
-def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, profile):
+def _set_up(method: Method, n: int, m: int) -> int:
+    """`method.reset` and its recorded state size; a plug-in's failure as a `StepFailure`.
+
+    Raises:
+        ConfigError: Settings that do not fit the robot (a config problem, not a row's).
+        StepFailure: The method failed to set up (its own status, or ``error``).
+    """
+    try:
+        method.reset(n, m)
+        k_state = method.state_size(n, m)
+        if isinstance(k_state, bool) or not isinstance(k_state, numbers.Integral) or k_state < 0:
+            raise TypeError(f"state_size returned {k_state!r}, not a non-negative integer")
+        return int(k_state)
+    except (ConfigError, StepFailure):
+        raise
+    except Exception as exc:  # a plug-in's bug ends its own run only
+        raise StepFailure(Status.ERROR, f"setup raised {type(exc).__name__}: {exc}") from exc
+
+
+def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, profile, who):
     """The compiled stepper of a method with a kernel, the hybrid one otherwise (position
     task; hybrid with euler only), or None (numba missing: the Python stepper alone)."""
     if data.m != 3:
         return None
-    try:
-        compiled = method.compiled_step()
-    except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
-        compiled_loop_off(exc)
-        compiled = None
+    compiled = None
+    if kernel_is_its_own(method):  # else its parent's kernel would stand in for its solve
+        try:
+            compiled = method.compiled_step()
+        except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
+            compiled_loop_off(exc, who)
     if compiled is None and not data.euler:
         return None
     try:
@@ -134,4 +165,4 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
         return None
     if compiled is not None:
         return CompiledStepper(robot, data, rec, profile, compiled, kernels)
-    return HybridStepper(robot, method, data, rec, profile, kernels)
+    return HybridStepper(robot, method, data, rec, profile, kernels, who)

@@ -63,6 +63,21 @@ class RunRecord:
         return max(len(self.t) - 1, 0)
 
 
+def failed_record(n: int, m: int, dt: float, status: str, message: str) -> RunRecord:
+    """The record of a run that failed before its first step (n joints, m task rows)."""
+
+    def empty(*shape):
+        return np.zeros((0, *shape))
+
+    return RunRecord(
+        t=empty(), q=empty(n), qd=empty(n), qdd=empty(n), tau=empty(n), inertia=empty(n, n),
+        desired=empty(m), position_error=empty(m), acceleration_error=empty(m), lower=empty(n),
+        upper=empty(n), solve_time_ns=np.zeros(0, dtype=np.int64),
+        iterations=np.zeros(0, dtype=np.int64), residual=empty(), state=None, dt=dt,
+        status=status, failure_time=0.0, message=message,
+    )  # fmt: skip
+
+
 def orientation_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
     """World-frame orientation error log3(R_desired R_actualᵀ) in [rad], shape (3,)."""
     return pin.log3(desired @ actual.T)
@@ -90,6 +105,7 @@ class Recorder:
         self.SOLVE = np.zeros(N, dtype=np.int64)
         self.ITERS = np.zeros(N, dtype=np.int64)
         self.RESID = np.zeros(N)
+        self.k_state = k_state
         self.state = np.full((N, k_state), np.nan) if k_state else None
         #: The state records as the kernels take them (no columns when there is no state).
         self.STATE = self.state if self.state is not None else np.zeros((N, 0))
@@ -103,11 +119,13 @@ class Recorder:
         if self.ROT is not None:
             self.ROT[k] = terms.rotation
 
-    def diagnostics(self, k: int, sol, solve_ns: int) -> None:
-        """Row k of the solve time (the loop's span, in [ns]), iterations, residual, state."""
-        self.SOLVE[k], self.ITERS[k], self.RESID[k] = solve_ns, sol.iterations, sol.residual
-        if self.state is not None and sol.state is not None:
-            self.state[k, : len(sol.state)] = sol.state
+    def diagnostics(self, k: int, checked, solve_ns: int) -> None:
+        """Row k of the solve time (the loop's span, in [ns]) and of the method's iterations,
+        residual and state (`checked`: what `gate.gate` returned)."""
+        _, _, iterations, residual, state = checked
+        self.SOLVE[k], self.ITERS[k], self.RESID[k] = solve_ns, iterations, residual
+        if state is not None and self.state is not None:
+            self.state[k, : len(state)] = state
 
     def finish(self, data, last: int, **outcome) -> RunRecord:
         """The run's `RunRecord` from rows 0…`last`, derived quantities computed in bulk.

@@ -33,6 +33,7 @@ from ..methods.base import CompiledStep
 from ..robots import Robot
 from . import formulas
 from .formulas import NONFINITE_QDD, NONFINITE_STATE
+from .gate import gate
 from .records import Recorder, orientation_error
 from .setup import LoopData
 
@@ -83,13 +84,19 @@ def unreachable(k: int, data: LoopData) -> StepFailure:
     )
 
 
-def compiled_loop_off(exc: Exception) -> None:
-    """Say (once per process and reason) that a run goes on without the compiled loop."""
+def compiled_loop_off(exc: Exception, who: str = "") -> None:
+    """Say (once per process and reason) that a run goes on without the compiled loop.
+
+    Args:
+        exc: Why.
+        who: The method whose kernel could not be had (empty: the loop's own kernels).
+    """
     key = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     if key not in COMPILED_OFF:
         COMPILED_OFF.add(key)
+        for_who = f" for {who}" if who else ""
         warnings.warn(
-            f"compiled loop unavailable ({key}); the steps run on the Python path",
+            f"compiled loop unavailable{for_who} ({key}); the steps run on the Python path",
             RuntimeWarning,
             stacklevel=4,
         )
@@ -111,9 +118,11 @@ class PythonStepper:
 
     loop = "python"
 
-    def __init__(self, robot: Robot, method: Method, data: LoopData, rec: Recorder, profile):
+    def __init__(self, robot: Robot, method: Method, data: LoopData, rec: Recorder, profile,
+                 who: str = "method"):  # fmt: skip
         self.robot_terms = robot.terms
-        self.solve = method.solve
+        # The method's solve through the gate: a checked (θ̈, ns, iterations, residual, state).
+        self.solve = gate(method, data.n, rec.k_state, who)
         self.data, self.rec, self.profile = data, rec, profile
         n, m = data.n, data.m
         self._no_err = np.zeros(m)
@@ -172,7 +181,7 @@ class PythonStepper:
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
             raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
-        qdd = sol.qdd
+        qdd = sol[0]
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
         if d.euler or k == d.steps:
@@ -202,9 +211,7 @@ class PythonStepper:
                 terms = self.robot_terms(xs[:n], xs[n:], False)
                 prob = self.problem(xs.copy(), terms, t_mid if half else d.t_list[k + 1], frac * h,
                                     pos[row], vel[row], acc[row])  # fmt: skip
-                out = self.solve(prob, False).qdd
-                if not formulas.finite(out):
-                    raise StepFailure(Status.DIVERGED, "method returned non-finite accelerations")
+                out = self.solve(prob, False)[0]  # checked: finite θ̈ of the right shape
             except StepFailure as exc:
                 raise Stop(exc.status, exc.message, d.t_list[k], k) from None
             except Exception as exc:
@@ -222,8 +229,8 @@ class HybridStepper(PythonStepper):
 
     loop = "hybrid"
 
-    def __init__(self, robot, method, data, rec, profile, kernels):
-        super().__init__(robot, method, data, rec, profile)
+    def __init__(self, robot, method, data, rec, profile, kernels, who: str = "method"):
+        super().__init__(robot, method, data, rec, profile, who)
         self.k = kernels
         self.off = False
 
@@ -264,7 +271,7 @@ class HybridStepper(PythonStepper):
             raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
         except Exception as exc:  # a plug-in's bug ends its own run only
             raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
-        qdd = np.ascontiguousarray(sol.qdd, dtype=float)
+        qdd = sol[0]  # checked: contiguous float64 of shape (n,)
         try:
             code = kern.commit(k, X, terms.inertia.T, terms.bias, J, terms.jdot_qd,
                                terms.position, qdd, d.dt, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD,

@@ -1,0 +1,182 @@
+"""The gate between a method and the loop: what `solve` returns, checked once for every loop.
+
+A broken method (a plug-in that raises, or returns a wrong type, shape, dtype or non-finite
+θ̈) ends its own run with status ``error`` and a message naming it, never the run of the
+others nor the loop's arrays and kernels.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable
+
+import numpy as np
+
+from ..exceptions import Status, StepFailure
+from ..methods import Method, StepProblem, StepSolution
+
+_F64 = np.dtype(np.float64)
+#: What a step's method gives the loop: θ̈, solve time [ns], iterations, residual, state.
+Checked = tuple[np.ndarray, int, int, float, "np.ndarray | None"]
+
+
+def checked_solution(sol: object, problem: StepProblem, n: int, k_state: int, who: str) -> Checked:
+    """What a method's `solve` returned, checked and in the loop's types.
+
+    The one gate between a method and every loop (Python, hybrid, the compiled loop's
+    fallback steps and the rk4 stages), so that a broken method ends its own run with a
+    message naming it instead of breaking the loop's arrays or kernels.
+
+    Args:
+        sol: The return value of `Method.solve`.
+        problem: The step's problem (to tell a method's fault from a diverged state).
+        n: Number of joints.
+        k_state: Length of the method state the time series records (0: none).
+        who: The method as named in messages, e.g. ``method 'broken'``.
+
+    Returns:
+        θ̈ in [rad/s²] (float64, shape (n,), contiguous), the solve time in [ns] and the
+        iterations (non-negative integers), the residual (a float) and the state (float64,
+        1-D, at most `k_state` values; None when not recorded).
+
+    Raises:
+        StepFailure: ``error`` when `sol` is not a `StepSolution`, θ̈ is not n real
+            numbers, is not finite although the step's problem data is (the method's
+            fault), or a diagnostic is not a number of its kind; ``diverged`` when θ̈ is
+            not finite and neither is the problem data (the simulated state blew up).
+    """
+    if not isinstance(sol, StepSolution):
+        raise StepFailure(Status.ERROR, f"{who}: solve returned {_kind(sol)}, not a StepSolution")
+    qdd = sol.qdd
+    if not (
+        type(qdd) is np.ndarray
+        and qdd.dtype == _F64
+        and qdd.shape == (n,)
+        and qdd.flags.c_contiguous
+    ):
+        qdd = _vector(qdd, (n,), who, "θ̈")
+    # The sum of the entries is finite if they are (a plain sum is the cheapest test here);
+    # a finite sum that overflows is told apart entry by entry.
+    values = qdd.tolist()
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+        raise _nonfinite(qdd, problem, who)
+    ns, iterations, residual = sol.solve_time_ns, sol.iterations, sol.residual
+    if type(ns) is not int or not 0 <= ns < 2**63:
+        ns = _count(ns, who, "solve_time_ns")
+    if type(iterations) is not int or not 0 <= iterations < 2**63:
+        iterations = _count(iterations, who, "iterations")
+    if type(residual) is not float:
+        if isinstance(residual, bool) or not isinstance(residual, numbers.Real):
+            raise StepFailure(Status.ERROR, f"{who}: solve returned residual {_kind(residual)}")
+        residual = float(residual)
+    state = sol.state
+    if state is not None and k_state:
+        if not (
+            type(state) is np.ndarray
+            and state.dtype == _F64
+            and state.ndim == 1
+            and state.shape[0] <= k_state
+        ):
+            state = _vector(state, None, who, "state", k_state)
+    else:
+        state = None
+    return qdd, ns, iterations, residual, state
+
+
+def _kind(value: object) -> str:
+    """A value as a message shows it: its type, and short values themselves."""
+    text = repr(value)
+    return f"{type(value).__name__} {text}" if len(text) <= 40 else type(value).__name__
+
+
+def _vector(
+    value: object, shape: tuple[int] | None, who: str, what: str, longest: int = 0
+) -> np.ndarray:
+    """`value` as a contiguous float64 vector of `shape` (None: 1-D of at most `longest`)."""
+    try:
+        arr = np.asarray(value)
+    except Exception:  # ragged lists and the like
+        raise StepFailure(Status.ERROR, f"{who}: solve returned {what} {_kind(value)}") from None
+    if arr.dtype.kind not in "fiu":  # bool, complex, object, text: not real numbers
+        raise StepFailure(
+            Status.ERROR,
+            f"{who}: solve returned {what} of dtype {arr.dtype} ({type(value).__name__}), "
+            "expected float64",
+        )
+    if shape is not None and arr.shape != shape:
+        raise StepFailure(
+            Status.ERROR, f"{who}: solve returned {what} of shape {arr.shape}, expected {shape}"
+        )
+    if shape is None and (arr.ndim != 1 or arr.shape[0] > longest):
+        raise StepFailure(
+            Status.ERROR,
+            f"{who}: solve returned {what} of shape {arr.shape}, expected at most "
+            f"({longest},) (its state_size)",
+        )
+    return np.ascontiguousarray(arr, dtype=np.float64)
+
+
+def _count(value: object, who: str, what: str) -> int:
+    """A non-negative integer diagnostic (an integral float such as 1200.0 is accepted)."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if ok and isinstance(value, numbers.Integral):
+        number = int(value)
+    elif ok and math.isfinite(value) and float(value).is_integer():
+        number = int(value)
+    else:
+        number = -1
+    if not 0 <= number < 2**63:
+        raise StepFailure(
+            Status.ERROR, f"{who}: solve returned {what} {_kind(value)}, not a non-negative integer"
+        )
+    return number
+
+
+def _nonfinite(qdd: np.ndarray, problem: StepProblem, who: str) -> StepFailure:
+    """`error` for non-finite θ̈ from finite problem data (the method's), else `diverged`."""
+    data = [problem.inertia, problem.bias, problem.jacobian, problem.rdd]
+    if problem.lower is not None:
+        data += [problem.lower, problem.upper]
+    if all(np.isfinite(np.asarray(x, dtype=float)).all() for x in data):
+        j = int(np.flatnonzero(~np.isfinite(qdd))[0])
+        return StepFailure(
+            Status.ERROR,
+            f"{who}: solve returned non-finite θ̈ ({qdd[j]} for joint {j + 1}) from finite "
+            "problem data",
+        )
+    return StepFailure(
+        Status.DIVERGED,
+        "method returned non-finite accelerations (the step's problem data is not finite)",
+    )
+
+
+def kernel_is_its_own(method: Method) -> bool:
+    """Whether the method's `compiled_step` is that of its `solve`.
+
+    A subclass that overrides `solve` but inherits `compiled_step` (a plug-in derived
+    from the pseudoinverse, say) would have its steps run by its parent's kernel, its own
+    `solve` never called: such a method runs without its inherited kernel.
+    """
+    mro = type(method).__mro__
+
+    def owner(name: str) -> int:
+        return next(i for i, cls in enumerate(mro) if name in vars(cls))
+
+    return owner("compiled_step") <= owner("solve")
+
+
+def gate(method: Method, n: int, k_state: int, who: str) -> Callable[[StepProblem, bool], Checked]:
+    """`method.solve` through `checked_solution`; a method's exception becomes an ``error``."""
+    solve = method.solve
+
+    def checked(problem: StepProblem, commit: bool) -> Checked:
+        try:
+            sol = solve(problem, commit)
+        except StepFailure:
+            raise
+        except Exception as exc:  # a plug-in's bug ends its own run only
+            raise StepFailure(Status.ERROR, f"{who} raised {type(exc).__name__}: {exc}") from exc
+        return checked_solution(sol, problem, n, k_state, who)
+
+    return checked
