@@ -17,6 +17,7 @@ import time
 from collections import Counter
 
 import numpy as np
+
 from torqueopt_cli.methods.base import StepProblem
 from torqueopt_cli.methods.dual_network import (
     DiscreteDualNetwork,
@@ -24,7 +25,6 @@ from torqueopt_cli.methods.dual_network import (
     DualNetworkSettings,
     DualNeuralNetwork,
 )
-
 from torqueopt_cli.robots import load_robot
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import qpsolvers
-from torqueopt_cli.methods import METHODS, StepProblem
 
 from torqueopt_cli.config import JointLimitsConfig
 from torqueopt_cli.limits import acceleration_bounds
+from torqueopt_cli.methods import METHODS, StepProblem
 from torqueopt_cli.robots import load_robot
 
 

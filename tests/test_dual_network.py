@@ -7,6 +7,8 @@ import pytest
 import qpsolvers
 from pydantic import ValidationError
 from scipy.integrate import solve_ivp
+
+from torqueopt_cli.exceptions import ConfigError, StepFailure
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import StepProblem
 from torqueopt_cli.methods.dual_network import (
@@ -17,8 +19,6 @@ from torqueopt_cli.methods.dual_network import (
     DualNeuralNetwork,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-
-from torqueopt_cli.exceptions import ConfigError, StepFailure
 
 N_JOINTS, M_TASK = 6, 3
 

@@ -12,6 +12,12 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from typer.testing import CliRunner
+
+from torqueopt_cli import methods
+from torqueopt_cli.cli import app
+from torqueopt_cli.config import parse_config
+from torqueopt_cli.exceptions import StepFailure
 from torqueopt_cli.methods.base import (
     CompiledStep,
     Method,
@@ -20,12 +26,6 @@ from torqueopt_cli.methods.base import (
     StepSolution,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from typer.testing import CliRunner
-
-from torqueopt_cli import methods
-from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config
-from torqueopt_cli.exceptions import StepFailure
 from torqueopt_cli.runner import make_plan, run_plan
 from torqueopt_cli.simulation import checked_solution
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import kkt_residual, make_method, reference, step_problems
+
+from torqueopt_cli.config import JointLimitsConfig
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.null_space import NullSpace
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-
-from torqueopt_cli.config import JointLimitsConfig
 
 
 @pytest.mark.parametrize("name", [n for n in METHODS if not METHODS[n].stateful])

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import QP_METHODS, kkt_residual, make_method, reference, step_problems
-from torqueopt_cli.methods import METHODS
-from torqueopt_cli.methods.qp import NATIVE
 
 from torqueopt_cli.exceptions import StepFailure
+from torqueopt_cli.methods import METHODS
+from torqueopt_cli.methods.qp import NATIVE
 
 #: Agreement with proxqp on bounded problems: interior-point and ADMM backends
 #: stop at their (tight) tolerances, active-set backends are exact.

@@ -14,12 +14,12 @@ import tomli_w
 from conftest import tiny
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from torqueopt_cli.methods.base import Method, StepSolution
 from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.config import parse_config
+from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.results import SUMMARY_COLUMNS
 from torqueopt_cli.runner import make_plan, run_plan
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pytest
-from torqueopt_cli.methods import METHODS
-from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution
-from torqueopt_cli.methods.compiled import kkt_solve
 
 from torqueopt_cli.build import build_trajectory
 from torqueopt_cli.config import load_config
+from torqueopt_cli.methods import METHODS
+from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution
+from torqueopt_cli.methods.compiled import kkt_solve
 from torqueopt_cli.runner import make_plan
 from torqueopt_cli.simulation import formulas, kernels, simulate
 from torqueopt_cli.simulation.formulas import BOUNDED, DT, KD, KP, MU, RCOND2, SCALARS
