@@ -76,6 +76,11 @@ def test_wheel_holds_one_top_level_package(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert tops == {"torqueopt_cli"}
-    assert "torqueopt_cli/methods/__init__.py" in names
-    assert "torqueopt_cli/paper_configs/line_limits.toml" in names
+    # Every module of the source tree is in the wheel, under its installed name.
+    sources = [p.relative_to(ROOT).as_posix() for p in (ROOT / "torqueopt_cli").rglob("*.py")]
+    sources += [f"torqueopt_cli/methods/{p.name}" for p in (ROOT / "methods").glob("*.py")]
+    sources += [f"torqueopt_cli/paper_configs/{p.name}" for p in (ROOT / "configs" / "paper")
+                .glob("*.toml")]  # fmt: skip
+    missing = sorted(set(sources) - set(names))
+    assert not missing, f"not installed by pip install .: {missing}"
     assert not [n for n in names if "__pycache__" in n or n.endswith((".nbi", ".nbc"))]
