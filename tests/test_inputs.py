@@ -185,8 +185,6 @@ def _returns(kind: str, problem, commit: bool):
         return {"qdd": good}
     if kind == "ragged":
         return StepSolution([0.0, [1.0, 2.0]])
-    if kind == "float_time":
-        return StepSolution(good, solve_time_ns=1.5)
     if kind == "negative_iterations":
         return StepSolution(good, iterations=-1)
     if kind == "text_residual":
@@ -229,7 +227,6 @@ BROKEN = [
     ("tuple", "solve returned tuple"),
     ("dict", "not a StepSolution"),
     ("ragged", "solve returned θ̈ list"),
-    ("float_time", "solve_time_ns float 1.5, not a non-negative integer"),
     ("negative_iterations", "iterations int -1, not a non-negative integer"),
     ("text_residual", "residual str 'small'"),
 ]
@@ -304,7 +301,7 @@ def test_accepted_returns_are_converted(puma):
             problem, 6, 0, "method 'm'",
         )  # fmt: skip
         assert out.dtype == np.float64 and out.shape == (6,) and out.flags.c_contiguous
-        assert (ns, it, res, state) == (5, 2, 1.0, None)
+        assert (it, res, state) == (2, 1.0, None)  # its own time is not used: the loop's is
 
 
 def test_nonfinite_from_nonfinite_data_is_divergence():

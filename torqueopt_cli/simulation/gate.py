@@ -51,7 +51,7 @@ def checked_solution(sol: object, problem: StepProblem, n: int, k_state: int, wh
     qdd = sol.qdd
     if not (
         type(qdd) is np.ndarray
-        and qdd.dtype == _F64
+        and qdd.dtype is _F64
         and qdd.shape == (n,)
         and qdd.flags.c_contiguous
     ):
@@ -61,9 +61,8 @@ def checked_solution(sol: object, problem: StepProblem, n: int, k_state: int, wh
     values = qdd.tolist()
     if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
         raise _nonfinite(qdd, problem, who)
-    ns, iterations, residual = sol.solve_time_ns, sol.iterations, sol.residual
-    if type(ns) is not int or not 0 <= ns < 2**63:
-        ns = _count(ns, who, "solve_time_ns")
+    # The method's own solve time is not used (the loop times every step): not checked.
+    ns, iterations, residual = 0, sol.iterations, sol.residual
     if type(iterations) is not int or not 0 <= iterations < 2**63:
         iterations = _count(iterations, who, "iterations")
     if type(residual) is not float:

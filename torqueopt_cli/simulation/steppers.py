@@ -240,10 +240,11 @@ class HybridStepper(PythonStepper):
             prof[k, 0] = _clock()
         X, n, m = rec.X, d.n, d.m
         xk = X[k]
+        q, qd = xk[:n], xk[n:]
         try:
             if k == d.k_unreachable:
                 raise unreachable(k, d)
-            terms = self.robot_terms(xk[:n], xk[n:], False)
+            terms = self.robot_terms(q, qd, False)
             t0 = _clock()
             J = terms.jacobian
             # Fresh arrays each step: a method may keep its problem's arrays.
@@ -260,7 +261,7 @@ class HybridStepper(PythonStepper):
             if not d.bounded:
                 lo = hi = None
             prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
-                               0.0 if k == 0 else d.dt, xk[:n], xk[n:])  # fmt: skip
+                               0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
