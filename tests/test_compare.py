@@ -266,14 +266,16 @@ def test_aggregates_match_hand_computation(results, summary):
     # the Markdown aggregate table shows the same, rounded, with its note
     res = compare(results)
     main, aggregate = md_tables(res.stdout)
-    assert aggregate[0][0] == "method"
+    assert aggregate[0][:2] == ["method", "loop"]
+    loops = {m: ", ".join(sorted(set(summary[summary["method"] == m]["loop"]))) for m in hand}
     for row in aggregate[1:]:
         v = hand[row[0]]
         ok = int(round(v["success_rate"] * 3))
-        assert row[1] == f"{ok}/3"
-        assert cell_number(row[2]) == pytest.approx(100 * v["success_rate"], rel=5e-3)
-        assert cell_number(row[3]) == pytest.approx(v["time_rel"], rel=5e-3)
-        assert cell_number(row[4]) == pytest.approx(v["error_rel"], rel=5e-3)
+        assert row[1] == loops[row[0]]  # the loop that measured its solve times
+        assert row[2] == f"{ok}/3"
+        assert cell_number(row[3]) == pytest.approx(100 * v["success_rate"], rel=5e-3)
+        assert cell_number(row[4]) == pytest.approx(v["time_rel"], rel=5e-3)
+        assert cell_number(row[5]) == pytest.approx(v["error_rel"], rel=5e-3)
     assert "s = 10 µs" in res.stdout and "s = 1 µm" in res.stdout
     assert "control period" in res.stdout and "1 m for position error" in res.stdout
 
@@ -368,7 +370,7 @@ def test_latex(results, tmp_path):
         if line.rstrip().endswith(r"\\") and "&" in line and "tabular}[b]" not in line:
             cells = re.split(r"(?<!\\)&", line)
             spans = sum(int(m) - 1 for m in re.findall(r"\\multicolumn\{(\d+)\}", line))
-            assert len(cells) + spans in (8, 5), line  # main (1 + 4 + 3), aggregates (5)
+            assert len(cells) + spans in (8, 6), line  # main (1 + 4 + 3), aggregates (6)
     if shutil.which("pdflatex") is None:
         pytest.skip("pdflatex not installed: structure checked, not compiled")
     (tmp_path / "table.tex").write_text(tex, encoding="utf-8")

@@ -95,7 +95,7 @@ def print_summary(summary, console: Console = out) -> None:
     from .columns import RUN_TABLE, SUMMARY
 
     table = Table(title="torqueopt summary", show_lines=False)
-    for col in ("scenario", "method", "status"):
+    for col in ("scenario", "method", "loop", "status"):
         table.add_column(col, justify="left")
     for name in RUN_TABLE:
         table.add_column(escape(SUMMARY[name].header(name)), justify="right")  # "[mm]" is text
@@ -104,7 +104,9 @@ def print_summary(summary, console: Console = out) -> None:
         if status != "ok":
             status = f"{status} @ {row['failure_time_s']:.3f} s"
         cells = [format_sig(row[name], SUMMARY[name].display[1]) for name in RUN_TABLE]
-        table.add_row(escape(str(row["scenario"])), escape(str(row["method"])), status, *cells)
+        loop = escape(str(row.get("loop", "") or ""))
+        table.add_row(escape(str(row["scenario"])), escape(str(row["method"])), loop, status,
+                      *cells)  # fmt: skip
     console.print(table)
 
 

@@ -333,7 +333,9 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
     * ``sgm_max_position_error_m``: same with shift `ERROR_SHIFT_M` of the max
       position error; a failed run counts as `FAILED_POSITION_ERROR_M` (1 m,
       the task is lost), or its measured error if larger;
-    * ``*_rel``: the mean divided by the smallest mean over methods (best = 1.0).
+    * ``*_rel``: the mean divided by the smallest mean over methods (best = 1.0);
+    * ``loop``: the simulation loop(s) its runs ran on (the summary's ``loop``), so that a
+      solve time is read with the loop that measured it.
 
     Args:
         frame: Combined summary frame.
@@ -350,9 +352,11 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
         times = _penalised(m, "solve_time_median_us", m["dt_s"].to_numpy(dtype=float) * 1e6)
         errors = _penalised(m, "max_position_error_m", FAILED_POSITION_ERROR_M)
         ok = int((m["status"] == "ok").sum())
+        loops = m["loop"] if "loop" in m else pd.Series([], dtype=str)
         rows.append(
             {
                 "method": method,
+                "loop": ", ".join(sorted({str(v) for v in loops if str(v) not in ("", "nan")})),
                 "runs": len(m),
                 "ok": ok,
                 "success_rate": ok / len(m) if len(m) else float("nan"),
@@ -627,6 +631,7 @@ def aggregate_table(agg: Aggregates) -> Table:
         rows.append(
             [
                 Cell(text=r["method"]),
+                Cell(text=r["loop"] or "—"),
                 Cell(text=f"{r['ok']}/{r['runs']}"),
                 Cell(value=rate[i], bold=best_rate[i]),
                 Cell(value=time_rel[i], bold=best_time[i]),
@@ -637,13 +642,14 @@ def aggregate_table(agg: Aggregates) -> Table:
         title="Aggregates per method across scenarios.",
         header=[
             "method",
+            "loop",
             "runs ok",
             "success rate\n[%]",
             "solve time\n(shifted geom.\nmean, rel.)",
             "max pos. err.\n(shifted geom.\nmean, rel.)",
         ],
         rows=rows,
-        align="lrrrr",
+        align="llrrrr",
         notes=[aggregate_note(agg)],
     )
 
