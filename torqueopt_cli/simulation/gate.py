@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable
+import time
 
 import numpy as np
 
 from ..exceptions import Status, StepFailure
 from ..methods import Method, StepProblem, StepSolution
+
+_clock = time.perf_counter_ns
 
 _F64 = np.dtype(np.float64)
 #: What a step's method gives the loop: θ̈, solve time [ns], iterations, residual, state.
@@ -165,17 +167,34 @@ def kernel_is_its_own(method: Method) -> bool:
     return owner("compiled_step") <= owner("solve")
 
 
-def gate(method: Method, n: int, k_state: int, who: str) -> Callable[[StepProblem, bool], Checked]:
-    """`method.solve` through `checked_solution`; a method's exception becomes an ``error``."""
-    solve = method.solve
+class Gate:
+    """`method.solve` through `checked_solution`; a method's exception becomes an ``error``.
 
-    def checked(problem: StepProblem, commit: bool) -> Checked:
+    Calling it returns the checked solution (`Checked`); `t_solved` is the clock
+    (``time.perf_counter_ns``) when `solve` returned, before the checks, so that the
+    loop's solve time is the method's and not the gate's.
+
+    Args:
+        method: The method.
+        n: Joints.
+        k_state: Length of the recorded method state.
+        who: The method as named in messages, e.g. ``method 'broken'``.
+    """
+
+    __slots__ = ("k_state", "n", "solve", "t_solved", "who")
+
+    def __init__(self, method: Method, n: int, k_state: int, who: str):
+        self.solve, self.n, self.k_state, self.who = method.solve, n, k_state, who
+        self.t_solved = 0
+
+    def __call__(self, problem: StepProblem, commit: bool) -> Checked:
         try:
-            sol = solve(problem, commit)
+            sol = self.solve(problem, commit)
         except StepFailure:
             raise
         except Exception as exc:  # a plug-in's bug ends its own run only
-            raise StepFailure(Status.ERROR, f"{who} raised {type(exc).__name__}: {exc}") from exc
-        return checked_solution(sol, problem, n, k_state, who)
-
-    return checked
+            raise StepFailure(
+                Status.ERROR, f"{self.who} raised {type(exc).__name__}: {exc}"
+            ) from exc
+        self.t_solved = _clock()
+        return checked_solution(sol, problem, self.n, self.k_state, self.who)

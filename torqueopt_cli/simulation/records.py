@@ -121,7 +121,7 @@ class Recorder:
 
     def diagnostics(self, k: int, checked, solve_ns: int) -> None:
         """Row k of the solve time (the loop's span, in [ns]) and of the method's iterations,
-        residual and state (`checked`: what `gate.gate` returned)."""
+        residual and state (`checked`: what `gate.Gate` returned)."""
         _, _, iterations, residual, state = checked
         self.SOLVE[k], self.ITERS[k], self.RESID[k] = solve_ns, iterations, residual
         if state is not None and self.state is not None:

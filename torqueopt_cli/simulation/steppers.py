@@ -33,7 +33,7 @@ from ..methods.base import CompiledStep
 from ..robots import Robot
 from . import formulas
 from .formulas import NONFINITE_QDD, NONFINITE_STATE
-from .gate import gate
+from .gate import Gate
 from .records import Recorder, orientation_error
 from .setup import LoopData
 
@@ -122,7 +122,7 @@ class PythonStepper:
                  who: str = "method"):  # fmt: skip
         self.robot_terms = robot.terms
         # The method's solve through the gate: a checked (θ̈, ns, iterations, residual, state).
-        self.solve = gate(method, data.n, rec.k_state, who)
+        self.solve = Gate(method, data.n, rec.k_state, who)
         self.data, self.rec, self.profile = data, rec, profile
         n, m = data.n, data.m
         self._no_err = np.zeros(m)
@@ -174,7 +174,7 @@ class PythonStepper:
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
-            t1 = _clock()
+            t1 = self.solve.t_solved  # when solve returned (the gate's checks not timed)
             if prof is not None:
                 prof[k, 1], prof[k, 3] = t0, t1
         except StepFailure as exc:
@@ -265,7 +265,7 @@ class HybridStepper(PythonStepper):
             if prof is not None:
                 prof[k, 2] = _clock()
             sol = self.solve(prob, True)
-            t1 = _clock()
+            t1 = self.solve.t_solved  # when solve returned (the gate's checks not timed)
             if prof is not None:
                 prof[k, 1], prof[k, 3] = t0, t1
         except StepFailure as exc:
