@@ -63,6 +63,13 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
             names = [n for n in METHODS if n.startswith("qp:")]
             if entry.label:
                 raise ConfigError(f"{where}.label", "cannot label 'qp:*' (it expands to many rows)")
+        if entry.label and entry.label != entry.name and entry.label in METHODS:
+            # A row labelled as another method would be read (and compared) as that method.
+            raise ConfigError(
+                f"{where}.label",
+                f"is the name of another method ('{entry.label}'); choose a label of its own",
+                entry.label,
+            )
         for name in names:
             cls = get_method_class(name, f"{where}.name")
             try:

@@ -17,7 +17,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import interrupts
-from .exceptions import TorqueoptError
+from .exceptions import ResultsError, TorqueoptError
 from .reports import format_sig
 
 app = typer.Typer(
@@ -181,7 +181,7 @@ def run(
         any_failed |= bool((summary["status"] != "ok").any())
         if not quiet:
             print_summary(summary)
-            err.print(f"results written to {target}", highlight=False)
+            err.print(f"results written to {target}", markup=False, highlight=False)
     if strict and any_failed:
         raise typer.Exit(1)
 
@@ -206,6 +206,7 @@ def validate(
             out.print(
                 f"{c}: ok (sweep: {sweep.grid_points} grid points, {len(sweep.cases)} cases "
                 f"on {sweep.robot})",
+                markup=False,
                 highlight=False,
                 soft_wrap=True,
             )
@@ -215,6 +216,7 @@ def validate(
         out.print(
             f"{c}: ok ({len(plan.loaded.scenarios)} scenarios × {len(plan.methods)} methods "
             f"= {len(plan.cases)} runs on {plan.robot.name})",
+            markup=False,
             highlight=False,
             soft_wrap=True,
         )
@@ -287,6 +289,12 @@ def bench(
         if target is not None:
             check_output_file(target)
     path = config or CONFIG_DIR / "line_limits.toml"
+    outputs = [p for p in (csv, json_out) if p is not None]
+    for p in outputs:  # never over the config being timed, nor over each other
+        if Path(p).resolve() == Path(path).resolve():
+            raise ResultsError(str(p), "is the config being benchmarked; choose another file")
+    if len(outputs) == 2 and Path(csv).resolve() == Path(json_out).resolve():
+        raise ResultsError(str(json_out), "--csv and --json name the same file")
     plan = make_plan(load_config(path))
     if smoke:
         steps = steps or 300

@@ -43,7 +43,7 @@ def print_claims(claims, console=out) -> None:
         )  # fmt: skip
     console.print(table)
     n_yes = int((claims["reproduced"] == "yes").sum())
-    console.print(f"{n_yes} of {len(claims)} claims reproduced", highlight=False)
+    console.print(f"{n_yes} of {len(claims)} claims reproduced", markup=False, highlight=False)
 
 
 @app.command()
@@ -106,6 +106,7 @@ def reproduce(
     err.print(
         f"results, claims.md and claims.csv written to {result.out}"
         + (f" ({len(result.figures)} figure files)" if result.figures else ""),
+        markup=False,
         highlight=False,
     )
 
@@ -153,4 +154,4 @@ def plot(
         fail(f"--format: unsupported format '{bad[0]}'; choose from {', '.join(FORMATS)}")
     written = plot_tree(results_dir, out_dir, method, joint4_comparison, formats, kinds=kind)
     target = out_dir if out_dir is not None else results_dir / "figures"
-    out.print(f"{len(written)} figure files written to {target}", highlight=False)
+    out.print(f"{len(written)} figure files written to {target}", markup=False, highlight=False)

@@ -163,11 +163,15 @@ def sweep(
             dup = f", {plan.duplicates} duplicate cases run once" if plan.duplicates else ""
             err.print(
                 f"{plan.name}: {len(plan.cases)} cases ({plan.grid_points} grid points{dup}{note})",
+                markup=False,
                 highlight=False,
             )
             stale = store.stale(plan)
             if stale:
-                err.print(f"note: {stale} case files in {store.cases_dir} are not in this sweep")
+                err.print(
+                    f"note: {stale} case files in {store.cases_dir} are not in this sweep",
+                    markup=False,
+                )
         counts = {"done": 0, "failed": 0}
         progress = Progress(
             TextColumn("[bold]{task.description}"),
@@ -215,7 +219,7 @@ def sweep(
             if interrupts.received() is not None:
                 interrupts.note(saved)  # part of the one "interrupted" line
             else:
-                err.print(saved, highlight=False)
+                err.print(saved, markup=False, highlight=False)
             raise
         finally:
             progress.stop()
@@ -236,7 +240,7 @@ def sweep(
         )
         if not quiet:
             print_report(report_frame(summary), [])
-            err.print(f"results written to {target}", highlight=False)
+            err.print(f"results written to {target}", markup=False, highlight=False)
 
 
 @app.command("sweep-report")

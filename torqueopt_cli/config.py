@@ -12,6 +12,7 @@ import difflib
 import hashlib
 import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -368,6 +369,8 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
     if cfg.name is None:
         try:
             check_path_component(name)
+            if not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):  # the charset of `name` itself
+                raise ValueError("may hold only letters, digits, '_', '.' and '-'")
         except ValueError as exc:
             raise ConfigError(
                 f"{source}: name",
@@ -386,11 +389,23 @@ def _check_steps(scenario: Scenario, where: str) -> None:
     Raises:
         ConfigError: Naming the duration that sets the run's length.
     """
-    steps = scenario.duration / scenario.simulation.dt  # a float: 1e300 s / 1e-300 s is inf
-    if steps <= MAX_STEPS:
-        return
     sim = scenario.simulation
     field = "simulation.duration" if sim.duration is not None else "trajectory.duration"
+    if scenario.trajectory.duration < sim.dt:  # its timing law would divide by ~0
+        raise ConfigError(
+            f"{where}.trajectory.duration",
+            f"shorter than one control period dt = {sim.dt:g} s",
+            scenario.trajectory.duration,
+        )
+    steps = scenario.duration / sim.dt  # a float: 1e300 s / 1e-300 s is inf
+    if steps < 0.5:  # round(steps) = 0: nothing would be simulated, yet every error 0
+        raise ConfigError(
+            f"{where}.{field}",
+            f"shorter than half a control period dt = {sim.dt:g} s: no step would run",
+            scenario.duration,
+        )
+    if steps <= MAX_STEPS:
+        return
     raise ConfigError(
         f"{where}.{field}",
         f"{scenario.duration:g} s at dt = {sim.dt:g} s is {steps:.3g} control steps, above "

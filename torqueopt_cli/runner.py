@@ -468,7 +468,7 @@ def run_plan(
             plan.loaded.digest(),
             {
                 "config_name": plan.loaded.name,
-                "config_path": str(plan.loaded.path) if plan.loaded.path else None,
+                "config_path": str(plan.loaded.path.resolve()) if plan.loaded.path else None,
                 "robot": plan.robot.name,
                 "inputs": inputs,
                 "cases": len(results),

@@ -48,6 +48,7 @@ class Line(Trajectory):
 
     def evaluate(self, t):
         d = np.asarray(self.direction, dtype=float)
+        d = d / np.abs(d).max()  # first to O(1): the norm of [1e200, 1e200, 1e200] overflows
         d = d / np.linalg.norm(d)
         s, sd, sdd = timing(self.timing_law, t, self.duration)
         L = self.length

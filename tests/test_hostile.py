@@ -1,0 +1,87 @@
+"""Defects found by a hostile-user hunt, each kept fixed here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tomli_w
+from conftest import tiny
+from typer.testing import CliRunner
+
+from torqueopt_cli.cli import app
+from torqueopt_cli.trajectories import Line
+
+runner = CliRunner()
+
+
+def _write(tmp_path, data, filename="c.toml"):
+    path = tmp_path / filename
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _error(result) -> str:
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    return lines[0]
+
+
+def test_a_run_of_no_step_is_refused(tmp_path):
+    # duration < dt/2 ran 0 steps with status ok and every error 0.
+    path = _write(tmp_path, tiny(simulation={"dt": 1e-3, "duration": 1e-4}))
+    line = _error(runner.invoke(app, ["validate", str(path)]))
+    assert "simulation.duration" in line and "no step would run" in line
+
+
+def test_a_trajectory_shorter_than_a_step_is_refused(tmp_path):
+    # 1e-200 s divided by zero in the timing law (internal error).
+    data = tiny(simulation={"dt": 1e-3, "duration": 0.01})
+    data["scenarios"][0]["trajectory"]["duration"] = 1e-200
+    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    assert "trajectory.duration" in line and "control period" in line
+
+
+def test_a_huge_direction_is_still_a_direction():
+    # The norm of [1e200, 1e200, 1e200] overflowed: the line became a point, status ok.
+    start = np.zeros(3)
+    big = Line(start, 10.0, length=0.3, direction=(1e200, 1e200, 1e200))
+    unit = Line(start, 10.0, length=0.3, direction=(1.0, 1.0, 1.0))
+    t = np.linspace(0.0, 10.0, 11)
+    for a, b in zip(big.evaluate(t), unit.evaluate(t), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-15, atol=0)
+
+
+def test_a_label_may_not_be_another_methods_name(tmp_path):
+    data = tiny(methods=[{"name": "null_space", "label": "pseudoinverse"}])
+    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    assert "methods[0].label" in line and "another method" in line
+    data = tiny(methods=[{"name": "null_space", "label": "null_space"}])  # its own: fine
+    assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
+
+
+def test_bench_never_writes_over_its_config(tmp_path):
+    path = _write(tmp_path, tiny())
+    before = path.read_text()
+    line = _error(runner.invoke(app, ["bench", str(path), "--steps", "5", "--csv", str(path)]))
+    assert "config being benchmarked" in line and path.read_text() == before
+    out = tmp_path / "x.out"
+    args = ["bench", str(path), "--steps", "5", "--csv", str(out), "--json", str(out)]
+    assert "same file" in _error(runner.invoke(app, args)) and not out.exists()
+
+
+@pytest.mark.parametrize("stem", ["a[b]c", "tab\there", "x[link=javascript:x]y"])
+def test_a_file_stem_name_has_the_charset_of_name(tmp_path, stem):
+    data = tiny(name=None)
+    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data, f"{stem}.toml"))]))
+    assert "set `name`" in line
+
+
+def test_paths_are_printed_as_written_not_as_markup(tmp_path):
+    # 'res[old]' was printed as 'res' (rich markup), a different directory.
+    path = _write(tmp_path, tiny())
+    out = tmp_path / "res[old]"
+    result = runner.invoke(app, ["run", str(path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert f"results written to {out}" in result.stderr
+    assert out.is_dir()
