@@ -496,7 +496,8 @@ class _HighsNative:
         n, m = self.n, self.m
         h = hs.Highs()
         for key, value in {"output_flag": False, **self.options}.items():
-            h.setOptionValue(key, value)
+            if h.setOptionValue(key, value) != hs.HighsStatus.kOk:  # else silently ignored
+                raise ValueError(f"HiGHS does not accept the option {key} = {value!r}")
         lp = hs.HighsLp()
         lp.num_col_, lp.num_row_ = n, m
         lp.col_cost_ = np.asarray(p.bias, dtype=float)

@@ -85,3 +85,21 @@ def test_paths_are_printed_as_written_not_as_markup(tmp_path):
     assert result.exit_code == 0, result.output
     assert f"results written to {out}" in result.stderr
     assert out.is_dir()
+
+
+QP_BACKENDS = [
+    n for n in __import__("torqueopt_cli.methods").methods.METHODS if n.startswith("qp:")
+]
+
+
+@pytest.mark.parametrize("name", QP_BACKENDS)
+def test_a_misspelt_solver_option_is_a_config_error(tmp_path, name):
+    # validate said ok; each run then failed at its first step (HiGHS: silently ignored).
+    data = tiny(methods=[{"name": name, "solver_options": {"eps_absolute_typo": 1e-3}}])
+    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
+
+
+def test_valid_solver_options_still_pass(tmp_path):
+    data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": 1e-9}}])
+    assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0

@@ -26,6 +26,7 @@ from .build import (
 from .config import LoadedConfig, Scenario, parse_config
 from .exceptions import ConfigError
 from .interrupts import stop_pool, worker_init, workers_starting
+from .methods import StepProblem
 from .metrics import critical_events, summarize
 from .outdir import staging_dir
 from .results import (
@@ -76,8 +77,36 @@ def make_plan(loaded: LoadedConfig) -> Plan:
             raise
         except Exception:  # a plug-in's bug: its run's row says what (simulate)
             pass
+        check_solver_options(spec, robot.n, robot.m, source)
     check_file_names(loaded, methods, source)
     return Plan(loaded, robot, methods, initial)
+
+
+def check_solver_options(spec: MethodSpec, n: int, m: int, source: str) -> None:
+    """Try a QP backend's `solver_options` on a trivial problem before anything runs.
+
+    A misspelt or invalid option would otherwise fail every run of the method at its first
+    step (or, for a backend that ignores unknown options, change nothing silently).
+
+    Raises:
+        ConfigError: The backend refused the options (naming the method and the reason).
+    """
+    options = getattr(spec.settings, "solver_options", None)
+    if not options:
+        return
+    method = spec.instantiate()
+    method.reset(n, m)
+    problem = StepProblem(np.eye(n), np.zeros(n), np.eye(m, n), np.ones(m), -10.0 * np.ones(n),
+                          10.0 * np.ones(n))  # fmt: skip
+    try:
+        method.solve(problem, True)
+    except Exception as exc:  # StepFailure included: this problem is trivially feasible
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(
+            f"{source}: methods ({spec.label}).solver_options",
+            f"the backend refused them on a trivial QP: {type(exc).__name__}: {reason}",
+            options,
+        ) from None
 
 
 def check_file_names(loaded: LoadedConfig, methods: list[MethodSpec], source: str) -> None:
