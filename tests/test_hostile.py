@@ -103,3 +103,23 @@ def test_a_misspelt_solver_option_is_a_config_error(tmp_path, name):
 def test_valid_solver_options_still_pass(tmp_path):
     data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": 1e-9}}])
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
+
+
+def test_reproduce_with_edited_configs_says_it_is_not_the_papers_setup(tmp_path):
+    # claims.md said "PUMA 560, T = 10 s" and "reproduced" for a 0.5 s run with μ = 200.
+    import shutil
+
+    from torqueopt_cli.paper import CONFIG_DIR
+
+    cfg = tmp_path / "cfg"
+    shutil.copytree(CONFIG_DIR, cfg)
+    path = cfg / "line_limits.toml"
+    path.write_text(path.read_text().replace("duration = 10.0", "duration = 0.5", 1))
+    args = ["reproduce", "--quick", "-e", "line_limits", "--no-figures", "-q"]
+    result = runner.invoke(app, [*args, "--configs", str(cfg), "--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    claims = (tmp_path / "a" / "claims.md").read_text()
+    assert "T = 0.5 s" in claims and "Not the paper's setup" in claims and "line_limits" in claims
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "b")])
+    claims = (tmp_path / "b" / "claims.md").read_text()
+    assert "T = 10 s" in claims and "Not the paper's setup" not in claims
