@@ -7,6 +7,7 @@ $HOME are moved there where the case needs them).
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import re
 import signal
@@ -579,3 +580,88 @@ def test_signal_during_the_final_renames_waits_for_them(handlers):
     assert done and info.value.signum == signal.SIGTERM
     os.kill(os.getpid(), signal.SIGINT)  # a second signal while cleaning up: ignored
     assert interrupts.received() == signal.SIGTERM
+
+
+# --------------------------------------------------------------------------- --resume
+
+SWEEP_TABLE = '[sweep.grid]\n"joint_limits.mu" = [20]\n'
+NOT_A_SWEEP = {
+    # The hostile tester's folder: --resume replaced config.toml, then --force deleted it all.
+    "user-files": {"config.toml": "mine", "thesis.tex": "thesis"},
+    "extra-file": {"config.toml": SWEEP_TABLE, "thesis.tex": "thesis"},
+    "hidden-dir": {"config.toml": SWEEP_TABLE, ".git/HEAD": "ref: refs/heads/main"},
+    "config-not-toml": {"config.toml": "mine = "},
+    "config-no-sweep": {"config.toml": 'name = "tinysweep"\n'},
+    "foreign-case": {"config.toml": SWEEP_TABLE, "cases/notes.json": "[1, 2]"},
+    "file-in-cases": {"config.toml": SWEEP_TABLE, "cases/notes.txt": "mine"},
+    "summary-is-dir": {"config.toml": SWEEP_TABLE, "summary.csv/data.txt": "mine"},
+}
+
+
+@pytest.mark.parametrize("files", NOT_A_SWEEP.values(), ids=NOT_A_SWEEP)
+def test_resume_refuses_an_unmarked_folder_no_sweep_wrote(tmp_path, configs, files):
+    project = tmp_path / "proj"
+    (project / "cases").mkdir(parents=True)
+    for name, text in files.items():
+        (project / name).parent.mkdir(parents=True, exist_ok=True)
+        (project / name).write_text(text)
+    before = _tree(tmp_path)
+    result = runner.invoke(app, _write_args("sweep", configs, project, "--resume"))
+    assert result.exit_code == 2, result.output
+    assert _one_error_line(result).startswith(f"error: {project}: ")
+    assert _tree(tmp_path) == before  # no marker planted: --force still refuses it
+    result = runner.invoke(app, _write_args("sweep", configs, project, "--force"))
+    assert result.exit_code == 2 and "no .torqueopt-results file" in _one_error_line(result)
+    assert _tree(tmp_path) == before
+
+
+def test_resume_completes_a_sweep_written_before_the_marker(tmp_path, configs):
+    out = tmp_path / "old"
+    assert runner.invoke(app, _write_args("sweep", configs, out, "--timeseries")).exit_code == 0
+    (out / MARKER).unlink()
+    (out / "summary.csv").unlink()
+    next((out / "cases").glob("*.json")).unlink()
+    (out / ".summary.csv.0123456789abcdef.tmp").write_text("left by a killed sweep")
+    result = runner.invoke(app, _write_args("sweep", configs, out, "--resume", "--timeseries"))
+    assert result.exit_code == 0, result.output
+    assert read_marker(out)["kind"] == "sweep"
+    assert json.loads((out / "metadata.json").read_text())["cases_run"] == 1
+
+
+@pytest.mark.parametrize("marked", [True, False], ids=["marked", "unmarked"])
+def test_resume_refuses_the_sweep_of_another_config(tmp_path, configs, marked):
+    out = tmp_path / "sw"
+    assert runner.invoke(app, _write_args("sweep", configs, out)).exit_code == 0
+    if not marked:
+        (out / MARKER).unlink()
+    other = tmp_path / "cfg" / "other.toml"
+    other.write_text(SWEEP.replace('name = "tinysweep"', 'name = "other"'))
+    before = _tree(tmp_path)
+    result = runner.invoke(app, ["sweep", str(other), "--out", str(out), "-q", "--resume"])
+    assert result.exit_code == 2, result.output
+    line = _one_error_line(result)
+    assert "'tinysweep'" in line and "'other'" in line and "another --out" in line
+    assert _tree(tmp_path) == before
+    # The same sweep with a grown grid resumes: only the new case runs.
+    grown = SWEEP.replace("[20, 200]", "[20, 200, 2000]")
+    configs["sweep"].write_text(grown)
+    result = runner.invoke(app, _write_args("sweep", configs, out, "--resume"))
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "metadata.json").read_text())["cases_run"] == 1
+    assert "2000" in (out / "config.toml").read_text()
+
+
+@pytest.mark.parametrize("sub", ["cases", "timeseries"])
+def test_resume_never_writes_through_a_symlinked_subfolder(tmp_path, configs, sub):
+    out = tmp_path / "sw"
+    assert runner.invoke(app, _write_args("sweep", configs, out, "--timeseries")).exit_code == 0
+    next((out / "cases").glob("*.json")).unlink()  # one case to run again
+    elsewhere = tmp_path / "elsewhere"
+    (out / sub).rename(elsewhere)
+    (out / sub).symlink_to(elsewhere)
+    before = _tree(tmp_path)
+    result = runner.invoke(app, _write_args("sweep", configs, out, "--resume", "--timeseries"))
+    assert result.exit_code == 2, result.output
+    line = _one_error_line(result)
+    assert f"{out / sub}: " in line and "symbolic link" in line
+    assert _tree(tmp_path) == before

@@ -152,7 +152,7 @@ def sweep(
     if resume and force:
         raise ResultsError(str(target), "--resume and --force exclude each other")
     with writer_lock(target):  # from the check of OUT to its summary: one writer at a time
-        store = SweepStore.prepare(target, resume=resume, force=force)
+        store = SweepStore.prepare(target, resume=resume, force=force, name=plan.name)
         store.write_description(plan)
         done = store.done()
         pending = [c for c in plan.cases if c.case_id not in done]

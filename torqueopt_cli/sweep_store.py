@@ -20,6 +20,9 @@ from __future__ import annotations
 import contextlib
 import difflib
 import json
+import os
+import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +32,14 @@ import tomli_w
 
 from . import columns
 from .exceptions import ConfigError, ResultsError
-from .outdir import check_target, discard, read_marker, refuse_forbidden, write_marker
+from .outdir import (
+    MARKER,
+    check_target,
+    discard,
+    read_marker,
+    refuse_forbidden,
+    write_marker,
+)
 from .paths import inside, reading, safe_component
 from .results import (
     EVENT_COLUMNS,
@@ -58,7 +68,9 @@ class SweepStore:
         self.timeseries_dir = self.out / "timeseries"
 
     @classmethod
-    def prepare(cls, out: Path, resume: bool = False, force: bool = False) -> SweepStore:
+    def prepare(
+        cls, out: Path, resume: bool = False, force: bool = False, name: str | None = None
+    ) -> SweepStore:
         """Check `out` against the flags and create it, its marker first.
 
         The caller holds `out`'s writer lock (`outdir.writer_lock`) until the
@@ -68,10 +80,12 @@ class SweepStore:
             out: Results directory.
             resume: Keep an existing sweep's case files (run only the missing cases).
             force: Delete `out` first if it is a torqueopt results directory (or empty).
+            name: The new sweep's config name; --resume refuses a sweep of another name.
 
         Raises:
             ResultsError: Both flags; `out` exists without either; `out` is not a
-                sweep (--resume) or not a torqueopt results directory (--force);
+                sweep (--resume: `_check_resumable`) or not a torqueopt results
+                directory (--force);
                 `out` is a file, a symbolic link, the working directory, a parent
                 of it or the home directory; or it cannot be created.
         """
@@ -79,12 +93,10 @@ class SweepStore:
         if resume and force:
             raise ResultsError(str(out), "--resume and --force exclude each other")
         if resume and out.is_dir() and not out.is_symlink():
-            empty = not any(out.iterdir())
-            if not empty and not (out / "cases").is_dir():
-                raise ResultsError(
-                    str(out), "not a sweep results directory (no cases/); cannot resume"
-                )
             refuse_forbidden(out)
+            with reading(out):
+                if any(out.iterdir()):
+                    _check_resumable(out, name)
         elif check_target(out, force, hint="use --resume to complete it or --force to replace it"):
             discard(out)
         store = cls(out)
@@ -204,6 +216,108 @@ class SweepStore:
         """Number of case files that belong to no case of `plan` (ignored)."""
         planned = {c.case_id for c in plan.cases}
         return sum(1 for p in self.cases_dir.glob("*.json") if p.stem not in planned)
+
+
+#: What a sweep writes in OUT (besides its marker and hidden temporaries).
+SWEEP_FILES = ("config.toml", "summary.csv", "events.csv", "metadata.json")
+SWEEP_DIRS = {"cases": ".json", "timeseries": ".csv"}
+#: A temporary of `results.atomic_write_bytes` (``.<name>.<16 hex>.tmp``).
+_TEMPORARY = re.compile(r"\..+\.[0-9a-f]{16}\.tmp")
+
+
+def _is_file(path: Path) -> bool:
+    return path.is_file() and not path.is_symlink()
+
+
+def _check_resumable(out: Path, name: str | None) -> None:
+    """Raise unless the non-empty directory `out` is a sweep that --resume may complete.
+
+    ``cases/`` (and ``timeseries/``, if any) must be real directories in `out`. A
+    directory without the marker must hold only what a sweep writes: `SWEEP_FILES`,
+    `SWEEP_DIRS` of case files, hidden temporaries, a ``config.toml`` with a
+    ``[sweep]`` table. The sweep's config name (``config.toml``, else ``metadata.json``)
+    must be `name`.
+
+    Raises:
+        ResultsError: One line naming what does not fit.
+    """
+    root = out.resolve()
+    for sub in SWEEP_DIRS:
+        path = out / sub
+        if path.is_symlink() or (os.path.lexists(path) and not path.is_dir()):
+            raise ResultsError(
+                str(path), "is a symbolic link or not a directory; refusing to write sweep results"
+            )
+        if path.exists() and path.resolve().parent != root:
+            raise ResultsError(str(path), f"resolves outside {out}; refusing to write there")
+    if not (out / "cases").is_dir():
+        raise ResultsError(str(out), "not a sweep results directory (no cases/); cannot resume")
+    config = out / "config.toml"
+    if read_marker(out) is None:  # adopted only if it is a sweep written before the marker
+
+        def foreign(what: str) -> ResultsError:
+            return ResultsError(
+                str(out),
+                f"has no {MARKER} file and {what}; not resuming in it: choose another --out",
+            )
+
+        for entry in sorted(out.iterdir()):
+            inner = sorted(entry.iterdir()) if entry.name in SWEEP_DIRS and entry.is_dir() else []
+            for item in [entry, *inner]:
+                if not _a_sweeps_file(item, out):
+                    raise foreign(f"{item.relative_to(out)} is not a sweep's file")
+        raw = _read_toml(config)
+        if not isinstance(raw, dict) or not isinstance(raw.get("sweep"), dict):
+            raise foreign("its config.toml is no sweep config")
+    elif config.exists():
+        raw = _read_toml(config)
+        if raw is None:
+            raise ResultsError(
+                str(out), "its config.toml is not readable TOML; cannot tell which sweep it holds"
+            )
+    else:  # stopped before its config was written: no name to compare
+        return
+    old = raw.get("name")
+    if not isinstance(old, str):  # the name came from the config's file name
+        with contextlib.suppress(OSError, UnicodeDecodeError, ValueError, AttributeError):
+            old = json.loads((out / "metadata.json").read_text(encoding="utf-8")).get("config_name")
+    if name is not None and isinstance(old, str) and old != name:
+        raise ResultsError(
+            str(out),
+            f"holds the sweep of config '{old}', not '{name}'; resuming would replace its "
+            "config and summary: choose another --out",
+        )
+
+
+def _a_sweeps_file(path: Path, out: Path) -> bool:
+    """Whether `path` (in `out` or in its `SWEEP_DIRS`) is a name and kind a sweep writes.
+
+    A case file must be a JSON object with a ``case_id``.
+    """
+    if path.parent == out and path.name in SWEEP_DIRS:
+        return path.is_dir()  # not a link: checked before
+    if not _is_file(path):
+        return False
+    if _TEMPORARY.fullmatch(path.name):
+        return True
+    if path.parent == out:
+        return path.name in (*SWEEP_FILES, MARKER)
+    if path.suffix != SWEEP_DIRS[path.parent.name]:
+        return False
+    if path.suffix == ".json":
+        with contextlib.suppress(OSError, UnicodeDecodeError, ValueError):
+            data = json.loads(path.read_text(encoding="utf-8"))
+            return isinstance(data, dict) and isinstance(data.get("case_id"), str)
+        return False
+    return True
+
+
+def _read_toml(path: Path) -> dict[str, Any] | None:
+    """`path` parsed as TOML, or None (missing, unreadable or malformed)."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8")) if _is_file(path) else None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
 
 
 def _case_problem(data: dict[str, Any], case_id: str) -> str | None:
