@@ -84,3 +84,74 @@ def test_wheel_holds_one_top_level_package(tmp_path):
     missing = sorted(set(sources) - set(names))
     assert not missing, f"not installed by pip install .: {missing}"
     assert not [n for n in names if "__pycache__" in n or n.endswith((".nbi", ".nbc"))]
+
+
+def _cache_env(tmp_path: Path, **env) -> dict:
+    """No usable per-user cache folder (HOME and XDG_CACHE_HOME a file), TMPDIR in tmp_path."""
+    (tmp_path / "file").write_text("")
+    (tmp_path / "tmp").mkdir(exist_ok=True)
+    base = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    home = str(tmp_path / "file")
+    return {**base, "HOME": home, "XDG_CACHE_HOME": home, "TMPDIR": str(tmp_path / "tmp"), **env}
+
+
+def _cache_dir(tmp_path: Path, env: dict) -> Path:
+    code = "import os, torqueopt_cli; print(os.environ['NUMBA_CACHE_DIR'])"
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                          text=True, env=env, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return Path(done.stdout.strip())
+
+
+@pytest.mark.skipif(not hasattr(os, "getuid"), reason="no file owners")
+@pytest.mark.parametrize("kind", ["world-writable", "group-writable", "symlink", "other owner"])
+def test_numba_cache_fallback_refuses_a_folder_others_can_write(tmp_path, kind):
+    # Numba's cache files are pickles: a folder others can write runs their code here.
+    env = _cache_env(tmp_path)
+    fallback = tmp_path / "tmp" / f"torqueopt-numba-{os.getuid()}"
+    if kind == "symlink":
+        (tmp_path / "elsewhere").mkdir(mode=0o700)
+        fallback.symlink_to(tmp_path / "elsewhere")
+    else:
+        fallback.mkdir()
+        fallback.chmod({"world-writable": 0o777, "group-writable": 0o770}.get(kind, 0o700))
+        if kind == "other owner":
+            if os.getuid() != 0:
+                pytest.skip("chown needs root")
+            os.chown(fallback, 65534, 65534)
+    chosen = _cache_dir(tmp_path, env)
+    assert chosen != fallback and chosen.parent == tmp_path / "tmp"
+    assert chosen.name.startswith("torqueopt-numba-")
+    st = chosen.lstat()
+    assert chosen.is_dir() and not chosen.is_symlink()
+    assert st.st_uid == os.getuid() and st.st_mode & 0o777 == 0o700
+
+
+@pytest.mark.skipif(not hasattr(os, "getuid"), reason="no file owners")
+def test_numba_cache_fallback_reuses_a_private_folder(tmp_path):
+    env = _cache_env(tmp_path)
+    fallback = tmp_path / "tmp" / f"torqueopt-numba-{os.getuid()}"
+    assert _cache_dir(tmp_path, env) == fallback  # made, private
+    assert fallback.stat().st_mode & 0o777 == 0o700
+    assert _cache_dir(tmp_path, env) == fallback  # then reused
+
+
+def test_unusable_numba_cache_dir_is_replaced(tmp_path):
+    (tmp_path / "file").write_text("")
+    bad = tmp_path / "file" / "cache"  # under a regular file: cannot be made
+    code = (  # a first call compiles the kernel and caches it (numba compiles lazily)
+        "import numpy as np, os; from torqueopt_cli.methods import compiled; "
+        "x = np.zeros(2); assert compiled.kkt_solve(np.eye(2), np.zeros(2), np.ones((1, 2)), "
+        "np.ones(1), x); print(os.environ['NUMBA_CACHE_DIR'])"
+    )
+    done = _python(code, tmp_path, NUMBA_CACHE_DIR=str(bad))
+    assert done.returncode == 0, done.stderr
+    chosen = Path(done.stdout.strip())
+    assert chosen != bad and chosen.is_dir()
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: NUMBA_CACHE_DIR="), done.stderr
+    assert str(bad) in lines[0] and str(chosen) in lines[0]
+    assert list(chosen.rglob("compiled.kkt_solve-*.nbi"))  # the cache went there
+    for package in (Path(torqueopt_cli.__file__).parent, Path(methods.__file__).parent):
+        assert not chosen.resolve().is_relative_to(package.resolve())
+        assert not list(package.rglob("*.nbi")) and not list(package.rglob("*.nbc"))

@@ -3,10 +3,36 @@
 from __future__ import annotations
 
 import os
+import stat
 import sys
 import tempfile
 
 __version__ = "0.1.0"
+
+
+def _writable_dir(path: str) -> bool:
+    """Whether `path` is (or can be made) a folder this process can write files into."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):  # what numba checks before using a folder
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def _private_dir(path: str) -> bool:
+    """Whether `path` is a real folder (no symlink) of this user's that no one else can write."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return (
+        stat.S_ISDIR(st.st_mode)
+        and st.st_uid == os.getuid()
+        and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+        and os.access(path, os.W_OK | os.X_OK)
+    )
 
 
 def _numba_cache_dir() -> str:
@@ -14,26 +40,55 @@ def _numba_cache_dir() -> str:
 
     A cache written into the package folder outlives an uninstall and turns it into a
     namespace package that shadows the next install. ``NUMBA_CACHE_DIR`` overrides.
+
+    When the user cache folder cannot be made (a read-only or missing home), the
+    fallback is ``$TMPDIR/torqueopt-numba-<uid>`` if it is a real folder of this user's
+    that no one else can write, else a fresh private one: numba's cache files are
+    pickles, so whoever can write the folder can run code in this process.
     """
     import platformdirs
 
-    user = os.getuid() if hasattr(os, "getuid") else "user"
-    for path in (
-        os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba"),
-        os.path.join(tempfile.gettempdir(), f"torqueopt-numba-{user}"),  # e.g. a read-only home
-    ):
-        try:
-            os.makedirs(path, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(path, os.W_OK | os.X_OK):
-            return path
-    return ""
+    path = os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba")
+    if _writable_dir(path):
+        return path
+    if not hasattr(os, "getuid"):  # no owners to check (Windows): a fresh folder each time
+        return _fresh_private_dir()
+    path = os.path.join(tempfile.gettempdir(), f"torqueopt-numba-{os.getuid()}")
+    try:
+        os.mkdir(path, 0o700)
+    except OSError:
+        pass  # there already (checked below), or the temp folder refuses
+    return path if _private_dir(path) else _fresh_private_dir()
 
 
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    _cache = _numba_cache_dir()
-    if _cache:
-        os.environ["NUMBA_CACHE_DIR"] = _cache
-        if "numba" in sys.modules:  # imported before torqueopt: its config read the old value
-            sys.modules["numba"].core.config.reload_config()
+def _fresh_private_dir() -> str:
+    try:
+        return tempfile.mkdtemp(prefix="torqueopt-numba-")  # mode 0700
+    except OSError:
+        return ""
+
+
+def _set_numba_cache_dir() -> None:
+    """Point ``NUMBA_CACHE_DIR`` at `_numba_cache_dir` unless the user's own is usable.
+
+    An unusable one (a path under a file, a read-only folder) would make numba fall back
+    to caching next to the sources, inside the package: it is replaced, with a warning.
+    """
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    if user and _writable_dir(user):
+        return
+    cache = _numba_cache_dir()
+    if not cache:
+        return
+    if user and sys.stderr is not None:
+        print(
+            f"warning: NUMBA_CACHE_DIR={user}: not a writable folder; numba's cache goes to "
+            f"{cache} instead",
+            file=sys.stderr,
+        )
+    os.environ["NUMBA_CACHE_DIR"] = cache
+    if "numba" in sys.modules:  # imported before torqueopt: its config read the old value
+        sys.modules["numba"].core.config.reload_config()
+
+
+_set_numba_cache_dir()
