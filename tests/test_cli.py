@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import textwrap
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -14,6 +17,7 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.results import EVENT_COLUMNS, SUMMARY_COLUMNS, TIMING_COLUMNS
 
 runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
 
 SMALL = """
 name = "small"
@@ -210,3 +214,65 @@ def test_cartesian_feedback_removes_euler_drift(tmp_path):
         summary = pd.read_csv(out / "summary.csv").set_index(["scenario", "method"])
         errors[name] = summary["final_position_error_m"]
     assert (errors["closed"] < 0.5 * errors["open"]).all(), errors
+
+
+# The console entry point in a subprocess, in the environments a shell gives it.
+MAIN = [sys.executable, "-c", "from torqueopt_cli.cli import main; main()"]
+ONE_METHOD = SMALL.split("[[methods]]")[0] + '[[methods]]\nname = "pseudoinverse"\n'
+
+
+def _main(args, shell="", **kwargs) -> subprocess.CompletedProcess:
+    """`torqueopt ARGS` as a subprocess; `shell`: redirections, e.g. ``>&-`` (fd 1 closed)."""
+    cmd = ["sh", "-c", f'exec "$@" {shell}', "sh", *MAIN, *args] if shell else [*MAIN, *args]
+    kwargs.setdefault("capture_output", True)
+    return subprocess.run(cmd, cwd=ROOT, timeout=300, **kwargs)
+
+
+@pytest.mark.parametrize("encoding", ["ascii", "latin-1"])
+def test_output_the_encoding_cannot_represent_is_escaped(tmp_path, encoding):
+    config = tmp_path / "one.toml"
+    config.write_text(ONE_METHOD)
+    env = {**os.environ, "PYTHONIOENCODING": encoding}
+    done = _main(["validate", "configs/paper/line_limits.toml"], env=env)
+    assert done.returncode == 0, done.stderr
+    expected = "×" if encoding == "latin-1" else "\\xd7"  # "1 scenarios × 10 methods"
+    assert f"1 scenarios {expected} 10 methods".encode(encoding) in done.stdout
+    done = _main(["run", str(config), "--out", str(tmp_path / "res")], env=env)
+    assert done.returncode == 0, done.stderr
+    assert b"torqueopt summary" in done.stdout and b"results written to" in done.stderr
+    assert (tmp_path / "res" / "summary.csv").is_file()
+    done = _main(["compare", str(tmp_path / "res"), "--by", "method", "-s", "line"], env=env)
+    assert done.returncode == 0, done.stderr
+    assert b"pseudoinverse" in done.stdout and not done.stderr
+
+
+@pytest.mark.parametrize("closed", [">&-", "2>&-", ">&- 2>&-"])
+def test_closed_stdout_or_stderr(tmp_path, closed):
+    config = tmp_path / "one.toml"
+    config.write_text(ONE_METHOD)
+    done = _main(["run", str(config), "--out", str(tmp_path / "res")], shell=closed, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr + done.stdout
+    assert len(pd.read_csv(tmp_path / "res" / "summary.csv")) == 2
+    if "2>&-" not in closed:
+        assert "results written to" in done.stderr
+    if closed == "2>&-":
+        assert "torqueopt summary" in done.stdout
+    # Errors keep their exit code; with stdout closed, the message is still on stderr.
+    done = _main(["validate", str(tmp_path / "none.toml")], shell=closed, text=True)
+    assert done.returncode == 2
+    if "2>&-" not in closed:
+        assert done.stderr.startswith("error: ") and "does not exist" in done.stderr
+
+
+@pytest.mark.parametrize("args", [["list"], ["--help"]], ids=["list", "help"])
+def test_reader_gone_exits_141_silently(args):
+    """``torqueopt list | head -1``: the reader closes the pipe before all is written."""
+    read, write = os.pipe()
+    os.close(read)  # gone before the first write: EPIPE for sure
+    try:
+        done = _main(args, stdout=write, stderr=subprocess.PIPE, capture_output=False, text=True)
+    finally:
+        os.close(write)
+    assert done.returncode == 141, done.stderr  # 128 + SIGPIPE, as for cat or grep
+    assert done.stderr == ""

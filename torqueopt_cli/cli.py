@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import os
+import select
 import signal
 import sys
 import traceback
@@ -26,10 +28,28 @@ app = typer.Typer(
     help="Benchmark joint-torque optimization methods for redundant manipulators.",
     pretty_exceptions_enable=False,
 )
+
+
+def _isatty(stream) -> bool:
+    """Whether `stream` is a terminal (False for a closed one: ``sys.stdout`` is then None)."""
+    try:
+        return stream is not None and stream.isatty()
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+class _Console(Console):
+    """A rich console that leaves a closed pipe to `main` (rich's own exits 1)."""
+
+    def on_broken_pipe(self) -> None:
+        raise BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE))
+
+
 # Rich wraps at 80 columns when not on a terminal; logs and pipes get wide tables instead.
-_WIDTH = None if sys.stdout.isatty() else 200
-out = Console(width=_WIDTH, soft_wrap=False)
-err = Console(stderr=True, width=None if sys.stderr.isatty() else 200)
+# Both consoles write to whatever sys.stdout / sys.stderr is when they print (None: nowhere).
+_WIDTH = None if _isatty(sys.stdout) else 200
+out = _Console(width=_WIDTH, soft_wrap=False)
+err = _Console(stderr=True, width=None if _isatty(sys.stderr) else 200)
 _state = {"debug": False}
 
 
@@ -47,6 +67,10 @@ def guarded(func):
             if _state["debug"]:
                 traceback.print_exc()
             fail(str(exc))
+        except BrokenPipeError:  # typer would exit 1 (before `main` could see why)
+            if not _silence_closed_pipes():
+                raise
+            raise typer.Exit(EXIT_BROKEN_PIPE) from None
 
     return wrapper
 
@@ -359,6 +383,11 @@ def _run_app() -> int:
         code = app(standalone_mode=False)
     except (KeyboardInterrupt, abort):
         return 130
+    except SystemExit as exc:  # typer's or rich's exit 1 on EPIPE (the help into `head`)
+        if not isinstance(exc.__context__, BrokenPipeError):
+            raise
+        _silence_closed_pipes()  # (rich's exit has already sent stdout to os.devnull)
+        return EXIT_BROKEN_PIPE
     except typer.Exit as exc:
         return exc.exit_code
     except TorqueoptError as exc:
@@ -373,6 +402,8 @@ def _run_app() -> int:
             err.print(f"error: {message}", markup=False, highlight=False, soft_wrap=True)
         return exc.exit_code
     except Exception as exc:  # a bug: say so in one line; --debug shows where
+        if isinstance(exc, BrokenPipeError) and _silence_closed_pipes():
+            return EXIT_BROKEN_PIPE  # the reader of our output went away (`| head`): no bug
         if interrupts.received() is None:
             if _state["debug"]:
                 traceback.print_exc()
@@ -381,22 +412,91 @@ def _run_app() -> int:
     return code if isinstance(code, int) else 0
 
 
+#: The exit code when the reader of stdout went away (``torqueopt list | head -1``): 128 +
+#: SIGPIPE, what the shell reports for a program that SIGPIPE ended (cat, grep, …), so
+#: ``set -o pipefail`` sees the output cut short. Python ignores SIGPIPE: its writes raise
+#: BrokenPipeError instead, and the cleanups still run (a run's results are in place).
+EXIT_BROKEN_PIPE = 128 + getattr(signal, "SIGPIPE", 13)  # 13 where there is none (Windows)
+
+
+def _usable_streams() -> None:
+    """Make stdout and stderr safe to write, whatever the process was started with.
+
+    A closed stream (``>&-``, ``2>&-``: sys.stdout is then None) becomes os.devnull, on
+    its file descriptor too, so that no file opened later takes fd 1 or 2 (worker
+    processes inherit them; `methods.qp` dups fd 1). Characters the stream's encoding
+    cannot represent (``PYTHONIOENCODING=ascii``, a latin-1 pipe) are written as
+    backslash escapes instead of failing the command.
+    """
+    for fd, name in ((1, "stdout"), (2, "stderr")):
+        stream = getattr(sys, name)
+        if stream is None:
+            try:
+                os.fstat(fd)  # taken by a file Python opened at startup: leave it alone
+                stream = open(os.devnull, "w")
+            except OSError:
+                null = os.open(os.devnull, os.O_WRONLY)
+                if null != fd:
+                    os.dup2(null, fd)
+                    os.close(null)
+                stream = open(fd, "w", closefd=False)
+            setattr(sys, name, stream)
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+
+
+def _pipe_closed(stream) -> bool:
+    """Whether the reader of `stream` (a pipe or socket) went away."""
+    try:
+        poller = select.poll()
+        poller.register(stream.fileno(), select.POLLOUT)  # POLLERR is always reported
+        gone = select.POLLERR | select.POLLHUP
+        return any(events & gone for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no fd (a test's StringIO), no poll
+        return False
+
+
+def _silence_closed_pipes() -> bool:
+    """Send stdout and stderr to os.devnull where their reader went away.
+
+    Without this, the interpreter's final flush of what is still buffered raises again
+    (``Exception ignored … BrokenPipeError``). Returns whether either one was closed.
+    """
+    closed = False
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if not _pipe_closed(stream):
+            continue
+        closed = True
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, stream.fileno())  # the buffered rest goes there, not to an error
+        os.close(null)
+    return closed
+
+
 def main() -> None:
     """Console entry point: one-line errors, exit code 2, no tracebacks.
 
     SIGINT and SIGTERM stop the command (its partial results removed, its worker
     processes ended: `interrupts`), print one line, ``interrupted`` or
     ``terminated``, and exit 130 or 143 (128 + the signal number), whatever the
-    command was doing when the signal came.
+    command was doing when the signal came. Output cut short by its reader
+    (``| head``) exits `EXIT_BROKEN_PIPE` without a message.
     """
+    _usable_streams()
     interrupts.install()
-    code = _run_app()
-    signum = interrupts.received()
-    if signum is None and code == 130:  # a KeyboardInterrupt that no signal raised
-        signum = signal.SIGINT
-    if signum is not None:
-        err.print(interrupts.message(signum), markup=False, highlight=False, soft_wrap=True)
-        code = 128 + signum
+    try:
+        code = _run_app()
+        signum = interrupts.received()
+        if signum is None and code == 130:  # a KeyboardInterrupt that no signal raised
+            signum = signal.SIGINT
+        if signum is not None:
+            err.print(interrupts.message(signum), markup=False, highlight=False, soft_wrap=True)
+            code = 128 + signum
+        sys.stdout.flush()  # here, not in the interpreter's exit: a closed pipe is seen
+    except BrokenPipeError:  # writing the last line or flushing: our own output's reader
+        _silence_closed_pipes()
+        code = EXIT_BROKEN_PIPE
     sys.exit(code)
 
 
