@@ -57,6 +57,14 @@ class Stop(Exception):  # noqa: N818 - a control-flow signal of the loop, not an
         self.status, self.message, self.time, self.last = status, message, time, last
 
 
+def stop_of(exc: Exception, time: float, last: int) -> Stop:
+    """The `Stop` of a step that raised: a `StepFailure` keeps its status; anything else is
+    the loop's own ``error`` (a method's exceptions reach here as StepFailure, see `gate`)."""
+    if isinstance(exc, StepFailure):
+        return Stop(exc.status, exc.message, time, last)
+    return Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", time, last)
+
+
 def diverged(code: int, k: int, data: LoopData) -> Stop:
     """The `Stop` of step k whose θ̈ (`NONFINITE_QDD`) or next state is not finite."""
     if code == NONFINITE_QDD:
@@ -155,6 +163,18 @@ class PythonStepper:
         return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed,
                            x[: d.n], x[d.n :])  # fmt: skip
 
+    def _solve_timed(self, k: int, prob: StepProblem, t0: int):
+        """The checked solution of step k and the clock when `solve` returned (profile
+        stamps: `t0` after the robot terms, then after assembly, after the solve)."""
+        prof = self.profile
+        if prof is not None:
+            prof[k, 2] = _clock()
+        sol = self.solve(prob, True)
+        t1 = self.solve.t_solved  # when solve returned (the gate's checks not timed)
+        if prof is not None:
+            prof[k, 1], prof[k, 3] = t0, t1
+        return sol, t1
+
     def step(self, k: int) -> bool:
         d, rec, prof = self.data, self.rec, self.profile
         if prof is not None:
@@ -171,16 +191,9 @@ class PythonStepper:
                 check_rank(terms.jacobian, d.rcond2, d.threshold)
             prob = self.problem(xk, terms, d.t_list[k], 0.0 if k == 0 else d.dt, d.pos_d[k],
                                 d.vel_d[k], d.acc_d[k])  # fmt: skip
-            if prof is not None:
-                prof[k, 2] = _clock()
-            sol = self.solve(prob, True)
-            t1 = self.solve.t_solved  # when solve returned (the gate's checks not timed)
-            if prof is not None:
-                prof[k, 1], prof[k, 3] = t0, t1
-        except StepFailure as exc:
-            raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
-        except Exception as exc:  # a plug-in's bug ends its own run only
-            raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+            sol, t1 = self._solve_timed(k, prob, t0)
+        except Exception as exc:  # ends this run only
+            raise stop_of(exc, d.t_list[k], k - 1) from None
         qdd = sol[0]
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
@@ -212,10 +225,8 @@ class PythonStepper:
                 prob = self.problem(xs.copy(), terms, t_mid if half else d.t_list[k + 1], frac * h,
                                     pos[row], vel[row], acc[row])  # fmt: skip
                 out = self.solve(prob, False)[0]  # checked: finite θ̈ of the right shape
-            except StepFailure as exc:
-                raise Stop(exc.status, exc.message, d.t_list[k], k) from None
-            except Exception as exc:
-                raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k) from None
+            except Exception as exc:  # step k's records stand; the run ends here
+                raise stop_of(exc, d.t_list[k], k) from None
             ACC[s] = out
         return 0 if formulas.rk4_combine(XS, ACC, h, self.rec.X[k + 1]) else NONFINITE_STATE
 
@@ -262,16 +273,9 @@ class HybridStepper(PythonStepper):
                 lo = hi = None
             prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
                                0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
-            if prof is not None:
-                prof[k, 2] = _clock()
-            sol = self.solve(prob, True)
-            t1 = self.solve.t_solved  # when solve returned (the gate's checks not timed)
-            if prof is not None:
-                prof[k, 1], prof[k, 3] = t0, t1
-        except StepFailure as exc:
-            raise Stop(exc.status, exc.message, d.t_list[k], k - 1) from None
-        except Exception as exc:  # a plug-in's bug ends its own run only
-            raise Stop(Status.ERROR, f"{type(exc).__name__}: {exc}", d.t_list[k], k - 1) from None
+            sol, t1 = self._solve_timed(k, prob, t0)
+        except Exception as exc:  # ends this run only
+            raise stop_of(exc, d.t_list[k], k - 1) from None
         qdd = sol[0]  # checked: contiguous float64 of shape (n,)
         try:
             code = kern.commit(k, X, terms.inertia.T, terms.bias, J, terms.jdot_qd,
