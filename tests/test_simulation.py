@@ -216,3 +216,33 @@ def test_step_problem_carries_its_state_and_no_rows():
     assert Spy.uses_bounds and not METHODS["pseudoinverse"].uses_bounds
     assert METHODS["pseudoinverse"].constraints == frozenset()
     assert METHODS["dual_network"].constraints == frozenset({"bounds"})
+
+
+class _BrokenLoad(_PluginPseudoinverse):
+    """A plug-in whose kernel cannot be handed its state."""
+
+    name = "broken_load"
+
+    def compiled_step(self):
+        def load():
+            raise RuntimeError("load bug")
+
+        return CompiledStep(_plugin_kernel, np.zeros(0), load=load)
+
+
+def test_a_plugin_whose_compiled_step_breaks_costs_its_row():
+    plan = make_plan(load_config("configs/paper/line_limits.toml"))
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    traj = build_trajectory(sc, plan.robot.tip_position(q0))
+    rec = simulate(plan.robot, traj, _BrokenLoad(), dt=1e-2, duration=0.5, q0=q0, qd0=qd0,
+                   limits=sc.joint_limits, feedback=sc.feedback, label="bl")  # fmt: skip
+    assert rec.status == "error" and "method 'bl'" in rec.message and "load bug" in rec.message
+    assert rec.steps == 0 and rec.failure_time == pytest.approx(0.01)  # step 0 ran in Python
+
+
+def test_a_step_failure_cannot_say_ok():
+    from torqueopt_cli.exceptions import Status, StepFailure
+
+    exc = StepFailure("ok", "all good")
+    assert exc.status is Status.ERROR and "status 'ok'" in exc.message

@@ -48,7 +48,7 @@ def _numba_cache_dir() -> str:
     """
     import platformdirs
 
-    path = os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba")
+    path = os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba", _sources_key())
     if _writable_dir(path):
         return path
     if not hasattr(os, "getuid"):  # no owners to check (Windows): a fresh folder each time
@@ -59,6 +59,37 @@ def _numba_cache_dir() -> str:
     except OSError:
         pass  # there already (checked below), or the temp folder refuses
     return path if _private_dir(path) else _fresh_private_dir()
+
+
+def _sources_key() -> str:
+    """A digest of the compiled kernels' sources, naming the cache folder.
+
+    numba checks a cached function against its own file only: a kernel that calls
+    functions of another module (the loop's fused step calls `simulation.formulas` and
+    the methods' kernels) would keep running their old code after they change. A folder
+    per version of these sources makes every edit or upgrade compile afresh.
+    """
+    import hashlib
+    import importlib.util
+
+    digest = hashlib.sha256()
+    here = os.path.dirname(os.path.abspath(__file__))
+    folders = [os.path.join(here, "simulation")]
+    spec = importlib.util.find_spec("torqueopt_cli.methods")
+    if spec is not None and spec.submodule_search_locations:
+        folders += list(spec.submodule_search_locations)
+    for folder in folders:
+        try:
+            names = sorted(n for n in os.listdir(folder) if n.endswith(".py"))
+        except OSError:
+            continue
+        for name in names:
+            try:
+                with open(os.path.join(folder, name), "rb") as fh:
+                    digest.update(name.encode() + b"\0" + fh.read())
+            except OSError:
+                continue
+    return f"kernels-{digest.hexdigest()[:16]}"
 
 
 def _fresh_private_dir() -> str:

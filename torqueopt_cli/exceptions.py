@@ -92,6 +92,8 @@ class StepFailure(TorqueoptError):
     """
 
     def __init__(self, status: Status | str, message: str):
+        if Status(status) is Status.OK:  # a failure cannot say the run went well
+            status, message = Status.ERROR, f"StepFailure raised with status 'ok': {message}"
         self.status = Status(status)
         self.message = message
         super().__init__(f"{status}: {message}")

@@ -13,7 +13,6 @@ below.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
@@ -24,15 +23,13 @@ SCALARS = 6
 NONFINITE_QDD, NONFINITE_STATE = 2, 3
 
 
-def now_ns():
-    """The loop's clock in [ns]: ``time.perf_counter_ns`` (in the kernels, the same clock,
-    CLOCK_MONOTONIC, read from compiled code; see `kernels`)."""
-    return time.perf_counter_ns()
-
-
 def finite(v):
-    """Whether every entry of a 1-D array is finite (its sum of squares is)."""
-    return math.isfinite(np.dot(v, v))
+    """Whether every entry of a 1-D array is finite (entry by entry, as the method gate
+    checks: a huge but finite value is finite)."""
+    for i in range(v.shape[0]):
+        if not math.isfinite(v[i]):
+            return False
+    return True
 
 
 def rank_ratio(J, rcond2):
@@ -171,10 +168,10 @@ def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS):
 
 def commit_state(k, state, istate, s_out, i_out, STATE):
     """The method's state after step k becomes its committed state, and its record."""
+    if STATE.shape[1]:  # first: a state longer than its record raises before any commit
+        STATE[k, : s_out.size] = s_out
     state[:] = s_out
     istate[:] = i_out
-    if STATE.shape[1]:
-        STATE[k, : state.size] = state
 
 
 #: The functions `kernels` compiles (in this order: callees first).

@@ -55,13 +55,22 @@ def _clock_gettime(typingctx, clock, buf):
 _CLOCK = np.int32(getattr(time, "CLOCK_MONOTONIC", 1))
 
 
-@numba.njit(cache=True, nogil=True)
-def now_ns():
-    """CLOCK_MONOTONIC in [ns], read from compiled code (0 where not on Linux)."""
-    buf = np.zeros(2, dtype=np.int64)
-    if _clock_gettime(_CLOCK, buf) != 0:
+if sys.platform.startswith(("linux", "darwin", "freebsd")):  # libc has clock_gettime
+
+    @numba.njit(cache=True, nogil=True)
+    def now_ns():
+        """CLOCK_MONOTONIC in [ns], read from compiled code (0 if the call fails)."""
+        buf = np.zeros(2, dtype=np.int64)
+        if _clock_gettime(_CLOCK, buf) != 0:
+            return 0
+        return buf[0] * 1000000000 + buf[1]
+
+else:  # no such symbol to link (a call to it would crash the process): no stamps
+
+    @numba.njit(cache=True, nogil=True)
+    def now_ns():
+        """No clock from compiled code here: 0 (the steppers time the call from Python)."""
         return 0
-    return buf[0] * 1000000000 + buf[1]
 
 
 def _shared_clock() -> bool:
@@ -78,7 +87,6 @@ def _shared_clock() -> bool:
 def _compile(module, names):
     """njit-compiled copies of `module`'s functions that call each other's compiled copies."""
     scope = dict(vars(module))
-    scope["now_ns"] = now_ns
     for name in names:
         fn = getattr(module, name)
         clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)

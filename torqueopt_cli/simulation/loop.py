@@ -89,7 +89,7 @@ def simulate(
         return failed_record(robot.n, robot.m, dt, failure.status, failure.message)
     rec = Recorder(robot.n, robot.m, data.N, k_state)
     rec.X[0, : robot.n], rec.X[0, robot.n :] = q0, qd0
-    python = PythonStepper(robot, method, data, rec, profile, who)
+    python = PythonStepper(robot, method, data, rec, profile, who, _formulas(use_compiled))
     fast = _fast_stepper(robot, method, data, rec, profile, who) if use_compiled else None
     stepper = fast or python
     outcome = {"status": Status.OK, "message": "", "failure_time": float("nan")}
@@ -101,8 +101,8 @@ def simulate(
             try:
                 if not stepper.step(k):
                     python.step(k)
-                    if stepper.off:  # its kernel failed: the rest of the run in Python
-                        stepper = python
+                if stepper is not python and stepper.off:  # its kernel failed: Python from now
+                    stepper = python
             except Stop as stop:
                 outcome = {"status": stop.status, "message": stop.message,
                            "failure_time": stop.time}  # fmt: skip
@@ -117,13 +117,32 @@ def _finish(rec: Recorder, data: LoopData, fast, last: int, outcome: dict, wall:
     compiled_steps = 0
     if isinstance(fast, CompiledStepper):
         if fast.pending:
-            fast.hand_back()
+            try:
+                fast.hand_back(last + 1)
+            except Stop as stop:  # a plug-in's store failed at the end: its row says so
+                outcome = {"status": stop.status, "message": stop.message,
+                           "failure_time": stop.time}  # fmt: skip
         compiled_steps = fast.steps
-    loop = "python" if fast is None or fast.off else fast.loop
-    if loop == "compiled" and not compiled_steps:
-        loop = "python"
+    # The loop that ran the steps ("compiled" also when its kernel failed part-way: the
+    # steps before ran compiled; `compiled_steps` says how many).
+    loop = "python" if fast is None or not fast.steps else fast.loop
     return rec.finish(data, last, wall_time=wall, compiled_steps=compiled_steps, loop=loop,
                       **outcome)  # fmt: skip
+
+
+def _formulas(use_compiled: bool):
+    """The loop's formulas for the Python stepper: compiled (`kernels`) when the run may use
+    numba and it imports, else the same functions as Python (`formulas`)."""
+    if use_compiled:
+        try:
+            from . import kernels
+
+            return kernels
+        except ImportError:  # numba missing or broken: the Python path alone
+            pass
+    from . import formulas
+
+    return formulas
 
 
 def _set_up(method: Method, n: int, m: int) -> int:
@@ -164,5 +183,9 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
         compiled_loop_off(exc)
         return None
     if compiled is not None:
-        return CompiledStepper(robot, data, rec, profile, compiled, kernels)
+        try:
+            return CompiledStepper(robot, data, rec, profile, compiled, kernels, who)
+        except Exception as exc:  # a plug-in's malformed CompiledStep: its Python path
+            compiled_loop_off(exc, who)
+            return None
     return HybridStepper(robot, method, data, rec, profile, kernels, who)

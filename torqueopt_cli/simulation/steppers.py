@@ -74,9 +74,13 @@ def diverged(code: int, k: int, data: LoopData) -> Stop:
     return Stop(Status.DIVERGED, "joint state became non-finite", data.t_list[k + 1], k)
 
 
-def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float) -> None:
-    """`StepFailure(Status.SINGULAR)` when σ_min/σ_max of J is below `threshold` (= √rcond2)."""
-    ok, ratio = formulas.rank_ratio(jacobian, rcond2)
+def check_rank(jacobian: np.ndarray, rcond2: float, threshold: float, f=formulas) -> None:
+    """`StepFailure(Status.SINGULAR)` when σ_min/σ_max of J is below `threshold` (= √rcond2).
+
+    Args:
+        f: Where the formulas come from: `formulas` (Python) or `kernels` (compiled).
+    """
+    ok, ratio = f.rank_ratio(jacobian, rcond2)
     if not ok:
         raise StepFailure(
             Status.SINGULAR, f"Jacobian σ_min/σ_max = {ratio:.2e} below the threshold {threshold:g}"
@@ -127,7 +131,11 @@ class PythonStepper:
     loop = "python"
 
     def __init__(self, robot: Robot, method: Method, data: LoopData, rec: Recorder, profile,
-                 who: str = "method"):  # fmt: skip
+                 who: str = "method", f=formulas):  # fmt: skip
+        # The loop's formulas: run as Python (`formulas`) or, when numba is there and the
+        # run may use it, compiled from the same source (`kernels`): tiny numpy operations
+        # from Python cost several µs each.
+        self.f = f
         self.robot_terms = robot.terms
         # The method's solve through the gate: a checked (θ̈, ns, iterations, residual, state).
         self.solve = Gate(method, data.n, rec.k_state, who)
@@ -153,12 +161,12 @@ class PythonStepper:
         rdd = np.empty(d.m)
         if d.bounded:
             lo, hi = np.empty(d.n), np.empty(d.n)
-            formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars,
+            self.f.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars,
                               rdd, lo, hi)  # fmt: skip
             return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, lo, hi, ts, elapsed,
                                x[: d.n], x[d.n :])  # fmt: skip
         s = self._scratch
-        formulas.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars, rdd,
+        self.f.assemble(x, terms.jacobian, terms.jdot_qd, err, vd, ad, d.edges, d.scalars, rdd,
                           s, s)  # fmt: skip
         return StepProblem(terms.inertia, terms.bias, terms.jacobian, rdd, None, None, ts, elapsed,
                            x[: d.n], x[d.n :])  # fmt: skip
@@ -188,7 +196,7 @@ class PythonStepper:
             terms = self.robot_terms(xk[:n], xk[n:], False)
             t0 = _clock()
             if d.rcond2:
-                check_rank(terms.jacobian, d.rcond2, d.threshold)
+                check_rank(terms.jacobian, d.rcond2, d.threshold, self.f)
             prob = self.problem(xk, terms, d.t_list[k], 0.0 if k == 0 else d.dt, d.pos_d[k],
                                 d.vel_d[k], d.acc_d[k])  # fmt: skip
             sol, t1 = self._solve_timed(k, prob, t0)
@@ -198,8 +206,8 @@ class PythonStepper:
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
         if d.euler or k == d.steps:
-            code = formulas.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
-        elif not formulas.finite(qdd):
+            code = self.f.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
+        elif not self.f.finite(qdd):
             code = NONFINITE_QDD
         else:
             code = self._rk4(k, xk, qdd)
@@ -216,7 +224,7 @@ class PythonStepper:
         XS[0], ACC[0] = xk, qdd
         t_mid = d.t_list[k] + 0.5 * h
         for s in (1, 2, 3):
-            formulas.rk4_stage_state(s - 1, XS, ACC, h)
+            self.f.rk4_stage_state(s - 1, XS, ACC, h)
             row, half, frac = formulas.rk4_stage_row(s, k)
             pos, vel, acc = d.mid if half else (d.pos_d, d.vel_d, d.acc_d)
             xs = XS[s]
@@ -228,7 +236,7 @@ class PythonStepper:
             except Exception as exc:  # step k's records stand; the run ends here
                 raise stop_of(exc, d.t_list[k], k) from None
             ACC[s] = out
-        return 0 if formulas.rk4_combine(XS, ACC, h, self.rec.X[k + 1]) else NONFINITE_STATE
+        return 0 if self.f.rk4_combine(XS, ACC, h, self.rec.X[k + 1]) else NONFINITE_STATE
 
 
 class HybridStepper(PythonStepper):
@@ -241,9 +249,10 @@ class HybridStepper(PythonStepper):
     loop = "hybrid"
 
     def __init__(self, robot, method, data, rec, profile, kernels, who: str = "method"):
-        super().__init__(robot, method, data, rec, profile, who)
+        super().__init__(robot, method, data, rec, profile, who, kernels)
         self.k = kernels
         self.off = False
+        self.steps = 0  # steps it committed with its kernels
 
     def step(self, k: int) -> bool:
         d, rec, prof, kern = self.data, self.rec, self.profile, self.k
@@ -290,6 +299,7 @@ class HybridStepper(PythonStepper):
         rec.diagnostics(k, sol, t1 - t0)
         if prof is not None:
             prof[k, 4] = _clock()
+        self.steps += not self.off
         if code:
             raise diverged(code, k, d)
         return True
@@ -311,8 +321,8 @@ class CompiledStepper:
     loop = "compiled"
 
     def __init__(self, robot: Robot, data: LoopData, rec: Recorder, profile,
-                 compiled: CompiledStep, kernels):  # fmt: skip
-        self.data, self.rec, self.profile, self.c = data, rec, profile, compiled
+                 compiled: CompiledStep, kernels, who: str = "method"):  # fmt: skip
+        self.data, self.rec, self.profile, self.c, self.who = data, rec, profile, compiled, who
         self.robot_data, self.pinocchio_pass = robot.data, robot.pinocchio_pass
         by_id = isinstance(compiled.kernel, int | np.integer)
         self.fused = kernels.fused_step if by_id else kernels.fused_step_any
@@ -329,9 +339,18 @@ class CompiledStepper:
         self.off = False
         self.steps = 0  # compiled steps handed back
 
-    def hand_back(self) -> None:
-        """Give the method its state after the compiled steps since the last `load`."""
-        self.c.store(self.pending)
+    def hand_back(self, k: int = -1) -> None:
+        """Give the method its state after the compiled steps since the last `load`.
+
+        Raises:
+            Stop: The plug-in's `store` raised (its run ends; step k's time).
+        """
+        try:
+            self.c.store(self.pending)
+        except Exception as exc:  # a plug-in's bug costs its own row
+            t = self.data.t_list[max(k, 0)]
+            raise Stop(Status.ERROR, f"{self.who}: CompiledStep.store raised "
+                       f"{type(exc).__name__}: {exc}", t, k - 1) from None  # fmt: skip
         self.steps += self.pending
         self.pending, self.loaded = 0, False
 
@@ -339,12 +358,16 @@ class CompiledStepper:
         d, rec, prof, c = self.data, self.rec, self.profile, self.c
         if not k or k == d.k_unreachable:
             if self.loaded:
-                self.hand_back()
+                self.hand_back(k)
             return False
         if prof is not None:
             prof[k, 0] = _clock()
         if not self.loaded:
-            c.load()
+            try:
+                c.load()
+            except Exception as exc:  # a plug-in's bug costs its own row
+                why = f"{self.who}: CompiledStep.load raised {type(exc).__name__}: {exc}"
+                raise Stop(Status.ERROR, why, d.t_list[k], k - 1) from None
             self.loaded = True
         n, X = d.n, rec.X
         xk = X[k]
@@ -366,7 +389,7 @@ class CompiledStepper:
             code, t1 = 1, _clock()
             self.off = True
         if code:
-            self.hand_back()
+            self.hand_back(k)
             return False
         if self.shared_clock:  # θ̈ ready inside the kernel
             assembled, solved = int(self.stamps[0]), int(self.stamps[1])
