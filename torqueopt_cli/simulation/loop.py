@@ -62,12 +62,13 @@ def simulate(
         profile: Optional int64 array (steps + 1, 5) filled with perf_counter_ns
             at the start of each step, after the robot terms, after assembly,
             after the solve and after integration (for ``torqueopt bench``; a
-            compiled step has one stamp for assembly, solve and integration).
+            compiled step stamps assembly and solve inside its kernel call).
         use_compiled: Use a compiled stepper for a position task: when the method
             has a kernel (`Method.compiled_step`), each step is the Pinocchio pass
-            from Python plus one kernel call (with rk4, one per stage), and its
-            ``solve_time_ns`` is that call's (stage 1's); other methods with euler
-            get compiled assembly and update around their `solve` ("hybrid").
+            from Python plus one kernel call (with rk4, one per stage); other methods
+            with euler get compiled assembly and update around their `solve`
+            ("hybrid"). Every stepper records the same solve-time span
+            (`steppers.SOLVE_SPAN`).
             False: every step on the Python stepper (the tests compare the two).
         label: The method's row label, naming it in failure messages (default: its name).
 

@@ -348,7 +348,7 @@ class CompiledStepper:
         try:
             self.c.store(self.pending)
         except Exception as exc:  # a plug-in's bug costs its own row
-            t = self.data.t_list[max(k, 0)]
+            t = self.data.t_list[min(max(k, 0), self.data.steps)]
             raise Stop(Status.ERROR, f"{self.who}: CompiledStep.store raised "
                        f"{type(exc).__name__}: {exc}", t, k - 1) from None  # fmt: skip
         self.steps += self.pending
