@@ -19,7 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import interrupts
-from .exceptions import ResultsError, TorqueoptError
+from .exceptions import TorqueoptError
 from .reports import format_sig
 
 app = typer.Typer(
@@ -309,16 +309,15 @@ def bench(
     from .results import atomic_write_text
     from .runner import check_memory, make_plan, run_size
 
-    for target in (csv, json_out):  # before the benchmark runs: a bad path fails at once
-        if target is not None:
-            check_output_file(target)
     path = config or CONFIG_DIR / "line_limits.toml"
-    outputs = [p for p in (csv, json_out) if p is not None]
-    for p in outputs:  # never over the config being timed, nor over each other
-        if Path(p).resolve() == Path(path).resolve():
-            raise ResultsError(str(p), "is the config being benchmarked; choose another file")
-    if len(outputs) == 2 and Path(csv).resolve() == Path(json_out).resolve():
-        raise ResultsError(str(json_out), "--csv and --json name the same file")
+    # Before the benchmark runs (a bad path fails at once): never over the config being
+    # timed, nor --json over --csv.
+    avoid = {Path(path): "the config being benchmarked"}
+    if csv is not None:
+        check_output_file(csv, avoid)
+        avoid[Path(csv)] = "the --csv file too (--csv and --json name the same file)"
+    if json_out is not None:
+        check_output_file(json_out, avoid)
     plan = make_plan(load_config(path))
     if smoke:
         steps = steps or 300

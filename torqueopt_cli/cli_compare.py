@@ -33,16 +33,10 @@ def _split(values: list[str] | None) -> list[str] | None:
     return [part.strip() for v in values for part in v.split(",") if part.strip()]
 
 
-def _refuse_overwriting(target: Path, results: Path) -> None:
-    """Refuse an output file that is one of the results' own files.
-
-    Raises:
-        CompareError: `target` is the summary or metadata being read.
-    """
+def _read_files(results: Path) -> list[Path]:
+    """The files `compare` reads of one results directory (or summary file)."""
     folder = results if results.is_dir() else results.parent
-    own = [folder / "summary.csv", folder / "metadata.json", results]
-    if any(target.resolve() == p.resolve() for p in own):
-        raise CompareError(f"{target}: is a file of the results being compared; choose another")
+    return [folder / "summary.csv", folder / "metadata.json", results]
 
 
 @app.command()
@@ -122,16 +116,17 @@ def compare(
                 f"--plot: {plot}: unsupported file type '{plot.suffix}' "
                 f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
             )
-    outputs = [p for p in (output, plot) if p is not None]
-    for target in outputs:  # before reading anything: a bad path fails at once
-        check_output_file(target)
+    paths = expand_results(results)
+    # Before reading anything (a bad path fails at once), never over a file it reads.
+    avoid = {f: "a file of the results being compared" for p in paths for f in _read_files(p)}
+    for target in (output, plot):
+        if target is not None:
+            check_output_file(target, avoid)
     summaries, metas = [], []
-    for path in expand_results(results):
+    for path in paths:
         frame, meta = read_summary(path)
         summaries.append((str(path), frame))
         metas.append((str(path), meta))
-        for target in outputs:
-            _refuse_overwriting(target, Path(path))
     frame = combine(summaries)
     warning = version_warning(metas)
     if warning:

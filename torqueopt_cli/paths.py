@@ -124,19 +124,24 @@ def make_dir(folder: str | Path) -> Path:
     return folder
 
 
-def check_output_file(path: str | Path) -> Path:
+def check_output_file(path: str | Path, avoid: dict[Path, str] | None = None) -> Path:
     """Check, before any work, that a file can be written at a user-given `path`.
 
     Args:
         path: Where the user asked for a file (``compare -o``, ``--plot``, ``--csv``…).
+        avoid: Files the command reads or writes otherwise, each with what it is (e.g.
+            ``"the config being benchmarked"``): `path` may be none of them.
 
     Raises:
-        ResultsError: `path` is a folder, a part of it is a file, or its nearest
-            existing folder is not writable.
+        ResultsError: `path` is a folder, one of `avoid`, a part of it is a file, or its
+            nearest existing folder is not writable.
     """
     path = Path(path)
     if path.is_dir():
         raise ResultsError(str(path), "is a folder; give a file name")
+    for other, what in (avoid or {}).items():
+        if path.resolve() == Path(other).resolve():
+            raise ResultsError(str(path), f"is {what}; choose another")
     existing = _first_existing(path.parent)
     if not existing.is_dir():
         raise ResultsError(str(path), f"cannot write: {existing} is not a folder")
