@@ -17,6 +17,24 @@ def puma():
     return load_robot("puma560")
 
 
+#: A run long enough to be stopped part-way (2 scenarios × 2 methods, 200 steps each).
+LONG = """
+name = "long"
+[simulation]
+dt = 1e-3
+duration = 0.2
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.3 }
+[[scenarios]]
+name = "circle"
+trajectory = { kind = "circle", radius = 0.1 }
+[[methods]]
+name = "pseudoinverse"
+[[methods]]
+name = "qp:daqp"
+"""
+
 #: The smallest useful config (one short line, one method): tests derive theirs from it.
 TINY = {
     "name": "tiny",
@@ -33,6 +51,19 @@ def tiny(**changes) -> dict:
     data = copy.deepcopy(TINY)
     data.update(changes)
     return {k: v for k, v in data.items() if v is not None}
+
+
+def one_error_line(result, *fragments) -> str:
+    """The single `error: …` line of a refused command (exit 2, no traceback, not an
+    internal error), holding every fragment."""
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: ") and "internal error" not in lines[0], lines[0]
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
 
 
 def random_state(robot, rng, speed=1.0):

@@ -13,6 +13,7 @@ import textwrap
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli import reports
@@ -420,16 +421,6 @@ def test_plot(results, tmp_path):
 # --------------------------------------------------------------------------- errors
 
 
-def assert_one_line_error(res, *fragments):
-    assert res.exit_code == 2, res.output
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("error: ")
-    assert "Traceback" not in res.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-
-
 def copy_results(results, tmp_path, name="copy"):
     target = tmp_path / name
     shutil.copytree(results, target)
@@ -440,7 +431,7 @@ def test_missing_column(results, tmp_path):
     bad = copy_results(results, tmp_path)
     frame = pd.read_csv(bad / "summary.csv").drop(columns=["torque_cost"])
     frame.to_csv(bad / "summary.csv", index=False)
-    assert_one_line_error(compare(bad), "summary.csv", "'torque_cost'")
+    one_error_line(compare(bad), "summary.csv", "'torque_cost'")
 
 
 def test_non_numeric_value(results, tmp_path):
@@ -451,11 +442,11 @@ def test_non_numeric_value(results, tmp_path):
     cells[header.index("solve_time_median_us")] = "fast"
     text[2] = ",".join(cells)
     (bad / "summary.csv").write_text("\n".join(text) + "\n", encoding="utf-8")
-    assert_one_line_error(compare(bad), "summary.csv", "'solve_time_median_us'", "row 2")
+    one_error_line(compare(bad), "summary.csv", "'solve_time_median_us'", "row 2")
 
 
 def test_missing_directory(tmp_path):
-    assert_one_line_error(compare(tmp_path / "nowhere"), "nowhere", "no summary.csv")
+    one_error_line(compare(tmp_path / "nowhere"), "nowhere", "no summary.csv")
 
 
 def test_wrong_schema_version(results, tmp_path):
@@ -463,11 +454,11 @@ def test_wrong_schema_version(results, tmp_path):
     meta = json.loads((bad / "metadata.json").read_text(encoding="utf-8"))
     meta["schema_version"] = 99
     (bad / "metadata.json").write_text(json.dumps(meta), encoding="utf-8")
-    assert_one_line_error(compare(bad), "metadata.json", "schema version 99")
+    one_error_line(compare(bad), "metadata.json", "schema version 99")
 
 
 def test_same_run_twice(results):
-    assert_one_line_error(compare(results, results), "line / pseudoinverse", "also in")
+    one_error_line(compare(results, results), "line / pseudoinverse", "also in")
 
 
 @pytest.mark.parametrize(
@@ -483,7 +474,7 @@ def test_same_run_twice(results):
     ],
 )
 def test_bad_requests(results, args, fragments):
-    assert_one_line_error(compare(results, *args), *fragments)
+    one_error_line(compare(results, *args), *fragments)
 
 
 def test_mixed_versions_warn_once(results, tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import tomli_w
-from conftest import tiny
+from conftest import one_error_line, tiny
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
@@ -20,17 +20,10 @@ def _write(tmp_path, data, filename="c.toml"):
     return path
 
 
-def _error(result) -> str:
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    return lines[0]
-
-
 def test_a_run_of_no_step_is_refused(tmp_path):
     # duration < dt/2 ran 0 steps with status ok and every error 0.
     path = _write(tmp_path, tiny(simulation={"dt": 1e-3, "duration": 1e-4}))
-    line = _error(runner.invoke(app, ["validate", str(path)]))
+    line = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert "simulation.duration" in line and "no step would run" in line
 
 
@@ -38,7 +31,7 @@ def test_a_trajectory_shorter_than_a_step_is_refused(tmp_path):
     # 1e-200 s divided by zero in the timing law (internal error).
     data = tiny(simulation={"dt": 1e-3, "duration": 0.01})
     data["scenarios"][0]["trajectory"]["duration"] = 1e-200
-    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
     assert "trajectory.duration" in line and "control period" in line
 
 
@@ -54,7 +47,7 @@ def test_a_huge_direction_is_still_a_direction():
 
 def test_a_label_may_not_be_another_methods_name(tmp_path):
     data = tiny(methods=[{"name": "null_space", "label": "pseudoinverse"}])
-    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
     assert "methods[0].label" in line and "another method" in line
     data = tiny(methods=[{"name": "null_space", "label": "null_space"}])  # its own: fine
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
@@ -63,17 +56,21 @@ def test_a_label_may_not_be_another_methods_name(tmp_path):
 def test_bench_never_writes_over_its_config(tmp_path):
     path = _write(tmp_path, tiny())
     before = path.read_text()
-    line = _error(runner.invoke(app, ["bench", str(path), "--steps", "5", "--csv", str(path)]))
+    line = one_error_line(
+        runner.invoke(app, ["bench", str(path), "--steps", "5", "--csv", str(path)])
+    )
     assert "config being benchmarked" in line and path.read_text() == before
     out = tmp_path / "x.out"
     args = ["bench", str(path), "--steps", "5", "--csv", str(out), "--json", str(out)]
-    assert "same file" in _error(runner.invoke(app, args)) and not out.exists()
+    assert "same file" in one_error_line(runner.invoke(app, args)) and not out.exists()
 
 
 @pytest.mark.parametrize("stem", ["a[b]c", "tab\there", "x[link=javascript:x]y"])
 def test_a_file_stem_name_has_the_charset_of_name(tmp_path, stem):
     data = tiny(name=None)
-    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data, f"{stem}.toml"))]))
+    line = one_error_line(
+        runner.invoke(app, ["validate", str(_write(tmp_path, data, f"{stem}.toml"))])
+    )
     assert "set `name`" in line
 
 
@@ -93,10 +90,10 @@ QP_BACKENDS = [
 
 
 @pytest.mark.parametrize("name", QP_BACKENDS)
-def test_a_misspelt_solver_option_is_a_config_error(tmp_path, name):
+def test_a_misspelt_solver_option_is_a_configone_error_line(tmp_path, name):
     # validate said ok; each run then failed at its first step (HiGHS: silently ignored).
     data = tiny(methods=[{"name": name, "solver_options": {"eps_absolute_typo": 1e-3}}])
-    line = _error(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
     assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
 
 

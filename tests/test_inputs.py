@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli import methods
@@ -47,14 +48,6 @@ def _config(tmp_path, text, name="cfg.toml"):
     return path
 
 
-def _one_line_error(result) -> str:
-    """The single stderr line of a refused command (exit 2)."""
-    assert result.exit_code == 2, result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in result.output, result.stderr
-    return lines[0]
-
-
 # --------------------------------------------------------------------------- §4 strict values
 
 STRICT_BAD = [
@@ -85,7 +78,7 @@ STRICT_BAD = [
 @pytest.mark.parametrize(("method", "line", "where", "reason"), STRICT_BAD)
 def test_method_settings_are_strict(tmp_path, method, line, where, reason):
     path = _config(tmp_path, TINY + f"[[methods]]\nname = '{method}'\n{line}\n")
-    error = _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    error = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert f"{path}: {where}:" in error and reason in error
 
 
@@ -99,13 +92,13 @@ def test_method_settings_are_strict(tmp_path, method, line, where, reason):
 )
 def test_top_level_values_are_strict_too(tmp_path, line, where):
     path = _config(tmp_path, line + "\n" + TINY + "[[methods]]\nname = 'pseudoinverse'\n")
-    assert f"{path}: {where}:" in _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    assert f"{path}: {where}:" in one_error_line(runner.invoke(app, ["validate", str(path)]))
 
 
 def test_scenario_override_values_are_strict(tmp_path):
     text = TINY.replace("duration = 0.1 }", "duration = 0.1 }\nsimulation = { timeseries = 1 }")
     path = _config(tmp_path, text + "[[methods]]\nname = 'pseudoinverse'\n")
-    error = _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    error = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert "scenarios[0].simulation: timeseries" in error and "valid boolean" in error
 
 
@@ -139,7 +132,7 @@ class _Plugin(InertiaWeightedPseudoinverse):
 def test_plugin_settings_are_strict(tmp_path, monkeypatch, line, where):
     monkeypatch.setitem(methods.METHODS, "strict_plugin", _Plugin)
     path = _config(tmp_path, TINY + f"[[methods]]\nname = 'strict_plugin'\n{line}\n")
-    assert f"methods[0].{where}:" in _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    assert f"methods[0].{where}:" in one_error_line(runner.invoke(app, ["validate", str(path)]))
 
 
 def test_sweep_method_grids_are_validated_the_same_way(tmp_path):
@@ -152,7 +145,7 @@ def test_sweep_method_grids_are_validated_the_same_way(tmp_path):
     for command in ("validate", "sweep"):
         extra = ["-o", str(tmp_path / "o"), "-j", "1"] if command == "sweep" else []
         args = [command, str(path), *extra]
-        error = _one_line_error(runner.invoke(app, args))
+        error = one_error_line(runner.invoke(app, args))
         assert "methods.dual_network.warm_start=yes" in error
         assert "methods[0].warm_start: input should be a valid boolean" in error
     assert not (tmp_path / "o").exists()
@@ -527,7 +520,7 @@ def test_a_robot_with_too_few_joints_is_refused_at_validation(tmp_path, joints, 
                     + "[sweep.grid]\n'feedback.kp' = [0, 1]\n", "sweep.toml")  # fmt: skip
     for args in (["validate", str(path)], ["run", str(path), "-o", str(tmp_path / "o")],
                  ["validate", str(sweep)]):  # fmt: skip
-        error = _one_line_error(runner.invoke(app, args))
+        error = one_error_line(runner.invoke(app, args))
         assert f"{args[1]}: robot.name: robot 'arm' {expected}" in error
     assert not (tmp_path / "o").exists()
 
@@ -575,7 +568,7 @@ def test_the_step_cap_holds_for_the_effective_duration(
     """1e6 s at dt = 1e-4 s: refused whether the duration is set or the trajectory's."""
     path = _config(tmp_path, LONG.format(duration=duration, trajectory=trajectory))
     for args in (["validate", str(path)], ["run", str(path), "-o", str(tmp_path / "o")]):
-        error = _one_line_error(runner.invoke(app, args))
+        error = one_error_line(runner.invoke(app, args))
         assert f"scenarios[0].{field}: 1e+06 s at dt = 0.0001 s is 1e+10 control steps" in error
         assert "above the cap of 5e+07 per run" in error
     assert not (tmp_path / "o").exists()
@@ -584,7 +577,7 @@ def test_the_step_cap_holds_for_the_effective_duration(
 def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation):
     """1e300 s at dt = 1e-300 s: duration/dt is inf, still one line (not an OverflowError)."""
     text = LONG.format(duration="", trajectory="1e300").replace("dt = 1e-4", "dt = 1e-300")
-    error = _one_line_error(runner.invoke(app, ["validate", str(_config(tmp_path, text))]))
+    error = one_error_line(runner.invoke(app, ["validate", str(_config(tmp_path, text))]))
     assert "is inf control steps, above the cap" in error
 
 
@@ -592,16 +585,16 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_sim
     """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~205 GB with time series."""
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
     out = tmp_path / "o"
-    error = _one_line_error(runner.invoke(app, ["run", str(path), "-o", str(out)]))
+    error = one_error_line(runner.invoke(app, ["run", str(path), "-o", str(out)]))
     assert "scenarios.long × pseudoinverse: its records need ~205 GB" in error
     assert "raise the limit with --max-memory GB" in error and "--no-timeseries" in error
-    error = _one_line_error(
+    error = one_error_line(
         runner.invoke(app, ["run", str(path), "-o", str(out), "--no-timeseries",
                             "--max-memory", "40"])
     )  # fmt: skip
     assert "need ~48.6 GB, above the memory limit of 40 GB (--max-memory)" in error
     assert "--no-timeseries" not in error
-    error = _one_line_error(runner.invoke(app, ["validate", str(path), "--max-memory", "100"]))
+    error = one_error_line(runner.invoke(app, ["validate", str(path), "--max-memory", "100"]))
     assert "~205 GB, above the memory limit of 100 GB" in error
     result = runner.invoke(app, ["validate", str(path), "--max-memory", "300"])
     assert result.exit_code == 0, result.output
@@ -620,7 +613,7 @@ def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
     assert len(sizes) == 2 and sizes[0] == sizes[1]
     limit_gb = 1.5 * sizes[0] / 1e9  # one run fits, not two
     args = ["run", str(path), "-o", str(tmp_path / "o"), "--no-timeseries"]
-    error = _one_line_error(runner.invoke(app, [*args, "-j", "2", "--max-memory", str(limit_gb)]))
+    error = one_error_line(runner.invoke(app, [*args, "-j", "2", "--max-memory", str(limit_gb)]))
     assert "2 runs at once (--jobs 2) need ~" in error
     assert "run at most 1 at once (--jobs 1)" in error
     monkeypatch.setattr(runner_module.os, "cpu_count", lambda: 8)
@@ -681,9 +674,9 @@ def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
     out = tmp_path / "sw"
     monkeypatch.setattr(sweep_exec, "run_payload", None)  # a case that ran would fail loudly
     args = ["sweep", str(path), "-o", str(out), "-j", "2", "--max-memory", "4"]  # 2.4 GB each
-    error = _one_line_error(runner.invoke(app, args))
+    error = one_error_line(runner.invoke(app, args))
     assert "2 runs at once (--jobs 2) need ~" in error and "(--jobs 1)" in error
-    error = _one_line_error(runner.invoke(app, [*args[:-2], "--max-memory", "1", "--timeseries"]))
+    error = one_error_line(runner.invoke(app, [*args[:-2], "--max-memory", "1", "--timeseries"]))
     assert "its records need ~" in error and "leave out --timeseries" in error
     assert not (out / "cases").exists() or not any((out / "cases").iterdir())
 
@@ -709,7 +702,7 @@ def test_a_huge_sweep_is_refused_before_it_is_planned(tmp_path, monkeypatch):
     methods_text = "[[methods]]\nname = 'pseudoinverse'\n[[methods]]\nname = 'null_space'\n"
     path = _config(tmp_path, TINY + methods_text + "[sweep.grid]\n" + HUGE_GRID)
     for args in (["validate", str(path)], ["sweep", str(path), "-o", str(tmp_path / "o")]):
-        error = _one_line_error(runner.invoke(app, args))
+        error = one_error_line(runner.invoke(app, args))
         assert "sweep: 2000000 cases (1000000 grid points × 1 scenarios × 2 method rows), " in (
             error
         )
@@ -717,7 +710,7 @@ def test_a_huge_sweep_is_refused_before_it_is_planned(tmp_path, monkeypatch):
     assert not (tmp_path / "o").exists()
     random = "[sweep.random]\ncount = 1000000\n"
     path = _config(tmp_path, "[simulation]\ndt = 0.05\n" + methods_text + random, "r.toml")
-    error = _one_line_error(runner.invoke(app, ["validate", str(path)]))
+    error = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert "2000000 cases (1 grid points × 1000000 scenarios × 2 method rows)" in error
 
 
@@ -726,13 +719,13 @@ def test_max_cases_is_the_sweeps_own_setting(tmp_path):
     text = TINY + "[[methods]]\nname = 'pseudoinverse'\n[[methods]]\nname = 'null_space'\n"
     path = _config(tmp_path, text + grid.format(cap=3))
     assert "4 cases (2 grid points × 1 scenarios × 2 method rows), above max_cases = 3" in (
-        _one_line_error(runner.invoke(app, ["validate", str(path)]))
+        one_error_line(runner.invoke(app, ["validate", str(path)]))
     )
     path = _config(tmp_path, text + grid.format(cap=4))
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 0 and "4 cases" in result.stdout, result.output
     path = _config(tmp_path, text + grid.format(cap="4.0"))
-    assert "sweep.max_cases: input should be a valid integer" in _one_line_error(
+    assert "sweep.max_cases: input should be a valid integer" in one_error_line(
         runner.invoke(app, ["validate", str(path)])
     )
 
@@ -858,7 +851,7 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
 
 def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
-    error = _one_line_error(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
+    error = one_error_line(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
     assert "scenarios.long × pseudoinverse: its records need ~50.2 GB" in error
 
 

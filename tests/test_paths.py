@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import one_error_line
 from hypothesis import given
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -48,16 +49,6 @@ needs_non_root = pytest.mark.skipif(AS_ROOT, reason="root ignores file permissio
 
 def invoke(*args):
     return runner.invoke(app, [str(a) for a in args])
-
-
-def assert_one_line_error(res, *fragments):
-    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("error: ") and "internal error" not in lines[0], lines[0]
-    assert "Traceback" not in res.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
 
 
 def files_under(root: Path) -> set[Path]:
@@ -174,12 +165,12 @@ def test_plot_refuses_a_figures_link_that_leads_out_of_the_results(results, tmp_
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (res / "figures").symlink_to(elsewhere, target_is_directory=True)
-    assert_one_line_error(invoke("plot", res), "figures", "resolves outside")
+    one_error_line(invoke("plot", res), "figures", "resolves outside")
     assert not list(elsewhere.iterdir())
     (res / "figures").unlink()
     (res / "figures").mkdir()
     (res / "figures" / "line_path.png").symlink_to(elsewhere / "line_path.png")
-    assert_one_line_error(invoke("plot", res, "--format", "png"), "line_path.png", "outside")
+    one_error_line(invoke("plot", res, "--format", "png"), "line_path.png", "outside")
     assert not list(elsewhere.iterdir())
 
 
@@ -187,7 +178,7 @@ def test_timeseries_names_of_two_runs_never_collide(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(SMALL + '[[methods]]\nname = "pseudoinverse"\nlabel = "qp-daqp"\n')
     res = invoke("run", cfg, "--out", tmp_path / "r", "-q")
-    assert_one_line_error(res, "qp:daqp", "qp-daqp", "same time series file")
+    one_error_line(res, "qp:daqp", "qp-daqp", "same time series file")
     assert not (tmp_path / "r").exists()
 
 
@@ -295,7 +286,7 @@ def _unwritable_cases(tmp_path: Path, results: Path):
 
 def test_unwritable_outputs_are_one_line_errors(results, tmp_path):
     for args, fragments in _unwritable_cases(tmp_path, results):
-        assert_one_line_error(invoke(*args), *fragments)
+        one_error_line(invoke(*args), *fragments)
 
 
 @needs_non_root
@@ -306,7 +297,7 @@ def test_read_only_outputs_are_one_line_errors(results, tmp_path):
     try:
         for args in (["compare", results, "-o", ro / "t.md"], ["plot", results, "--out", ro / "f"],
                      ["bench", "--smoke", "--csv", ro / "b.csv"]):  # fmt: skip
-            assert_one_line_error(invoke(*args), str(ro), "Permission denied")
+            one_error_line(invoke(*args), str(ro), "Permission denied")
     finally:
         ro.chmod(0o755)
 
@@ -315,7 +306,7 @@ def test_compare_never_overwrites_the_results_it_reads(results, tmp_path):
     res = copy_of(results, tmp_path)
     before = (res / "summary.csv").read_bytes()
     result = invoke("compare", res, "-f", "csv", "-o", res / "summary.csv")
-    assert_one_line_error(result, "summary.csv", "results being compared")
+    one_error_line(result, "summary.csv", "results being compared")
     assert (res / "summary.csv").read_bytes() == before
 
 
@@ -435,7 +426,7 @@ def test_malformed_metadata_is_a_one_line_error(results, tmp_path, text, fragmen
     res = copy_of(results, tmp_path)
     (res / "metadata.json").write_text(text)
     for command in ("compare", "plot", "sweep-report"):
-        assert_one_line_error(invoke(command, res), "metadata.json", *fragments)
+        one_error_line(invoke(command, res), "metadata.json", *fragments)
 
 
 @pytest.mark.parametrize(
@@ -460,7 +451,7 @@ def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column
     res = copy_of(results, tmp_path)
     edit_summary(res, 1, column, value)
     for command in ("compare", "plot", "sweep-report"):
-        assert_one_line_error(invoke(command, res), "summary.csv", f"'{column}' row 2", fragment)
+        one_error_line(invoke(command, res), "summary.csv", f"'{column}' row 2", fragment)
 
 
 def test_a_negative_limit_margin_is_a_value(results, tmp_path):
@@ -516,13 +507,13 @@ def test_malformed_time_series_are_one_line_errors(results, tmp_path, edit, frag
     res = copy_of(results, tmp_path)
     path = res / "timeseries" / "line__qp-daqp.csv"
     path.write_text(edit(path.read_text()))
-    assert_one_line_error(invoke("plot", res), "line__qp-daqp.csv", fragment)
+    one_error_line(invoke("plot", res), "line__qp-daqp.csv", fragment)
 
 
 def test_binary_time_series_is_a_one_line_error(results, tmp_path):
     res = copy_of(results, tmp_path)
     (res / "timeseries" / "line__qp-daqp.csv").write_bytes(b"\xff\xfe\x00\x81garbage")
-    assert_one_line_error(invoke("plot", res), "line__qp-daqp.csv", "not a readable CSV")
+    one_error_line(invoke("plot", res), "line__qp-daqp.csv", "not a readable CSV")
 
 
 @pytest.mark.parametrize(
@@ -537,7 +528,7 @@ def test_binary_time_series_is_a_one_line_error(results, tmp_path):
 def test_malformed_config_toml_in_results_is_a_one_line_error(results, tmp_path, text, fragment):
     res = copy_of(results, tmp_path)
     (res / "config.toml").write_text(text)
-    assert_one_line_error(invoke("plot", res), "config.toml", fragment)
+    one_error_line(invoke("plot", res), "config.toml", fragment)
 
 
 @needs_non_root
@@ -549,7 +540,7 @@ def test_unreadable_results_are_one_line_errors(results, tmp_path):
     locked.chmod(0o000)
     try:
         for command in ("compare", "plot", "sweep-report"):
-            assert_one_line_error(invoke(command, locked / "res"), "Permission denied")
+            one_error_line(invoke(command, locked / "res"), "Permission denied")
     finally:
         locked.chmod(0o755)
 
@@ -590,4 +581,4 @@ def test_sweep_case_file_without_its_row_is_a_one_line_error(
     edit(data)
     case.write_text(json.dumps(data))
     result = invoke("sweep", cfg, "--out", out, "-q", "-j", "1", "--resume")
-    assert_one_line_error(result, case.name, fragment, "--resume")
+    one_error_line(result, case.name, fragment, "--resume")

@@ -5,13 +5,12 @@ from __future__ import annotations
 import copy
 import os
 import signal
-import textwrap
 
 import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
-from conftest import tiny
+from conftest import LONG, tiny
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -230,25 +229,6 @@ def test_strict_exit_code(tmp_path):
     result = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "b"), "-q", "--strict"])
     assert result.exit_code == 1
 
-
-LONG = textwrap.dedent(
-    """
-    name = "long"
-    [simulation]
-    dt = 1e-3
-    duration = 0.2
-    [[scenarios]]
-    name = "line"
-    trajectory = { kind = "line", length = 0.3 }
-    [[scenarios]]
-    name = "circle"
-    trajectory = { kind = "circle", radius = 0.1 }
-    [[methods]]
-    name = "pseudoinverse"
-    [[methods]]
-    name = "qp:daqp"
-    """
-)
 
 # Where the run is killed: while simulating (nothing written), after the first time series,
 # and with every file but the summary in place (the summary is written last).

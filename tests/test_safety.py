@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 import tomli_w
-from conftest import tiny
+from conftest import LONG, one_error_line, tiny
 from typer.testing import CliRunner
 
 from torqueopt_cli import interrupts, paper
@@ -42,13 +42,6 @@ def _config(tmp_path, filename="tiny.toml", **changes):
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
     return path
-
-
-def _one_error_line(result) -> str:
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    assert "Traceback" not in result.output
-    return lines[0]
 
 
 # --------------------------------------------------------------------------- names
@@ -80,7 +73,7 @@ def test_file_stem_used_as_name_must_be_safe(tmp_path, monkeypatch, filename):
     path = _config(tmp_path, filename, name=None)
     result = runner.invoke(app, ["run", str(path), "-q"])
     assert result.exit_code == 2
-    assert f"{path}: name: no `name` given" in _one_error_line(result)
+    assert f"{path}: name: no `name` given" in one_error_line(result)
 
 
 def test_dot_dot_name_with_force_wipes_nothing(tmp_path, monkeypatch):
@@ -92,7 +85,7 @@ def test_dot_dot_name_with_force_wipes_nothing(tmp_path, monkeypatch):
         path = _config(tmp_path, name=name)
         result = runner.invoke(app, ["run", str(path), "--force", "-q"])
         assert result.exit_code == 2
-        assert "name: must be a file or folder name" in _one_error_line(result)
+        assert "name: must be a file or folder name" in one_error_line(result)
     assert (tmp_path / "results" / "other" / "summary.csv").read_text() == "keep"
     assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["other"]
 
@@ -168,7 +161,7 @@ def test_force_refuses_a_folder_torqueopt_did_not_write(tmp_path, configs, comma
     before = _tree(project)
     result = runner.invoke(app, _write_args(command, configs, project, "--force"))
     assert result.exit_code == 2
-    line = _one_error_line(result)
+    line = one_error_line(result)
     assert "not a torqueopt results directory (no .torqueopt-results file)" in line
     assert _tree(project) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg", "project"]  # no leftovers
@@ -180,7 +173,7 @@ def test_force_refuses_a_file(tmp_path, configs, command):
     target.write_text("precious")
     result = runner.invoke(app, _write_args(command, configs, target, "--force"))
     assert result.exit_code == 2
-    assert "exists and is not a directory" in _one_error_line(result)
+    assert "exists and is not a directory" in one_error_line(result)
     assert target.read_text() == "precious"
 
 
@@ -205,11 +198,11 @@ def test_force_never_replaces_cwd_its_parents_or_home(tmp_path, configs, command
     for out, why in cases.items():
         result = runner.invoke(app, _write_args(command, configs, out, "--force"))
         assert result.exit_code == 2, (out, result.output)
-        assert f"{why}; torqueopt never writes results there" in _one_error_line(result)
+        assert f"{why}; torqueopt never writes results there" in one_error_line(result)
     monkeypatch.chdir(tmp_path)  # home is then no parent of the working directory
     result = runner.invoke(app, _write_args(command, configs, home, "--force"))
     assert result.exit_code == 2
-    assert "is the home directory" in _one_error_line(result)
+    assert "is the home directory" in one_error_line(result)
     assert _tree(tmp_path) == before
 
 
@@ -251,7 +244,7 @@ def test_results_without_marker_are_still_read_but_not_replaced(tmp_path, config
         runner.invoke(app, ["plot", str(out), "--format", "png", "--kind", "joints"]).exit_code == 0
     )
     result = runner.invoke(app, _write_args("run", configs, out, "--force"))
-    assert result.exit_code == 2 and "no .torqueopt-results file" in _one_error_line(result)
+    assert result.exit_code == 2 and "no .torqueopt-results file" in one_error_line(result)
 
 
 def test_committed_paper_results_carry_the_marker():
@@ -274,7 +267,7 @@ def test_out_under_a_regular_file_is_a_one_line_error(tmp_path, configs, command
     for out in (tmp_path / "file" / "res", tmp_path / "file" / "deeper" / "res"):
         result = runner.invoke(app, _write_args(command, configs, out))
         assert result.exit_code == 2
-        assert f"cannot be created: {tmp_path / 'file'} is not a directory" in _one_error_line(
+        assert f"cannot be created: {tmp_path / 'file'} is not a directory" in one_error_line(
             result
         )
     assert (tmp_path / "file").read_text() == "x"
@@ -292,7 +285,7 @@ def test_out_in_a_read_only_directory_is_a_one_line_error(tmp_path, configs, com
     finally:
         locked.chmod(0o700)
     assert result.exit_code == 2
-    assert f"cannot be created: {locked} is not writable" in _one_error_line(result)
+    assert f"cannot be created: {locked} is not writable" in one_error_line(result)
     assert not any(locked.iterdir())
 
 
@@ -360,21 +353,6 @@ def test_writer_lock_retries_when_its_file_was_replaced(tmp_path, monkeypatch):
             real(other.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
-LONG = """
-name = "long"
-[simulation]
-dt = 1e-3
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.3 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
 def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs, start_paused):
     config = tmp_path / "long.toml"
     config.write_text(LONG)
@@ -385,7 +363,7 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
     first = start_paused(args, *paused)
     second = runner.invoke(app, args)
     assert second.exit_code == 2
-    assert _one_error_line(second) == (
+    assert one_error_line(second) == (
         f"error: {out}: another torqueopt process is writing this results directory"
     )
     first.kill()
@@ -400,7 +378,7 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
         result = runner.invoke(app, _write_args(command, configs, out, "--force"))
         assert result.exit_code == 2
         assert "another torqueopt process is writing this results directory" in (
-            _one_error_line(result)
+            one_error_line(result)
         )
     assert _tree(out) == before
     first.kill()
@@ -416,7 +394,7 @@ def test_sweep_holds_the_lock_until_its_summary(tmp_path, configs, start_paused)
     for extra in (["--resume"], ["--force"]):
         result = runner.invoke(app, _write_args("sweep", configs, out, *extra))
         assert result.exit_code == 2
-        assert "another torqueopt process is writing" in _one_error_line(result)
+        assert "another torqueopt process is writing" in one_error_line(result)
     assert len(list((out / "cases").glob("*.json"))) == 1  # the paused sweep's case is kept
     proc.kill()
     proc.wait()
@@ -608,10 +586,10 @@ def test_resume_refuses_an_unmarked_folder_no_sweep_wrote(tmp_path, configs, fil
     before = _tree(tmp_path)
     result = runner.invoke(app, _write_args("sweep", configs, project, "--resume"))
     assert result.exit_code == 2, result.output
-    assert _one_error_line(result).startswith(f"error: {project}: ")
+    assert one_error_line(result).startswith(f"error: {project}: ")
     assert _tree(tmp_path) == before  # no marker planted: --force still refuses it
     result = runner.invoke(app, _write_args("sweep", configs, project, "--force"))
-    assert result.exit_code == 2 and "no .torqueopt-results file" in _one_error_line(result)
+    assert result.exit_code == 2 and "no .torqueopt-results file" in one_error_line(result)
     assert _tree(tmp_path) == before
 
 
@@ -639,7 +617,7 @@ def test_resume_refuses_the_sweep_of_another_config(tmp_path, configs, marked):
     before = _tree(tmp_path)
     result = runner.invoke(app, ["sweep", str(other), "--out", str(out), "-q", "--resume"])
     assert result.exit_code == 2, result.output
-    line = _one_error_line(result)
+    line = one_error_line(result)
     assert "'tinysweep'" in line and "'other'" in line and "another --out" in line
     assert _tree(tmp_path) == before
     # The same sweep with a grown grid resumes: only the new case runs.
@@ -662,6 +640,6 @@ def test_resume_never_writes_through_a_symlinked_subfolder(tmp_path, configs, su
     before = _tree(tmp_path)
     result = runner.invoke(app, _write_args("sweep", configs, out, "--resume", "--timeseries"))
     assert result.exit_code == 2, result.output
-    line = _one_error_line(result)
+    line = one_error_line(result)
     assert f"{out / sub}: " in line and "symbolic link" in line
     assert _tree(tmp_path) == before
