@@ -264,14 +264,16 @@ def compare(
         label: LaTeX ``\\label`` key.
 
     Returns:
-        The text ``torqueopt compare`` prints. Results that mix package versions or git
-        commits give a `UserWarning` (the CLI's ``warning:`` line).
+        The text ``torqueopt compare`` prints. Results from different machines (CPU
+        model or core count), or that mix package versions or git commits, give a
+        `UserWarning` each (the CLI's ``warning:`` lines).
 
     Raises:
         CompareError: Nothing to compare, an unknown format, layout, metric, scenario
             or baseline (messages name the CLI options: ``--metrics`` is `metrics` …).
         ResultsError: A malformed results folder, or a run present twice.
     """
+    from .machine import machine_warning, of_metadata, report_lines
     from .reports import combine, report, version_warning
     from .results import expand_results, read_summary
 
@@ -292,7 +294,10 @@ def compare(
             summaries.append((str(path), frame))
             metas.append((str(path), meta))
     frame = combine(summaries)
-    warning = version_warning(metas)
-    if warning:
-        warnings.warn(warning, UserWarning, stacklevel=2)
-    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label)
+    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
+                                                                        strict=True)]  # fmt: skip
+    for warning in (machine_warning(machines), version_warning(metas)):
+        if warning:
+            warnings.warn(warning, UserWarning, stacklevel=2)
+    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label,
+                  machines=report_lines(machines))  # fmt: skip

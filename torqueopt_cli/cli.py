@@ -382,6 +382,7 @@ def bench(
 
     from .bench import PARTS, bench_plan
     from .config import load_config
+    from .machine import current
     from .paper import CONFIG_DIR
     from .paths import check_output_file
     from .results import atomic_write_text
@@ -433,6 +434,7 @@ def bench(
             f"{r['real_time_factor']:.1f}",
         )  # fmt: skip
     out.print(table)
+    out.print(f"measured on {current().line()}", markup=False, highlight=False, soft_wrap=True)
     for r in rows:
         if "plant_median_us" in r:  # the [plant]'s forward dynamics beside one Pinocchio pass
             out.print(
@@ -592,4 +594,4 @@ def main() -> None:
 
 
 # Commands defined in their own modules register themselves on `app`.
-from . import cli_compare, cli_list, cli_paper, cli_sweep  # noqa: E402,F401
+from . import cli_compare, cli_export, cli_list, cli_paper, cli_sweep  # noqa: E402,F401

@@ -170,6 +170,7 @@ def compare(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
+    from .machine import machine_warning, of_metadata, report_lines
     from .paths import check_output_file
     from .reports import (
         combine,
@@ -208,7 +209,10 @@ def compare(
         metas.append((str(path), meta))
         setups.append((str(path), _setup(path, frame, meta)))
     frame = combine(summaries)
-    for warning in (version_warning(metas), setup_warning(setups)):
+    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
+                                                                        strict=True)]  # fmt: skip
+    warnings = (machine_warning(machines), version_warning(metas), setup_warning(setups))
+    for warning in warnings:
         if warning:
             err.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)
     text = report(
@@ -224,6 +228,7 @@ def compare(
         tabular_only=tabular_only,
         tie_rtol=tie_rtol,
         labels=labels,
+        machines=report_lines(machines),
     )
     figure = None
     if plot is not None:

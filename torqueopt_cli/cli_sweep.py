@@ -279,8 +279,9 @@ def sweep_report(
     ] = None,
 ) -> None:
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
+    from .machine import of_metadata
     from .paths import check_output_file
-    from .results import atomic_write_text
+    from .results import atomic_write_text, read_metadata
     from .sweep_store import check_by, read_sweep_summary, report_frame
 
     if csv is not None:
@@ -289,5 +290,9 @@ def sweep_report(
     keys = check_by(summary, [p.strip() for b in by or [] for p in b.split(",") if p.strip()])
     frame = report_frame(summary, keys)
     print_report(frame, keys)
+    meta_path = (results if results.is_dir() else results.parent) / "metadata.json"
+    meta = read_metadata(meta_path) if meta_path.is_file() else {}
+    out.print(f"measured on {of_metadata(meta, summary).line()}", markup=False,
+              highlight=False, soft_wrap=True)  # fmt: skip
     if csv is not None:
         atomic_write_text(csv, frame.to_csv(index=False, float_format="%.17g"))

@@ -43,7 +43,7 @@ from .results import atomic_write_text
 MARKER = ".torqueopt-results"
 MARKER_SCHEMA_VERSION = 1
 #: What wrote the directory.
-KINDS = ("run", "reproduce", "sweep")
+KINDS = ("run", "reproduce", "sweep", "export")
 #: The usual advice when a results directory exists.
 FORCE_HINT = "use --force to replace it"
 

@@ -1146,6 +1146,7 @@ def report(
     tabular_only: bool = False,
     tie_rtol: float = TIE_RTOL,
     labels: dict[str, str] | None = None,
+    machines: list[str] | None = None,
 ) -> str:
     """The whole comparison as text in one format.
 
@@ -1169,6 +1170,9 @@ def report(
         tabular_only: LaTeX: only the tabulars, for ``\\input`` (`render_latex`).
         tie_rtol: Relative tolerance of ties with the best value (all bold).
         labels: Names shown for methods in Markdown and LaTeX (CSV keeps the row labels).
+        machines: Where the figures were measured (`machine.report_lines`): a closing
+            line in Markdown, ``%`` comment lines in LaTeX (not in the tidy CSV, whose
+            every line is data).
 
     Raises:
         CompareError: Unknown metric, scenario or baseline, a layout that does not fit
@@ -1218,9 +1222,11 @@ def report(
         )
     tables = [main] if agg is None else [main, aggregate_table(agg, tie_rtol)]
     if fmt == "latex":
-        return render_latex(tables, caption, label, siunitx, tabular_only)
+        text = render_latex(tables, caption, label, siunitx, tabular_only)
+        return text + "".join(f"% measured on {latex_escape(m)}\n" for m in machines or [])
     parts = [render_markdown(main, caption)]
     parts += [render_markdown(t) for t in tables[1:]]
+    parts += [f"Measured on {markdown_escape(m)}.\n" for m in machines or []]
     return "\n".join(parts)
 
 

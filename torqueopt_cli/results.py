@@ -33,6 +33,7 @@ import pandas as pd
 
 from . import columns
 from .exceptions import ResultsError, Status
+from .machine import cpu_model
 from .paths import inside, make_dir, reading, safe_component
 
 #: The version of the results schema this torqueopt writes (``metadata.json``'s
@@ -79,6 +80,8 @@ METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "platform": ((str,), "operating system and kernel"),
     "machine": ((str,), "processor architecture"),
     "cpu_count": ((int, type(None)), "logical CPUs"),
+    "cpu_model": ((str,), "the CPU's model name (/proc/cpuinfo; absent in results written "
+                  "before it was recorded)"),
     "packages": ((dict,), "version of each installed distribution the results depend on "
                  "(torqueopt, its requirements and theirs, the QP backends, plug-ins)"),
     "config_name": ((str,), "the config's name"),
@@ -88,6 +91,8 @@ METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "cases": ((int,), "runs (scenario × method)"),
     "failed": ((int,), "runs whose status is not ok"),
     "sweep": ((dict,), "a sweep's grid and seed (`torqueopt sweep` only)"),
+    "export": ((dict,), "an export's step interval, method and problem count "
+               "(`torqueopt export-qps` only)"),
 }  # fmt: skip
 METADATA_TYPES: dict[str, tuple[type, ...]] = {k: t for k, (t, _) in METADATA_FIELDS.items()}
 #: Texts read as a missing number (pandas' defaults): a summary writes NaN as an empty field.
@@ -413,6 +418,7 @@ def metadata(config_digest: str, extra: dict[str, Any] | None = None) -> dict[st
         "platform": platform.platform(),
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
+        "cpu_model": cpu_model(),
         "packages": dict(package_versions()),
         **(extra or {}),
     }

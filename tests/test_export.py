@@ -1,0 +1,140 @@
+"""`torqueopt export-qps`: the step QPs as qpsolvers files, their reference solutions and
+the qpbenchmark test set, loaded back and solved."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import qpsolvers
+from conftest import one_error_line, reference, torque_problems
+from typer.testing import CliRunner
+
+from torqueopt_cli.cli import app
+from torqueopt_cli.qp_export import (
+    TEST_SET_MODULE,
+    load_reference,
+    reference_solution,
+    residuals,
+    to_qpsolvers,
+)
+
+runner = CliRunner()
+
+#: The paper's line with limits and torque rows, short, and a scenario whose name is too
+#: long for a file name as it is.
+CONFIG = """
+name = "export"
+[robot]
+name = "puma560"
+rotor_inertia = true
+[simulation]
+dt = 1e-3
+duration = 0.2
+[joint_limits]
+mu = 20.0
+eta = 0.9
+[torque_limits]
+enabled = true
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.30, direction = [1.0, 1.0, 1.0], duration = 10.0 }
+[[scenarios]]
+name = "{long}"
+trajectory = { kind = "circle", radius = 0.10, duration = 10.0 }
+[[methods]]
+name = "pseudoinverse"
+[[methods]]
+name = "qp:proxqp"
+""".replace("{long}", "c" * 100)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    root = tmp_path_factory.mktemp("export")
+    config = root / "export.toml"
+    config.write_text(CONFIG)
+    out = root / "set"
+    result = runner.invoke(app, ["export-qps", str(config), "--every", "50", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out, config
+
+
+def test_export_round_trip(exported):
+    """Every exported problem, loaded back through qpsolvers and solved by another backend
+    than the reference's, gives the reference solution."""
+    out, _ = exported
+    manifest = pd.read_csv(out / "manifest.csv")
+    assert len(manifest) == 2 * 5  # steps 0, 50, 100, 150, 200 of each scenario
+    solver = next(s for s in ("daqp", "quadprog", "clarabel") if s in qpsolvers.available_solvers)
+    for row in manifest.itertuples():
+        problem = qpsolvers.Problem.load(str(out / "problems" / f"{row.problem}.npz"))
+        assert problem.G is not None and problem.lb is not None  # torque rows and bounds
+        assert problem.A.shape == (3, 6)
+        ref = load_reference(out, row.problem)
+        sol = qpsolvers.solve_problem(problem, solver)
+        assert sol.found
+        scale = 1.0 + np.abs(ref["x"]).max()
+        assert np.abs(sol.x - ref["x"]).max() < 1e-7 * scale, row.problem
+        cost = 0.5 * ref["x"] @ problem.P @ ref["x"] + problem.q @ ref["x"]
+        assert abs(cost - ref["cost"]) < 1e-12
+        assert row.primal_residual < 1e-9 and row.dual_residual < 1e-9
+
+
+def test_export_names_stay_inside(exported):
+    """A scenario name that is not a safe file name becomes one (the project's helper)."""
+    out, _ = exported
+    names = sorted(p.name for p in (out / "problems").iterdir())
+    assert len(names) == 10
+    assert all("/" not in n and not n.startswith(".") for n in names)
+    assert sum(n.startswith("c" * 83 + "+") and len(n) == 96 + 12 for n in names) == 5
+
+
+def test_export_is_a_qpbenchmark_test_set(exported):
+    """qpbenchmark's own loader finds the test set and its problems."""
+    pytest.importorskip("qpbenchmark")
+    from qpbenchmark.benchmark import load_test_set
+
+    out, _ = exported
+    test_set = load_test_set(str(out / TEST_SET_MODULE))
+    names = [p.name for p in test_set]
+    assert names == sorted(pd.read_csv(out / "manifest.csv")["problem"])
+    assert test_set.title and "default" in test_set.tolerances
+
+
+def test_export_refuses_existing_and_bad_method(exported, tmp_path):
+    out, config = exported
+    result = runner.invoke(app, ["export-qps", str(config), "--out", str(out)])
+    one_error_line(result, str(out), "--force")
+    result = runner.invoke(app, ["export-qps", str(config), "--method", "pseudoinverse",
+                                 "--out", str(tmp_path / "x")])  # fmt: skip
+    one_error_line(result, "--method", "pseudoinverse")
+    assert not (tmp_path / "x").exists()
+
+
+def test_reference_hand_built():
+    """min ½‖x‖² s.t. x₀ + x₁ + x₂ = 3, x₀ ≤ 0.5, x₁ ≤ 1: x = (0.5, 1, 1.5), y = −1.5,
+    the bound's multiplier 1 and the row's 0.5, found exactly on the active set."""
+    problem = qpsolvers.Problem(
+        np.eye(3), np.zeros(3), np.array([[0.0, 1.0, 0.0]]), np.array([1.0]),
+        np.ones((1, 3)), np.array([3.0]), np.full(3, -10.0), np.array([0.5, 10.0, 10.0]),
+    )  # fmt: skip
+    sol, how = reference_solution(problem)
+    assert how == "active-set KKT"
+    np.testing.assert_allclose(sol.x, [0.5, 1.0, 1.5], atol=1e-15)
+    np.testing.assert_allclose(sol.y, [-1.5], atol=1e-14)
+    np.testing.assert_allclose(sol.z, [0.5], atol=1e-14)
+    np.testing.assert_allclose(sol.z_box, [1.0, 0.0, 0.0], atol=1e-14)
+    assert max(residuals(sol)) < 1e-14
+
+
+def test_reference_with_binding_torque_rows(puma):
+    """On step problems whose torque rows bind, the reference is the exact KKT solution of
+    its active set and agrees with proxqp's own API at 1e-12."""
+    problems = torque_problems(puma, 8, tight=True)
+    assert problems
+    for p in problems:
+        qp = to_qpsolvers(p)
+        sol, _ = reference_solution(qp)
+        assert np.abs(sol.x - reference(p)).max() < 1e-8
+        assert max(residuals(sol)) < 1e-9
