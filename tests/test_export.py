@@ -138,3 +138,31 @@ def test_reference_with_binding_torque_rows(puma):
         sol, _ = reference_solution(qp)
         assert np.abs(sol.x - reference(p)).max() < 1e-8
         assert max(residuals(sol)) < 1e-9
+
+
+def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
+    """qpbenchmark's own run on the exported set (one solver, default settings), then the
+    README's table from its results beside torqueopt's run of the same config."""
+    pytest.importorskip("qpbenchmark")
+    from qpbenchmark.benchmark import load_test_set
+    from qpbenchmark.results import Results
+    from qpbenchmark.run import run
+
+    from torqueopt_cli.qpbench_table import tables
+
+    out, config = exported
+    csv = tmp_path / "qpbench.csv"
+    test_set = load_test_set(str(out / TEST_SET_MODULE))
+    results = Results(str(csv), test_set)
+    run(test_set, results, only_settings="default", only_solver="proxqp")
+    frame = pd.read_csv(csv)
+    assert len(frame) == 10 and frame["found"].all()
+    assert (frame["primal_residual"] < test_set.tolerances["default"].primal).all()
+    ours = tmp_path / "ours"
+    result = runner.invoke(app, ["run", str(config), "-o", str(ours), "-q"])
+    assert result.exit_code == 0, result.output
+    text = tables(out, csv, [ours])
+    assert "| proxqp | 100.0 |" in text  # success rate at default settings
+    assert "| proxqp | 100.0 |" in text.split("Default settings, per backend")[1]
+    assert "2/2" in text  # torqueopt's runs completed
+    assert text.count("measured on CPU: ") == 2

@@ -87,5 +87,5 @@ def export_qps(
         err.print(f"{r['scenario']}: {r['exported']} problems along {r['method']}, "
                   f"{r['steps']} steps{note}", markup=False, highlight=False)  # fmt: skip
     err.print(f"{len(exported)} problems written to {out_dir}; run them with: qpbenchmark "
-              f"{out_dir / TEST_SET_MODULE} run --results-path RESULTS.csv --author NAME",
+              f"--results-path RESULTS.csv {out_dir / TEST_SET_MODULE} run --author NAME",
               markup=False, highlight=False, soft_wrap=True)  # fmt: skip

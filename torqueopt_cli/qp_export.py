@@ -43,7 +43,7 @@ TEST_SET_SOURCE = '''"""Step QPs exported by `torqueopt export-qps`, one per sce
 
 Run with qpbenchmark's own command line, as its own test sets:
 
-    qpbenchmark torqueopt_steps.py run --results-path results/torqueopt_steps.csv --author NAME
+    qpbenchmark --results-path results/torqueopt_steps.csv torqueopt_steps.py run --author NAME
 
 Problems are ``problems/<scenario>__<step>.npz`` (qpsolvers ``Problem.save``); reference
 solutions (x, y, z, z_box, cost) are ``reference/`` files of the same names, and
