@@ -166,3 +166,24 @@ def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
     assert "| proxqp | 100.0 |" in text.split("Default settings, per backend")[1]
     assert "2/2" in text  # torqueopt's runs completed
     assert text.count("measured on CPU: ") == 2
+
+
+def test_export_from_a_results_directory(exported, tmp_path):
+    """A results directory's resolved config.toml reruns the same runs: the same problems."""
+    out, config = exported
+    results = tmp_path / "res"
+    result = runner.invoke(app, ["run", str(config), "-o", str(results), "-q", "--no-timeseries"])
+    assert result.exit_code == 0, result.output
+    again = tmp_path / "again"
+    args = ["export-qps", str(results), "--every", "50", "--out", str(again), "-q"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    names = sorted(p.name for p in (out / "problems").iterdir())
+    assert names == sorted(p.name for p in (again / "problems").iterdir())
+    for name in names:
+        a = qpsolvers.Problem.load(str(out / "problems" / name))
+        b = qpsolvers.Problem.load(str(again / "problems" / name))
+        for key in ("P", "q", "G", "h", "A", "b", "lb", "ub"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    result = runner.invoke(app, ["export-qps", str(tmp_path), "--out", str(tmp_path / "x")])
+    one_error_line(result, "config.toml")

@@ -133,3 +133,15 @@ def test_bench_prints_the_machine():
     assert result.exit_code == 0, result.output
     line = next(ln for ln in result.stdout.splitlines() if ln.startswith("measured on"))
     assert cpu_model() in line and "solvers:" in line and "accuracy profile" in line
+
+
+def test_sweep_report_prints_the_machine(tmp_path):
+    config = tmp_path / "grid.toml"
+    config.write_text(CONFIG.format(name="g") + '[sweep.grid]\n"joint_limits.mu" = [20, 200]\n')
+    out = tmp_path / "sweep"
+    result = runner.invoke(app, ["sweep", str(config), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["sweep-report", str(out)])
+    assert result.exit_code == 0, result.output
+    line = next(ln for ln in result.stdout.splitlines() if ln.startswith("measured on"))
+    assert cpu_model() in line and "proxsuite" in line
