@@ -45,7 +45,7 @@ trajectory = { kind = "circle", radius = 0.10, duration = 10.0 }
 [[methods]]
 name = "pseudoinverse"
 [[methods]]
-name = "qp:proxqp"
+name = "qp:daqp"
 """.replace("{long}", "c" * 100)
 
 
@@ -62,11 +62,11 @@ def exported(tmp_path_factory):
 
 def test_export_round_trip(exported):
     """Every exported problem, loaded back through qpsolvers and solved by another backend
-    than the reference's, gives the reference solution."""
+    than the reference's (proxqp) and the run's (daqp), gives the reference solution."""
     out, _ = exported
     manifest = pd.read_csv(out / "manifest.csv")
     assert len(manifest) == 2 * 5  # steps 0, 50, 100, 150, 200 of each scenario
-    solver = next(s for s in ("daqp", "quadprog", "clarabel") if s in qpsolvers.available_solvers)
+    solver = next(s for s in ("quadprog", "piqp", "clarabel") if s in qpsolvers.available_solvers)
     for row in manifest.itertuples():
         problem = qpsolvers.Problem.load(str(out / "problems" / f"{row.problem}.npz"))
         assert problem.G is not None and problem.lb is not None  # torque rows and bounds
@@ -109,6 +109,9 @@ def test_export_refuses_existing_and_bad_method(exported, tmp_path):
     result = runner.invoke(app, ["export-qps", str(config), "--method", "pseudoinverse",
                                  "--out", str(tmp_path / "x")])  # fmt: skip
     one_error_line(result, "--method", "pseudoinverse")
+    result = runner.invoke(app, ["export-qps", str(config), "--method", "nope",
+                                 "--out", str(tmp_path / "x")])  # fmt: skip
+    one_error_line(result, "--method", "nope", "pseudoinverse, qp:daqp")
     assert not (tmp_path / "x").exists()
 
 
@@ -169,7 +172,8 @@ def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
 
 
 def test_export_from_a_results_directory(exported, tmp_path):
-    """A results directory's resolved config.toml reruns the same runs: the same problems."""
+    """A results directory's resolved config.toml reruns the same runs: the same problems
+    (bit for bit along daqp; proxqp's θ̈ is not bit-reproducible across processes)."""
     out, config = exported
     results = tmp_path / "res"
     result = runner.invoke(app, ["run", str(config), "-o", str(results), "-q", "--no-timeseries"])

@@ -83,7 +83,7 @@ def export_qps(
     if quiet:
         return
     for r in runs:
-        note = f" ({r['status']}: {r['message']})" if r["status"] != "ok" else ""
+        note = f" ({r['status']}: {r['message']})" if r["status"] != "ok" or r["message"] else ""
         err.print(f"{r['scenario']}: {r['exported']} problems along {r['method']}, "
                   f"{r['steps']} steps{note}", markup=False, highlight=False)  # fmt: skip
     err.print(f"{len(exported)} problems written to {out_dir}; run them with: qpbenchmark "

@@ -309,8 +309,9 @@ def pick_method(plan, label: str | None, where: str):
     else:
         chosen = next((s for s in specs if s.label == label), None)
         if chosen is None:
-            raise ConfigError(f"{where}: --method", "not one of the config's methods",
-                              label, allowed=[s.label for s in specs])  # fmt: skip
+            labels = ", ".join(s.label for s in specs)
+            raise ConfigError(f"{where}: --method", f"not one of the config's methods ({labels})",
+                              label)  # fmt: skip
     cls = chosen.cls
     if not (cls.follows_criterion and {"bounds", "rows"} <= set(cls.constraints)):
         raise ConfigError(f"{where}: --method",
@@ -331,8 +332,9 @@ def export_plan(plan, every: int, label: str | None = None,
         on_problem: Called with each `Exported` as it is made (progress).
 
     Returns:
-        The exported steps, and one dict per scenario (scenario, method, status,
-        steps run, steps exported, message).
+        The exported steps, and one dict per scenario (scenario, method, the run's status,
+        steps run, steps exported, message: the run's failure and any step left out for
+        want of a reference solution).
     """
     from .runner import simulate_scenario
 
@@ -342,29 +344,22 @@ def export_plan(plan, every: int, label: str | None = None,
         sink: list = []
         rec = simulate_scenario(plan, sc, recording_spec(spec, every, sink))
         base = safe_component(sc.name)
+        skipped: list[str] = []
         for k, p in sink:
             qp = to_qpsolvers(p)
             try:
                 sol, how = reference_solution(qp)
-            except ValueError as exc:  # a step that cannot be referenced is left out, said
-                runs.append(
-                    {
-                        "scenario": sc.name,
-                        "method": spec.label,
-                        "status": "skipped",
-                        "steps": k,
-                        "exported": 0,
-                        "message": f"step {k}: {exc}",
-                    }
-                )
-                continue  # fmt: skip
+            except ValueError as exc:  # a step without a reference is left out, and said
+                skipped.append(f"step {k}: {exc}")
+                continue
             item = Exported(f"{base}__{k:06d}", sc.name, k, float(p.t), qp, sol, how)
             exported.append(item)
             if on_problem is not None:
                 on_problem(item)
+        message = "; ".join([m for m in [rec.message] if m] + [f"left out {s}" for s in skipped])
         runs.append({"scenario": sc.name, "method": spec.label, "status": rec.status,
-                     "steps": int(rec.steps), "exported": len(sink),
-                     "message": rec.message or ""})  # fmt: skip
+                     "steps": int(rec.steps), "exported": len(sink) - len(skipped),
+                     "message": message})  # fmt: skip
     return exported, runs
 
 
