@@ -50,7 +50,8 @@ def export_qps(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No summary lines.")] = False,
 ) -> None:
     """Write the step QPs of runs as qpsolvers Problem files with reference solutions and a
-    test-set module qpbenchmark runs (`qpbenchmark DIR/torqueopt_steps.py run`)."""
+    test-set module qpbenchmark runs (`qpbenchmark --results-path R.csv
+    DIR/torqueopt_steps.py run --author NAME`)."""
     import hashlib
 
     from .exceptions import ConfigError
