@@ -248,6 +248,7 @@ def compare(
     baseline: str | None = None,
     caption: str | None = None,
     label: str | None = None,
+    labels: dict[str, str] | None = None,
 ) -> str:
     """The tables of ``torqueopt compare`` from results objects and/or results folders.
 
@@ -262,6 +263,8 @@ def compare(
         baseline: Add columns relative to this method (``--baseline``).
         caption: LaTeX caption or Markdown title line.
         label: LaTeX ``\\label`` key.
+        labels: Text shown for some methods (``--method-label``), over the configs'
+            ``display_label``.
 
     Returns:
         The text ``torqueopt compare`` prints. Results that mix package versions or git
@@ -272,8 +275,8 @@ def compare(
             or baseline (messages name the CLI options: ``--metrics`` is `metrics` …).
         ResultsError: A malformed results folder, or a run present twice.
     """
-    from .reports import combine, report, version_warning
-    from .results import expand_results, read_summary
+    from .method_looks import with_defaults
+    from .reports import report, version_warning
 
     if not results:
         raise CompareError("compare: give at least one Results or results folder")
@@ -281,18 +284,39 @@ def compare(
         raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
     if by not in ("scenario", "method"):
         raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
+    frame, metas, configured = _gathered(results)
+    warning = version_warning(metas)
+    if warning:
+        warnings.warn(warning, UserWarning, stacklevel=2)
+    _, labels = with_defaults(frame["method"], configured, None, labels)
+    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels)
+
+
+def _gathered(results: tuple[Results | str | Path, ...]):
+    """(combined summary, metadata by source, configured colours and labels) of inputs.
+
+    Raises:
+        ResultsError: A malformed results folder, or a run present twice.
+    """
+    from .method_looks import configured as configured_looks
+    from .method_looks import read_configured
+    from .reports import combine
+    from .results import expand_results, read_summary
+
     summaries, metas = [], []
+    colours: dict[str, str] = {}
+    labels: dict[str, str] = {}
     for item in results:
         if isinstance(item, Results):
             summaries.append((item.source, item.summary))
             metas.append((item.source, item.metadata))
-            continue
-        for path in expand_results([Path(item)]):
-            frame, meta = read_summary(path)
-            summaries.append((str(path), frame))
-            metas.append((str(path), meta))
-    frame = combine(summaries)
-    warning = version_warning(metas)
-    if warning:
-        warnings.warn(warning, UserWarning, stacklevel=2)
-    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label)
+            more = configured_looks(item.config)
+        else:
+            paths = expand_results([Path(item)])
+            for path in paths:
+                frame, meta = read_summary(path)
+                summaries.append((str(path), frame))
+                metas.append((str(path), meta))
+            more = read_configured(paths)
+        colours, labels = {**more[0], **colours}, {**more[1], **labels}
+    return combine(summaries), metas, (colours, labels)

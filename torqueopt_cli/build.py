@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from .config import LoadedConfig, Scenario, validation_to_config_error
+from .config import PRESENTATION_FIELDS, LoadedConfig, Scenario, validation_to_config_error
 from .exceptions import ConfigError, RobotError
 from .methods import METHODS, Method, get_method_class
 from .robots import BUILTIN_ROBOTS, Robot, load_robot
@@ -25,6 +25,10 @@ class MethodSpec:
     settings: Any
     #: The registered method name (``qp:proxqp``; "" when unknown: the label is used).
     name: str = ""
+    #: The row's colour in figures (a matplotlib colour; None: the palette's).
+    color: str | None = None
+    #: The text shown for the row in figures and tables (None: the label).
+    display_label: str | None = None
 
     def instantiate(self) -> Method:
         return self.cls(self.settings)
@@ -36,6 +40,9 @@ class MethodSpec:
         entry: dict[str, Any] = {"name": name}
         if self.label != name:
             entry["label"] = self.label
+        for key in PRESENTATION_FIELDS:
+            if getattr(self, key) is not None:
+                entry[key] = getattr(self, key)
         return {**entry, **self.cls.resolved_settings(self.settings)}
 
 
@@ -66,14 +73,19 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
         ConfigError: Unknown method, missing backend, invalid or duplicate settings.
     """
     specs: list[MethodSpec] = []
+    entry_of: list[int] = []  # the entry each row comes from (qp:* gives many)
     source = loaded.where
     for i, entry in enumerate(loaded.config.methods):
         where = f"{source}: methods[{i}]"
         names = [entry.name]
         if entry.name == "qp:*":
             names = [n for n in METHODS if n.startswith("qp:")]
-            if entry.label:
-                raise ConfigError(f"{where}.label", "cannot label 'qp:*' (it expands to many rows)")
+            for key in ("label", "display_label", "color"):  # one value for many rows
+                if getattr(entry, key):
+                    raise ConfigError(
+                        f"{where}.{key}", f"cannot set a {key} on 'qp:*' (it expands to many "
+                        "rows); give each backend an entry of its own"
+                    )  # fmt: skip
         if entry.label and entry.label != entry.name and entry.label in METHODS:
             # A row labelled as another method would be read (and compared) as that method.
             raise ConfigError(
@@ -89,13 +101,27 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
                 raise validation_to_config_error(
                     exc, source, ("methods", i), cls.Settings
                 ) from None
-            specs.append(MethodSpec(entry.label or name, cls, settings, name))
+            specs.append(
+                MethodSpec(
+                    entry.label or name, cls, settings, name, entry.color, entry.display_label
+                )  # fmt: skip
+            )
+            entry_of.append(i)
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})
     if dup:
         raise ConfigError(
             f"{source}: methods", f"method rows must be unique; give a 'label' to repeats of {dup}"
         )
+    shown: dict[str, int] = {}
+    for i, spec in enumerate(specs):  # the text figures and tables show for each row
+        text = spec.display_label or spec.label
+        if text in shown:
+            raise ConfigError(
+                f"{source}: methods[{entry_of[i]}].display_label",
+                f"'{text}' would show rows '{specs[shown[text]].label}' and '{spec.label}' alike",
+            )
+        shown[text] = i
     return specs
 
 

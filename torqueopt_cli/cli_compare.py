@@ -11,7 +11,13 @@ import typer
 from .cli import app, err, guarded
 from .cli_help import HelpCommand
 from .exceptions import CompareError
-from .figure_options import color_option, figure_settings, method_label_option, style_option
+from .figure_options import (
+    PLOT_FORMATS,
+    color_option,
+    figure_settings,
+    method_label_option,
+    style_option,
+)
 
 
 class Format(StrEnum):
@@ -23,9 +29,6 @@ class Format(StrEnum):
 class Layout(StrEnum):
     scenario = "scenario"
     method = "method"
-
-
-_PLOT_FORMATS = ("png", "pdf", "svg")
 
 
 def _split(values: list[str] | None) -> list[str] | None:
@@ -170,6 +173,7 @@ def compare(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
+    from .method_looks import read_configured, with_defaults
     from .paths import check_output_file
     from .reports import (
         combine,
@@ -190,10 +194,10 @@ def compare(
     plot_format = None
     if plot is not None:
         plot_format = plot.suffix.lower().lstrip(".")
-        if plot_format not in _PLOT_FORMATS:
+        if plot_format not in PLOT_FORMATS:
             raise CompareError(
                 f"--plot: {plot}: unsupported file type '{plot.suffix}' "
-                f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
+                f"(use {', '.join('.' + f for f in PLOT_FORMATS)})"
             )
     paths = expand_results(results)
     # Before reading anything (a bad path fails at once), never over a file it reads.
@@ -208,6 +212,8 @@ def compare(
         metas.append((str(path), meta))
         setups.append((str(path), _setup(path, frame, meta)))
     frame = combine(summaries)
+    # The configs' colours and display labels, under the command line's.
+    colours, labels = with_defaults(frame["method"], read_configured(paths), colours, labels)
     for warning in (version_warning(metas), setup_warning(setups)):
         if warning:
             err.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)

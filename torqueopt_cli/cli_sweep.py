@@ -25,7 +25,16 @@ from . import interrupts
 from .cli import app, err, guarded, max_memory_option, out
 from .cli_help import HelpCommand
 from .columns import REPORT
+from .exceptions import ConfigError
+from .figure_options import (
+    PLOT_FORMATS,
+    color_option,
+    figure_settings,
+    method_label_option,
+    style_option,
+)
 from .reports import format_sig
+from .results import atomic_write_bytes
 
 
 class Executor(StrEnum):
@@ -277,17 +286,74 @@ def sweep_report(
         Path | None,
         typer.Option("--csv", metavar="FILE", help="Also write the table as CSV (SI units)."),
     ] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            "--plot",
+            metavar="FILE",
+            help="Also draw success rate and max position error per method (.png, .pdf, "
+            ".svg), against the first --by column if given.",
+        ),
+    ] = None,
+    style: Annotated[str, style_option()] = "default",
+    color: Annotated[list[str] | None, color_option()] = None,
+    method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
     from .paths import check_output_file
     from .results import atomic_write_text
     from .sweep_store import check_by, read_sweep_summary, report_frame
 
-    if csv is not None:
-        check_output_file(csv)
+    style, colours, labels = figure_settings(style, color, method_label)
+    plot_format = _plot_format(plot)
+    folder = results if results.is_dir() else results.parent
+    avoid = {folder / f: "a file of the sweep's results" for f in SWEEP_FILES}
+    for target in (csv, plot):
+        if target is not None:
+            check_output_file(target, avoid)
     summary = read_sweep_summary(results)
     keys = check_by(summary, [p.strip() for b in by or [] for p in b.split(",") if p.strip()])
     frame = report_frame(summary, keys)
+    figure = None
+    if plot is not None:  # drawn before anything is written: a bad --color writes nothing
+        figure = _sweep_plot(results, summary, keys, plot_format, style, colours, labels)
     print_report(frame, keys)
     if csv is not None:
         atomic_write_text(csv, frame.to_csv(index=False, float_format="%.17g"))
+    if figure is not None:
+        atomic_write_bytes(plot, figure)  # type: ignore[arg-type]
+
+
+#: The files of a sweep's results folder that its report must not overwrite.
+SWEEP_FILES = ("summary.csv", "events.csv", "config.toml", "metadata.json")
+
+
+def _plot_format(plot: Path | None) -> str | None:
+    """The file type of ``--plot`` (None without it).
+
+    Raises:
+        ConfigError: A type matplotlib is not asked to write here.
+    """
+    if plot is None:
+        return None
+    kind = plot.suffix.lower().lstrip(".")
+    if kind not in PLOT_FORMATS:
+        kinds = ", ".join("." + f for f in PLOT_FORMATS)
+        raise ConfigError(f"--plot: {plot}", f"unsupported file type '{plot.suffix}' (use {kinds})")
+    return kind
+
+
+def _sweep_plot(results: Path, summary, keys: list[str], kind: str | None, style: str,
+                colours: dict[str, str], labels: dict[str, str]) -> bytes:  # fmt: skip
+    """The sweep figure as bytes, in the configs' colours under the options' (`method_looks`)."""
+    from .figstyle import look as make_look
+    from .method_looks import read_configured, with_defaults
+    from .reports import figure_bytes
+    from .sweep_figure import sweep_figure
+
+    methods = list(dict.fromkeys(summary["method"]))
+    colours, labels = with_defaults(methods, read_configured([results]), colours, labels)
+    look = make_look(methods, style, colours, labels)
+    with look.style.context():
+        fig = sweep_figure(summary, keys[0] if keys else None, look)
+        return figure_bytes(fig, kind or "png", look.style.dpi)

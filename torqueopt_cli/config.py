@@ -296,12 +296,43 @@ class ScenarioConfig(Strict):
     criterion: dict[str, Any] = Field(default_factory=dict)
 
 
+def check_colour(value: str) -> str:
+    """Check that a method's ``color`` is a colour matplotlib draws.
+
+    Raises:
+        ValueError: Not a matplotlib colour (a name, ``#rrggbb``, ``tab:blue``, ``C0``, …).
+    """
+    from matplotlib.colors import is_color_like  # only when a colour is given
+
+    if not is_color_like(value):
+        raise ValueError("not a matplotlib colour; use e.g. '#1b9e77' or 'tab:blue'")
+    return value
+
+
+#: The fields of a method entry that set how its row is shown, not how it runs: they are
+#: written in the resolved config but left out of its digest (a case id, `config_sha256`).
+PRESENTATION_FIELDS = ("color", "display_label")
+
+
 class MethodConfig(BaseModel):
-    """A method entry: `name`, optional `label`, the rest are the method's settings."""
+    """A method entry: `name`, optional `label`, `color` and `display_label`, the rest are
+    the method's settings.
+
+    Attributes:
+        name: The registered method (``dual_network``, ``qp:daqp``, ``qp:*``, a plug-in).
+        label: The row label in the results (a file-name-safe name; default: `name`).
+        color: The method's colour in every figure (a matplotlib colour; default: its
+            built-in colour or a free one, `palette`); ``--color`` overrides it.
+        display_label: The text shown for the row in figures and `compare` tables (any
+            text, e.g. ``"DNN (12)"``; default: the row label); ``--method-label``
+            overrides it.
+    """
 
     model_config = ConfigDict(extra="allow", frozen=True, strict=True)
     name: Annotated[str, Field(min_length=1)]
     label: SafeLabel | None = None
+    color: Annotated[str, AfterValidator(check_colour)] | None = None
+    display_label: Annotated[str, Field(min_length=1)] | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -492,9 +523,18 @@ class LoadedConfig(BaseModel):
         return data
 
     def digest(self) -> str:
-        """SHA-256 of the resolved config (stable across runs)."""
-        blob = json.dumps(self.resolved(), sort_keys=True).encode()
+        """SHA-256 of the resolved config (stable across runs; a method's colour and
+        display label, `PRESENTATION_FIELDS`, are not part of it)."""
+        blob = json.dumps(without_presentation(self.resolved()), sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()
+
+
+def without_presentation(data: dict[str, Any]) -> dict[str, Any]:
+    """A resolved config without its methods' `PRESENTATION_FIELDS` (what a digest hashes)."""
+    methods = [
+        {k: v for k, v in m.items() if k not in PRESENTATION_FIELDS} for m in data["methods"]
+    ]
+    return {**data, "methods": methods}
 
 
 def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> LoadedConfig:

@@ -1,4 +1,5 @@
-"""The figure options shared by `plot` and `compare`: ``--style``, ``--color``, ``--method-label``.
+"""The figure options of `plot`, `compare` and `sweep-report`: ``--style``, ``--color``,
+``--method-label``.
 
 Declared once so that both commands spell, check and document them alike.
 """
@@ -9,6 +10,8 @@ import typer
 
 #: Styles offered on the command line (`figstyle.STYLES`; kept here to import nothing heavy).
 STYLE_NAMES = ("default", "paper")
+#: File types of a ``--plot FILE`` (`compare`, `sweep-report`).
+PLOT_FORMATS = ("png", "pdf", "svg")
 
 
 def figure_settings(

@@ -52,6 +52,7 @@ from .exceptions import ResultsError, TorqueoptError  # noqa: E402
 from .figstyle import Look  # noqa: E402
 from .figstyle import look as make_look  # noqa: E402
 from .limits import critical_boundaries  # noqa: E402
+from .method_looks import read_configured, with_defaults  # noqa: E402
 from .palette import BUILTIN_COLOURS, palette  # noqa: E402
 from .paths import inside, make_dir, reading, safe_component  # noqa: E402
 from .reports import plain_text  # noqa: E402
@@ -726,8 +727,9 @@ def plot_results(
         formats: File formats (``png``, ``pdf``).
         kinds: Figure kinds (keys of `FIGURES`; default all).
         style: A key of `figstyle.STYLES` (``default`` or ``paper``).
-        colours: Colour of some methods (see `palette.palette`).
-        labels: Legend text of some methods.
+        colours: Colour of some methods (see `palette.palette`); over the ``color`` of
+            the results' config.toml (`method_looks`).
+        labels: Legend text of some methods; over the config's ``display_label``.
 
     Returns:
         The files written.
@@ -740,7 +742,9 @@ def plot_results(
     out = Path(out_dir) if out_dir is not None else inside(results_dir, "figures")
     figures = _figures(kinds)
     runs = load_runs(results_dir, methods)
-    look = make_look([r.method for r in runs], style, colours, labels)
+    drawn = [r.method for r in runs]
+    colours, labels = with_defaults(drawn, read_configured([results_dir]), colours, labels)
+    look = make_look(drawn, style, colours, labels)
     formats = tuple(formats)
     written = []
     with look.style.context():
@@ -919,9 +923,10 @@ def plot_tree(
         joint: Joint of the comparison, 1-based.
         kinds: Per-scenario figure kinds (keys of `FIGURES`; default all, none: ``[]``).
         style: A key of `figstyle.STYLES` (``default`` or ``paper``).
-        colours: Colour of some methods (see `palette.palette`; the others get theirs
-            from the set of methods of the whole tree, the same in every figure).
-        labels: Legend text of some methods.
+        colours: Colour of some methods (see `palette.palette`; over the ``color`` of the
+            results' config.toml, `method_looks`; the others get theirs from the set of
+            methods of the whole tree, the same in every figure).
+        labels: Legend text of some methods; over the configs' ``display_label``.
 
     Raises:
         ResultsError: Nothing to plot.
@@ -946,7 +951,10 @@ def plot_tree(
     all_runs = [r for _, runs in loaded for r in runs]
     if not all_runs:
         raise ResultsError(str(root), "no time series to plot: " + "; ".join(errors))
-    look = make_look([r.method for r in all_runs], style, colours, labels)
+    drawn = [r.method for r in all_runs]
+    configured = read_configured(d for d, _ in loaded)
+    colours, labels = with_defaults(drawn, configured, colours, labels)
+    look = make_look(drawn, style, colours, labels)
     groups: list[list[Run]] = []
     if tree if comparison is None else comparison:
         preferred = None

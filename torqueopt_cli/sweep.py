@@ -55,6 +55,7 @@ from .config import (
     parse_config,
     read_toml,
     validation_to_config_error,
+    without_presentation,
 )
 from .exceptions import ConfigError
 from .limits import critical_boundaries
@@ -676,7 +677,7 @@ def case_identity(loaded, inputs: dict[str, str]) -> str:
     """
     if not inputs:
         return loaded.digest()
-    config = loaded.resolved()
+    config = without_presentation(loaded.resolved())
     name = config["robot"]["name"]
     if name in inputs:
         config["robot"]["name"] = f"sha256:{inputs[name]}"
