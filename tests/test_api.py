@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
+import io
 import re
 import shutil
 import subprocess
@@ -69,14 +71,30 @@ def without_timing(frame: pd.DataFrame) -> pd.DataFrame:
 # --------------------------------------------------------------------------- the docs run
 
 
+def printed_outputs(path: Path) -> dict[str, str]:
+    """Python block → the ```text block right after it (what the page says it prints)."""
+    text = path.read_text(encoding="utf-8")
+    return dict(re.findall(r"^```python\n(.*?)^```\n\n```text\n(.*?)^```", text, re.S | re.M))
+
+
+def lines(text: str) -> list[str]:
+    return [line.rstrip() for line in text.strip().splitlines()]
+
+
 def run_blocks(doc: str, tmp_path: Path, monkeypatch) -> dict:
     """Every Python block of `doc`, in order in one namespace, in a fresh folder with a
-    copy of ``configs/``; returns the namespace."""
+    copy of ``configs/``; a block followed by a ```text block must print that text (so
+    the page's outputs cannot go stale either). Returns the namespace."""
     shutil.copytree(ROOT / "configs", tmp_path / "configs")
     monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "docs"}
+    shown = printed_outputs(ROOT / doc)
     for i, block in enumerate(code_blocks(ROOT / doc, "python")):
-        exec(compile(block, f"{doc}, python block {i + 1}", "exec"), namespace)
+        buffer = io.StringIO()
+        with contextlib.redirect_stdout(buffer):
+            exec(compile(block, f"{doc}, python block {i + 1}", "exec"), namespace)
+        if block in shown:
+            assert lines(buffer.getvalue()) == lines(shown[block]), f"{doc}, python block {i + 1}"
     return namespace
 
 

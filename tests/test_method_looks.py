@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 from torqueopt_cli import api
 from torqueopt_cli.cli import app
 from torqueopt_cli.config import PRESENTATION_FIELDS, parse_config
+from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.figstyle import MIN_PRINT_PT, TWO_COLUMNS_IN
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.palette import BUILTIN_COLOURS, palette
@@ -247,3 +248,18 @@ def test_paper_style_sweep_figure_is_print_sized(outputs, tmp_path, saved, by):
     box = re.search(rb"/MediaBox \[\s*0 0 ([\d.]+) ([\d.]+)", pdf)
     assert box and float(box.group(1)) == pytest.approx(TWO_COLUMNS_IN * 72)
     assert b"/Subtype /Image" not in pdf
+
+
+def test_the_api_draws_what_the_commands_draw(outputs, tmp_path, saved):
+    """`api.plot` (in memory and from a folder) and `api.compare_figure` colour and label
+    every method as `plot` and `compare --plot` do."""
+    in_memory = api.run(outputs / "looks.toml")
+    assert in_memory.path is None
+    api.plot(in_memory, tmp_path / "m", kinds=["joints"], formats=("png",))
+    api.plot(outputs / "run", tmp_path / "d", kinds=["joints"], formats=("png",))
+    fig = api.compare_figure(in_memory, path=tmp_path / "s.svg")
+    for joints in saved[:2]:
+        assert {k: v for k, v in legend_colours(joints).items() if k in EXPECTED} == EXPECTED
+    assert saved[-1] is fig and legend_colours(fig, "method") == EXPECTED
+    with pytest.raises(ResultsError, match="need a folder"):
+        api.plot(in_memory)

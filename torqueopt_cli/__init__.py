@@ -131,8 +131,8 @@ _set_numba_cache_dir()
 
 #: The names of `torqueopt_cli.api` importable from the package itself (`__getattr__`).
 _API_NAMES = (
-    "Config", "Results", "Run", "compare", "load_config", "load_results", "register_method",
-    "run", "simulate_one", "unregister_method",
+    "Config", "Results", "Run", "compare", "compare_figure", "load_config", "load_results",
+    "plot", "register_method", "run", "simulate_one", "unregister_method",
 )  # fmt: skip
 
 

@@ -28,7 +28,8 @@ from typing import Any, Literal
 import pandas as pd
 
 from .api_config import Config, load_config
-from .api_results import Results, load_results, typed_events, typed_summary
+from .api_figures import compare_figure, plot
+from .api_results import Results, gather, load_results, typed_events, typed_summary
 from .exceptions import CompareError, ConfigError
 from .methods import register_method, unregister_method
 from .simulation import RunRecord
@@ -38,8 +39,10 @@ __all__ = [
     "Results",
     "Run",
     "compare",
+    "compare_figure",
     "load_config",
     "load_results",
+    "plot",
     "register_method",
     "run",
     "simulate_one",
@@ -249,6 +252,9 @@ def compare(
     caption: str | None = None,
     label: str | None = None,
     labels: dict[str, str] | None = None,
+    siunitx: bool = False,
+    tabular_only: bool = False,
+    tie_rtol: float = 0.01,
 ) -> str:
     """The tables of ``torqueopt compare`` from results objects and/or results folders.
 
@@ -265,6 +271,10 @@ def compare(
         label: LaTeX ``\\label`` key.
         labels: Text shown for some methods (``--method-label``), over the configs'
             ``display_label``.
+        siunitx: LaTeX: decimal-aligned siunitx ``S`` columns (``--siunitx``).
+        tabular_only: LaTeX: only the tabulars, for ``\\input`` (``--tabular-only``).
+        tie_rtol: Values within this relative tolerance of the best are bold too
+            (``--tie-rtol``).
 
     Returns:
         The text ``torqueopt compare`` prints. Results that mix package versions or git
@@ -284,39 +294,12 @@ def compare(
         raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
     if by not in ("scenario", "method"):
         raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
-    frame, metas, configured = _gathered(results)
+    frame, metas, configured = gather(results)
     warning = version_warning(metas)
     if warning:
         warnings.warn(warning, UserWarning, stacklevel=2)
     _, labels = with_defaults(frame["method"], configured, None, labels)
-    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels)
-
-
-def _gathered(results: tuple[Results | str | Path, ...]):
-    """(combined summary, metadata by source, configured colours and labels) of inputs.
-
-    Raises:
-        ResultsError: A malformed results folder, or a run present twice.
-    """
-    from .method_looks import configured as configured_looks
-    from .method_looks import read_configured
-    from .reports import combine
-    from .results import expand_results, read_summary
-
-    summaries, metas = [], []
-    colours: dict[str, str] = {}
-    labels: dict[str, str] = {}
-    for item in results:
-        if isinstance(item, Results):
-            summaries.append((item.source, item.summary))
-            metas.append((item.source, item.metadata))
-            more = configured_looks(item.config)
-        else:
-            paths = expand_results([Path(item)])
-            for path in paths:
-                frame, meta = read_summary(path)
-                summaries.append((str(path), frame))
-                metas.append((str(path), meta))
-            more = read_configured(paths)
-        colours, labels = {**more[0], **colours}, {**more[1], **labels}
-    return combine(summaries), metas, (colours, labels)
+    if fmt != "latex" and (siunitx or tabular_only):
+        raise CompareError("siunitx, tabular_only: only for fmt='latex'")
+    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels,
+                  siunitx=siunitx, tabular_only=tabular_only, tie_rtol=tie_rtol)  # fmt: skip

@@ -170,6 +170,36 @@ def _read_config(path: Path) -> dict[str, Any]:
         raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
 
 
+def gather(results: tuple[Results | str | Path, ...]):
+    """(combined summary, metadata by source, configured colours and labels) of inputs.
+
+    Raises:
+        ResultsError: A malformed results folder, or a run present twice.
+    """
+    from .method_looks import configured as configured_looks
+    from .method_looks import read_configured
+    from .reports import combine
+    from .results import expand_results
+
+    summaries, metas = [], []
+    colours: dict[str, str] = {}
+    labels: dict[str, str] = {}
+    for item in results:
+        if isinstance(item, Results):
+            summaries.append((item.source, item.summary))
+            metas.append((item.source, item.metadata))
+            more = configured_looks(item.config)
+        else:
+            paths = expand_results([Path(item)])
+            for path in paths:
+                frame, meta = read_summary(path)
+                summaries.append((str(path), frame))
+                metas.append((str(path), meta))
+            more = read_configured(paths)
+        colours, labels = {**more[0], **colours}, {**more[1], **labels}
+    return combine(summaries), metas, (colours, labels)
+
+
 def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:
     """A summary made in memory, typed as `results.read_summary` types the written one.
 

@@ -34,7 +34,7 @@ import io
 import json
 import math
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -241,8 +241,46 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
         raise ResultsError(
             str(results_dir), "no summary.csv here (not a torqueopt results directory)"
         )
+    methods = None if methods is None else list(methods)
     cfg = _read_config(results_dir)
     summary, meta = read_summary(results_dir)
+    folder = results_dir / "timeseries"
+    files = {}
+    for run in summary[["scenario", "method"]].itertuples(index=False, name=None):
+        path = timeseries_file(folder, *run)  # .parquet or .csv
+        if path is not None:
+            files[run] = path
+    runs = make_runs(results_dir, summary, cfg, meta, files, methods)
+    if not runs:
+        which = "" if methods is None else f" for methods {', '.join(methods)}"
+        raise ResultsError(
+            str(results_dir),
+            f"no time series{which} in timeseries/ (rerun without --no-timeseries)",
+        )
+    return runs
+
+
+def make_runs(
+    results_dir: Path,
+    summary: pd.DataFrame,
+    cfg: dict,
+    meta: dict,
+    series: Mapping[tuple[str, str], pd.DataFrame | Path],
+    methods: Iterable[str] | None = None,
+) -> list[Run]:
+    """The drawable runs of results read or kept in memory (`api.Results`).
+
+    Args:
+        results_dir: The folder (a name only, for results in memory: titles, groups).
+        summary: The summary (its rows set the order).
+        cfg: The resolved config (robot, scenarios' joint limits and trajectories).
+        meta: The metadata (``config_path``: where a relative URDF path starts).
+        series: Time series by (scenario, method): frames, or files to read.
+        methods: Keep only these method labels, in this order (default: all).
+
+    Raises:
+        ResultsError: The robot cannot be loaded, or a malformed time series or setting.
+    """
     try:
         lower, upper = _robot_limits(results_dir, cfg, meta)
     except TorqueoptError as exc:
@@ -252,15 +290,13 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
     scenarios = {s["name"]: s for s in cfg.get("scenarios", [])}
     wanted = None if methods is None else list(methods)
     runs = []
-    folder = results_dir / "timeseries"
-    for row in summary[["scenario", "method"]].to_dict("records"):
-        scenario, method = row["scenario"], row["method"]
-        if wanted is not None and method not in wanted:
+    for run in summary[["scenario", "method"]].itertuples(index=False, name=None):
+        scenario, method = run
+        if (wanted is not None and method not in wanted) or run not in series:
             continue
-        path = timeseries_file(folder, scenario, method)  # .parquet or .csv
-        if path is None:
-            continue
-        frame = read_timeseries(path, len(lower))
+        frame = series[run]
+        if isinstance(frame, Path):
+            frame = read_timeseries(frame, len(lower))
         sc = scenarios.get(scenario, {})
         limits = _limits(
             results_dir / "config.toml",
@@ -271,12 +307,6 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
             Run(
                 results_dir, scenario, method, frame, lower, upper, limits, sc.get("trajectory", {})
             )
-        )
-    if not runs:
-        which = "" if wanted is None else f" for methods {', '.join(wanted)}"
-        raise ResultsError(
-            str(results_dir),
-            f"no time series{which} in timeseries/ (rerun without --no-timeseries)",
         )
     if wanted is not None:  # keep the requested order (it sets the drawing order)
         runs.sort(key=lambda r: (r.scenario, wanted.index(r.method)))
@@ -696,7 +726,12 @@ FIGURES = {
 }
 
 
-def _figures(kinds: Iterable[str] | None):
+def figures_of(kinds: Iterable[str] | None) -> list:
+    """The drawing functions of figure `kinds` (keys of `FIGURES`; None: all).
+
+    Raises:
+        ResultsError: An unknown kind (named as ``--kind``).
+    """
     if kinds is None:
         return list(FIGURES.values())
     kinds = list(kinds)
@@ -740,10 +775,30 @@ def plot_results(
     """
     results_dir = Path(results_dir)
     out = Path(out_dir) if out_dir is not None else inside(results_dir, "figures")
-    figures = _figures(kinds)
+    figures = figures_of(kinds)
     runs = load_runs(results_dir, methods)
+    configured = read_configured([results_dir])
+    return draw_runs(runs, out, figures, formats, style, configured, colours, labels)
+
+
+def draw_runs(
+    runs: list[Run],
+    out: Path,
+    figures: list,
+    formats: Iterable[str],
+    style: str,
+    configured: tuple[dict[str, str], dict[str, str]],
+    colours: dict[str, str] | None,
+    labels: dict[str, str] | None,
+) -> list[Path]:
+    """Each figure of `figures` for each scenario of `runs` (see `plot_results`).
+
+    Args:
+        configured: The configs' colours and display labels (`method_looks`), under
+            `colours` and `labels`.
+    """
     drawn = [r.method for r in runs]
-    colours, labels = with_defaults(drawn, read_configured([results_dir]), colours, labels)
+    colours, labels = with_defaults(drawn, configured, colours, labels)
     look = make_look(drawn, style, colours, labels)
     formats = tuple(formats)
     written = []
@@ -932,7 +987,7 @@ def plot_tree(
         ResultsError: Nothing to plot.
         PaletteError: Unknown style, or colours or labels of methods not drawn.
     """
-    figures = _figures(kinds)
+    figures = figures_of(kinds)
     root = Path(root)
     # The default folder is part of the results: refused if it is a link that leads out.
     out = Path(out_dir) if out_dir is not None else inside(root, "figures")
@@ -985,7 +1040,10 @@ __all__ = [
     "default_look",
     "Run",
     "comparison_groups",
+    "draw_runs",
+    "figures_of",
     "load_runs",
+    "make_runs",
     "method_colour",
     "plot_joint_comparison",
     "plot_results",

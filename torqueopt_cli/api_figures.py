@@ -1,0 +1,118 @@
+"""Figures for the Python API: ``torqueopt plot`` and ``compare --plot`` from results
+objects (in memory or loaded) as well as from folders, with the CLI's styles, colours and
+labels (`palette`, `method_looks`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from .api_results import Results, gather
+from .exceptions import CompareError, ResultsError
+
+
+def plot(
+    results: Results | str | Path,
+    out: str | Path | None = None,
+    *,
+    kinds: list[str] | None = None,
+    methods: list[str] | None = None,
+    formats: tuple[str, ...] = ("png", "pdf"),
+    style: Literal["default", "paper"] = "default",
+    colours: dict[str, str] | None = None,
+    labels: dict[str, str] | None = None,
+) -> list[Path]:
+    """The figures of ``torqueopt plot`` from a `Results` (in memory or loaded) or a folder.
+
+    Args:
+        results: Results with time series, or a results folder.
+        out: Folder to write (default: the results folder's ``figures/``; needed for
+            results kept in memory).
+        kinds: Figure kinds (``--kind``: path, errors, joints, joint_rates, torques,
+            dual; default all).
+        methods: Only these methods, in this drawing order (default all).
+        formats: File formats (``png``, ``pdf``).
+        style: ``default`` (screen) or ``paper`` (``--style paper``: print sizes).
+        colours: Colour of some methods (``--color``), over the config's ``color``.
+        labels: Text shown for some methods (``--method-label``), over the config's
+            ``display_label``.
+
+    Returns:
+        The files written.
+
+    Raises:
+        ResultsError: No time series, an unknown kind, or no `out` for results in memory.
+        PaletteError: Colours or labels of methods not drawn, one label for two methods.
+    """
+    from .figure_options import figure_settings
+    from .method_looks import configured
+    from .plots import draw_runs, figures_of, make_runs, plot_results
+
+    figure_settings(style, None, None)  # an unknown style: the CLI's message
+    if not isinstance(results, Results) or results.path is not None:
+        folder = results.path if isinstance(results, Results) else Path(results)
+        return plot_results(folder, out, methods, formats, kinds, style, colours, labels)
+    if out is None:
+        raise ResultsError("out", "results kept in memory need a folder to write figures to")
+    figures = figures_of(kinds)
+    runs = make_runs(Path(results.name), results.summary, results.config, results.metadata,
+                     results.timeseries, methods)  # fmt: skip
+    if not runs:
+        raise ResultsError(results.source, "no time series to plot (run with timeseries=True)")
+    look = configured(results.config)
+    return draw_runs(runs, Path(out), figures, formats, style, look, colours, labels)
+
+
+def compare_figure(
+    *results: Results | str | Path,
+    path: str | Path | None = None,
+    scenarios: list[str] | None = None,
+    style: Literal["default", "paper"] = "default",
+    colours: dict[str, str] | None = None,
+    labels: dict[str, str] | None = None,
+):
+    """The scatter of ``torqueopt compare --plot`` (solve time vs max position error).
+
+    Args:
+        *results: `Results` and/or results folders, as for `compare`.
+        path: Also write it here (``.png``, ``.pdf``, ``.svg``; PNG at the style's dpi).
+        scenarios: Only these scenarios (``--scenario``).
+        style: ``default`` or ``paper`` (one column, 3.5 in wide).
+        colours: Colour of some methods (``--color``), over the configs' ``color``.
+        labels: Text shown for some methods, over the configs' ``display_label``.
+
+    Returns:
+        The `matplotlib.figure.Figure` (drawn on its own canvas; no pyplot state).
+
+    Raises:
+        CompareError: Nothing to compare, an unknown scenario or file type.
+        ResultsError: A malformed results folder, or `path` cannot be written.
+        PaletteError: An unknown style, colours or labels of methods not in the results.
+    """
+    from .figstyle import look as make_look
+    from .figure_options import PLOT_FORMATS, figure_settings
+    from .method_looks import with_defaults
+    from .reports import figure_bytes, scatter_figure, select_scenarios
+    from .results import atomic_write_bytes
+
+    figure_settings(style, None, None)
+    kind = None
+    if path is not None:
+        path = Path(path)
+        kind = path.suffix.lower().lstrip(".")
+        if kind not in PLOT_FORMATS:
+            raise CompareError(f"path: {path}: unsupported file type '{path.suffix}' (use "
+                               f"{', '.join('.' + f for f in PLOT_FORMATS)})")  # fmt: skip
+    if not results:
+        raise CompareError("compare_figure: give at least one Results or results folder")
+    frame, _, configured = gather(results)
+    colours, labels = with_defaults(frame["method"], configured, colours, labels)
+    look = make_look(frame["method"], style, colours, labels)
+    with look.style.context():
+        fig = scatter_figure(select_scenarios(frame, scenarios), look)
+        if path is not None:
+            atomic_write_bytes(path, figure_bytes(fig, kind or "png", look.style.dpi))
+    return fig
+
+
+__all__ = ["compare_figure", "plot"]
