@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import shlex
 
+import tomli_w
 from rich.console import Console
 from typer.testing import CliRunner
 
@@ -142,3 +143,37 @@ def test_a_long_run_gets_a_bar_of_its_steps(tmp_path, monkeypatch):
     bar = progress.progress.tasks[1]
     assert bar.total == 101 and 0 < bar.completed < bar.total  # the last run's steps
     assert "null_space" in bar.fields["last"]
+
+
+def test_the_longest_built_in_name_stays_whole_at_100_columns(tmp_path):
+    """The paper's line config's methods (simplified_dual_network is the longest name) at
+    100 columns: every name on one line, the status column kept."""
+    raw = read_toml("configs/paper/line_limits.toml")
+    raw["simulation"]["duration"] = 0.02
+    names = [m.get("label") or m["name"] for m in raw["methods"]]
+    cfg = tmp_path / "line.toml"
+    cfg.write_text(tomli_w.dumps(raw))
+    result = runner.invoke(app, ["run", str(cfg), "-o", str(tmp_path / "r")],
+                           env={"COLUMNS": "100"})  # fmt: skip
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 100, result.stdout
+    firsts = [line.split()[:2] for line in lines if line.strip()]
+    for name in [n for n in names if n != "qp:*"]:
+        assert [name, "ok"] in firsts, (name, result.stdout)
+
+
+def test_labels_fold_after_separators():
+    from torqueopt_cli.cli import fold_label
+
+    assert fold_label("simplified_dual_network", 21) == ["simplified_dual_", "network"]
+    assert fold_label("qp:proxqp", 12) == ["qp:proxqp"]
+    assert fold_label("dual_network[c=1e-06,tol=1e-12]", 14) == [
+        "dual_",
+        "network[c=1e-",
+        "06,tol=1e-12]",
+    ]
+    assert fold_label("a" * 30, 12) == ["a" * 12, "a" * 12, "a" * 6]
+    for label, width in [("x_" * 20, 7), ("qp:daqp[api=qpsolvers]", 9)]:
+        parts = fold_label(label, width)
+        assert "".join(parts) == label and max(map(len, parts)) <= width

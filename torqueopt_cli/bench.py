@@ -20,6 +20,8 @@ from .plant import build_plant
 from .runner import Plan, simulate_scenario
 
 PARTS = ("terms", "assembly", "solve", "integration")
+#: The columns of the table `torqueopt bench` prints (the README's bench table has them too).
+TABLE_COLUMNS = ("method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×")
 
 
 def _floor_terms_ns(robot, q: np.ndarray, qd: np.ndarray) -> np.ndarray:

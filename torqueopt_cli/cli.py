@@ -6,6 +6,7 @@ import errno
 import functools
 import io
 import os
+import re
 import select
 import signal
 import sys
@@ -184,6 +185,24 @@ def _columns() -> int | None:
     return value if value > 0 else None
 
 
+def fold_label(label: str, width: int) -> list[str]:
+    """`label` in lines of at most `width` characters, broken after ``_:.-,]`` where it can
+    (``simplified_dual_`` / ``network``), inside a word only when a part is longer."""
+    lines: list[str] = []
+    line = ""
+    for part in re.findall(r"[^_:.\-,\]]*[_:.\-,\]]?", label):
+        if not part:
+            continue
+        if line and len(line) + len(part) > width:
+            lines.append(line)
+            line = ""
+        line += part
+        while len(line) > width:
+            lines.append(line[:width])
+            line = line[width:]
+    return [*lines, line] if line else lines
+
+
 def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> Table:
     """One scenario's rows of the end-of-run summary (`print_summary`): with the ``loop``
     column or not, method labels folded every `fold` characters (None: never)."""
@@ -197,7 +216,9 @@ def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> 
         table.add_column("loop", justify="left", no_wrap=True)
     else:
         table.caption = "the loop column is left out to fit the width: see summary.csv"
-    table.add_column("status", justify="left", min_width=10)
+    # Wide enough for its longest word ("infeasible"), not more: every column counts at 100.
+    words = [w for r in records for w in str(r["status"]).split()]
+    table.add_column("status", justify="left", min_width=max(len(w) for w in ["status", *words]))
     cells = [[format_sig(r[name], SUMMARY[name].display[1]) for name in RUN_TABLE] for r in records]
     for i, name in enumerate(RUN_TABLE):
         # The header wraps to the width of the numbers (no_wrap holds for it too).
@@ -213,7 +234,7 @@ def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> 
             )
         method = str(row["method"])
         if fold:
-            method = "\n".join(method[i : i + fold] for i in range(0, len(method), fold))
+            method = "\n".join(fold_label(method, fold))
         first = [escape(method)]
         if loop:
             first.append(escape(str(row.get("loop", "") or "")))
@@ -380,7 +401,7 @@ def bench(
 
     import pandas as pd
 
-    from .bench import PARTS, bench_plan
+    from .bench import PARTS, TABLE_COLUMNS, bench_plan
     from .config import load_config
     from .paper import CONFIG_DIR
     from .paths import check_output_file
@@ -419,7 +440,7 @@ def bench(
         "Python, then one kernel call (its parts stamped inside it); 'hybrid': compiled "
         "assembly and integration around the method's Python solve"
     )
-    for col in ["method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
+    for col in TABLE_COLUMNS:
         table.add_column(col, justify="left" if col in ("method", "path") else "right")
     for r in rows:
         if "step_median_us" not in r:
