@@ -263,3 +263,33 @@ def test_the_api_draws_what_the_commands_draw(outputs, tmp_path, saved):
     assert saved[-1] is fig and legend_colours(fig, "method") == EXPECTED
     with pytest.raises(ResultsError, match="need a folder"):
         api.plot(in_memory)
+
+
+def tick_labels_overlap(fig: Figure) -> list[tuple[str, str]]:
+    """Pairs of shown tick labels of one axis whose boxes overlap (after drawing)."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    pairs = []
+    for ax in fig.axes:
+        for axis, k in ((ax.xaxis, 0), (ax.yaxis, 1)):
+            lo, hi = sorted(axis.get_view_interval())
+            labels = [*axis.get_majorticklabels(), *axis.get_minorticklabels()]
+            shown = [t for t in labels if t.get_visible() and t.get_text()
+                     and lo <= t.get_position()[k] <= hi]  # fmt: skip
+            boxes = [(t.get_text(), t.get_window_extent(renderer)) for t in shown]
+            for i, (a, box_a) in enumerate(boxes):
+                pairs += [(a, b) for b, box_b in boxes[i + 1 :] if box_a.overlaps(box_b)]
+    return pairs
+
+
+def test_paper_figures_tick_labels_never_overlap(outputs, tmp_path, saved):
+    """Log axes under two decades (the scatter's solve times here) label 1, 2, 5 × 10ⁿ and no
+    minor ticks: at one column's width matplotlib's minor labels ran into each other."""
+    res = invoke("compare", outputs / "run", "--plot", tmp_path / "s.png", "--style", "paper",
+                 "-o", tmp_path / "t")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    res = invoke("sweep-report", outputs / "sweep", "--plot", tmp_path / "w.png", "--style",
+                 "paper")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    for fig in saved:
+        assert not tick_labels_overlap(fig)

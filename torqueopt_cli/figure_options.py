@@ -36,8 +36,9 @@ def style_option():
     return typer.Option(
         "--style",
         metavar="[default|paper]",
-        help="paper: print figures 3.5 in (one column) or 7.2 in (two columns) wide, "
-        "text ≥ 8 pt, no tool titles, 300 dpi PNG and vector PDF.",
+        show_default=False,  # "[default: default]" says nothing
+        help="default: the screen style; paper: print figures 3.5 in (one column) or 7.2 in "
+        "(two columns) wide, text ≥ 8 pt, no tool titles, 300 dpi PNG and vector PDF.",
     )
 
 

@@ -1235,6 +1235,41 @@ def plain_text(text: object) -> str:
     return str(text).replace("$", r"\$")
 
 
+def log_ticks(axis) -> None:
+    """Ticks of a log axis spanning under two decades, all labelled and with no minor
+    labels: at 1, 2 and 5 × 10ⁿ under a decade, at 1 and 3 × 10ⁿ up to two (matplotlib
+    labels the minor ticks of such an axis, and at one column's width 3×10¹ and 4×10¹ run
+    into each other). A view narrower than two 1-2-5 ticks (values all alike) is widened
+    to the decade around its middle, where matplotlib would print one long label per tick
+    (1.46989×10⁻⁴, …) over the others."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    lo, hi = sorted(axis.get_view_interval())
+    if not (lo > 0 and hi / lo < 100):
+        return
+    decades = range(math.floor(math.log10(lo)), math.ceil(math.log10(hi)) + 1)
+    inside = [k * 10.0**n for n in decades for k in (1, 2, 5) if lo <= k * 10.0**n <= hi]
+    if len(inside) < 2:
+        middle = math.sqrt(lo * hi)
+        limits = getattr(axis.axes, f"set_{axis.axis_name}lim")  # also ends autoscaling
+        limits(middle / math.sqrt(10), middle * math.sqrt(10))
+        lo, hi = middle / math.sqrt(10), middle * math.sqrt(10)
+    subs = (1.0, 2.0, 5.0) if hi / lo < 10 else (1.0, 3.0)
+    axis.set_major_locator(LogLocator(subs=subs))
+    axis.set_major_formatter(FuncFormatter(_power_of_ten))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def _power_of_ten(value: float, _pos=None) -> str:
+    """A 1-2-5 tick as mathtext: ``10^{-4}``, ``2×10^{-4}`` (every one labelled)."""
+    if not value > 0:
+        return ""
+    exponent = math.floor(math.log10(value) + 1e-9)
+    mantissa = round(value / 10.0**exponent, 6)
+    power = f"10^{{{exponent}}}"
+    return f"${power}$" if mantissa == 1 else f"${mantissa:g}\\times{power}$"
+
+
 def scatter_figure(frame: pd.DataFrame, look=None):
     """Median per-step solve time [µs] (x) vs max position error [mm] (y), log axes.
 
@@ -1297,6 +1332,9 @@ def scatter_figure(frame: pd.DataFrame, look=None):
     if drawn:
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.autoscale_view()
+        for axis in (ax.xaxis, ax.yaxis):
+            log_ticks(axis)
     ax.set_xlabel("median per-step solve time [µs]")
     ax.set_ylabel("max position error [mm]")
     ax.grid(True, which="both", alpha=0.3)

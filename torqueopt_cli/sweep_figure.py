@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from .reports import plain_text
+from .reports import log_ticks, plain_text
 from .sweep_store import report_frame
 
 #: Screen size [in] of the figure (the print style sets its own width).
@@ -107,7 +107,9 @@ def _per_method(summary, methods, names, look, rate_ax, error_ax) -> None:
         drawn = True
     if drawn:
         error_ax.set_xscale("log")
-    error_ax.set_xlabel("max position error of the ok cases [mm] (bar: median)")
+        error_ax.autoscale_view()
+        log_ticks(error_ax.xaxis)
+    error_ax.set_xlabel("max position error [mm] (ok cases; bar: median)")
     for ax in (rate_ax, error_ax):
         ax.set_yticks(rows, [names[m] for m in methods])
         ax.set_ylim(-0.6, len(methods) - 0.4)
@@ -130,6 +132,8 @@ def _against(summary, by, methods, names, look, rate_ax, error_ax) -> None:
         drawn = drawn or bool(keep.any())
     if drawn:
         error_ax.set_yscale("log")
+        error_ax.autoscale_view()
+        log_ticks(error_ax.yaxis)
     rate_ax.set_ylim(-3, 103)
     rate_ax.set_ylabel("success rate [%]")
     error_ax.set_ylabel("median max error [mm]")  # ≤ the axes' height in print
