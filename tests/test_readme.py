@@ -66,3 +66,27 @@ def test_the_bench_table_has_the_columns_bench_prints():
     perf = section("Performance")
     header = next(line for line in perf.splitlines() if line.startswith("| method |"))
     assert tuple(cells(header)) == TABLE_COLUMNS
+
+
+def usage_blocks() -> list[tuple[str, str, str]]:
+    """(page, command, its usage text) of the docs' ```text usage blocks."""
+    found = []
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        text = page.read_text(encoding="utf-8")
+        for block in re.findall(r"^```text\n(.*?)^```", text, re.S | re.M):
+            # A usage is a line "torqueopt NAME …" and the indented lines that continue it.
+            for usage in re.findall(r"^torqueopt [a-z-]+ .*(?:\n +.*)*", block, re.M):
+                found.append((page.name, usage.split()[1], usage))
+    return found
+
+
+@pytest.mark.parametrize(("page", "name", "usage"), usage_blocks(),
+                         ids=[f"{p}:{n}" for p, n, _ in usage_blocks()])  # fmt: skip
+def test_the_docs_usage_lines_name_exactly_the_options(page, name, usage):
+    command = GROUP.commands[name]  # type: ignore[attr-defined]
+    options = [p for p in command.params if p.param_type_name == "option" and p.name != "help"]
+    shown = named_options(usage)
+    missing = [p.opts[0] for p in options if not shown & {*p.opts, *p.secondary_opts}]
+    assert not missing, f"{page}: the usage of {name} lacks {missing}"
+    known = {o for p in options for o in (*p.opts, *p.secondary_opts)}
+    assert shown <= known, f"{page}: the usage of {name} names {sorted(shown - known)}"
