@@ -293,3 +293,14 @@ def test_paper_figures_tick_labels_never_overlap(outputs, tmp_path, saved):
     assert res.exit_code == 0, res.output
     for fig in saved:
         assert not tick_labels_overlap(fig)
+
+
+def test_built_in_colours_are_far_apart():
+    """The fixed colours keep the distance a plug-in's free colour must keep (ΔE ≥ 20)."""
+    from itertools import combinations
+
+    from torqueopt_cli.palette import MIN_DELTA_E, delta_e
+
+    close = [(a, b) for a, b in combinations(BUILTIN_COLOURS, 2)
+             if delta_e(BUILTIN_COLOURS[a], BUILTIN_COLOURS[b]) < MIN_DELTA_E]  # fmt: skip
+    assert not close
