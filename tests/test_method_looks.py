@@ -304,3 +304,11 @@ def test_built_in_colours_are_far_apart():
     close = [(a, b) for a, b in combinations(BUILTIN_COLOURS, 2)
              if delta_e(BUILTIN_COLOURS[a], BUILTIN_COLOURS[b]) < MIN_DELTA_E]  # fmt: skip
     assert not close
+
+
+def test_a_sweep_ends_with_the_commands_that_show_it(outputs, tmp_path):
+    res = invoke("sweep", outputs / "sweep.toml", "--out", tmp_path / "s w", "-j", "1")
+    assert res.exit_code == 0, res.output
+    quoted = f"'{tmp_path / 's w'}'"
+    assert f"next: torqueopt sweep-report {quoted} --plot FILE" in res.stderr
+    assert f"      torqueopt compare {quoted}" in res.stderr.splitlines()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import time
 from enum import StrEnum
 from pathlib import Path
@@ -266,6 +267,10 @@ def sweep(
         if not quiet:
             print_report(report_frame(summary), [])
             err.print(f"results written to {target}", markup=False, highlight=False)
+            quoted = shlex.quote(str(target))
+            err.print(f"next: torqueopt sweep-report {quoted} --plot FILE  (its figure)\n"
+                      f"      torqueopt compare {quoted}", markup=False, highlight=False,
+                      soft_wrap=True)  # fmt: skip
 
 
 @app.command("sweep-report", cls=HelpCommand)
