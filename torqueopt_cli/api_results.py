@@ -124,6 +124,12 @@ class Results:
 
         return compare(self, *others, **options)
 
+    def plot(self, out: str | Path | None = None, **options: Any) -> list[Path]:
+        """`api.plot` of these results (same options): the files written."""
+        from .api_figures import plot
+
+        return plot(self, out, **options)
+
     def __repr__(self) -> str:
         where = str(self.path) if self.path is not None else "in memory"
         failed = int((self.summary["status"] != "ok").sum())
