@@ -47,7 +47,8 @@ def color_option():
     return typer.Option(
         "--color",
         metavar="METHOD=COLOUR",
-        help="Colour of a method in the figures, e.g. dual_network=#1b9e77 (repeatable).",
+        help="Colour of a method in the figures, e.g. dual_network=#1b9e77 (repeatable; "
+        "over the config's color).",
     )
 
 
@@ -56,5 +57,6 @@ def method_label_option():
     return typer.Option(
         "--method-label",
         metavar="METHOD=TEXT",
-        help='Name shown for a method, e.g. dual_network="DNN (12)" (repeatable).',
+        help='Name shown for a method, e.g. dual_network="DNN (12)" (repeatable; over the '
+        "config's display_label).",
     )
