@@ -382,10 +382,19 @@ def bench(
         typer.Argument(metavar="CONFIG", help="Config (default: the paper's line with limits)."),
     ] = None,
     steps: Annotated[
-        int | None, typer.Option("--steps", min=1, metavar="N", help="Steps per repeat.")
+        int | None,
+        typer.Option(
+            "--steps",
+            min=1,
+            metavar="N",
+            help="Control steps per repeat (default: the first scenario's whole run; "
+            "--smoke: 300).",
+        ),
     ] = None,
     repeat: Annotated[int, typer.Option("--repeat", min=1, metavar="K", help="Repetitions.")] = 1,
-    smoke: Annotated[bool, typer.Option("--smoke", help="A few hundred steps per method.")] = False,
+    smoke: Annotated[
+        bool, typer.Option("--smoke", help="300 steps per method (unless --steps).")
+    ] = False,
     csv: Annotated[
         Path | None, typer.Option("--csv", metavar="FILE", help="Also write the table as CSV.")
     ] = None,
