@@ -177,3 +177,14 @@ def test_labels_fold_after_separators():
     for label, width in [("x_" * 20, 7), ("qp:daqp[api=qpsolvers]", 9)]:
         parts = fold_label(label, width)
         assert "".join(parts) == label and max(map(len, parts)) <= width
+
+
+def test_at_80_columns_metrics_give_way_not_the_status(tmp_path):
+    result, _ = run(tmp_path, columns="80")
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80, result.stdout
+    assert any("infeasible" in line for line in lines), result.stdout  # the status is kept
+    assert sum(line.split()[:1] == ["null_space"] for line in lines) == 2
+    caption = " ".join(line.strip() for line in lines)
+    assert "columns loop, solve time (median) [µs] are left out" in caption, result.stdout

@@ -152,20 +152,38 @@ def print_summary(summary, console: Console = out) -> None:
     """The end-of-run tables, one per scenario: the `columns.RUN_TABLE` columns in their
     display units.
 
-    Method names are never cut and numbers never wrap: headers wrap instead, and the
+    Method names are never cut and numbers never wrap: headers wrap instead, the
     ``loop`` column (also in summary.csv) is left out when the table would not fit the
-    console's width otherwise (``COLUMNS`` when set: a pipe or a log).
+    console's width otherwise (``COLUMNS`` when set: a pipe or a log), then long method
+    labels fold, then (below ~90 columns) the last metrics are left out, named in the
+    caption.
     """
+    from .columns import RUN_TABLE
+
     width = _columns() or console.width
     for scenario, rows in summary.groupby("scenario", sort=False):
         table = _summary_table(str(scenario), rows, loop=True)
+        shown = list(RUN_TABLE)
         if _natural_width(table) > width:
-            table = _summary_table(str(scenario), rows, loop=False)
-        over = _natural_width(table) - width
-        if over > 0:  # still too wide: long method labels fold onto more lines, never cut
-            longest = max(len(str(m)) for m in rows["method"])
-            table = _summary_table(str(scenario), rows, loop=False, fold=max(12, longest - over))
+            table = _fitted(str(scenario), rows, shown, width)
+        while _natural_width(table) > width and len(shown) > 1:
+            # Narrower still (80 columns): the last metrics go, named in the caption, rather
+            # than let the table squeeze the status column away.
+            shown.pop()
+            table = _fitted(str(scenario), rows, shown, width)
         console.print(table, width=width)
+
+
+def _fitted(scenario: str, rows, metrics: list[str], width: int) -> Table:
+    """The table without the loop column, its long method labels folded if it is wider
+    than `width` (never shorter than 12 characters a line)."""
+    table = _summary_table(scenario, rows, loop=False, metrics=metrics)
+    over = _natural_width(table) - width
+    if over <= 0:
+        return table
+    longest = max(len(str(m)) for m in rows["method"])
+    return _summary_table(scenario, rows, loop=False, fold=max(12, longest - over),
+                          metrics=metrics)  # fmt: skip
 
 
 def _natural_width(table: Table) -> int:
@@ -203,10 +221,15 @@ def fold_label(label: str, width: int) -> list[str]:
     return [*lines, line] if line else lines
 
 
-def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> Table:
+def _summary_table(
+    scenario: str, rows, loop: bool, fold: int | None = None, metrics: list[str] | None = None
+) -> Table:
     """One scenario's rows of the end-of-run summary (`print_summary`): with the ``loop``
-    column or not, method labels folded every `fold` characters (None: never)."""
+    column or not, method labels folded at `fold` characters (None: never), the `metrics`
+    of `columns.RUN_TABLE` (None: all; any left out are named in the caption)."""
     from .columns import RUN_TABLE, SUMMARY
+
+    shown = list(RUN_TABLE) if metrics is None else metrics
 
     table = Table(title=f"torqueopt summary: {escape(scenario)}", box=box.SIMPLE_HEAD,
                   pad_edge=False, collapse_padding=True)  # fmt: skip
@@ -215,12 +238,14 @@ def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> 
     if loop:
         table.add_column("loop", justify="left", no_wrap=True)
     else:
-        table.caption = "the loop column is left out to fit the width: see summary.csv"
+        dropped = ["loop", *(SUMMARY[n].header(n) for n in RUN_TABLE if n not in shown)]
+        what = "the loop column is" if len(dropped) == 1 else f"columns {', '.join(dropped)} are"
+        table.caption = f"{escape(what)} left out to fit the width: see summary.csv"
     # Wide enough for its longest word ("infeasible"), not more: every column counts at 100.
     words = [w for r in records for w in str(r["status"]).split()]
     table.add_column("status", justify="left", min_width=max(len(w) for w in ["status", *words]))
-    cells = [[format_sig(r[name], SUMMARY[name].display[1]) for name in RUN_TABLE] for r in records]
-    for i, name in enumerate(RUN_TABLE):
+    cells = [[format_sig(r[name], SUMMARY[name].display[1]) for name in shown] for r in records]
+    for i, name in enumerate(shown):
         # The header wraps to the width of the numbers (no_wrap holds for it too).
         header = SUMMARY[name].header(name)
         fit = max([len(w) for w in header.split()] + [len(row[i]) for row in cells])
