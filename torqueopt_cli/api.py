@@ -28,7 +28,8 @@ from typing import Any, Literal
 import pandas as pd
 
 from .api_config import Config, load_config
-from .api_results import Results, load_results, typed_events, typed_summary
+from .api_figures import compare_figure, plot
+from .api_results import Results, gather, load_results, typed_events, typed_summary
 from .exceptions import CompareError, ConfigError
 from .methods import register_method, unregister_method
 from .simulation import RunRecord
@@ -38,8 +39,10 @@ __all__ = [
     "Results",
     "Run",
     "compare",
+    "compare_figure",
     "load_config",
     "load_results",
+    "plot",
     "register_method",
     "run",
     "simulate_one",
@@ -248,6 +251,10 @@ def compare(
     baseline: str | None = None,
     caption: str | None = None,
     label: str | None = None,
+    labels: dict[str, str] | None = None,
+    siunitx: bool = False,
+    tabular_only: bool = False,
+    tie_rtol: float = 0.01,
 ) -> str:
     """The tables of ``torqueopt compare`` from results objects and/or results folders.
 
@@ -262,6 +269,12 @@ def compare(
         baseline: Add columns relative to this method (``--baseline``).
         caption: LaTeX caption or Markdown title line.
         label: LaTeX ``\\label`` key.
+        labels: Text shown for some methods (``--method-label``), over the configs'
+            ``display_label``.
+        siunitx: LaTeX: decimal-aligned siunitx ``S`` columns (``--siunitx``).
+        tabular_only: LaTeX: only the tabulars, for ``\\input`` (``--tabular-only``).
+        tie_rtol: Values within this relative tolerance of the best are bold too
+            (``--tie-rtol``).
 
     Returns:
         The text ``torqueopt compare`` prints. Results from different machines (CPU
@@ -274,8 +287,8 @@ def compare(
         ResultsError: A malformed results folder, or a run present twice.
     """
     from .machine import machine_warning, of_metadata, report_lines
-    from .reports import combine, report, version_warning
-    from .results import expand_results, read_summary
+    from .method_looks import with_defaults
+    from .reports import report, version_warning
 
     if not results:
         raise CompareError("compare: give at least one Results or results folder")
@@ -283,21 +296,15 @@ def compare(
         raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
     if by not in ("scenario", "method"):
         raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
-    summaries, metas = [], []
-    for item in results:
-        if isinstance(item, Results):
-            summaries.append((item.source, item.summary))
-            metas.append((item.source, item.metadata))
-            continue
-        for path in expand_results([Path(item)]):
-            frame, meta = read_summary(path)
-            summaries.append((str(path), frame))
-            metas.append((str(path), meta))
-    frame = combine(summaries)
+    frame, metas, configured, summaries = gather(results)
     machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
                                                                         strict=True)]  # fmt: skip
     for warning in (machine_warning(machines), version_warning(metas)):
         if warning:
             warnings.warn(warning, UserWarning, stacklevel=2)
-    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label,
+    _, labels = with_defaults(frame["method"], configured, None, labels)
+    if fmt != "latex" and (siunitx or tabular_only):
+        raise CompareError("siunitx, tabular_only: only for fmt='latex'")
+    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels,
+                  siunitx=siunitx, tabular_only=tabular_only, tie_rtol=tie_rtol,
                   machines=report_lines(machines))  # fmt: skip

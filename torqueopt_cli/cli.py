@@ -6,6 +6,7 @@ import errno
 import functools
 import io
 import os
+import re
 import select
 import signal
 import sys
@@ -151,20 +152,38 @@ def print_summary(summary, console: Console = out) -> None:
     """The end-of-run tables, one per scenario: the `columns.RUN_TABLE` columns in their
     display units.
 
-    Method names are never cut and numbers never wrap: headers wrap instead, and the
+    Method names are never cut and numbers never wrap: headers wrap instead, the
     ``loop`` column (also in summary.csv) is left out when the table would not fit the
-    console's width otherwise (``COLUMNS`` when set: a pipe or a log).
+    console's width otherwise (``COLUMNS`` when set: a pipe or a log), then long method
+    labels fold, then (below ~90 columns) the last metrics are left out, named in the
+    caption.
     """
+    from .columns import RUN_TABLE
+
     width = _columns() or console.width
     for scenario, rows in summary.groupby("scenario", sort=False):
         table = _summary_table(str(scenario), rows, loop=True)
+        shown = list(RUN_TABLE)
         if _natural_width(table) > width:
-            table = _summary_table(str(scenario), rows, loop=False)
-        over = _natural_width(table) - width
-        if over > 0:  # still too wide: long method labels fold onto more lines, never cut
-            longest = max(len(str(m)) for m in rows["method"])
-            table = _summary_table(str(scenario), rows, loop=False, fold=max(12, longest - over))
+            table = _fitted(str(scenario), rows, shown, width)
+        while _natural_width(table) > width and len(shown) > 1:
+            # Narrower still (80 columns): the last metrics go, named in the caption, rather
+            # than let the table squeeze the status column away.
+            shown.pop()
+            table = _fitted(str(scenario), rows, shown, width)
         console.print(table, width=width)
+
+
+def _fitted(scenario: str, rows, metrics: list[str], width: int) -> Table:
+    """The table without the loop column, its long method labels folded if it is wider
+    than `width` (never shorter than 12 characters a line)."""
+    table = _summary_table(scenario, rows, loop=False, metrics=metrics)
+    over = _natural_width(table) - width
+    if over <= 0:
+        return table
+    longest = max(len(str(m)) for m in rows["method"])
+    return _summary_table(scenario, rows, loop=False, fold=max(12, longest - over),
+                          metrics=metrics)  # fmt: skip
 
 
 def _natural_width(table: Table) -> int:
@@ -184,10 +203,33 @@ def _columns() -> int | None:
     return value if value > 0 else None
 
 
-def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> Table:
+def fold_label(label: str, width: int) -> list[str]:
+    """`label` in lines of at most `width` characters, broken after ``_:.-,]`` where it can
+    (``simplified_dual_`` / ``network``), inside a word only when a part is longer."""
+    lines: list[str] = []
+    line = ""
+    for part in re.findall(r"[^_:.\-,\]]*[_:.\-,\]]?", label):
+        if not part:
+            continue
+        if line and len(line) + len(part) > width:
+            lines.append(line)
+            line = ""
+        line += part
+        while len(line) > width:
+            lines.append(line[:width])
+            line = line[width:]
+    return [*lines, line] if line else lines
+
+
+def _summary_table(
+    scenario: str, rows, loop: bool, fold: int | None = None, metrics: list[str] | None = None
+) -> Table:
     """One scenario's rows of the end-of-run summary (`print_summary`): with the ``loop``
-    column or not, method labels folded every `fold` characters (None: never)."""
+    column or not, method labels folded at `fold` characters (None: never), the `metrics`
+    of `columns.RUN_TABLE` (None: all; any left out are named in the caption)."""
     from .columns import RUN_TABLE, SUMMARY
+
+    shown = list(RUN_TABLE) if metrics is None else metrics
 
     table = Table(title=f"torqueopt summary: {escape(scenario)}", box=box.SIMPLE_HEAD,
                   pad_edge=False, collapse_padding=True)  # fmt: skip
@@ -196,10 +238,14 @@ def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> 
     if loop:
         table.add_column("loop", justify="left", no_wrap=True)
     else:
-        table.caption = "the loop column is left out to fit the width: see summary.csv"
-    table.add_column("status", justify="left", min_width=10)
-    cells = [[format_sig(r[name], SUMMARY[name].display[1]) for name in RUN_TABLE] for r in records]
-    for i, name in enumerate(RUN_TABLE):
+        dropped = ["loop", *(SUMMARY[n].header(n) for n in RUN_TABLE if n not in shown)]
+        what = "the loop column is" if len(dropped) == 1 else f"columns {', '.join(dropped)} are"
+        table.caption = f"{escape(what)} left out to fit the width: see summary.csv"
+    # Wide enough for its longest word ("infeasible"), not more: every column counts at 100.
+    words = [w for r in records for w in str(r["status"]).split()]
+    table.add_column("status", justify="left", min_width=max(len(w) for w in ["status", *words]))
+    cells = [[format_sig(r[name], SUMMARY[name].display[1]) for name in shown] for r in records]
+    for i, name in enumerate(shown):
         # The header wraps to the width of the numbers (no_wrap holds for it too).
         header = SUMMARY[name].header(name)
         fit = max([len(w) for w in header.split()] + [len(row[i]) for row in cells])
@@ -213,7 +259,7 @@ def _summary_table(scenario: str, rows, loop: bool, fold: int | None = None) -> 
             )
         method = str(row["method"])
         if fold:
-            method = "\n".join(method[i : i + fold] for i in range(0, len(method), fold))
+            method = "\n".join(fold_label(method, fold))
         first = [escape(method)]
         if loop:
             first.append(escape(str(row.get("loop", "") or "")))
@@ -361,10 +407,19 @@ def bench(
         typer.Argument(metavar="CONFIG", help="Config (default: the paper's line with limits)."),
     ] = None,
     steps: Annotated[
-        int | None, typer.Option("--steps", min=1, metavar="N", help="Steps per repeat.")
+        int | None,
+        typer.Option(
+            "--steps",
+            min=1,
+            metavar="N",
+            help="Control steps per repeat (default: the first scenario's whole run; "
+            "--smoke: 300).",
+        ),
     ] = None,
     repeat: Annotated[int, typer.Option("--repeat", min=1, metavar="K", help="Repetitions.")] = 1,
-    smoke: Annotated[bool, typer.Option("--smoke", help="A few hundred steps per method.")] = False,
+    smoke: Annotated[
+        bool, typer.Option("--smoke", help="300 steps per method (unless --steps).")
+    ] = False,
     csv: Annotated[
         Path | None, typer.Option("--csv", metavar="FILE", help="Also write the table as CSV.")
     ] = None,
@@ -380,7 +435,7 @@ def bench(
 
     import pandas as pd
 
-    from .bench import PARTS, bench_plan
+    from .bench import PARTS, TABLE_COLUMNS, bench_plan
     from .config import load_config
     from .machine import current
     from .paper import CONFIG_DIR
@@ -420,7 +475,7 @@ def bench(
         "Python, then one kernel call (its parts stamped inside it); 'hybrid': compiled "
         "assembly and integration around the method's Python solve"
     )
-    for col in ["method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×"]:
+    for col in TABLE_COLUMNS:
         table.add_column(col, justify="left" if col in ("method", "path") else "right")
     for r in rows:
         if "step_median_us" not in r:

@@ -1,4 +1,5 @@
-"""The figure options shared by `plot` and `compare`: ``--style``, ``--color``, ``--method-label``.
+"""The figure options of `plot`, `compare` and `sweep-report`: ``--style``, ``--color``,
+``--method-label``.
 
 Declared once so that both commands spell, check and document them alike.
 """
@@ -9,6 +10,8 @@ import typer
 
 #: Styles offered on the command line (`figstyle.STYLES`; kept here to import nothing heavy).
 STYLE_NAMES = ("default", "paper")
+#: File types of a ``--plot FILE`` (`compare`, `sweep-report`).
+PLOT_FORMATS = ("png", "pdf", "svg")
 
 
 def figure_settings(
@@ -33,8 +36,9 @@ def style_option():
     return typer.Option(
         "--style",
         metavar="[default|paper]",
-        help="paper: print figures 3.5 in (one column) or 7.2 in (two columns) wide, "
-        "text ≥ 8 pt, no tool titles, 300 dpi PNG and vector PDF.",
+        show_default=False,  # "[default: default]" says nothing
+        help="default: the screen style; paper: print figures 3.5 in (one column) or 7.2 in "
+        "(two columns) wide, text ≥ 8 pt, no tool titles, 300 dpi PNG and vector PDF.",
     )
 
 
@@ -43,7 +47,8 @@ def color_option():
     return typer.Option(
         "--color",
         metavar="METHOD=COLOUR",
-        help="Colour of a method in the figures, e.g. dual_network=#1b9e77 (repeatable).",
+        help="Colour of a method in the figures, e.g. dual_network=#1b9e77 (repeatable; "
+        "over the config's color).",
     )
 
 
@@ -52,5 +57,6 @@ def method_label_option():
     return typer.Option(
         "--method-label",
         metavar="METHOD=TEXT",
-        help='Name shown for a method, e.g. dual_network="DNN (12)" (repeatable).',
+        help='Name shown for a method, e.g. dual_network="DNN (12)" (repeatable; over the '
+        "config's display_label).",
     )
