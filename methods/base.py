@@ -141,6 +141,9 @@ class CompiledStep:
         load: Copies the method's own state into `state`/`istate` (before compiled steps).
         store: Copies `state`/`istate` back into the method; its argument is the number
             of compiled steps since the last `load` (before a `solve`, and at the end).
+        rows: The kernel takes general rows: the loop calls
+            `torqueopt_cli.methods.compiled.method_rows_step` (built-in ids only) with
+            (R, rlo, rhi) after (J, …, bounded) (`Method.compiled_rows_step`).
     """
 
     kernel: Any
@@ -149,6 +152,7 @@ class CompiledStep:
     istate: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     load: Callable[[], None] = _no_sync
     store: Callable[[int], None] = _no_sync
+    rows: bool = False
 
 
 class MethodSettings(BaseModel):
@@ -227,6 +231,14 @@ class Method(ABC):
         """The method's compiled kernel for the simulation's compiled loop (after `reset`).
 
         None (the default): every step goes through `solve`.
+        """
+        return None
+
+    def compiled_rows_step(self, p: int) -> CompiledStep | None:
+        """The compiled kernel for steps with p general rows (the torque limits), after `reset`.
+
+        A `CompiledStep` with ``rows = True`` whose state is sized for the p rows' neurons
+        too; None (the default): such steps go through `solve` (on the hybrid loop).
         """
         return None
 

@@ -16,7 +16,9 @@ method's Python path, which also raises the precise `StepFailure`.
 
 The dual network's `solve` calls `dual_network_rows_step` (the same step with the general
 rows R, rlo, rhi after J and `bounded`); `dual_network_step`, the loop's kernel, is it
-with no rows (p = 0).
+with no rows (p = 0). With rows (the torque limits) the compiled loop calls
+`method_rows_step(id, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, …)` instead, for a
+method whose `CompiledStep.rows` says its kernel takes them (the two dual networks).
 
 The formulas are those of the Python paths: `closed_form.EqualityQP` (the same KKT
 system), and the dual network's, which are written once (`dual_network_kernel`) and
@@ -204,25 +206,36 @@ def lvi_pdnn_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, 
 
 
 @_jit
-def simplified_dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd,
-                                 s_out, i_out):  # fmt: skip
-    """The simplified dual network's settled step without general rows (the loop's kernel).
+def simplified_dual_network_rows_step(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params,
+                                      state, istate, qdd, s_out, i_out):  # fmt: skip
+    """The simplified dual network's settled step with general rows rlo ≤ Rθ̈ ≤ rhi (p ≥ 0).
 
-    W = H, q = b; params = (ε, tol, null_rtol); T is dt in [s]; state = u (n,), istate =
-    [has a pattern (2: the first call of a warm start), pattern] (n + 1,).
+    W = H, q = b; params = (ε, tol, null_rtol); T is dt in [s]; state = u (n + p,), istate =
+    [has a pattern (2: the first call of a warm start), pattern] (n + p + 1,).
     """
-    n = H.shape[0]
     if istate[0] == 2:  # the first call of a warm start: the flow to equilibrium is Python's
         return FALLBACK, 0, 0.0
-    no_bounds = np.empty(0)
     code, residual, pieces = _sdnn_settled(
-        H, b, J, np.empty((0, n)), lo, hi, bounded, no_bounds, no_bounds, rdd, state,
-        istate[1:], istate[0] != 0, T / params[0], params[1], params[2], s_out, i_out[1:], qdd,
+        H, b, J, R, lo, hi, bounded, rlo, rhi, rdd, state, istate[1:], istate[0] != 0,
+        T / params[0], params[1], params[2], s_out, i_out[1:], qdd,
     )  # fmt: skip
     if code != _NET_OK or not math.isfinite(residual):
         return FALLBACK, 0, 0.0
     i_out[0] = 1
     return OK, pieces, residual
+
+
+@_jit
+def simplified_dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd,
+                                 s_out, i_out):  # fmt: skip
+    """The simplified dual network's settled step without general rows (the loop's kernel):
+    `simplified_dual_network_rows_step` with p = 0; state (n,), istate (n + 1,)."""
+    n = H.shape[0]
+    no_bounds = np.empty(0)
+    return simplified_dual_network_rows_step(
+        H, b, J, np.empty((0, n)), rdd, lo, hi, bounded, no_bounds, no_bounds, T, params, state,
+        istate, qdd, s_out, i_out,
+    )  # fmt: skip
 
 
 @_jit
@@ -248,4 +261,23 @@ def method_step(kind, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, q
         return simplified_dual_network_step(
             H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
         )
+    return FALLBACK, 0, 0.0
+
+
+@_jit
+def method_rows_step(kind, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
+                     qdd, s_out, i_out):  # fmt: skip
+    """The step kernel with id `kind` for a problem with general rows rlo ≤ Rθ̈ ≤ rhi (the
+    compiled loop's entry point with rows; `CompiledStep.rows`). The kernels that take rows:
+    the dual network's and the simplified dual network's; any other id: `FALLBACK`."""
+    if kind == DUAL_NETWORK:
+        return dual_network_rows_step(
+            H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd, s_out,
+            i_out,
+        )  # fmt: skip
+    if kind == SIMPLIFIED_DUAL_NETWORK:
+        return simplified_dual_network_rows_step(
+            H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd, s_out,
+            i_out,
+        )  # fmt: skip
     return FALLBACK, 0, 0.0

@@ -762,15 +762,29 @@ class DualNeuralNetwork(Method):
         if has:
             istate[1:] = mode
 
+    #: The network's kernel id in `compiled` (`CompiledStep.kernel`).
+    _kernel_id = "DUAL_NETWORK"
+
     def compiled_step(self) -> CompiledStep | None:
         """The settled step for the simulation's compiled loop (state = u, istate = [has, mode])."""
+        return self._compiled(0)
+
+    def compiled_rows_step(self, p: int) -> CompiledStep | None:
+        """The settled step with p general rows (J_E = [J; I; R], the closed forms unchanged):
+        u has a neuron per row too; `compiled.method_rows_step` runs it."""
+        return self._compiled(p)
+
+    def _compiled(self, p: int) -> CompiledStep | None:
+        """The `CompiledStep` of problems with p general rows (state = u, istate = [has, mode])."""
         if self._kernels is None or self._u is None:
             return None
-        N = self._u.size
+        N = self._neurons(*self._nm) + p
         state = np.empty(N)
         istate = np.zeros(N + 1, dtype=np.int64)
 
         def load() -> None:
+            if self._u.size != N:  # as `_size_state`: new row neurons start at 0
+                self._u, self._mode = sized_state(self._u, N), None
             state[:] = self._u
             self._pattern_into(istate)
 
@@ -783,7 +797,8 @@ class DualNeuralNetwork(Method):
             self.compiled_steps += steps
             self.path_counts["settled"] += steps  # a compiled step is one settled piece
 
-        return CompiledStep(self._kernels.DUAL_NETWORK, self._params, state, istate, load, store)
+        kernel = getattr(self._kernels, self._kernel_id)
+        return CompiledStep(kernel, self._params, state, istate, load, store, rows=p > 0)
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
         """`solve` on the compiled kernel of the loop, or None when it needs the Python path."""

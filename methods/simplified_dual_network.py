@@ -25,7 +25,7 @@ from scipy.linalg import lapack
 
 from ..exceptions import Status, StepFailure
 from . import dual_network_kernel as formulas
-from .base import CompiledStep, MethodSettings, StepProblem
+from .base import MethodSettings, StepProblem
 from .closed_form import RCOND_SINGULAR
 from .criterion import criterion
 from .dual_network import DualNeuralNetwork, _rows, _StepData
@@ -171,12 +171,9 @@ class SimplifiedDualNetwork(DualNeuralNetwork):
         if self._first and self.settings.warm_start:
             istate[0] = 2
 
-    def compiled_step(self) -> CompiledStep | None:
-        """The settled step (`simplified_dual_network_kernel`) for the compiled loop."""
-        step = super().compiled_step()
-        if step is not None:
-            step.kernel = self._kernels.SIMPLIFIED_DUAL_NETWORK
-        return step
+    #: The settled step (`simplified_dual_network_kernel`) for the compiled loop, with or
+    #: without rows (`DualNeuralNetwork.compiled_step`, `compiled_rows_step`).
+    _kernel_id = "SIMPLIFIED_DUAL_NETWORK"
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
         """`solve` on the compiled settled step, or None when it needs the Python path."""

@@ -353,3 +353,43 @@ def test_a_method_that_changes_its_rows_ends_its_run_with_an_error_not_a_bad_rea
         gate(p, True)
     assert info.value.status == Status.ERROR
     assert info.value.message.startswith("method 'shortens': the step's rows (6, 6)")
+
+
+@pytest.mark.parametrize("name", ["dual_network", "simplified_dual_network"])
+def test_the_networks_keep_the_torque_rows_on_the_compiled_loop(name):
+    """The paper's line with torque limits that bind (0.9 × the free run's peaks; feasible
+    for the first 3 s): the network runs on the compiled loop (`compiled_rows_step`, J_E =
+    [J; I; H]) and gives the Python stepper's θ̈ (the same kernel: to rounding), its own
+    Python formulas' (LAPACK, not the kernel's Cholesky) and proxqp's on the same states
+    (at c = 1e-6 s the network has settled within each 1 ms step: its θ̈ is the KKT point)."""
+    from torqueopt_cli.config import load_config
+
+    raw = dict(load_config("configs/paper/line_limits.toml").raw)
+    tmax = np.array([1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2])
+    raw["torque_limits"] = {"enabled": True, "max": tmax.tolist()}
+    runs = {}
+    for key, compiled, settings in [("compiled", True, {}), ("python", False, {}),
+                                    ("formulas", False, {"compiled": False})]:  # fmt: skip
+        raw["simulation"] = {**raw["simulation"], "duration": 3.0, "compiled": compiled}
+        raw["methods"] = [{"name": name, "warm_start": True, **settings}]
+        plan = _plan(raw)
+        runs[key] = run_case(plan, plan.loaded.scenarios[0].name, plan.methods[0]).record
+    rec = runs["compiled"]
+    assert rec.status == "ok" and rec.loop == "compiled", rec.message
+    assert runs["python"].loop == "python" and rec.compiled_steps >= 0.9 * len(rec.t)
+    np.testing.assert_allclose(rec.qdd, runs["python"].qdd, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rec.qdd, runs["formulas"].qdd, rtol=0, atol=1e-9)
+    ratio = np.max(np.abs(rec.tau) / tmax, axis=1)
+    assert ratio.max() == pytest.approx(1.0, abs=1e-6)  # the rows bind, and hold
+    binding = np.flatnonzero(ratio > 1 - 1e-6)
+    assert binding.size > 100
+    import qpsolvers
+
+    for k in binding[:: max(1, binding.size // 20)]:  # proxqp's optimum of the step's QP
+        H, J, qdd = rec.inertia[k], rec.jacobian[k], rec.qdd[k]
+        b = rec.tau[k] - H @ qdd
+        rdd = J @ qdd  # the task equality the step met (Jθ̈ = r̈_d)
+        G, h = np.vstack([H, -H]), np.concatenate([tmax - b, tmax + b])
+        x = qpsolvers.solve_qp(H, b, G, h, J, rdd, rec.lower[k], rec.upper[k], solver="proxqp",
+                               eps_abs=1e-11, eps_rel=0)  # fmt: skip
+        np.testing.assert_allclose(qdd, x, rtol=0, atol=1e-5 * (1 + np.abs(x).max()))

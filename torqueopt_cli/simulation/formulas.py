@@ -204,12 +204,22 @@ def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS, solve_
     return code
 
 
-def commit_state(k, state, istate, s_out, i_out, STATE):
-    """The method's state after step k becomes its committed state, and its record."""
+def commit_state(k, state, istate, s_out, i_out, STATE, unrecorded):
+    """The method's state after step k becomes its committed state, and its record (all but
+    its last `unrecorded` entries: the general rows' neurons of a network, as `solve`'s)."""
     if STATE.shape[1]:  # first: a state longer than its record raises before any commit
-        STATE[k, : s_out.size] = s_out
+        w = s_out.size - unrecorded
+        STATE[k, :w] = s_out[:w]
     state[:] = s_out
     istate[:] = i_out
+
+
+def torque_rows(tmax, b, rlo, rhi):
+    """The bounds of the torque rows τ⁻ ≤ Hθ̈ + b ≤ τ⁺ with τ± = ±τmax: rlo = −τmax − b,
+    rhi = τmax − b (`limits.PhysicalLimits.torque_rows`, the same operations)."""
+    for i in range(tmax.shape[0]):
+        rlo[i] = -tmax[i] - b[i]
+        rhi[i] = tmax[i] - b[i]
 
 
 def outside(rows, qdd, lo, hi, box_lo, box_hi, rtol):
@@ -234,5 +244,6 @@ def outside(rows, qdd, lo, hi, box_lo, box_hi, rtol):
 #: The functions `kernels` compiles (in this order: callees first).
 COMPILED = (
     "finite", "rank_ratio", "assemble", "prepare", "euler_advance", "rk4_stage_state",
-    "rk4_combine", "rk4_stage_row", "record", "commit", "commit_state", "outside",
+    "rk4_combine", "rk4_stage_row", "record", "commit", "commit_state",
+    "torque_rows", "outside",
 )  # fmt: skip

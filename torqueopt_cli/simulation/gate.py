@@ -158,8 +158,9 @@ def nonfinite_failure(qdd: np.ndarray, problem: StepProblem, who: str) -> StepFa
     )
 
 
-def kernel_is_its_own(method: Method) -> bool:
-    """Whether the method's `compiled_step` is that of its `solve`.
+def kernel_is_its_own(method: Method, hook: str = "compiled_step") -> bool:
+    """Whether the method's `compiled_step` (or another kernel `hook`, such as
+    `compiled_rows_step`) is that of its `solve`.
 
     A subclass that overrides `solve` but inherits `compiled_step` (a plug-in derived
     from the pseudoinverse, say) would have its steps run by its parent's kernel, its own
@@ -170,7 +171,7 @@ def kernel_is_its_own(method: Method) -> bool:
     def owner(name: str) -> int:
         return next(i for i, cls in enumerate(mro) if name in vars(cls))
 
-    return owner("compiled_step") <= owner("solve")
+    return owner(hook) <= owner("solve")
 
 
 class Gate:

@@ -2,8 +2,9 @@
 
 Every function of `formulas` is compiled here from its own source (`compile_module`: the
 same code object with these compiled functions as its globals), so the Python
-stepper and the kernels run one formula each. `fused_step` (an Euler step) and
-`rk4_stage` (one stage of a classical RK4 step) add the method's kernel to them.
+stepper and the kernels run one formula each. `fused_step` (an Euler step, with or without
+the torque rows) and `rk4_stage` (one stage of a classical RK4 step, no rows) add the
+method's kernel to them.
 
 A method's kernel (`CompiledStep.kernel`) is either the id of a built-in kernel of
 `torqueopt_cli.methods.compiled.method_step` or a numba-jitted function of a plug-in
@@ -28,7 +29,8 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
-from ..methods.compiled import compile_module, method_step
+from ..limits import ROW_CHECK_RTOL
+from ..methods.compiled import compile_module, method_rows_step, method_step
 from . import formulas
 from .formulas import BOUNDED, DT, RCOND2
 
@@ -96,6 +98,7 @@ rk4_stage_row = _compiled.rk4_stage_row
 record = _compiled.record
 commit = _compiled.commit
 commit_state = _compiled.commit_state
+torque_rows = _compiled.torque_rows
 outside = _compiled.outside
 
 
@@ -125,13 +128,41 @@ def _call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate
     return by_function
 
 
-def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params, state, istate,
-                QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID, stamps):  # fmt: skip
+def call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
+                     istate, qdd, s_out, i_out):  # fmt: skip
+    """A method's step kernel with general rows: a built-in id (`method_rows_step`); a
+    plug-in's jitted function takes no rows (code 1: the step runs on its `solve`)."""
+    raise NotImplementedError("compiled only")  # pragma: no cover
+
+
+@overload(call_rows_kernel)
+def _call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
+                      istate, qdd, s_out, i_out):  # fmt: skip
+    if isinstance(kernel, types.Integer):
+
+        def by_id(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
+                  qdd, s_out, i_out):  # fmt: skip
+            return method_rows_step(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T,
+                                    params, state, istate, qdd, s_out, i_out)  # fmt: skip
+
+        return by_id
+
+    def no_rows(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
+                qdd, s_out, i_out):  # fmt: skip
+        return 1, 0, 0.0
+
+    return no_rows
+
+
+def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, tmax, params, state,
+                istate, QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID, stamps):  # fmt: skip
     """Euler step k from X[k] with the Pinocchio terms at X[k]; returns 0 (committed) or 1.
 
-    Rank check and assembly (`formulas.prepare`), the method's kernel, the finiteness
-    checks, the records and the update. Code 1: nothing committed, the step is redone
-    by the Python stepper (which raises the precise failure).
+    Rank check and assembly (`formulas.prepare`), with torque limits their rows
+    (`formulas.torque_rows`), the method's kernel, the finiteness checks (with rows: the
+    gate's check of θ̈ against the rows and bounds, `formulas.outside`), the records and
+    the update. Code 1: nothing committed, the step is redone by the Python stepper (which
+    raises the precise failure, or accepts a θ̈ outside the rows of a feasible step).
 
     Args:
         kernel: The method's kernel (`CompiledStep.kernel`).
@@ -145,33 +176,51 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, params
         path: Desired position, velocity, acceleration per step, (N, 3, 3).
         edges: The constant parts of the bounds (see `formulas`), (6, n).
         scalars: See `formulas`.
+        tmax: Torque limits τmax [N·m] of the rows τ⁻ ≤ Hθ̈ + b ≤ τ⁺ handed to the kernel,
+            (n,); empty (0,): no rows.
         params, state, istate: The method's `CompiledStep` arrays.
         QDD, HH, BB, JJ, JD, POS, STATE, ITERS, RESID: Records, row k written.
         stamps: Clock stamps (2,) in [ns] written: after assembly, after the method.
     """
     n = HT.shape[0]
     m = jd.shape[0]
+    p = tmax.shape[0]
     rdd = np.empty(m)
     lo = np.empty(n)
     hi = np.empty(n)
     if not prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
         return 1
+    rlo = np.empty(p)
+    rhi = np.empty(p)
+    torque_rows(tmax, nle, rlo, rhi)
     stamps[0] = now_ns()
     dt = scalars[DT]
+    bounded = scalars[BOUNDED] != 0.0
+    T = 0.0 if k == 0 else dt
     qdd = np.empty(n)
     s_out = np.empty(state.size)
     i_out = np.empty(istate.size, dtype=np.int64)
-    code, iterations, residual = call_kernel(
-        kernel, HT, nle, J6[:m], rdd, lo, hi, scalars[BOUNDED] != 0.0, 0.0 if k == 0 else dt,
-        params, state, istate, qdd, s_out, i_out,
-    )  # fmt: skip
+    if p:  # R = H: the torque rows
+        code, iterations, residual = call_rows_kernel(
+            kernel, HT, nle, J6[:m], HT, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
+            istate, qdd, s_out, i_out,
+        )  # fmt: skip
+    else:
+        code, iterations, residual = call_kernel(
+            kernel, HT, nle, J6[:m], rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+            i_out,
+        )  # fmt: skip
     stamps[1] = now_ns()
     if code != 0:
         return 1
+    if p:  # the gate's check (a θ̈ outside the rows: the Python step tells why, or accepts it)
+        nb = n if bounded else 0
+        if outside(HT, qdd, rlo, rhi, lo[:nb], hi[:nb], ROW_CHECK_RTOL):
+            return 1
     if euler_advance(k, X, qdd, dt) != 0:  # the Python step redoes it (and rewrites X[k + 1])
         return 1
     record(k, HT, nle, J6[:m], jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
-    commit_state(k, state, istate, s_out, i_out, STATE)
+    commit_state(k, state, istate, s_out, i_out, STATE, p)
     ITERS[k] = iterations
     RESID[k] = residual
     return 0
@@ -248,7 +297,7 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
         if not rk4_combine(XS, ACC, h, out):
             return 1
         X[k + 1] = out
-    commit_state(k, state, istate, CS, CI, STATE)  # the method's state after stage 0
+    commit_state(k, state, istate, CS, CI, STATE, 0)  # the method's state after stage 0
     return 0
 
 

@@ -207,12 +207,14 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
     if data.m != 3:
         return None
     compiled = None
-    if kernel_is_its_own(method):  # else its parent's kernel would stand in for its solve
+    # With torque rows, the kernel that takes them (`compiled_rows_step`, one row per joint).
+    hook = "compiled_rows_step" if data.rows else "compiled_step"
+    if kernel_is_its_own(method, hook):  # else its parent's kernel would stand in for its solve
         try:
-            compiled = method.compiled_step()
+            compiled = method.compiled_rows_step(data.n) if data.rows else method.compiled_step()
         except Exception as exc:  # a plug-in's kernel that cannot be had: its Python path
             compiled_loop_off(exc, who)
-    if data.rows:  # a kernel has no rows: a method given them solves from Python
+    if data.rows and not _takes_rows(compiled, data):  # the method solves from Python
         compiled = None
     if data.criterion is not None:  # the kernels solve the paper's criterion only
         compiled = None
@@ -230,3 +232,10 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
             compiled_loop_off(exc, who)
             return None
     return HybridStepper(robot, method, data, rec, profile, kernels, who)
+
+
+def _takes_rows(compiled, data: LoopData) -> bool:
+    """Whether a `CompiledStep` runs the steps with torque rows on the compiled loop: a
+    built-in kernel (an id of `method_rows_step`) that says it takes rows, with Euler."""
+    return (compiled is not None and compiled.rows is True and data.euler
+            and isinstance(compiled.kernel, int | np.integer))  # fmt: skip

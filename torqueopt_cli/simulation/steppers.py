@@ -391,6 +391,9 @@ class CompiledStepper:
             n = data.n
             self.XS, self.ACC = np.empty((4, 2 * n)), np.empty((4, n))
             self.CS, self.CI = np.empty_like(compiled.state), np.empty_like(compiled.istate)
+        # τmax of the torque rows for a kernel that takes them (`CompiledStep.rows`), else none.
+        rows = compiled.rows and data.rows
+        self.tmax = np.ascontiguousarray(data.physical.torque if rows else (), dtype=float)
         self.stamps = np.zeros(2, dtype=np.int64)  # the kernel's: after assembly, after method
         self.shared_clock = kernels.SHARED_CLOCK
         self.pending = 0  # compiled steps not yet handed back to the method
@@ -437,8 +440,8 @@ class CompiledStepper:
             if d.euler:
                 code = self.fused(
                     self.kernel, k, X, H, nle, jac, acc.linear, oMf.translation, d.path, d.edges,
-                    d.scalars, c.params, c.state, c.istate, rec.QDD, rec.HH, rec.BB, rec.JJ,
-                    rec.JD, rec.POS, rec.STATE, rec.ITERS, rec.RESID, self.stamps,
+                    d.scalars, self.tmax, c.params, c.state, c.istate, rec.QDD, rec.HH, rec.BB,
+                    rec.JJ, rec.JD, rec.POS, rec.STATE, rec.ITERS, rec.RESID, self.stamps,
                 )  # fmt: skip
                 t1 = _clock()
             else:
