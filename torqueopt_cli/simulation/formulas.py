@@ -25,6 +25,8 @@ SCALARS = 7
 EDGES = 6
 #: Codes of a step whose θ̈ or next state is not finite.
 NONFINITE_QDD, NONFINITE_STATE = 2, 3
+#: Code of `commit` for a θ̈ outside the step's rows or bounds (nothing written).
+OUTSIDE = 4
 
 
 def finite(v):
@@ -128,6 +130,13 @@ def prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi):
     return assemble(X[k], J, jd, err, path[k, 1], path[k, 2], edges, scalars, rdd, lo, hi)
 
 
+def prepare_rows(k, X, J6, jd, pos, path, edges, scalars, tmax, b, rdd, lo, hi, rlo, rhi):
+    """`prepare` and the torque rows' bounds (`torque_rows` of τmax and b into rlo, rhi) in
+    one call (from Python each compiled call costs about a microsecond)."""
+    torque_rows(tmax, b, rlo, rhi)
+    return prepare(k, X, J6, jd, pos, path, edges, scalars, rdd, lo, hi)
+
+
 def euler_advance(k, X, qdd, dt):
     """X[k + 1] = X[k] + dt [θ̇; θ̈] + ½dt² [θ̈; 0] (explicit Euler on θ, θ̇).
 
@@ -204,6 +213,20 @@ def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS, solve_
     return code
 
 
+def commit_rows(k, X, HT, nle, J6, jd, pos, qdd, dt, rlo, rhi, box_lo, box_hi, rtol, QDD, HH, BB,
+                JJ, JD, POS, solve_ns, iterations, residual, SOLVE, ITERS, RESID):  # fmt: skip
+    """`commit` after the gate's check of θ̈ against the torque rows rlo ≤ Hθ̈ ≤ rhi and the
+    box (`outside`; box_lo, box_hi empty: no box).
+
+    Returns:
+        `OUTSIDE` (θ̈ leaves the rows or the box: nothing written), or `commit`'s code.
+    """
+    if outside(HT, qdd, rlo, rhi, box_lo, box_hi, rtol):
+        return OUTSIDE
+    return commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS, solve_ns,
+                  iterations, residual, SOLVE, ITERS, RESID)  # fmt: skip
+
+
 def commit_state(k, state, istate, s_out, i_out, STATE, unrecorded):
     """The method's state after step k becomes its committed state, and its record (all but
     its last `unrecorded` entries: the general rows' neurons of a network, as `solve`'s)."""
@@ -243,7 +266,7 @@ def outside(rows, qdd, lo, hi, box_lo, box_hi, rtol):
 
 #: The functions `kernels` compiles (in this order: callees first).
 COMPILED = (
-    "finite", "rank_ratio", "assemble", "prepare", "euler_advance", "rk4_stage_state",
-    "rk4_combine", "rk4_stage_row", "record", "commit", "commit_state",
-    "torque_rows", "outside",
+    "finite", "rank_ratio", "assemble", "prepare", "torque_rows", "prepare_rows", "outside",
+    "euler_advance", "rk4_stage_state", "rk4_combine", "rk4_stage_row", "record", "commit",
+    "commit_rows", "commit_state",
 )  # fmt: skip

@@ -197,9 +197,11 @@ class Gate:
         self.f = f  # the loop's formulas, for the row check (None: Python)
         self.t_solved = 0
 
-    def __call__(self, problem: StepProblem, commit: bool, finite: bool = True) -> Checked:
+    def __call__(self, problem: StepProblem, commit: bool, finite: bool = True,
+                 rows: bool = True) -> Checked:  # fmt: skip
         """The checked solution of `method.solve(problem, commit)` (see `checked_solution`,
-        whose `finite` this passes on)."""
+        whose `finite` this passes on; `rows`: False for a caller that checks θ̈ against the
+        rows itself, compiled, and calls `row_failure` when it leaves them)."""
         try:
             sol = self.solve(problem, commit)
         except StepFailure as exc:
@@ -214,13 +216,21 @@ class Gate:
             ) from exc
         self.t_solved = _clock()
         checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
-        if problem.has_rows:  # a θ̈ outside the constraints of an infeasible step: say so
-            try:
-                cause = unmet_infeasible_step(problem, checked[0], self.f)
-            except ValueError as exc:  # the method changed its problem's rows
-                raise StepFailure(Status.ERROR, f"{self.who}: {exc}") from None
-            if cause:
-                raise StepFailure(
-                    Status.INFEASIBLE, f"{self.who}: the step's QP has no solution: {cause}"
-                )
+        if rows and problem.has_rows:  # a θ̈ outside the constraints of an infeasible step
+            failure = self.row_failure(problem, checked[0])
+            if failure is not None:
+                raise failure
         return checked
+
+    def row_failure(self, problem: StepProblem, qdd: np.ndarray) -> StepFailure | None:
+        """The failure of a θ̈ that leaves the step's rows or bounds when the step has no
+        solution (an LP says why; None: θ̈ meets them, or the step is feasible)."""
+        try:
+            cause = unmet_infeasible_step(problem, qdd, self.f)
+        except ValueError as exc:  # the method changed its problem's rows
+            return StepFailure(Status.ERROR, f"{self.who}: {exc}")
+        if cause:
+            return StepFailure(
+                Status.INFEASIBLE, f"{self.who}: the step's QP has no solution: {cause}"
+            )
+        return None

@@ -28,12 +28,12 @@ import warnings
 import numpy as np
 
 from ..exceptions import Status, StepFailure
-from ..limits import clash_message
+from ..limits import ROW_CHECK_RTOL, clash_message
 from ..methods import Method, StepProblem
 from ..methods.base import CompiledStep
 from ..robots import Robot
 from . import formulas
-from .formulas import NONFINITE_QDD, NONFINITE_STATE
+from .formulas import NONFINITE_QDD, NONFINITE_STATE, OUTSIDE
 from .gate import Gate, nonfinite_failure
 from .records import Recorder, orientation_error
 from .setup import LoopData
@@ -297,6 +297,9 @@ class HybridStepper(PythonStepper):
         self.k = kernels
         self.off = False
         self.steps = 0  # steps it committed with its kernels
+        # The torque rows' τmax (none: empty, and `commit` checks no rows).
+        self.tmax = np.ascontiguousarray(data.physical.torque if data.rows else (), dtype=float)
+        self._none = np.empty(0)
 
     def step(self, k: int) -> bool:
         d, rec, prof, kern = self.data, self.rec, self.profile, self.k
@@ -315,8 +318,15 @@ class HybridStepper(PythonStepper):
             # Fresh arrays each step: a method may keep its problem's arrays.
             rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
             try:
-                ok = kern.prepare(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
-                                  d.scalars, rdd, lo, hi)  # fmt: skip
+                if d.rows:  # with the torque rows' bounds τ± − b, in the same call
+                    rlo, rhi = np.empty(n), np.empty(n)
+                    ok = kern.prepare_rows(k, X, J, terms.jdot_qd, terms.position, d.path,
+                                           d.edges, d.scalars, self.tmax, terms.bias, rdd, lo,
+                                           hi, rlo, rhi)  # fmt: skip
+                else:
+                    rlo = rhi = self._none
+                    ok = kern.prepare(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
+                                      d.scalars, rdd, lo, hi)  # fmt: skip
             except Exception as exc:  # a kernel that fails to compile or run
                 compiled_loop_off(exc)
                 self.off = True
@@ -325,29 +335,41 @@ class HybridStepper(PythonStepper):
                 if d.rcond2:
                     check_rank(J, d.rcond2, d.threshold)
                 raise bounds_clash(xk, d)
+            box_lo, box_hi = (lo, hi) if d.bounded else (self._none, self._none)
             if not d.bounded:
                 lo = hi = None
             prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
                                0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
-            if d.rows or d.criterion is not None:
-                with_rows(prob, d)
+            if d.rows:  # rows = H (`with_rows`), their bounds computed above
+                prob.rows, prob.rows_lower, prob.rows_upper = terms.inertia, rlo, rhi
+            if d.criterion is not None:
+                d.criterion.apply(prob)
             if prof is not None:
                 prof[k, 1], prof[k, 2] = t0, _clock()
-            # θ̈'s finiteness is checked by the update kernel (below), not twice.
-            qdd, _, iterations, residual, state = gate(prob, True, False)
+            # θ̈'s finiteness and the rows are checked by the update kernel (below), not twice.
+            qdd, _, iterations, residual, state = gate(prob, True, False, False)
             t1 = gate.t_solved  # when solve returned (the gate's checks not timed)
         except Exception as exc:  # ends this run only
             raise stop_of(exc, d.t_list[k], k - 1) from None
         if prof is not None:
             prof[k, 3] = t1
         try:
-            code = kern.commit(k, X, terms.inertia.T, terms.bias, J, terms.jdot_qd,
-                               terms.position, qdd, d.dt, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD,
-                               rec.POS, t1 - t0, iterations, residual, rec.SOLVE, rec.ITERS,
-                               rec.RESID)  # fmt: skip
+            code = self._commit(k, terms, qdd, rlo, rhi, box_lo, box_hi, t1 - t0, iterations,
+                                residual)  # fmt: skip
+            if code == OUTSIDE:  # θ̈ leaves the rows: an infeasible step (an LP says), or not
+                failure = gate.row_failure(prob, qdd)
+                if failure is not None:
+                    raise stop_of(failure, d.t_list[k], k - 1)
+                code = self._commit(k, terms, qdd, self._none, self._none, box_lo, box_hi,
+                                    t1 - t0, iterations, residual)  # fmt: skip
+        except Stop:
+            raise
         except Exception as exc:  # the method has committed: this step's update in Python
             compiled_loop_off(exc)
             self.off = True
+            failure = gate.row_failure(prob, qdd) if prob.has_rows else None
+            if failure is not None:
+                raise stop_of(failure, d.t_list[k], k - 1) from None
             code = formulas.euler_advance(k, X, qdd, d.dt)
             if code != NONFINITE_QDD:
                 rec.store(k, terms, qdd)
@@ -362,6 +384,21 @@ class HybridStepper(PythonStepper):
         if code:
             raise diverged(code, k, d)
         return True
+
+    def _commit(self, k, terms, qdd, rlo, rhi, box_lo, box_hi, solve_ns, iterations, residual):
+        """`kernels.commit` of step k, with rows after the check of θ̈ against the rows rlo ≤
+        Hθ̈ ≤ rhi and the box (`kernels.commit_rows`; rlo empty: no rows, no check)."""
+        rec, d, kern = self.rec, self.data, self.k
+        if rlo.shape[0]:
+            return kern.commit_rows(k, rec.X, terms.inertia.T, terms.bias, terms.jacobian,
+                                    terms.jdot_qd, terms.position, qdd, d.dt, rlo, rhi, box_lo,
+                                    box_hi, ROW_CHECK_RTOL, rec.QDD, rec.HH, rec.BB, rec.JJ,
+                                    rec.JD, rec.POS, solve_ns, iterations, residual, rec.SOLVE,
+                                    rec.ITERS, rec.RESID)  # fmt: skip
+        return kern.commit(k, rec.X, terms.inertia.T, terms.bias, terms.jacobian, terms.jdot_qd,
+                           terms.position, qdd, d.dt, rec.QDD, rec.HH, rec.BB, rec.JJ, rec.JD,
+                           rec.POS, solve_ns, iterations, residual, rec.SOLVE, rec.ITERS,
+                           rec.RESID)  # fmt: skip
 
 
 class CompiledStepper:
