@@ -393,3 +393,40 @@ def test_the_networks_keep_the_torque_rows_on_the_compiled_loop(name):
         x = qpsolvers.solve_qp(H, b, G, h, J, rdd, rec.lower[k], rec.upper[k], solver="proxqp",
                                eps_abs=1e-11, eps_rel=0)  # fmt: skip
         np.testing.assert_allclose(qdd, x, rtol=0, atol=1e-5 * (1 + np.abs(x).max()))
+
+
+class _IgnoresRows(Method):
+    """Says it honours rows and returns proxqp's θ̈ of the box-only problem, plus `offset` at
+    its first call."""
+
+    name = "ignores_rows"
+    constraints = frozenset({"bounds", "rows"})
+
+    def __init__(self, offset):
+        super().__init__()
+        self.offset, self.calls = offset, 0
+
+    def solve(self, problem, commit=True):
+        import qpsolvers
+
+        p = problem
+        self.calls += 1
+        x = qpsolvers.solve_qp(p.inertia, p.bias, None, None, p.jacobian, p.rdd, p.lower,
+                               p.upper, solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
+        return StepSolution(np.ascontiguousarray(x) + (self.offset if self.calls == 1 else 0.0))
+
+
+def test_the_hybrid_loop_checks_the_rows_in_its_update_kernel():
+    """The hybrid stepper checks θ̈ against the rows in its compiled update (`commit_rows`):
+    a θ̈ outside the rows of a feasible step is committed as returned (the LP finds the step
+    feasible), one outside the rows of an infeasible step ends the run naming the family."""
+    tmax = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
+    rec, _ = _line_run(_IgnoresRows(5.0), tmax / 1e3, duration=0.01)
+    assert rec.status == "infeasible" and rec.failure_time == 0.0, rec.message
+    assert rec.message.startswith("method 'ignores_rows': the step's QP has no solution")
+    assert "the task and the torque limits alone already admit no θ̈" in rec.message
+    # 1000 rad/s² on every joint at the first step: |Hθ̈| far beyond τmax (and Jθ̈ ≠ r̈_d)
+    rec, _ = _line_run(_IgnoresRows(1e3), tmax, duration=0.01)
+    assert rec.status == "ok" and rec.loop == "hybrid", rec.message
+    assert np.max(np.abs(rec.tau[0]) / tmax) > 1.5 and np.all(rec.qdd[0] > 900)
+    assert np.max(np.abs(rec.tau[1:]) / tmax) < 1  # then inside again
