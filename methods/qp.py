@@ -9,6 +9,7 @@ methods, not tolerances; `solver_options` overrides them.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -91,9 +92,24 @@ def row_sides(problem: StepProblem) -> tuple[np.ndarray, np.ndarray] | tuple[Non
     if not problem.has_rows:
         return None, None
     lower, upper = row_bounds(problem)
+    R = problem.rows
+    if all_finite(lower, upper):  # every row two-sided (the torque rows): G = [R; −R]
+        p = R.shape[0]
+        G, h = np.empty((2 * p, R.shape[1])), np.empty(2 * p)
+        G[:p], h[:p] = R, upper
+        np.negative(R, out=G[p:])
+        np.negative(lower, out=h[p:])
+        return G, h
     up, lo = np.isfinite(upper), np.isfinite(lower)
-    G = np.vstack([problem.rows[up], -problem.rows[lo]])
+    G = np.vstack([R[up], -R[lo]])
     return G, np.concatenate([upper[up], -lower[lo]])
+
+
+def all_finite(lower: np.ndarray, upper: np.ndarray) -> bool:
+    """Whether every bound is finite (one sum: an infinite or NaN entry makes it non-finite;
+    a finite sum that overflows says False, which only costs the general path; as lists:
+    numpy's reductions cost microseconds on six values)."""
+    return math.isfinite(sum(lower.tolist()) + sum(upper.tolist()))
 
 
 def constraints_feasible(problem: StepProblem) -> bool:
@@ -585,8 +601,9 @@ class _ClarabelNative(_SparseNative):
 class _QuadprogNative:
     """quadprog.solve_qp called directly: C = [Jᵀ | I | −I] with its identity blocks kept.
 
-    The general rows add one column per finite side, −Gᵀ for Gθ̈ ≤ h (`row_sides`),
-    in arrays kept while the box and the number of finite sides hold.
+    The general rows add one column per finite side, −Gᵀ for Gθ̈ ≤ h (`row_sides`; two-sided
+    rows R straight from R, without forming G), in arrays kept while the box and the number
+    of finite sides hold.
     """
 
     #: quadprog has no options: with `solver_options` the generic path handles them.
@@ -602,41 +619,55 @@ class _QuadprogNative:
         self.C_box[:, m + n :] = -np.eye(n)
         self.b_box = np.empty(m + 2 * n)
         self.C_eq = np.zeros((n, m))
-        self.rows_key = None  # (box, k) of C_rows, b_rows
+        self.rows_key = None  # (box, k) of CT_rows, b_rows
 
     def _with_rows(self, p: StepProblem):
         n, m = self.n, self.m
-        G, h = row_sides(p)
-        box, k = p.lower is not None, G.shape[0]
+        lower, upper = row_bounds(p)
+        two_sided = all_finite(lower, upper)  # C's row columns straight from R (no G, h)
+        G, h = (None, None) if two_sided else row_sides(p)
+        box, k = p.lower is not None, 2 * lower.shape[0] if two_sided else G.shape[0]
         if self.rows_key != (box, k):
             nb = 2 * n if box else 0
-            self.C_rows = np.zeros((n, m + nb + k))
+            # Kept as Cᵀ (one constraint a row): the blocks below are contiguous writes;
+            # quadprog takes the F-ordered C = (Cᵀ)ᵀ as fast as a C-ordered one.
+            self.CT_rows = np.zeros((m + nb + k, n))
             if box:
-                self.C_rows[:, m : m + n] = np.eye(n)
-                self.C_rows[:, m + n : m + nb] = -np.eye(n)
+                self.CT_rows[m : m + n] = np.eye(n)
+                self.CT_rows[m + n : m + nb] = -np.eye(n)
             self.b_rows = np.empty(m + nb + k)
             self.rows_key = (box, k)
-        C, bvec = self.C_rows, self.b_rows
+        CT, bvec = self.CT_rows, self.b_rows
         bvec[:m] = p.rdd
         if box:
             bvec[m : m + n] = p.lower
             np.negative(p.upper, out=bvec[m + n : m + 2 * n])
-        np.negative(G.T, out=C[:, C.shape[1] - k :])  # −Gθ̈ ≥ −h
-        np.negative(h, out=bvec[bvec.size - k :])
-        return C, bvec
+        c0 = CT.shape[0] - k
+        if two_sided:  # G = [R; −R], h = [u; −l] (`row_sides`): −Rθ̈ ≥ −u, Rθ̈ ≥ l
+            q = k // 2
+            np.negative(p.rows, out=CT[c0 : c0 + q])
+            CT[c0 + q :] = p.rows
+            np.negative(upper, out=bvec[c0 : c0 + q])
+            bvec[c0 + q :] = lower
+        else:
+            np.negative(G, out=CT[c0:])  # −Gθ̈ ≥ −h
+            np.negative(h, out=bvec[c0:])
+        CT[:m] = p.jacobian
+        return CT.T, bvec
 
     def solve(self, p: StepProblem) -> StepSolution:
         n, m = self.n, self.m
         if p.has_rows:
-            C, bvec = self._with_rows(p)
-        elif p.lower is not None:
-            C, bvec = self.C_box, self.b_box
-            bvec[:m] = p.rdd
-            bvec[m : m + n] = p.lower
-            np.negative(p.upper, out=bvec[m + n :])
+            C, bvec = self._with_rows(p)  # J's columns written
         else:
-            C, bvec = self.C_eq, np.asarray(p.rdd, dtype=float)
-        C[:, :m] = p.jacobian.T
+            if p.lower is not None:
+                C, bvec = self.C_box, self.b_box
+                bvec[:m] = p.rdd
+                bvec[m : m + n] = p.lower
+                np.negative(p.upper, out=bvec[m + n :])
+            else:
+                C, bvec = self.C_eq, np.asarray(p.rdd, dtype=float)
+            C[:, :m] = p.jacobian.T
         start = time.perf_counter_ns()
         try:  # min ½xᵀGx − aᵀx s.t. Cᵀx ≥ b, the first m rows equalities
             x, _, _, iterations, _, _ = self._solve(p.W, -p.c, C, bvec, m)
@@ -667,6 +698,8 @@ class _PiqpNative:
             return None, None, None
         lower, upper = row_bounds(p)
         G = np.asfortranarray(p.rows, dtype=float)
+        if all_finite(lower, upper):  # no free row (the torque rows): as they come
+            return G, lower, upper
         free = np.isneginf(lower) & np.isposinf(upper)
         if free.any():  # piqp prints a warning for a row free on both sides: make it 0 ≤ 1
             G, lower, upper = G.copy(order="F"), lower.copy(), upper.copy()
