@@ -56,7 +56,10 @@ def test_same_model_plant_equals_direct_integration(integrator):
     for label, ref in direct.items():
         rec, ref_rec = planted[label].record, ref.record
         assert rec.status == ref_rec.status == "ok"
-        assert rec.loop == "python" and ref_rec.loop != "python" or integrator == "rk4"
+        # with Euler a method with a kernel keeps the compiled loop (`CompiledPlantStepper`)
+        kernel = label == "pseudoinverse" and integrator == "euler"
+        assert rec.loop == ("compiled" if kernel else "python")
+        assert ref_rec.loop != "python" or integrator == "rk4"
         np.testing.assert_allclose(rec.q, ref_rec.q, rtol=0, atol=1e-11)
         np.testing.assert_allclose(rec.qd, ref_rec.qd, rtol=0, atol=1e-9)
         np.testing.assert_allclose(rec.qdd, ref_rec.qdd, rtol=0, atol=1e-7)
@@ -143,6 +146,42 @@ def test_mass_scale_rotor_and_friction(puma):
     bare = load_robot("puma560", rotor_inertia=False)
     with_rotor = build_plant(bare, PlantConfig(enabled=True, rotor_inertia=True), bare.effort_max)
     np.testing.assert_allclose(with_rotor.model.armature, puma.model.armature)
+
+
+#: 0.9 × the peak torques of the paper's line without limits [N·m] (`test_limits`).
+TIGHT = [1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2]
+
+
+@pytest.mark.parametrize(("method", "scale"), [({"name": "pseudoinverse"}, 1.0),
+                                               ({"name": "dual_network", "warm_start": True},
+                                                1.5)])  # fmt: skip
+def test_the_compiled_plant_step_is_the_python_plant_step(method, scale):
+    """A method with a kernel steps on `CompiledPlantStepper` (its kernel, the plant's ABA
+    from Python) and gives the Python plant step's run: payload, friction, saturation at
+    scale × `TIGHT` (the network with those torque rows: 1.0 leaves it no θ̈ with the
+    payload's sag), seeded noise and feedback, with steps handed to Python on the way (the
+    first, and whatever the kernel declines) seeing the same noise sample."""
+    plant = {"enabled": True, "payload_mass": 2.0, "friction": 0.5, "saturation": True,
+             "noise_q": 1e-5, "noise_qd": 1e-4, "seed": 3}  # fmt: skip
+    recs = {}
+    for compiled in (True, False):
+        data = _config(plant=plant, feedback={"kp": 400.0, "kd": 40.0},
+                       torque_limits={"enabled": True, "max": [scale * t for t in TIGHT]},
+                       simulation={"dt": 1e-3, "duration": 0.4, "compiled": compiled})  # fmt: skip
+        data["methods"] = [method]
+        recs[compiled] = _runs(data)[method["name"]]
+    fast, ref = recs[True].record, recs[False].record
+    assert fast.status == ref.status == "ok", (fast.message, ref.message)
+    assert fast.loop == "compiled" and ref.loop == "python"
+    assert fast.compiled_steps >= 0.85 * len(fast.t)
+    saturated = recs[True].row["saturation_time_s"]
+    assert saturated == recs[False].row["saturation_time_s"]
+    # the pseudoinverse ignores the limits: its commands saturate; the network's rows hold
+    assert saturated > 0.05 if method["name"] == "pseudoinverse" else saturated == 0.0
+    np.testing.assert_allclose(fast.q, ref.q, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fast.tau, ref.tau, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(fast.tau_applied, ref.tau_applied, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(fast.position_error, ref.position_error, rtol=0, atol=1e-10)
 
 
 def test_noise_is_reproducible_from_its_seed():
@@ -253,7 +292,7 @@ def test_cli_run_writes_the_plant_columns_and_compare_reads_them(tmp_path):
     result = CliRunner().invoke(app, ["run", str(path), "--out", str(out), "-q"])
     assert result.exit_code == 0, result.output
     summary = pd.read_csv(out / "summary.csv")
-    assert summary.loc[0, "loop"] == "python" and summary.loc[0, "saturation_time_s"] > 0
+    assert summary.loc[0, "loop"] == "compiled" and summary.loc[0, "saturation_time_s"] > 0
     frame = read_timeseries(out / "timeseries" / "line__pseudoinverse.parquet", 6)
     assert (frame["tau_applied2_Nm"].abs() <= 20.0 + 1e-12).all()
     assert (frame["tau2_Nm"].abs() > 20.0).any()  # the command, beyond the limit
@@ -265,7 +304,7 @@ def test_simulate_one_takes_a_plant():
     import torqueopt_cli as to
 
     run = to.simulate_one(duration=0.05, plant={"payload_mass": 1.0})
-    assert run.summary["loop"] == "python" and run.summary["saturation_time_s"] == 0.0
+    assert run.summary["loop"] == "compiled" and run.summary["saturation_time_s"] == 0.0
     assert "tau_applied1_Nm" in run.timeseries.columns
     with pytest.raises(ConfigError, match="plant.mass_scale"):
         to.simulate_one(duration=0.05, plant={"mass_scale": -1.0})

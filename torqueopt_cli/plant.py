@@ -102,6 +102,7 @@ class Plant:
         self.sigma = np.concatenate([np.full(n, cfg.noise_q), np.full(n, cfg.noise_qd)])
         self.rng = np.random.default_rng(cfg.seed)
         self.noise = np.zeros(2 * n)
+        self.held = False  # `hold`
         self.applied = np.empty(n)  # τ_a of the last `acceleration` call
 
     def measure(self, x: np.ndarray, fresh: bool) -> np.ndarray:
@@ -114,8 +115,15 @@ class Plant:
         if not self.noisy:
             return x
         if fresh:
-            self.noise = self.rng.standard_normal(2 * self.n) * self.sigma
+            if not self.held:
+                self.noise = self.rng.standard_normal(2 * self.n) * self.sigma
+            self.held = False
         return x + self.noise
+
+    def hold(self) -> None:
+        """Make the next fresh `measure` reuse this step's noise sample (a step redone on
+        another stepper sees what it saw: same seed, same run on every loop)."""
+        self.held = True
 
     def acceleration(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """θ̈ of the plant at the true state x under the command τ (applied torque in `applied`).

@@ -303,6 +303,82 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
     return 0
 
 
+@numba.njit(cache=True, nogil=True)
+def plant_solve(kernel, k, x, HT, nle, J6, jd, pos, path, edges, scalars, tmax, params, state,
+                istate, qdd, tau, s_out, i_out, stamps):  # fmt: skip
+    """The controller's half of a plant step k (`plant_step.CompiledPlantStepper`): rank check
+    and assembly at the measured state x, the method's kernel (a built-in id; with torque
+    rows as in `fused_step`), then the command τ = Ĥθ̈ + b̂ into `tau`; (code, iterations,
+    residual), code 0 or 1 (nothing committed: the Python stepper redoes the step).
+
+    Args:
+        x: The measured state [θ; θ̇] (2n,) whose robot terms HT, nle, J6, jd, pos are.
+        qdd, tau, s_out, i_out: Outputs: the method's θ̈, the command and its state after.
+        Others: as `fused_step`'s.
+    """
+    n = HT.shape[0]
+    m = jd.shape[0]
+    p = tmax.shape[0]
+    J = J6[:m]
+    rcond2 = scalars[RCOND2]
+    if rcond2 > 0.0 and not rank_ratio(J, rcond2)[0]:
+        return 1, 0, 0.0
+    rdd = np.empty(m)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    if not assemble(x, J, jd, path[k, 0] - pos, path[k, 1], path[k, 2], edges, scalars, rdd,
+                    lo, hi):  # fmt: skip
+        return 1, 0, 0.0
+    rlo = np.empty(p)
+    rhi = np.empty(p)
+    torque_rows(tmax, nle, rlo, rhi)
+    stamps[0] = now_ns()
+    bounded = scalars[BOUNDED] != 0.0
+    T = 0.0 if k == 0 else scalars[DT]
+    if p:
+        code, iterations, residual = method_rows_step(
+            kernel, HT, nle, J, HT, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
+            qdd, s_out, i_out,
+        )  # fmt: skip
+    else:
+        code, iterations, residual = method_step(
+            kernel, HT, nle, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
+        )
+    stamps[1] = now_ns()
+    if code != 0 or not finite(qdd):
+        return 1, 0, 0.0
+    if p:
+        nb = n if bounded else 0
+        if outside(HT, qdd, rlo, rhi, lo[:nb], hi[:nb], ROW_CHECK_RTOL):
+            return 1, 0, 0.0
+    for i in range(n):
+        s = nle[i]
+        for j in range(n):
+            s += HT[j, i] * qdd[j]  # H symmetric: Hᵢⱼ = HTⱼᵢ
+        tau[i] = s
+    return 0, iterations, residual
+
+
+@numba.njit(cache=True, nogil=True)
+def plant_commit(k, X, HT, nle, J6, jd, pos, qdd, tau, applied, acc, dt, solve_ns, iterations,
+                 residual, state, istate, s_out, i_out, unrecorded, QDD, HH, BB, JJ, JD, POS, TAU,
+                 TAU_APPLIED, QDD_PLANT, SOLVE, ITERS, RESID, STATE):  # fmt: skip
+    """The records and the Euler update of a plant step k with the plant's θ̈ `acc`, and the
+    method's state after it committed; 0, or a code of `euler_advance` (nothing written)."""
+    code = euler_advance(k, X, acc, dt)
+    if code != 0:
+        return code
+    record(k, HT, nle, J6[: jd.shape[0]], jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
+    TAU[k] = tau
+    TAU_APPLIED[k] = applied
+    QDD_PLANT[k] = acc
+    SOLVE[k] = solve_ns
+    ITERS[k] = iterations
+    RESID[k] = residual
+    commit_state(k, state, istate, s_out, i_out, STATE, unrecorded)
+    return 0
+
+
 #: For built-in kernels (an integer id): cached on disk.
 fused_step = numba.njit(cache=True, nogil=True)(_fused_step)
 rk4_stage = numba.njit(cache=True, nogil=True)(_rk4_stage)

@@ -4,7 +4,8 @@ At each control instant t_k the robot terms are computed once, the step's QP (th
 paper's (9) with the bounds (8)) is assembled and handed to the method, and the state
 is integrated to t_{k+1}, by the fastest stepper that applies (`steppers`), with the Python
 stepper as the reference and the fallback. A run with a torque-level plant
-(`torqueopt_cli.plant`) steps on `plant_step.PlantStepper` alone. A `StepFailure` (or a non-finite
+(`torqueopt_cli.plant`) steps on `plant_step.CompiledPlantStepper` for a method with a built-in
+kernel (Euler, a position task), else on `plant_step.PlantStepper`. A `StepFailure` (or a non-finite
 value) ends the run with a status and the time it happened; what was computed
 up to then is kept.
 
@@ -32,7 +33,7 @@ from ..plant import Plant
 from ..robots import Robot
 from ..trajectories import Trajectory
 from .gate import kernel_is_its_own
-from .plant_step import PlantStepper
+from .plant_step import CompiledPlantStepper, PlantStepper
 from .records import Recorder, RunRecord, failed_record
 from .setup import LoopData, prepare_loop
 from .steppers import CompiledStepper, HybridStepper, PythonStepper, Stop, compiled_loop_off
@@ -157,11 +158,14 @@ def _finish(rec: Recorder, data: LoopData, fast, last: int, outcome: dict, wall:
 
 
 def _steppers(robot, method, data, rec, profile, who, use_compiled: bool, plant):
-    """(the Python stepper, the fast one or None) of a run; with a plant, `PlantStepper`
-    alone (the plant sits between the method and the update: no compiled step applies)."""
+    """(the Python stepper, the fast one or None) of a run; with a plant, `PlantStepper` and,
+    for a method with a built-in kernel (Euler, a position task), `CompiledPlantStepper`."""
     f = _formulas(use_compiled)
     if plant is not None:
-        return PlantStepper(robot, method, data, rec.with_plant(), profile, who, f, plant), None
+        python = PlantStepper(robot, method, data, rec.with_plant(), profile, who, f, plant)
+        fast = _plant_stepper(robot, method, data, rec, profile, who, plant) if use_compiled \
+            else None  # fmt: skip
+        return python, fast
     python = PythonStepper(robot, method, data, rec, profile, who, f)
     fast = _fast_stepper(robot, method, data, rec, profile, who) if use_compiled else None
     return python, fast
@@ -201,11 +205,25 @@ def _set_up(method: Method, n: int, m: int) -> int:
         raise StepFailure(Status.ERROR, f"setup raised {type(exc).__name__}: {exc}") from exc
 
 
-def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, profile, who):
-    """The compiled stepper of a method with a kernel, the hybrid one otherwise (position
-    task; hybrid with euler only), or None (numba missing: the Python stepper alone)."""
-    if data.m != 3:
+def _plant_stepper(robot, method, data: LoopData, rec: Recorder, profile, who, plant):
+    """`CompiledPlantStepper` for a method whose kernel is a built-in id, else None."""
+    if data.m != 3 or not data.euler:
         return None
+    compiled = _compiled_step(method, data, who)
+    if compiled is None or not isinstance(compiled.kernel, int | np.integer):
+        return None
+    try:
+        from . import kernels
+    except ImportError as exc:  # numba missing or broken: the Python path alone
+        compiled_loop_off(exc)
+        return None
+    return CompiledPlantStepper(robot, data, rec, profile, compiled, kernels, who, plant)
+
+
+def _compiled_step(method: Method, data: LoopData, who):
+    """The method's `CompiledStep` for this run's steps (with the torque rows: one that takes
+    them), or None: no kernel, another criterion than the paper's, or a kernel that cannot
+    be had."""
     compiled = None
     # With torque rows, the kernel that takes them (`compiled_rows_step`, one row per joint).
     hook = "compiled_rows_step" if data.rows else "compiled_step"
@@ -218,6 +236,15 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
         compiled = None
     if data.criterion is not None:  # the kernels solve the paper's criterion only
         compiled = None
+    return compiled
+
+
+def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, profile, who):
+    """The compiled stepper of a method with a kernel, the hybrid one otherwise (position
+    task; hybrid with euler only), or None (numba missing: the Python stepper alone)."""
+    if data.m != 3:
+        return None
+    compiled = _compiled_step(method, data, who)
     if compiled is None and not data.euler:
         return None
     try:
