@@ -193,7 +193,7 @@ SUMMARY: dict[str, Column] = {
         "the simulation loop: 'compiled' (the method's kernel inside one fused step kernel), "
         "'hybrid' (compiled assembly and update around the method's Python solve; also a "
         "method with a kernel under another criterion than the paper's) or 'python' "
-        "(every run with a [plant])",
+        "(a run with a [plant] but no kernel, a pose task, rk4 without a kernel)",
         optional=True,
     ),
     "solve_time_median_us": Column(
