@@ -302,10 +302,10 @@ class HybridStepper(PythonStepper):
         self._none = np.empty(0)
 
     def step(self, k: int) -> bool:
-        d, rec, prof, kern = self.data, self.rec, self.profile, self.k
+        d, rec, prof = self.data, self.rec, self.profile
         if prof is not None:
             prof[k, 0] = _clock()
-        X, n, m = rec.X, d.n, d.m
+        X, n = rec.X, d.n
         xk = X[k]
         q, qd = xk[:n], xk[n:]
         gate = self.solve
@@ -314,36 +314,10 @@ class HybridStepper(PythonStepper):
                 raise unreachable(k, d)
             terms = self.robot_terms(q, qd, False)
             t0 = _clock()
-            J = terms.jacobian
-            # Fresh arrays each step: a method may keep its problem's arrays.
-            rdd, lo, hi = np.empty(m), np.empty(n), np.empty(n)
-            try:
-                if d.rows:  # with the torque rows' bounds τ± − b, in the same call
-                    rlo, rhi = np.empty(n), np.empty(n)
-                    ok = kern.prepare_rows(k, X, J, terms.jdot_qd, terms.position, d.path,
-                                           d.edges, d.scalars, self.tmax, terms.bias, rdd, lo,
-                                           hi, rlo, rhi)  # fmt: skip
-                else:
-                    rlo = rhi = self._none
-                    ok = kern.prepare(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
-                                      d.scalars, rdd, lo, hi)  # fmt: skip
-            except Exception as exc:  # a kernel that fails to compile or run
-                compiled_loop_off(exc)
-                self.off = True
+            assembled = self._assembled(k, terms)
+            if assembled is None:  # its kernel failed: the Python stepper from now
                 return False
-            if not ok:  # a singular Jacobian (raised with its ratio), else the bounds clash
-                if d.rcond2:
-                    check_rank(J, d.rcond2, d.threshold)
-                raise bounds_clash(xk, d)
-            box_lo, box_hi = (lo, hi) if d.bounded else (self._none, self._none)
-            if not d.bounded:
-                lo = hi = None
-            prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
-                               0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
-            if d.rows:  # rows = H (`with_rows`), their bounds computed above
-                prob.rows, prob.rows_lower, prob.rows_upper = terms.inertia, rlo, rhi
-            if d.criterion is not None:
-                d.criterion.apply(prob)
+            prob, rlo, rhi, box_lo, box_hi = assembled
             if prof is not None:
                 prof[k, 1], prof[k, 2] = t0, _clock()
             # θ̈'s finiteness and the rows are checked by the update kernel (below), not twice.
@@ -384,6 +358,48 @@ class HybridStepper(PythonStepper):
         if code:
             raise diverged(code, k, d)
         return True
+
+    def _assembled(self, k: int, terms):
+        """Step k's problem by the compiled assembly (with the torque rows' bounds τ± − b in
+        the same call), and the loop's own rows' bounds and box for the update's check:
+        (problem, rlo, rhi, box_lo, box_hi); None when the kernel fails (the stepper is off).
+
+        Raises:
+            StepFailure: A singular Jacobian or contradicting bounds.
+        """
+        d, kern, X, n = self.data, self.k, self.rec.X, self.data.n
+        J = terms.jacobian
+        # Fresh arrays each step: a method may keep its problem's arrays.
+        rdd, lo, hi = np.empty(d.m), np.empty(n), np.empty(n)
+        try:
+            if d.rows:
+                rlo, rhi = np.empty(n), np.empty(n)
+                ok = kern.prepare_rows(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
+                                       d.scalars, self.tmax, terms.bias, rdd, lo, hi, rlo,
+                                       rhi)  # fmt: skip
+            else:
+                rlo = rhi = self._none
+                ok = kern.prepare(k, X, J, terms.jdot_qd, terms.position, d.path, d.edges,
+                                  d.scalars, rdd, lo, hi)  # fmt: skip
+        except Exception as exc:  # a kernel that fails to compile or run
+            compiled_loop_off(exc)
+            self.off = True
+            return None
+        xk = X[k]
+        if not ok:  # a singular Jacobian (raised with its ratio), else the bounds clash
+            if d.rcond2:
+                check_rank(J, d.rcond2, d.threshold)
+            raise bounds_clash(xk, d)
+        box_lo, box_hi = (lo, hi) if d.bounded else (self._none, self._none)
+        if not d.bounded:
+            lo = hi = None
+        prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
+                           0.0 if k == 0 else d.dt, xk[:n], xk[n:])  # fmt: skip
+        if d.rows:  # rows = H (`with_rows`), their bounds computed above
+            prob.rows, prob.rows_lower, prob.rows_upper = terms.inertia, rlo, rhi
+        if d.criterion is not None:
+            d.criterion.apply(prob)
+        return prob, rlo, rhi, box_lo, box_hi
 
     def _commit(self, k, terms, qdd, rlo, rhi, box_lo, box_hi, solve_ns, iterations, residual):
         """`kernels.commit` of step k, with rows after the check of θ̈ against the rows rlo ≤
