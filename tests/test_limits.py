@@ -353,3 +353,80 @@ def test_a_method_that_changes_its_rows_ends_its_run_with_an_error_not_a_bad_rea
         gate(p, True)
     assert info.value.status == Status.ERROR
     assert info.value.message.startswith("method 'shortens': the step's rows (6, 6)")
+
+
+@pytest.mark.parametrize("name", ["dual_network", "simplified_dual_network"])
+def test_the_networks_keep_the_torque_rows_on_the_compiled_loop(name):
+    """The paper's line with torque limits that bind (0.9 × the free run's peaks; feasible
+    for the first 3 s): the network runs on the compiled loop (`compiled_rows_step`, J_E =
+    [J; I; H]) and gives the Python stepper's θ̈ (the same kernel: to rounding), its own
+    Python formulas' (LAPACK, not the kernel's Cholesky) and proxqp's on the same states
+    (at c = 1e-6 s the network has settled within each 1 ms step: its θ̈ is the KKT point)."""
+    from torqueopt_cli.config import load_config
+
+    raw = dict(load_config("configs/paper/line_limits.toml").raw)
+    tmax = np.array([1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2])
+    raw["torque_limits"] = {"enabled": True, "max": tmax.tolist()}
+    runs = {}
+    for key, compiled, settings in [("compiled", True, {}), ("python", False, {}),
+                                    ("formulas", False, {"compiled": False})]:  # fmt: skip
+        raw["simulation"] = {**raw["simulation"], "duration": 3.0, "compiled": compiled}
+        raw["methods"] = [{"name": name, "warm_start": True, **settings}]
+        plan = _plan(raw)
+        runs[key] = run_case(plan, plan.loaded.scenarios[0].name, plan.methods[0]).record
+    rec = runs["compiled"]
+    assert rec.status == "ok" and rec.loop == "compiled", rec.message
+    assert runs["python"].loop == "python" and rec.compiled_steps >= 0.9 * len(rec.t)
+    np.testing.assert_allclose(rec.qdd, runs["python"].qdd, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rec.qdd, runs["formulas"].qdd, rtol=0, atol=1e-9)
+    ratio = np.max(np.abs(rec.tau) / tmax, axis=1)
+    assert ratio.max() == pytest.approx(1.0, abs=1e-6)  # the rows bind, and hold
+    binding = np.flatnonzero(ratio > 1 - 1e-6)
+    assert binding.size > 100
+    import qpsolvers
+
+    for k in binding[:: max(1, binding.size // 20)]:  # proxqp's optimum of the step's QP
+        H, J, qdd = rec.inertia[k], rec.jacobian[k], rec.qdd[k]
+        b = rec.tau[k] - H @ qdd
+        rdd = J @ qdd  # the task equality the step met (Jθ̈ = r̈_d)
+        G, h = np.vstack([H, -H]), np.concatenate([tmax - b, tmax + b])
+        x = qpsolvers.solve_qp(H, b, G, h, J, rdd, rec.lower[k], rec.upper[k], solver="proxqp",
+                               eps_abs=1e-11, eps_rel=0)  # fmt: skip
+        np.testing.assert_allclose(qdd, x, rtol=0, atol=1e-5 * (1 + np.abs(x).max()))
+
+
+class _IgnoresRows(Method):
+    """Says it honours rows and returns proxqp's θ̈ of the box-only problem, plus `offset` at
+    its first call."""
+
+    name = "ignores_rows"
+    constraints = frozenset({"bounds", "rows"})
+
+    def __init__(self, offset):
+        super().__init__()
+        self.offset, self.calls = offset, 0
+
+    def solve(self, problem, commit=True):
+        import qpsolvers
+
+        p = problem
+        self.calls += 1
+        x = qpsolvers.solve_qp(p.inertia, p.bias, None, None, p.jacobian, p.rdd, p.lower,
+                               p.upper, solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
+        return StepSolution(np.ascontiguousarray(x) + (self.offset if self.calls == 1 else 0.0))
+
+
+def test_the_hybrid_loop_checks_the_rows_in_its_update_kernel():
+    """The hybrid stepper checks θ̈ against the rows in its compiled update (`commit_rows`):
+    a θ̈ outside the rows of a feasible step is committed as returned (the LP finds the step
+    feasible), one outside the rows of an infeasible step ends the run naming the family."""
+    tmax = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
+    rec, _ = _line_run(_IgnoresRows(5.0), tmax / 1e3, duration=0.01)
+    assert rec.status == "infeasible" and rec.failure_time == 0.0, rec.message
+    assert rec.message.startswith("method 'ignores_rows': the step's QP has no solution")
+    assert "the task and the torque limits alone already admit no θ̈" in rec.message
+    # 1000 rad/s² on every joint at the first step: |Hθ̈| far beyond τmax (and Jθ̈ ≠ r̈_d)
+    rec, _ = _line_run(_IgnoresRows(1e3), tmax, duration=0.01)
+    assert rec.status == "ok" and rec.loop == "hybrid", rec.message
+    assert np.max(np.abs(rec.tau[0]) / tmax) > 1.5 and np.all(rec.qdd[0] > 900)
+    assert np.max(np.abs(rec.tau[1:]) / tmax) < 1  # then inside again
