@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -29,7 +30,8 @@ from scipy.linalg import lapack
 
 from ..exceptions import ConfigError, Status, StepFailure
 from . import dual_network_kernel as formulas
-from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
+from .accuracy import NetworkAccuracySettings
+from .base import CompiledStep, Method, StepProblem, StepSolution
 from .dual_network_kernel import FREE as _FREE
 from .dual_network_kernel import HIGH as _HIGH
 from .dual_network_kernel import LOW as _LOW
@@ -70,7 +72,7 @@ def initial_state(u0: list[float] | None, size: int, where: str, what: str = "m+
     return np.array(u0, dtype=float)
 
 
-class DualNetworkSettings(MethodSettings):
+class DualNetworkSettings(NetworkAccuracySettings):
     c: float = Field(
         1e-6, gt=0, allow_inf_nan=False, description="Capacitance c in [s] (paper: 1e-6)."
     )
@@ -109,7 +111,8 @@ class DualNetworkSettings(MethodSettings):
     )
 
 
-class DiscreteDualNetworkSettings(MethodSettings):
+class DiscreteDualNetworkSettings(NetworkAccuracySettings):
+    tol_kind: ClassVar[str] = "discrete"
     step_factor: float = Field(
         1.8, gt=0, lt=2, description="Euler step h = step_factor / max(1, λ_max(A)), in τ units."
     )

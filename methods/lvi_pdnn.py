@@ -30,7 +30,8 @@ from pydantic import Field
 
 from ..exceptions import Status, StepFailure
 from . import dual_network_kernel as formulas
-from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
+from .accuracy import NetworkAccuracySettings
+from .base import CompiledStep, Method, StepProblem, StepSolution
 from .criterion import criterion
 from .dual_network import _quad_root, _rows, initial_state, sized_state
 from .dual_network_kernel import EQ, FREE, HIGH, KIND_SWITCH, LOW
@@ -39,7 +40,7 @@ from .lvi_pdnn_kernel import OK as _KERNEL_OK
 _INF = math.inf
 
 
-class LviPdnnSettings(MethodSettings):
+class LviPdnnSettings(NetworkAccuracySettings):
     gamma: float = Field(
         1e6, gt=0, allow_inf_nan=False,
         description="Design parameter γ in [1/s] (convergence rate; default 1e6).",

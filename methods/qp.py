@@ -20,6 +20,7 @@ import qpsolvers
 from pydantic import Field
 
 from ..exceptions import Status, StepFailure
+from .accuracy import PROFILES, Profile, qp_options
 from .base import Method, MethodSettings, StepProblem, StepSolution
 
 #: Backends that torqueopt knows, with the pip extra or package that brings each.
@@ -139,6 +140,12 @@ def default_api(backend: str) -> str:
 
 
 class QPSettings(MethodSettings):
+    accuracy: Profile = Field(
+        "default",
+        description="Accuracy profile (" + ", ".join(PROFILES) + "): the backend's tolerances "
+        "as qpbenchmark sets them, and the residuals a run must meet (docs/accuracy.md); "
+        "'default': torqueopt's own settings.",
+    )
     solver_options: dict[str, Any] = Field(
         default_factory=dict, description="Backend options (override the defaults)."
     )
@@ -165,18 +172,17 @@ class DirectQP(Method):
         """The settings with `solver_options` holding the backend's default tolerances too
         (`DEFAULT_OPTIONS`, the given options winning), as `reset` merges them."""
         data = super().resolved_settings(settings)
-        data["solver_options"] = {**DEFAULT_OPTIONS.get(cls.backend, {}), **data["solver_options"]}
+        options, _ = qp_options(cls.backend, settings.accuracy, DEFAULT_OPTIONS, ROW_OPTIONS)
+        data["solver_options"] = {**options, **data["solver_options"]}
         return data
 
     def reset(self, n: int, m: int) -> None:
-        defaults = DEFAULT_OPTIONS.get(self.backend, {})
-        self._options = {**defaults, **self.settings.solver_options}
-        # The user's options win over the row defaults too.
-        self._row_options = {
-            **defaults,
-            **ROW_OPTIONS.get(self.backend, {}),
-            **self.settings.solver_options,
-        }
+        options, row_options = qp_options(
+            self.backend, self.settings.accuracy, DEFAULT_OPTIONS, ROW_OPTIONS
+        )
+        # The user's options win over the profile's, and over the row defaults too.
+        self._options = {**options, **self.settings.solver_options}
+        self._row_options = {**row_options, **self.settings.solver_options}
         self._x0: np.ndarray | None = None
         self._native = None
         if self.backend == "highs":  # either path: keep HiGHS's banner off stdout

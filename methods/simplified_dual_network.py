@@ -25,7 +25,8 @@ from scipy.linalg import lapack
 
 from ..exceptions import Status, StepFailure
 from . import dual_network_kernel as formulas
-from .base import CompiledStep, MethodSettings, StepProblem
+from .accuracy import NetworkAccuracySettings
+from .base import CompiledStep, StepProblem
 from .closed_form import RCOND_SINGULAR
 from .criterion import criterion
 from .dual_network import DualNeuralNetwork, _rows, _StepData
@@ -34,7 +35,7 @@ from .dual_network_kernel import KIND_SWITCH
 _INF = math.inf
 
 
-class SimplifiedDualNetworkSettings(MethodSettings):
+class SimplifiedDualNetworkSettings(NetworkAccuracySettings):
     epsilon: float = Field(
         1e-6, gt=0, allow_inf_nan=False,
         description="Time constant ε in [s] (the dual network's c; default 1e-6).",

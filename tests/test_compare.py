@@ -393,7 +393,7 @@ def test_latex(results, tmp_path):
         if line.rstrip().endswith(r"\\") and "&" in line and "tabular}[b]" not in line:
             cells = re.split(r"(?<!\\)&", line)
             spans = sum(int(m) - 1 for m in re.findall(r"\\multicolumn\{(\d+)\}", line))
-            assert len(cells) + spans in (8, 6), line  # main (1 + 4 + 3), aggregates (6)
+            assert len(cells) + spans in (8, 11), line  # main (1 + 4 + 3), aggregates (11)
     if shutil.which("pdflatex") is None:
         pytest.skip("pdflatex not installed: structure checked, not compiled")
     (tmp_path / "table.tex").write_text(tex, encoding="utf-8")

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from .optimality import run_conditions
 from .plant import build_plant
 from .runner import Plan, simulate_scenario
 
@@ -62,7 +63,9 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
     Returns:
         One dict per method: medians and p90s in [µs], floor, ratio, real-time factor; with
         a ``[plant]``, the plant's forward dynamics (``plant_median_us``) and its cost over
-        the bare Pinocchio pass's (``plant_over_pass``), on the same states.
+        the bare Pinocchio pass's (``plant_over_pass``), on the same states; the optimality
+        conditions computed after the loop (``conditions_us``, per step, min over the
+        repetitions; `optimality.run_conditions`).
     """
     sc = plan.loaded.scenarios[0]
     robot = plan.robot
@@ -75,7 +78,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
         simulate_scenario(plan, sc, spec, duration=min(duration, 20 * dt))
         parts = {p: [] for p in PARTS}
         full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
-        passes, plants = [], []
+        passes, plants, conds = [], [], []
         loop = "python"
         for _ in range(repeat):
             n_steps = int(round(duration / dt))
@@ -83,6 +86,11 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             t0 = time.perf_counter()
             rec = simulate_scenario(plan, sc, spec, duration=duration, profile=prof)
             walls.append(time.perf_counter() - t0)
+            # The optimality conditions run after the loop, on its records (not in the span).
+            t0 = time.perf_counter()
+            profile = getattr(spec.settings, "accuracy", None)
+            if run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), profile) is not None:
+                conds.append((time.perf_counter() - t0) / max(len(rec.t), 1) * 1e6)
             simulated += rec.steps * dt
             status = rec.status
             loop = rec.loop
@@ -113,6 +121,8 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             row["step_p90_us"] = float(np.percentile(fs, 90))
             row["floor_median_us"] = float(np.median(fl))
             row["step_over_floor"] = row["step_median_us"] / row["floor_median_us"]
+        if conds:
+            row["conditions_us"] = float(min(conds))  # per step, min over the repetitions
         if plants:
             row["plant_median_us"] = float(np.median(np.concatenate(plants)) / 1e3)
             row["pass_median_us"] = float(np.median(np.concatenate(passes)) / 1e3)

@@ -60,7 +60,9 @@ def build_robot(loaded: LoadedConfig) -> Robot:
 
 
 def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
-    """Validate every method entry; ``qp:*`` expands to every installed backend.
+    """Validate every method entry; ``qp:*`` expands to every installed backend (rows
+    ``qp:<backend>``, or ``qp:<backend>-<profile>`` under an accuracy profile other than
+    ``default``, so that one config runs every backend under several profiles).
 
     Raises:
         ConfigError: Unknown method, missing backend, invalid or duplicate settings.
@@ -89,7 +91,11 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
                 raise validation_to_config_error(
                     exc, source, ("methods", i), cls.Settings
                 ) from None
-            specs.append(MethodSpec(entry.label or name, cls, settings, name))
+            label = entry.label or name
+            profile = getattr(settings, "accuracy", "default")
+            if entry.name == "qp:*" and profile != "default":
+                label = f"{name}-{profile}"  # qp:* under several profiles: one row each
+            specs.append(MethodSpec(label, cls, settings, name))
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})
     if dup:

@@ -433,6 +433,12 @@ def bench(
             f"{r['real_time_factor']:.1f}",
         )  # fmt: skip
     out.print(table)
+    timed_conditions = [r for r in rows if "conditions_us" in r]
+    if timed_conditions:  # after the loop, on its records: outside every span above
+        out.print(
+            "optimality conditions (after the run, per step): "
+            + ", ".join(f"{r['method']} {r['conditions_us']:.1f} µs" for r in timed_conditions)
+        )
     for r in rows:
         if "plant_median_us" in r:  # the [plant]'s forward dynamics beside one Pinocchio pass
             out.print(
@@ -592,4 +598,4 @@ def main() -> None:
 
 
 # Commands defined in their own modules register themselves on `app`.
-from . import cli_compare, cli_list, cli_paper, cli_sweep  # noqa: E402,F401
+from . import cli_accuracy, cli_compare, cli_list, cli_paper, cli_sweep  # noqa: E402,F401

@@ -196,6 +196,47 @@ SUMMARY: dict[str, Column] = {
         "(every run with a [plant])",
         optional=True,
     ),
+    "accuracy": _text(
+        "the accuracy profile the method ran with (default, low_accuracy, mid_accuracy, "
+        "high_accuracy; empty: a method without one, a closed form)",
+        optional=True,
+    ),
+    **{
+        f"{stat}_{name}": Column(
+            "",
+            f"{word} over the steps of the {meaning}, measured by torqueopt from the step "
+            "QP and θ̈ (docs/accuracy.md)",
+            f"{stat} {label}",
+            "lower",
+            optional=True,
+        )
+        for name, label, meaning in (
+            (
+                "primal_residual",
+                "primal res.",
+                "primal residual max(‖Jθ̈ − r̈_d‖∞, bound and row violations) "
+                "(each row's units: m/s², rad/s², N·m)",
+            ),
+            (
+                "dual_residual",
+                "dual res.",
+                "dual residual ‖Wθ̈ + c + Jᵀy + Gᵀz‖∞ with the best multipliers for θ̈ "
+                "(the cost gradient's units: N·m for the paper's criterion)",
+            ),
+            (
+                "duality_gap",
+                "duality gap",
+                "duality gap |θ̈ᵀWθ̈ + cᵀθ̈ + r̈_dᵀy + hᵀz| (the cost's units)",
+            ),
+            (
+                "cost_error",
+                "cost error",
+                "cost error |f(θ̈) − f(θ̈*)| against a high-accuracy reference θ̈* "
+                "(steps without a reference left out)",
+            ),
+        )
+        for stat, word in (("max", "max"), ("median", "median"))
+    },
     "solve_time_median_us": Column(
         "µs",
         "median per-step solve time, measured by the loop over the same span for every "

@@ -27,6 +27,9 @@ class Status(StrEnum):
     DIVERGED = "diverged"
     #: A backend failed on a feasible problem, or a method raised an unexpected exception.
     ERROR = "error"
+    #: The whole task ran, but some step's optimality conditions exceed the tolerances of
+    #: the method's accuracy profile (`optimality`; counted apart from failures).
+    INACCURATE = "inaccurate"
 
 
 class TorqueoptError(Exception):

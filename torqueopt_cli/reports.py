@@ -86,6 +86,16 @@ DEFAULT_METHOD_METRICS = (
 #: Shifts of the shifted geometric means (in the column's SI unit) and their wording.
 TIME_SHIFT_US = 10.0
 ERROR_SHIFT_M = 1e-6
+#: Shift of the residuals' shifted geometric means: the floor of double-precision noise on
+#: the PUMA 560's step QPs (qpbenchmark's 10 suits its scaled test problems, but would
+#: make every residual here read 0).
+RESIDUAL_SHIFT = 1e-12
+#: The residuals `aggregates` averages (summary column → its name in the aggregates).
+RESIDUALS = {
+    "max_primal_residual": "sgm_max_primal_residual",
+    "max_dual_residual": "sgm_max_dual_residual",
+    "max_duality_gap": "sgm_max_duality_gap",
+}
 #: A failed run counts as this max position error (or its own value if larger): task lost.
 FAILED_POSITION_ERROR_M = 1.0
 #: Scenario name of the aggregate rows in the tidy CSV (cannot be a scenario name).
@@ -385,6 +395,12 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
       position error; a failed run counts as `FAILED_POSITION_ERROR_M` (1 m,
       the task is lost), or its measured error if larger;
     * ``*_rel``: the mean divided by the smallest mean over methods (best = 1.0);
+    * ``inaccurate``: its runs that ran through but exceeded their accuracy profile's
+      tolerances (status ``inaccurate``: not successes, and not failures either, as in
+      qpbenchmark); ``accuracy``: the profiles its runs ran with;
+    * ``sgm_max_primal_residual``, ``sgm_max_dual_residual``, ``sgm_max_duality_gap``:
+      shifted geometric means (shift `RESIDUAL_SHIFT`) of the runs' max residuals
+      (`optimality`), over the runs that measured them (NaN: none did).
     * ``loop``: the simulation loop(s) its runs ran on (the summary's ``loop``), so that a
       solve time is read with the loop that measured it.
 
@@ -404,12 +420,23 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
         errors = _penalised(m, "max_position_error_m", FAILED_POSITION_ERROR_M)
         ok = int((m["status"] == "ok").sum())
         loops = m["loop"] if "loop" in m else pd.Series([], dtype=str)
+        profiles = m["accuracy"] if "accuracy" in m else pd.Series([], dtype=str)
+        residuals = {}
+        for column, name in RESIDUALS.items():
+            v = m[column].to_numpy(dtype=float) if column in m else np.zeros(0)
+            v = v[np.isfinite(v)]  # measured runs only (failed runs are counted apart)
+            residuals[name] = shifted_geometric_mean(v, RESIDUAL_SHIFT) if v.size else np.nan
         rows.append(
             {
                 "method": method,
                 "loop": ", ".join(sorted({str(v) for v in loops if str(v) not in ("", "nan")})),
+                "accuracy": ", ".join(
+                    sorted({str(v) for v in profiles if str(v) not in ("", "nan")})
+                ),
                 "runs": len(m),
                 "ok": ok,
+                "inaccurate": int((m["status"] == "inaccurate").sum()),
+                **residuals,
                 "success_rate": ok / len(m) if len(m) else float("nan"),
                 "sgm_solve_time_median_us": shifted_geometric_mean(times, TIME_SHIFT_US)
                 if len(m)
@@ -437,7 +464,10 @@ def aggregate_note(agg: Aggregates) -> str:
         f"normalised so that the best method is 1.00; s = {TIME_SHIFT_US:g} µs for the median "
         f"per-step solve time, s = {ERROR_SHIFT_M * 1e6:g} µm for the max position error. "
         f"A failed run counts as its control period dt for solve time and as "
-        f"{FAILED_POSITION_ERROR_M:g} m for position error (or its measured value if larger)."
+        f"{FAILED_POSITION_ERROR_M:g} m for position error (or its measured value if larger). "
+        f"Runs 'inaccurate' (past their accuracy profile's tolerances) are neither successes "
+        f"nor failures; the residuals' means (s = {RESIDUAL_SHIFT:g}, not normalised) are over "
+        f"the runs that measured them."
     )
     if best_time is not None and best_err is not None:
         text += (
@@ -770,6 +800,11 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
     best_rate = _best_flags(rate, "higher", rtol)
     best_time = _best_flags(time_rel, "lower", rtol)
     best_err = _best_flags(err_rel, "lower", rtol)
+    residuals = {
+        name: [float(v) for v in t[name]] if name in t else [float("nan")] * len(t)
+        for name in RESIDUALS.values()
+    }
+    best_res = {name: _best_flags(v, "lower", rtol) for name, v in residuals.items()}
     rows = []
     for i, r in enumerate(t.to_dict("records")):
         rows.append(
@@ -780,6 +815,14 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
                 Cell(value=rate[i], bold=best_rate[i]),
                 Cell(value=time_rel[i], bold=best_time[i]),
                 Cell(value=err_rel[i], bold=best_err[i]),
+                Cell(text=r.get("accuracy") or "—"),
+                Cell(text=str(r.get("inaccurate", 0))),
+                *(
+                    Cell(value=v[i], bold=best_res[name][i])
+                    if math.isfinite(v[i])
+                    else Cell(text="—")
+                    for name, v in residuals.items()
+                ),
             ]
         )
     return Table(
@@ -791,9 +834,14 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
             "success rate\n[%]",
             "solve time\n(shifted geom.\nmean, rel.)",
             "max pos. err.\n(shifted geom.\nmean, rel.)",
+            "accuracy",
+            "inaccurate",
+            "max primal res.\n(shifted geom.\nmean)",
+            "max dual res.\n(shifted geom.\nmean)",
+            "max duality gap\n(shifted geom.\nmean)",
         ],
         rows=rows,
-        align="llrrrr",
+        align="llrrrrlrrrr",
         notes=[aggregate_note(agg)],
     )
 
@@ -1113,6 +1161,8 @@ def tidy_frame(
             "sgm_solve_time_median_us_rel": "",
             "sgm_max_position_error_m": "m",
             "sgm_max_position_error_m_rel": "",
+            "inaccurate": "",
+            **dict.fromkeys(RESIDUALS.values(), ""),
         }
         for r in agg.table.to_dict("records"):
             for name, unit in units.items():

@@ -25,11 +25,12 @@ from .build import (
 )
 from .config import LoadedConfig, Scenario, parse_config
 from .criteria import Criterion, resolve
-from .exceptions import ConfigError
+from .exceptions import ConfigError, Status
 from .interrupts import stop_pool, worker_init, workers_starting
 from .limits import PhysicalLimits, physical_limits
 from .methods import StepProblem
 from .metrics import critical_events, summarize
+from .optimality import condition_summary, judged, run_conditions
 from .outdir import staging_dir
 from .plant import build_plant
 from .results import (
@@ -231,12 +232,29 @@ def run_case(
     rec = simulate_scenario(plan, sc, spec, on_step=on_step)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's huge values
         metrics = summarize(rec, robot.lower, robot.upper, physical=plan.limits_of(sc))
+        metrics.update(accuracy_metrics(plan, sc, spec, rec, metrics["status"]))
     row = {"scenario": sc.name, "method": spec.label, **metrics}
     events = [
         {"scenario": sc.name, "method": spec.label, **e}
         for e in critical_events(rec, robot.lower, robot.upper, sc.joint_limits)
     ]
     return CaseResult(sc.name, spec.label, rec, row, events)
+
+
+def accuracy_metrics(
+    plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord, status: str
+) -> dict[str, object]:
+    """The run's accuracy columns: its profile, the max and median of its steps' optimality
+    conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
+    when a run that ended ``ok`` exceeds its profile's tolerances."""
+    profile = getattr(spec.settings, "accuracy", None)
+    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), profile)
+    out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
+    reason = judged(out, profile) if status == "ok" and cond is not None else None
+    if reason:
+        out["status"] = Status.INACCURATE
+        out["message"] = f"{profile}: {reason}"
+    return out
 
 
 def summary_frame(results: list[CaseResult]) -> pd.DataFrame:

@@ -9,6 +9,7 @@ import pinocchio as pin
 
 from ..exceptions import Status
 from ..limits import run_bounds
+from .formulas import KD, KP
 
 
 @dataclass
@@ -37,6 +38,9 @@ class RunRecord:
         jacobian: The task Jacobian J at each step, (len, m, n), or None.
         tau_applied: The torque the plant applied (τ saturated) in [N·m], (len, n); None
             without a plant.
+        rdd: The step problems' r̈_d (`formulas.assemble`) in [m/s²] (and [rad/s²]),
+            (len, m); None with a plant (its records hold the plant's θ̈, not the method's).
+        bias: b at each step in [N·m], (len, n), or None.
     """
 
     t: np.ndarray
@@ -63,6 +67,8 @@ class RunRecord:
     loop: str = "python"
     jacobian: np.ndarray | None = None
     tau_applied: np.ndarray | None = None
+    rdd: np.ndarray | None = None
+    bias: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -83,6 +89,16 @@ def failed_record(n: int, m: int, dt: float, status: str, message: str) -> RunRe
         iterations=np.zeros(0, dtype=np.int64), residual=empty(), state=None, dt=dt,
         status=status, failure_time=0.0, message=message,
     )  # fmt: skip
+
+
+def step_rdd(data, QD, JJ, JD, perr, L: int) -> np.ndarray:
+    """The r̈_d of steps 0…L−1 in bulk, as `formulas.assemble` forms it at each step:
+    r̈_desired − J̇θ̇ (+ Kp e + Kd(ṙ_desired − Jθ̇)), shape (L, m)."""
+    kp, kd = data.scalars[KP], data.scalars[KD]
+    rdd = data.acc_d[:L] - JD
+    if kp != 0.0 or kd != 0.0:
+        rdd = (rdd + kp * perr) + kd * (data.vel_d[:L] - np.einsum("kij,kj->ki", JJ, QD))
+    return rdd
 
 
 def orientation_error(desired: np.ndarray, actual: np.ndarray) -> np.ndarray:
@@ -174,6 +190,7 @@ class Recorder:
         perr = data.pos_d[:L] - self.POS[:L]
         if self.ROT is not None and L:
             perr[:, 3:] = [orientation_error(data.rot0, R) for R in self.ROT[:L]]
+        rdd = None if self.TAU is not None else step_rdd(data, QD, JJ, JD, perr, L)
         edges = (data.lo_edge, data.hi_edge) if data.use_limits else None
         bounds = run_bounds(Q, QD, edges, data.mu, data.physical)
         lower, upper = bounds if bounds is not None else (np.full((L, n), np.nan),) * 2
@@ -196,5 +213,7 @@ class Recorder:
             dt=data.dt,
             jacobian=JJ,
             tau_applied=tau_applied,
+            rdd=rdd,
+            bias=BB,
             **outcome,
         )

@@ -1,0 +1,359 @@
+"""Optimality conditions of every step, measured by the framework from the step QP and θ̈.
+
+Each step's QP (`methods.base.StepProblem`) is written as qpbenchmark writes a QP,
+
+    min ½xᵀWx + cᵀx   s.t.  Jx = r̈_d,   Gx ≤ h,
+
+with G, h the box ξ⁻ ≤ x ≤ ξ⁺ (rows −I and I) and the torque rows τ⁻ ≤ Hx + b ≤ τ⁺
+(rows −H and H) where the run has them, and the method's θ̈ as x. Then, as in
+qpbenchmark (`solver_settings.set_eps_abs`) and qpsolvers' `Solution`:
+
+* primal residual r_p = max(‖Jx − r̈_d‖∞, max [Gx − h]⁺) (in each row's units);
+* dual residual r_d = ‖Wx + c + Jᵀy + Gᵀz‖∞ ([N·m] for the paper's criterion);
+* duality gap r_g = |xᵀWx + cᵀx + r̈_dᵀy + hᵀz| (the cost's units);
+* cost error |f(x) − f(x*)|, f the step's cost, x* a reference solution.
+
+The multipliers (y, z ≥ 0) are the best ones for the method's θ̈, recovered by a small
+non-negative least-squares problem on its active set (constraints with slack below
+`ACTIVE_RTOL`·(1 + |h|)): min ‖Wx + c + Jᵀy + G_Aᵀz‖₂ over y free, z ≥ 0, with y
+eliminated through an orthonormal basis of J's null space (`scipy.optimize.nnls`); so the
+numbers mean the same for every method, QP backend or network or closed form.
+
+The reference x* is the exact closed form of the equality-constrained QP on every step
+where it meets the bounds and rows (it is then the QP's solution), and else a QP solved
+at high accuracy (daqp, or proxqp when daqp is not installed) on every K-th such step
+(`REFERENCE_STEPS`: at most that many per run), the other steps left out of the
+cost error's statistics.
+
+All of it runs after the loop, on the run's records, outside the timed span.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import nnls
+
+#: A constraint with slack ≤ ACTIVE_RTOL·(1 + |h|) is in the active set whose multipliers
+#: are recovered (others get z = 0; a slack there with z > 0 shows in the duality gap).
+ACTIVE_RTOL = 1e-7
+#: At most this many steps per run with a bound or row active at the closed form get a QP
+#: reference for the cost error (every K-th of them).
+REFERENCE_STEPS = 200
+
+
+@dataclass
+class StepConditions:
+    """Per-step optimality conditions of one run (arrays of length steps + 1).
+
+    Attributes:
+        primal, dual, gap: Primal residual, dual residual and duality gap per step.
+        cost_error: |f(θ̈) − f(θ̈*)| per step (NaN on steps without a reference).
+    """
+
+    primal: np.ndarray
+    dual: np.ndarray
+    gap: np.ndarray
+    cost_error: np.ndarray
+
+
+def inequalities(
+    x: np.ndarray,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """G, h of Gx ≤ h for one step: the box (−I; I) and the rows (−A; A), finite sides only.
+
+    Args:
+        x: θ̈, shape (n,) (for its size).
+        lower, upper: ξ⁻, ξ⁺ in [rad/s²] (n,), or None.
+        rows: (A, l, u) of l ≤ Ax ≤ u, or None.
+    """
+    n = x.shape[0]
+    G, h = [np.zeros((0, n))], [np.zeros(0)]
+    eye = np.eye(n)
+    if lower is not None:
+        G += [-eye, eye]
+        h += [-np.asarray(lower, float), np.asarray(upper, float)]
+    if rows is not None:
+        A, lo, up = rows
+        G += [-A, A]
+        h += [-np.asarray(lo, float), np.asarray(up, float)]
+    G, h = np.vstack(G), np.concatenate(h)
+    keep = np.isfinite(h)
+    return G[keep], h[keep]
+
+
+def recovered_multipliers(
+    g: np.ndarray, J: np.ndarray, G: np.ndarray, active: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The best multipliers for a θ̈ whose cost gradient is g = Wθ̈ + c.
+
+    min ‖g + Jᵀy + G_Aᵀz_A‖₂ over y free and z_A ≥ 0 (z = 0 off the active set A): with
+    Jᵀ = [Q₁ Q₂][R; 0], the part of the residual in range(Jᵀ) is cancelled by y, and z_A
+    solves the non-negative least squares of the rest, min ‖Q₂ᵀ(g + G_Aᵀz)‖₂.
+
+    Args:
+        g: Wθ̈ + c, shape (n,).
+        J: Task Jacobian, shape (m, n), full row rank.
+        G: Inequality rows, shape (k, n).
+        active: Which of G's rows are active, bool (k,).
+
+    Returns:
+        y (m,) and z (k,), z ≥ 0.
+    """
+    m = J.shape[0]
+    Q, R = np.linalg.qr(J.T, mode="complete")
+    Q1, Q2, R1 = Q[:, :m], Q[:, m:], R[:m]
+    z = np.zeros(G.shape[0])
+    if active.any():
+        GA = G[active]
+        z[active] = nnls(Q2.T @ GA.T, -(Q2.T @ g))[0]
+        g = g + GA.T @ z[active]
+    y = -np.linalg.solve(R1, Q1.T @ g)
+    return y, z
+
+
+def conditions(
+    x: np.ndarray,
+    W: np.ndarray,
+    c: np.ndarray,
+    J: np.ndarray,
+    rdd: np.ndarray,
+    G: np.ndarray,
+    h: np.ndarray,
+    y: np.ndarray | None = None,
+    z: np.ndarray | None = None,
+) -> tuple[float, float, float]:
+    """(primal residual, dual residual, duality gap) of x for one step (module docstring).
+
+    Without multipliers the best ones are recovered (`recovered_multipliers`).
+    """
+    eq = float(np.abs(J @ x - rdd).max()) if rdd.size else 0.0
+    slack = h - G @ x
+    primal = max(eq, float(np.max(-slack, initial=0.0)))
+    g = W @ x + c
+    if y is None:
+        active = slack <= ACTIVE_RTOL * (1.0 + np.abs(h))
+        y, z = recovered_multipliers(g, J, G, active)
+    dual = float(np.abs(g + J.T @ y + G.T @ z).max())
+    gap = abs(float(x @ (W @ x) + c @ x + rdd @ y + h @ z))
+    return primal, dual, gap
+
+
+def _reference_solver():
+    """solve(W, c, J, rdd, G, h) → x* at high accuracy: daqp if installed, else proxqp."""
+    import qpsolvers
+
+    from .methods.accuracy import eps_options
+
+    backend = "daqp" if "daqp" in qpsolvers.available_solvers else "proxqp"
+    options = eps_options(backend, 1e-12 if backend == "daqp" else 1e-10)
+
+    def solve(W, c, J, rdd, G, h):
+        sol = qpsolvers.solve_qp(
+            W, c, G if G.size else None, h if h.size else None, J, rdd, solver=backend, **options
+        )
+        return sol
+
+    return solve
+
+
+def batch_inequalities(
+    n: int,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    N: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`inequalities` of N steps at once: G (N, k, n) and h (N, k), a free side as a zero
+    row with h = +∞ (never active nor violated)."""
+    G, h = [np.zeros((N, 0, n))], [np.zeros((N, 0))]
+    if lower is not None:
+        eye = np.broadcast_to(np.eye(n), (N, n, n))
+        G += [-eye, eye]
+        h += [-lower, upper]
+    if rows is not None:
+        A, lo, up = rows
+        G += [-A, A]
+        h += [-lo, up]
+    G, h = np.concatenate(G, axis=1), np.concatenate(h, axis=1)
+    free = ~np.isfinite(h)
+    if free.any():
+        G = np.where(free[..., None], 0.0, G)
+        h = np.where(free, np.inf, h)
+    return G, h
+
+
+def step_conditions(
+    qdd: np.ndarray,
+    H: np.ndarray,
+    b: np.ndarray,
+    J: np.ndarray,
+    rdd: np.ndarray,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    torque_rows=None,
+    cost=None,
+    q: np.ndarray | None = None,
+    qd: np.ndarray | None = None,
+    reference_steps: int = REFERENCE_STEPS,
+    active_rtol: float = ACTIVE_RTOL,
+) -> StepConditions:
+    """The optimality conditions of every step of a run, in bulk (NNLS per step only where
+    a constraint is active; see the module).
+
+    Args:
+        qdd: The method's θ̈ per step in [rad/s²], (N, n).
+        H, b: Inertia (N, n, n) and bias [N·m] (N, n) per step.
+        J, rdd: Task Jacobian (N, m, n) and r̈_d (N, m) per step.
+        lower, upper: ξ± per step in [rad/s²] (N, n), or None (no box).
+        torque_rows: `PhysicalLimits.torque_rows` (H, b) → (A, l, u) (in bulk: (N, n, n)
+            and (N, n) arrays), or None (no rows).
+        cost: The criterion's (H, b, θ, θ̇) → (W, c) of one step, or None: the paper's
+            (W, c) = (H, b).
+        q, qd: θ [rad] and θ̇ [rad/s] per step (N, n) (for `cost`).
+        reference_steps: At most this many QP references per run (see the module).
+        active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) is in the active set.
+    """
+    N, n = qdd.shape
+    m = J.shape[1]
+    if cost is None:
+        W, c = H, b
+    else:
+        pairs = [cost(H[k], b[k], q[k], qd[k]) for k in range(N)]
+        W = np.array([w for w, _ in pairs]).reshape(N, n, n)
+        c = np.array([v for _, v in pairs]).reshape(N, n)
+    rows = None if torque_rows is None else torque_rows(H, b)
+    G, h = batch_inequalities(n, lower, upper, rows, N)
+    x = qdd
+    eq = np.abs(np.einsum("kij,kj->ki", J, x) - rdd).max(axis=1, initial=0.0)
+    slack = h - np.einsum("kij,kj->ki", G, x)
+    primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0))
+    Wx = np.einsum("kij,kj->ki", W, x)
+    g = Wx + c
+    # Multipliers: y from Jᵀ's QR where nothing is active, NNLS on the active set elsewhere.
+    Q, R = np.linalg.qr(np.swapaxes(J, 1, 2), mode="complete")
+    Q1, Q2, R1 = Q[:, :, :m], Q[:, :, m:], R[:, :m]
+    active = slack <= active_rtol * (1.0 + np.abs(np.where(np.isfinite(h), h, 0.0)))
+    z = np.zeros_like(h)
+    for k in np.flatnonzero(active.any(axis=1)):
+        GA = G[k][active[k]]
+        z[k, active[k]] = nnls(Q2[k].T @ GA.T, -(Q2[k].T @ g[k]))[0]
+    gz = g + np.einsum("kji,kj->ki", G, z)
+    y = -np.linalg.solve(R1, np.einsum("kji,kj->ki", Q1, gz)[..., None])[..., 0]
+    dual = np.abs(gz + np.einsum("kji,kj->ki", J, y)).max(axis=1)
+    hz = np.where(z > 0.0, h * z, 0.0).sum(axis=1)
+    f = 0.5 * np.einsum("ki,ki->k", x, Wx) + np.einsum("ki,ki->k", c, x)
+    gap = np.abs(2.0 * f - np.einsum("ki,ki->k", c, x) + np.einsum("ki,ki->k", rdd, y) + hz)
+    # Cost error: the closed form where it is feasible (then optimal), else a QP reference.
+    x_eq = _closed_form(W, c, J, rdd)
+    err = np.full(N, np.nan)
+    ok = np.all(
+        np.einsum("kij,kj->ki", G, x_eq)
+        <= h + 1e-12 * (1.0 + np.abs(np.where(np.isfinite(h), h, 0.0))),
+        axis=1,
+    )
+    f_eq = 0.5 * np.einsum("ki,kij,kj->k", x_eq, W, x_eq) + np.einsum("ki,ki->k", c, x_eq)
+    err[ok] = np.abs(f[ok] - f_eq[ok])
+    constrained = np.flatnonzero(~ok)
+    if constrained.size:
+        solve = _reference_solver()
+        every = max(1, math.ceil(constrained.size / reference_steps))
+        for k in constrained[::every]:
+            keep = np.isfinite(h[k])
+            sol = solve(W[k], c[k], J[k], rdd[k], G[k][keep], h[k][keep])
+            if sol is not None:
+                err[k] = abs(f[k] - (0.5 * sol @ (W[k] @ sol) + c[k] @ sol))
+    return StepConditions(primal, dual, gap, err)
+
+
+def _closed_form(W, c, J, rdd) -> np.ndarray:
+    """The solutions of min ½xᵀWx + cᵀx s.t. Jx = r̈_d of N steps (their KKT systems):
+    W (N, n, n), c (N, n), J (N, m, n), r̈_d (N, m) → x (N, n)."""
+    N, m, n = J.shape
+    K = np.zeros((N, n + m, n + m))
+    K[:, :n, :n], K[:, :n, n:], K[:, n:, :n] = W, np.swapaxes(J, 1, 2), J
+    rhs = np.concatenate([-c, rdd], axis=1)[..., None]
+    return np.linalg.solve(K, rhs)[:, :n, 0]
+
+
+def condition_summary(cond: StepConditions | None) -> dict[str, float]:
+    """Max and median of each condition over a run (the summary's columns; NaN without)."""
+    out = {}
+    for name, key in (
+        ("primal_residual", "primal"),
+        ("dual_residual", "dual"),
+        ("duality_gap", "gap"),
+        ("cost_error", "cost_error"),
+    ):
+        v = np.zeros(0) if cond is None else getattr(cond, key)
+        v = v[np.isfinite(v)]
+        out[f"max_{name}"] = float(v.max()) if v.size else float("nan")
+        out[f"median_{name}"] = float(np.median(v)) if v.size else float("nan")
+    return out
+
+
+def active_rtol_of(profile: str | None) -> float:
+    """The active-set tolerance of a run: its profile's primal tolerance, at least
+    `ACTIVE_RTOL` (`default` and no profile: `ACTIVE_RTOL`). A solver asked for 1e-3 may
+    stop 1e-5 inside a bound whose multiplier is nonzero; counted active, that bound's
+    multiplier is recovered and its slack shows in the duality gap (z·slack), as in the
+    solver's own test, instead of as a missing multiplier in the dual residual."""
+    from .methods.accuracy import TOLERANCES
+
+    if profile in (None, "default"):
+        return ACTIVE_RTOL
+    return max(ACTIVE_RTOL, TOLERANCES[profile].primal)
+
+
+def run_conditions(rec, physical, criterion, profile: str | None = None) -> StepConditions | None:
+    """The conditions of every step of a run from its records (None: nothing to measure,
+    or a run with a plant, whose records hold the plant's θ̈ and not the method's).
+
+    Args:
+        rec: The run's `simulation.RunRecord`.
+        physical: The run's `limits.PhysicalLimits` (its torque rows where they are on).
+        criterion: The run's `criteria.Criterion`.
+        profile: The method's accuracy profile (its active-set tolerance, `active_rtol_of`).
+    """
+    if rec.rdd is None or rec.bias is None or rec.jacobian is None or len(rec.t) == 0:
+        return None
+    bounded = bool(np.all(np.isfinite(rec.lower)))
+    return step_conditions(
+        rec.qdd,
+        rec.inertia,
+        rec.bias,
+        rec.jacobian,
+        rec.rdd,
+        rec.lower if bounded else None,
+        rec.upper if bounded else None,
+        torque_rows=physical.torque_rows if physical.torque_on else None,
+        cost=None if criterion.is_paper else criterion.cost,
+        q=rec.q,
+        qd=rec.qd,
+        active_rtol=active_rtol_of(profile),
+    )
+
+
+def judged(summary: dict[str, float], profile: str | None) -> str | None:
+    """Why a run is `inaccurate` under its profile ('max primal residual 3e-04 > 1e-06'…),
+    or None when its steps meet the profile's tolerances (or it has no profile)."""
+    from .methods.accuracy import TOLERANCES
+
+    if profile is None:
+        return None
+    tol = TOLERANCES[profile]
+    over = [
+        f"max {label} {summary[key]:.1e} > {bound:g}"
+        for key, label, bound in (
+            ("max_primal_residual", "primal residual", tol.primal),
+            ("max_dual_residual", "dual residual", tol.dual),
+            ("max_duality_gap", "duality gap", tol.gap),
+        )
+        if summary[key] > bound
+    ]
+    return "; ".join(over) if over else None
