@@ -79,9 +79,10 @@ def test_each_condition_measures_its_own_violation():
     f = lambda v: 0.5 * v @ W @ v + c @ v  # noqa: E731
     assert cond.cost_error[0] == pytest.approx(f(x_in) - f(x_star), rel=1e-6)
     assert cond.primal[0] == pytest.approx(0.0, abs=1e-15)
-    # Inside the bound by 1e-2 with the best multipliers: x₂'s bound is not active at 1e-7,
-    # so stationarity cannot be met without it: a dual residual of the order of z₂*.
-    assert cond.dual[0] > 0.1
+    # 1e-2 inside x₂'s bound, whose multiplier is z₂* = 3: the recovered multipliers trade
+    # stationarity against complementarity, and the step shows as not optimal in either
+    # (a gap near z₂*·1e-2, or a dual residual near z₂*).
+    assert max(cond.dual[0], cond.gap[0]) > 1e-2
 
 
 def test_cost_error_uses_the_closed_form_where_no_bound_is_active():

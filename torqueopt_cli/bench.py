@@ -88,8 +88,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             walls.append(time.perf_counter() - t0)
             # The optimality conditions run after the loop, on its records (not in the span).
             t0 = time.perf_counter()
-            profile = getattr(spec.settings, "accuracy", None)
-            if run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), profile) is not None:
+            if run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc)) is not None:
                 conds.append((time.perf_counter() - t0) / max(len(rec.t), 1) * 1e6)
             simulated += rec.steps * dt
             status = rec.status

@@ -14,10 +14,13 @@ qpbenchmark (`solver_settings.set_eps_abs`) and qpsolvers' `Solution`:
 * cost error |f(x) − f(x*)|, f the step's cost, x* a reference solution.
 
 The multipliers (y, z ≥ 0) are the best ones for the method's θ̈, recovered by a small
-non-negative least-squares problem on its active set (constraints with slack below
-`ACTIVE_RTOL`·(1 + |h|)): min ‖Wx + c + Jᵀy + G_Aᵀz‖₂ over y free, z ≥ 0, with y
-eliminated through an orthonormal basis of J's null space (`scipy.optimize.nnls`); so the
-numbers mean the same for every method, QP backend or network or closed form.
+non-negative least-squares problem on the constraints near their bounds (slack s below
+`ACTIVE_RTOL`·(1 + |h|)): min ‖Wx + c + Jᵀy + G_Aᵀz‖₂² + ‖diag(s_A)z‖₂² over y free,
+z ≥ 0 — stationarity and complementarity together, so that a bound the method holds
+slightly inside gets its multiplier and shows its z·s in the gap, as in a solver's own
+test — with y eliminated through an orthonormal basis of J's null space
+(`scipy.optimize.nnls`); so the numbers mean the same for every method, QP backend or
+network or closed form.
 
 The reference x* is the exact closed form of the equality-constrained QP on every step
 where it meets the bounds and rows (it is then the QP's solution), and else a QP solved
@@ -36,9 +39,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-#: A constraint with slack ≤ ACTIVE_RTOL·(1 + |h|) is in the active set whose multipliers
-#: are recovered (others get z = 0; a slack there with z > 0 shows in the duality gap).
-ACTIVE_RTOL = 1e-7
+#: A constraint with slack ≤ ACTIVE_RTOL·(1 + |h|) may get a multiplier (others get z = 0);
+#: its slack s weighs its z in the least squares (the complementarity product z·s), so a
+#: constraint that is not active gets none unless stationarity needs it, and then shows in
+#: the duality gap.
+ACTIVE_RTOL = 0.1
 #: At most this many steps per run with a bound or row active at the closed form get a QP
 #: reference for the cost error (every K-th of them).
 REFERENCE_STEPS = 200
@@ -87,20 +92,30 @@ def inequalities(
     return G[keep], h[keep]
 
 
+def _nnls_z(Q2: np.ndarray, g: np.ndarray, GA: np.ndarray, sA: np.ndarray) -> np.ndarray:
+    """z_A ≥ 0 minimising ‖Q₂ᵀ(g + G_Aᵀz)‖² + ‖diag(s_A) z‖² (see `recovered_multipliers`)."""
+    A = np.vstack([Q2.T @ GA.T, np.diag(np.maximum(sA, 0.0))])
+    rhs = np.concatenate([-(Q2.T @ g), np.zeros(sA.size)])
+    return nnls(A, rhs)[0]
+
+
 def recovered_multipliers(
-    g: np.ndarray, J: np.ndarray, G: np.ndarray, active: np.ndarray
+    g: np.ndarray, J: np.ndarray, G: np.ndarray, active: np.ndarray, slack: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The best multipliers for a θ̈ whose cost gradient is g = Wθ̈ + c.
 
-    min ‖g + Jᵀy + G_Aᵀz_A‖₂ over y free and z_A ≥ 0 (z = 0 off the active set A): with
-    Jᵀ = [Q₁ Q₂][R; 0], the part of the residual in range(Jᵀ) is cancelled by y, and z_A
-    solves the non-negative least squares of the rest, min ‖Q₂ᵀ(g + G_Aᵀz)‖₂.
+    min ‖g + Jᵀy + G_Aᵀz_A‖₂² + ‖diag(s_A) z_A‖₂² over y free and z_A ≥ 0 (z = 0 off the
+    candidate set A; s the slacks h − Gθ̈, their products with z the complementarity
+    conditions): with Jᵀ = [Q₁ Q₂][R; 0], the part of the residual in range(Jᵀ) is
+    cancelled by y, and z_A solves a non-negative least-squares problem
+    (`scipy.optimize.nnls`) in the rest, Q₂ᵀ(g + G_Aᵀz).
 
     Args:
         g: Wθ̈ + c, shape (n,).
         J: Task Jacobian, shape (m, n), full row rank.
         G: Inequality rows, shape (k, n).
-        active: Which of G's rows are active, bool (k,).
+        active: Which of G's rows may get a multiplier, bool (k,).
+        slack: h − Gθ̈, shape (k,) (None: zeros, every candidate active).
 
     Returns:
         y (m,) and z (k,), z ≥ 0.
@@ -111,7 +126,8 @@ def recovered_multipliers(
     z = np.zeros(G.shape[0])
     if active.any():
         GA = G[active]
-        z[active] = nnls(Q2.T @ GA.T, -(Q2.T @ g))[0]
+        sA = np.zeros(GA.shape[0]) if slack is None else slack[active]
+        z[active] = _nnls_z(Q2, g, GA, sA)
         g = g + GA.T @ z[active]
     y = -np.linalg.solve(R1, Q1.T @ g)
     return y, z
@@ -138,7 +154,7 @@ def conditions(
     g = W @ x + c
     if y is None:
         active = slack <= ACTIVE_RTOL * (1.0 + np.abs(h))
-        y, z = recovered_multipliers(g, J, G, active)
+        y, z = recovered_multipliers(g, J, G, active, slack)
     dual = float(np.abs(g + J.T @ y + G.T @ z).max())
     gap = abs(float(x @ (W @ x) + c @ x + rdd @ y + h @ z))
     return primal, dual, gap
@@ -217,7 +233,7 @@ def step_conditions(
             (W, c) = (H, b).
         q, qd: θ [rad] and θ̇ [rad/s] per step (N, n) (for `cost`).
         reference_steps: At most this many QP references per run (see the module).
-        active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) is in the active set.
+        active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) may get a multiplier.
     """
     N, n = qdd.shape
     m = J.shape[1]
@@ -232,17 +248,18 @@ def step_conditions(
     x = qdd
     eq = np.abs(np.einsum("kij,kj->ki", J, x) - rdd).max(axis=1, initial=0.0)
     slack = h - np.einsum("kij,kj->ki", G, x)
-    primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0))
+    primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0)) + 0.0  # no −0
     Wx = np.einsum("kij,kj->ki", W, x)
     g = Wx + c
     # Multipliers: y from Jᵀ's QR where nothing is active, NNLS on the active set elsewhere.
     Q, R = np.linalg.qr(np.swapaxes(J, 1, 2), mode="complete")
     Q1, Q2, R1 = Q[:, :, :m], Q[:, :, m:], R[:, :m]
-    active = slack <= active_rtol * (1.0 + np.abs(np.where(np.isfinite(h), h, 0.0)))
+    finite_h = np.isfinite(h)
+    active = finite_h & (slack <= active_rtol * (1.0 + np.abs(np.where(finite_h, h, 0.0))))
     z = np.zeros_like(h)
     for k in np.flatnonzero(active.any(axis=1)):
         GA = G[k][active[k]]
-        z[k, active[k]] = nnls(Q2[k].T @ GA.T, -(Q2[k].T @ g[k]))[0]
+        z[k, active[k]] = _nnls_z(Q2[k], g[k], GA, slack[k][active[k]])
     gz = g + np.einsum("kji,kj->ki", G, z)
     y = -np.linalg.solve(R1, np.einsum("kji,kj->ki", Q1, gz)[..., None])[..., 0]
     dual = np.abs(gz + np.einsum("kji,kj->ki", J, y)).max(axis=1)
@@ -297,20 +314,7 @@ def condition_summary(cond: StepConditions | None) -> dict[str, float]:
     return out
 
 
-def active_rtol_of(profile: str | None) -> float:
-    """The active-set tolerance of a run: its profile's primal tolerance, at least
-    `ACTIVE_RTOL` (`default` and no profile: `ACTIVE_RTOL`). A solver asked for 1e-3 may
-    stop 1e-5 inside a bound whose multiplier is nonzero; counted active, that bound's
-    multiplier is recovered and its slack shows in the duality gap (z·slack), as in the
-    solver's own test, instead of as a missing multiplier in the dual residual."""
-    from .methods.accuracy import TOLERANCES
-
-    if profile in (None, "default"):
-        return ACTIVE_RTOL
-    return max(ACTIVE_RTOL, TOLERANCES[profile].primal)
-
-
-def run_conditions(rec, physical, criterion, profile: str | None = None) -> StepConditions | None:
+def run_conditions(rec, physical, criterion) -> StepConditions | None:
     """The conditions of every step of a run from its records (None: nothing to measure,
     or a run with a plant, whose records hold the plant's θ̈ and not the method's).
 
@@ -318,7 +322,6 @@ def run_conditions(rec, physical, criterion, profile: str | None = None) -> Step
         rec: The run's `simulation.RunRecord`.
         physical: The run's `limits.PhysicalLimits` (its torque rows where they are on).
         criterion: The run's `criteria.Criterion`.
-        profile: The method's accuracy profile (its active-set tolerance, `active_rtol_of`).
     """
     if rec.rdd is None or rec.bias is None or rec.jacobian is None or len(rec.t) == 0:
         return None
@@ -335,7 +338,6 @@ def run_conditions(rec, physical, criterion, profile: str | None = None) -> Step
         cost=None if criterion.is_paper else criterion.cost,
         q=rec.q,
         qd=rec.qd,
-        active_rtol=active_rtol_of(profile),
     )
 
 

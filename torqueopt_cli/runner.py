@@ -248,7 +248,7 @@ def accuracy_metrics(
     conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
     when a run that ended ``ok`` exceeds its profile's tolerances."""
     profile = getattr(spec.settings, "accuracy", None)
-    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), profile)
+    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc))
     out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
     reason = judged(out, profile) if status == "ok" and cond is not None else None
     if reason:

@@ -76,7 +76,8 @@ def _number(v: float, digits: int) -> str:
 
 def figure(frame: pd.DataFrame, look=None):
     """Median solve time [µs] (y) vs max primal residual (x), log axes; one line per method
-    through its profiles, the `palette` colour of the method, a marker per profile.
+    through its profiles, the `palette` colour of the method, a marker per profile (hollow:
+    status ``inaccurate``).
     A residual of exactly 0 is drawn at 1e-17 (below double precision); failed runs are
     left out (the table lists them).
 
@@ -101,9 +102,13 @@ def figure(frame: pd.DataFrame, look=None):
         y = [float(v) for v in part["solve_time_median_us"]]
         colour = look.palette.colour(method)
         ax.plot(x, y, color=colour, linewidth=0.8, alpha=0.6, zorder=2)
-        for xi, yi, p in zip(x, y, part["accuracy"], strict=True):
-            ax.scatter(xi, yi, color=colour, marker=_MARKERS.get(p, "o"), s=40,
-                       edgecolors="black", linewidths=0.5, zorder=3)  # fmt: skip
+        for xi, yi, p, st in zip(x, y, part["accuracy"], part["status"], strict=True):
+            # An inaccurate run (past its profile's tolerances) is drawn hollow.
+            face = "white" if st == "inaccurate" else colour
+            edge = colour if st == "inaccurate" else "black"
+            ax.scatter(xi, yi, facecolors=face, marker=_MARKERS.get(p, "o"), s=40,
+                       edgecolors=edge, linewidths=1.0 if st == "inaccurate" else 0.5,
+                       zorder=3)  # fmt: skip
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("max primal residual over the run's steps")
