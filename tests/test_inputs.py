@@ -597,24 +597,24 @@ def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation
 
 
 def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_simulation):
-    """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~80 GB with Parquet time series,
-    ~205 GB with CSV."""
+    """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~84 GB with Parquet time series,
+    ~210 GB with CSV."""
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
     out = tmp_path / "o"
     error = one_error_line(runner.invoke(app, ["run", str(path), "-o", str(out)]))
-    assert "scenarios.long × pseudoinverse: its records need ~80 GB" in error
+    assert "scenarios.long × pseudoinverse: its records need ~84.2 GB" in error
     assert "raise the limit with --max-memory GB" in error and "--no-timeseries" in error
     error = one_error_line(runner.invoke(app, ["run", str(path), "-o", str(out), "--timeseries",
                                                "csv"]))  # fmt: skip
-    assert "scenarios.long × pseudoinverse: its records need ~205 GB" in error
+    assert "scenarios.long × pseudoinverse: its records need ~210 GB" in error
     error = one_error_line(
         runner.invoke(app, ["run", str(path), "-o", str(out), "--no-timeseries",
                             "--max-memory", "40"])
     )  # fmt: skip
-    assert "need ~48.6 GB, above the memory limit of 40 GB (--max-memory)" in error
+    assert "need ~52.8 GB, above the memory limit of 40 GB (--max-memory)" in error
     assert "--no-timeseries" not in error
     error = one_error_line(runner.invoke(app, ["validate", str(path), "--max-memory", "60"]))
-    assert "~80 GB, above the memory limit of 60 GB" in error
+    assert "~84.2 GB, above the memory limit of 60 GB" in error
     result = runner.invoke(app, ["validate", str(path), "--max-memory", "300"])
     assert result.exit_code == 0, result.output
     assert not out.exists()
@@ -882,7 +882,7 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
 def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
     path = _config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
     error = one_error_line(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
-    assert "scenarios.long × pseudoinverse: its records need ~50.2 GB" in error
+    assert "scenarios.long × pseudoinverse: its records need ~54.4 GB" in error
 
 
 def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
+from .simulation.size import CONDITIONS_CHUNK
+
 #: A constraint with slack ≤ ACTIVE_RTOL·(1 + |h|) may get a multiplier (others get z = 0);
 #: its slack s weighs its z in the least squares (the complementarity product z·s), so a
 #: constraint that is not active gets none unless stationarity needs it, and then shows in
@@ -235,27 +237,66 @@ def step_conditions(
         reference_steps: At most this many QP references per run (see the module).
         active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) may get a multiplier.
     """
-    N, n = qdd.shape
+    N = qdd.shape[0]
+    primal, dual, gap, f = np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N)
+    err = np.full(N, np.nan)
+    ok = np.zeros(N, dtype=bool)
+
+    def problem(sl: slice):
+        """(W, c, G, h) of the steps `sl`."""
+        Hs, bs = H[sl], b[sl]
+        if cost is None:
+            W, c = Hs, bs
+        else:
+            k0 = sl.start
+            pairs = [cost(Hs[i], bs[i], q[k0 + i], qd[k0 + i]) for i in range(len(Hs))]
+            W = np.array([w for w, _ in pairs]).reshape(Hs.shape)
+            c = np.array([v for _, v in pairs]).reshape(bs.shape)
+        rows = None if torque_rows is None else torque_rows(Hs, bs)
+        lo = None if lower is None else lower[sl]
+        up = None if upper is None else upper[sl]
+        G, h = batch_inequalities(Hs.shape[1], lo, up, rows, len(Hs))
+        return W, c, G, h
+
+    # In chunks of CHUNK steps: the batched arrays (G alone is 4n² values a step) stay small.
+    for start in range(0, N, CHUNK):
+        sl = slice(start, min(start + CHUNK, N))
+        W, c, G, h = problem(sl)
+        p, d, g, fk, e, o = _chunk(qdd[sl], W, c, J[sl], rdd[sl], G, h, active_rtol)
+        primal[sl], dual[sl], gap[sl], f[sl], err[sl], ok[sl] = p, d, g, fk, e, o
+    # Cost error where the closed form leaves a bound or row: a QP reference (every K-th).
+    constrained = np.flatnonzero(~ok)
+    if constrained.size:
+        solve = _reference_solver()
+        every = max(1, math.ceil(constrained.size / reference_steps))
+        for k in constrained[::every]:
+            W, c, G, h = (v[0] for v in problem(slice(k, k + 1)))
+            keep = np.isfinite(h)
+            sol = solve(W, c, J[k], rdd[k], G[keep], h[keep])
+            if sol is not None:
+                err[k] = abs(f[k] - (0.5 * sol @ (W @ sol) + c @ sol))
+    return StepConditions(primal, dual, gap, err)
+
+
+#: Steps per batch of `step_conditions` (its workspace: `simulation.RunSize`).
+CHUNK = CONDITIONS_CHUNK
+
+
+def _chunk(x, W, c, J, rdd, G, h, active_rtol):
+    """The conditions of a batch of steps: (primal, dual, gap, f(θ̈), cost error against the
+    closed form (NaN where it is not feasible), whether it is feasible), each (K,)."""
     m = J.shape[1]
-    if cost is None:
-        W, c = H, b
-    else:
-        pairs = [cost(H[k], b[k], q[k], qd[k]) for k in range(N)]
-        W = np.array([w for w, _ in pairs]).reshape(N, n, n)
-        c = np.array([v for _, v in pairs]).reshape(N, n)
-    rows = None if torque_rows is None else torque_rows(H, b)
-    G, h = batch_inequalities(n, lower, upper, rows, N)
-    x = qdd
     eq = np.abs(np.einsum("kij,kj->ki", J, x) - rdd).max(axis=1, initial=0.0)
     slack = h - np.einsum("kij,kj->ki", G, x)
     primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0)) + 0.0  # no −0
     Wx = np.einsum("kij,kj->ki", W, x)
     g = Wx + c
-    # Multipliers: y from Jᵀ's QR where nothing is active, NNLS on the active set elsewhere.
+    # Multipliers: y from Jᵀ's QR where nothing is near a bound, NNLS elsewhere.
     Q, R = np.linalg.qr(np.swapaxes(J, 1, 2), mode="complete")
     Q1, Q2, R1 = Q[:, :, :m], Q[:, :, m:], R[:, :m]
     finite_h = np.isfinite(h)
-    active = finite_h & (slack <= active_rtol * (1.0 + np.abs(np.where(finite_h, h, 0.0))))
+    h0 = np.where(finite_h, h, 0.0)
+    active = finite_h & (slack <= active_rtol * (1.0 + np.abs(h0)))
     z = np.zeros_like(h)
     for k in np.flatnonzero(active.any(axis=1)):
         GA = G[k][active[k]]
@@ -264,28 +305,15 @@ def step_conditions(
     y = -np.linalg.solve(R1, np.einsum("kji,kj->ki", Q1, gz)[..., None])[..., 0]
     dual = np.abs(gz + np.einsum("kji,kj->ki", J, y)).max(axis=1)
     hz = np.where(z > 0.0, h * z, 0.0).sum(axis=1)
-    f = 0.5 * np.einsum("ki,ki->k", x, Wx) + np.einsum("ki,ki->k", c, x)
-    gap = np.abs(2.0 * f - np.einsum("ki,ki->k", c, x) + np.einsum("ki,ki->k", rdd, y) + hz)
-    # Cost error: the closed form where it is feasible (then optimal), else a QP reference.
+    cx = np.einsum("ki,ki->k", c, x)
+    f = 0.5 * np.einsum("ki,ki->k", x, Wx) + cx
+    gap = np.abs(2.0 * f - cx + np.einsum("ki,ki->k", rdd, y) + hz)
+    # The closed form where it is feasible is the QP's solution.
     x_eq = _closed_form(W, c, J, rdd)
-    err = np.full(N, np.nan)
-    ok = np.all(
-        np.einsum("kij,kj->ki", G, x_eq)
-        <= h + 1e-12 * (1.0 + np.abs(np.where(np.isfinite(h), h, 0.0))),
-        axis=1,
-    )
+    ok = np.all(np.einsum("kij,kj->ki", G, x_eq) <= h + 1e-12 * (1.0 + np.abs(h0)), axis=1)
     f_eq = 0.5 * np.einsum("ki,kij,kj->k", x_eq, W, x_eq) + np.einsum("ki,ki->k", c, x_eq)
-    err[ok] = np.abs(f[ok] - f_eq[ok])
-    constrained = np.flatnonzero(~ok)
-    if constrained.size:
-        solve = _reference_solver()
-        every = max(1, math.ceil(constrained.size / reference_steps))
-        for k in constrained[::every]:
-            keep = np.isfinite(h[k])
-            sol = solve(W[k], c[k], J[k], rdd[k], G[k][keep], h[k][keep])
-            if sol is not None:
-                err[k] = abs(f[k] - (0.5 * sol @ (W[k] @ sol) + c[k] @ sol))
-    return StepConditions(primal, dual, gap, err)
+    err = np.where(ok, np.abs(f - f_eq), np.nan)
+    return primal, dual, gap, f, err, ok
 
 
 def _closed_form(W, c, J, rdd) -> np.ndarray:

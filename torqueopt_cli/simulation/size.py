@@ -10,6 +10,8 @@ from dataclasses import dataclass
 #: measured 65–70 B. Parquet: the frame's float and the compressed file in Arrow's memory pool
 #: and as Python bytes; measured ~12 B (traced Python memory plus the pool's peak).
 TIMESERIES_BYTES_PER_VALUE = {"csv": 80, "parquet": 16}
+#: Steps per batch of the optimality conditions (`optimality.CHUNK`, the same number).
+CONDITIONS_CHUNK = 128
 
 
 @dataclass(frozen=True)
@@ -65,7 +67,18 @@ class RunSize:
         # Derived in bulk: τ, Jθ̈ + J̇θ̇, position and acceleration errors, ξ± (and one
         # temporary), then the metrics' temporaries (limit excess and margin, error norms).
         derived = 3 * n + 3 * m + 2 * n + 2
-        return loop + derived
+        # The optimality conditions (`optimality.step_conditions`): r̈_d and its temporary,
+        # then per step the primal, dual, gap, cost, cost error, the feasible flag and the
+        # constrained steps' indices.
+        conditions = 2 * m + 7
+        return loop + derived + conditions
+
+    def conditions_workspace(self) -> int:
+        """8-byte values of `optimality.step_conditions`' batch of `CHUNK` steps at its peak:
+        G (box and torque rows, 4n² a step), h, slacks, multipliers and flags (4n each),
+        the QR of Jᵀ (n² + nm), the KKT systems ((n + m)²) and a dozen n-vectors."""
+        n, m = self.n, self.m
+        return CONDITIONS_CHUNK * (5 * n * n + 16 * n + n * m + (n + m) ** 2 + 14 * n)
 
     def timeseries_columns(self) -> int:
         """Columns of the run's time series (`results.timeseries_frame`)."""
@@ -81,7 +94,7 @@ class RunSize:
             fmt: Its format, ``"parquet"`` or ``"csv"``.
         """
         rows = self.steps + 1
-        total = 8 * self.floats_per_step() * rows
+        total = 8 * (self.floats_per_step() * rows + self.conditions_workspace())
         if timeseries:
             total += TIMESERIES_BYTES_PER_VALUE[fmt] * self.timeseries_columns() * rows
         return total
