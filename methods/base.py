@@ -223,6 +223,24 @@ class Method(ABC):
         """Length of `StepSolution.state` recorded in the time series (0: none)."""
         return 0
 
+    @classmethod
+    def state_multipliers(
+        cls, state: np.ndarray, n: int, m: int
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The method's own KKT multipliers from its recorded states, for the optimality
+        conditions the framework measures (`torqueopt_cli.optimality`), or None (the
+        default: the best multipliers for its θ̈ are recovered instead).
+
+        Args:
+            state: The recorded states, (steps, `state_size`).
+            n, m: Joints and task coordinates.
+
+        Returns:
+            y (steps, m) and z_box (steps, n) with Wθ̈ + c + Jᵀy + z_box = 0 at an exact
+            solution, z_box ≥ 0 at an upper bound and ≤ 0 at a lower one (qpsolvers' signs).
+        """
+        return None
+
     def compiled_step(self) -> CompiledStep | None:
         """The method's compiled kernel for the simulation's compiled loop (after `reset`).
 

@@ -490,6 +490,14 @@ class DualNeuralNetwork(Method):
         """m + n: the recorded state is u's task and joint entries (not the rows' neurons)."""
         return self._neurons(n, m)
 
+    @classmethod
+    def state_multipliers(cls, state: np.ndarray, n: int, m: int):
+        """y = −u_task, z_box = −u_joint: the network's equilibrium has Wθ̈ + c = Jᵀu_task +
+        u_joint, u_joint ≥ 0 at a lower bound and ≤ 0 at an upper (docs/dual_network.md)."""
+        if state is None or state.shape[1] != m + n:
+            return None
+        return -state[:, :m], -state[:, m : m + n]
+
     # -- hooks of a network of the same form with other problem data (`simplified_dual_network`)
 
     #: How the length of `u0` is named in its error.
@@ -846,6 +854,14 @@ class DiscreteDualNetwork(Method):
 
     def state_size(self, n: int, m: int) -> int:
         return n + m
+
+    @classmethod
+    def state_multipliers(cls, state: np.ndarray, n: int, m: int):
+        """y = −u_task, z_box = −u_joint: the network's equilibrium has Wθ̈ + c = Jᵀu_task +
+        u_joint, u_joint ≥ 0 at a lower bound and ≤ 0 at an upper (docs/dual_network.md)."""
+        if state is None or state.shape[1] != m + n:
+            return None
+        return -state[:, :m], -state[:, m : m + n]
 
     def reset(self, n: int, m: int) -> None:
         self._u0 = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")

@@ -220,3 +220,23 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     )
     header = aggregate_table(aggregates(summary.reset_index())).header
     assert "accuracy" in header and "inaccurate" in header
+
+
+def test_the_dual_networks_own_multipliers_are_used(tmp_path):
+    """The dual network's u is its multiplier vector (Hθ̈ + b = J_Eᵀu): with it the dual
+    residual is rounding, and the recovered ones give the same picture."""
+    from torqueopt_cli.methods.dual_network import DualNeuralNetwork
+
+    u = np.array([[1.0, 2.0, 3.0, 0.5, -0.5, 0.0, 0.0, 0.0, 0.0]])
+    y, z_box = DualNeuralNetwork.state_multipliers(u, 6, 3)
+    np.testing.assert_array_equal(y, -u[:, :3])
+    np.testing.assert_array_equal(z_box, -u[:, 3:])
+    assert METHODS["simplified_dual_network"].state_multipliers(np.zeros((1, 6)), 6, 3) is None
+    methods = [{"name": "dual_network", "c": 1e-6, "warm_start": True}, {"name": "qp:daqp"}]
+    cfg = _write(tmp_path, {**LIMITED, "methods": methods})
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(out / "summary.csv").set_index("method")
+    assert summary.loc["dual_network", "max_dual_residual"] < 1e-9
+    assert summary.loc["dual_network", "max_primal_residual"] < 1e-6

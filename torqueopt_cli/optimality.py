@@ -22,6 +22,9 @@ test — with y eliminated through an orthonormal basis of J's null space
 (`scipy.optimize.nnls`); so the numbers mean the same for every method, QP backend or
 network or closed form.
 
+A method whose recorded state holds its own multipliers (`Method.state_multipliers`:
+the dual network's u) is measured with them instead, on runs without torque rows.
+
 The reference x* is the exact closed form of the equality-constrained QP on every step
 where it meets the bounds and rows (it is then the QP's solution), and else a QP solved
 at high accuracy (daqp, or proxqp when daqp is not installed) on every K-th such step
@@ -220,6 +223,7 @@ def step_conditions(
     qd: np.ndarray | None = None,
     reference_steps: int = REFERENCE_STEPS,
     active_rtol: float = ACTIVE_RTOL,
+    multipliers: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> StepConditions:
     """The optimality conditions of every step of a run, in bulk (NNLS per step only where
     a constraint is active; see the module).
@@ -236,6 +240,9 @@ def step_conditions(
         q, qd: θ [rad] and θ̇ [rad/s] per step (N, n) (for `cost`).
         reference_steps: At most this many QP references per run (see the module).
         active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) may get a multiplier.
+        multipliers: The method's own (y (N, m), z_box (N, n)) (`Method.state_multipliers`),
+            used on the steps where they are finite, without torque rows only (None: the
+            best multipliers are recovered on every step).
     """
     N = qdd.shape[0]
     primal, dual, gap, f = np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N)
@@ -262,7 +269,8 @@ def step_conditions(
     for start in range(0, N, CHUNK):
         sl = slice(start, min(start + CHUNK, N))
         W, c, G, h = problem(sl)
-        p, d, g, fk, e, o = _chunk(qdd[sl], W, c, J[sl], rdd[sl], G, h, active_rtol)
+        own = None if multipliers is None else (multipliers[0][sl], multipliers[1][sl])
+        p, d, g, fk, e, o = _chunk(qdd[sl], W, c, J[sl], rdd[sl], G, h, active_rtol, own)
         primal[sl], dual[sl], gap[sl], f[sl], err[sl], ok[sl] = p, d, g, fk, e, o
     # Cost error where the closed form leaves a bound or row: a QP reference (every K-th).
     constrained = np.flatnonzero(~ok)
@@ -282,10 +290,14 @@ def step_conditions(
 CHUNK = CONDITIONS_CHUNK
 
 
-def _chunk(x, W, c, J, rdd, G, h, active_rtol):
+def _chunk(x, W, c, J, rdd, G, h, active_rtol, own=None):
     """The conditions of a batch of steps: (primal, dual, gap, f(θ̈), cost error against the
-    closed form (NaN where it is not feasible), whether it is feasible), each (K,)."""
-    m = J.shape[1]
+    closed form (NaN where it is not feasible), whether it is feasible), each (K,); `own`:
+    the method's (y, z_box) for these steps, or None."""
+    m, n = J.shape[1], x.shape[1]
+    mine = np.zeros(x.shape[0], dtype=bool)
+    if own is not None:
+        mine = np.isfinite(own[0]).all(axis=1) & np.isfinite(own[1]).all(axis=1)
     eq = np.abs(np.einsum("kij,kj->ki", J, x) - rdd).max(axis=1, initial=0.0)
     slack = h - np.einsum("kij,kj->ki", G, x)
     primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0)) + 0.0  # no −0
@@ -298,11 +310,19 @@ def _chunk(x, W, c, J, rdd, G, h, active_rtol):
     h0 = np.where(finite_h, h, 0.0)
     active = finite_h & (slack <= active_rtol * (1.0 + np.abs(h0)))
     z = np.zeros_like(h)
-    for k in np.flatnonzero(active.any(axis=1)):
+    for k in np.flatnonzero(active.any(axis=1) & ~mine):
         GA = G[k][active[k]]
         z[k, active[k]] = _nnls_z(Q2[k], g[k], GA, slack[k][active[k]])
+    if mine.any():  # z_box > 0 at an upper bound: G = [−I; I] gives z = ([−z_box]⁺, [z_box]⁺)
+        zb = own[1][mine]
+        if G.shape[1] == 2 * n:
+            z[mine] = np.concatenate([np.maximum(-zb, 0.0), np.maximum(zb, 0.0)], axis=1)
     gz = g + np.einsum("kji,kj->ki", G, z)
+    if mine.any() and G.shape[1] != 2 * n:  # no box: the joint multipliers should vanish
+        gz[mine] += own[1][mine]
     y = -np.linalg.solve(R1, np.einsum("kji,kj->ki", Q1, gz)[..., None])[..., 0]
+    if mine.any():
+        y[mine] = own[0][mine]
     dual = np.abs(gz + np.einsum("kji,kj->ki", J, y)).max(axis=1)
     hz = np.where(z > 0.0, h * z, 0.0).sum(axis=1)
     cx = np.einsum("ki,ki->k", c, x)
@@ -342,7 +362,7 @@ def condition_summary(cond: StepConditions | None) -> dict[str, float]:
     return out
 
 
-def run_conditions(rec, physical, criterion) -> StepConditions | None:
+def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions | None:
     """The conditions of every step of a run from its records (None: nothing to measure,
     or a run with a plant, whose records hold the plant's θ̈ and not the method's).
 
@@ -350,6 +370,8 @@ def run_conditions(rec, physical, criterion) -> StepConditions | None:
         rec: The run's `simulation.RunRecord`.
         physical: The run's `limits.PhysicalLimits` (its torque rows where they are on).
         criterion: The run's `criteria.Criterion`.
+        multipliers: The method's own (y, z_box) per step (`Method.state_multipliers`), or
+            None; not used with torque rows (the rows' multipliers are not recorded).
     """
     if rec.rdd is None or rec.bias is None or rec.jacobian is None or len(rec.t) == 0:
         return None
@@ -366,6 +388,7 @@ def run_conditions(rec, physical, criterion) -> StepConditions | None:
         cost=None if criterion.is_paper else criterion.cost,
         q=rec.q,
         qd=rec.qd,
+        multipliers=None if physical.torque_on else multipliers,
     )
 
 

@@ -248,7 +248,14 @@ def accuracy_metrics(
     conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
     when a run that ended ``ok`` exceeds its profile's tolerances."""
     profile = getattr(spec.settings, "accuracy", None)
-    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc))
+    n, m = plan.robot.n, plan.robot.m
+    own = None
+    if rec.state is not None and len(rec.t):
+        try:
+            own = spec.cls.state_multipliers(rec.state, n, m)
+        except Exception:  # a plug-in's bug: its multipliers are recovered instead
+            own = None
+    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), own)
     out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
     reason = judged(out, profile) if status == "ok" and cond is not None else None
     if reason:
