@@ -240,3 +240,21 @@ def test_the_dual_networks_own_multipliers_are_used(tmp_path):
     summary = pd.read_csv(out / "summary.csv").set_index("method")
     assert summary.loc["dual_network", "max_dual_residual"] < 1e-9
     assert summary.loc["dual_network", "max_primal_residual"] < 1e-6
+
+
+def test_the_conditions_can_be_switched_off(tmp_path):
+    methods = [
+        {
+            "name": "qp:proxqp",
+            "accuracy": "high_accuracy",
+            "solver_options": {"eps_abs": 1e-2, "eps_duality_gap_abs": 1e-2},
+        }
+    ]
+    data = {**LIMITED, "methods": methods}
+    data["simulation"] = {**LIMITED["simulation"], "optimality": False}
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(_write(tmp_path, data)), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    row = pd.read_csv(out / "summary.csv").iloc[0]
+    assert row["status"] == "ok" and row["accuracy"] == "high_accuracy"  # not measured, not judged
+    assert pd.isna(row["max_primal_residual"]) and pd.isna(row["max_cost_error"])

@@ -16,9 +16,8 @@ import time
 
 import numpy as np
 
-from .optimality import run_conditions
 from .plant import build_plant
-from .runner import Plan, simulate_scenario
+from .runner import Plan, conditions_of, simulate_scenario
 
 PARTS = ("terms", "assembly", "solve", "integration")
 
@@ -88,7 +87,7 @@ def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> 
             walls.append(time.perf_counter() - t0)
             # The optimality conditions run after the loop, on its records (not in the span).
             t0 = time.perf_counter()
-            if run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc)) is not None:
+            if conditions_of(plan, sc, spec, rec) is not None:
                 conds.append((time.perf_counter() - t0) / max(len(rec.t), 1) * 1e6)
             simulated += rec.steps * dt
             status = rec.status

@@ -122,6 +122,12 @@ class SimulationConfig(Strict):
         "numba kernel, and compiled assembly/update around the QP backends with euler); "
         "false: every step on the Python path",
     )
+    optimality: bool = Field(
+        True,
+        description="Measure every step's optimality conditions after the run (primal and "
+        "dual residual, duality gap, cost error; ~10 µs a step, outside the timed span; "
+        "docs/accuracy.md); false: those columns empty and no run judged 'inaccurate'",
+    )
 
 
 class JointLimitsConfig(Strict):

@@ -241,13 +241,11 @@ def run_case(
     return CaseResult(sc.name, spec.label, rec, row, events)
 
 
-def accuracy_metrics(
-    plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord, status: str
-) -> dict[str, object]:
-    """The run's accuracy columns: its profile, the max and median of its steps' optimality
-    conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
-    when a run that ended ``ok`` exceeds its profile's tolerances."""
-    profile = getattr(spec.settings, "accuracy", None)
+def conditions_of(plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord):
+    """The run's per-step optimality conditions (`optimality.run_conditions`, with the
+    method's own multipliers where it has them), or None (off, or nothing to measure)."""
+    if not sc.simulation.optimality:
+        return None
     n, m = plan.robot.n, plan.robot.m
     own = None
     if rec.state is not None and len(rec.t):
@@ -255,7 +253,17 @@ def accuracy_metrics(
             own = spec.cls.state_multipliers(rec.state, n, m)
         except Exception:  # a plug-in's bug: its multipliers are recovered instead
             own = None
-    cond = run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), own)
+    return run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), own)
+
+
+def accuracy_metrics(
+    plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord, status: str
+) -> dict[str, object]:
+    """The run's accuracy columns: its profile, the max and median of its steps' optimality
+    conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
+    when a run that ended ``ok`` exceeds its profile's tolerances."""
+    profile = getattr(spec.settings, "accuracy", None)
+    cond = conditions_of(plan, sc, spec, rec)
     out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
     reason = judged(out, profile) if status == "ok" and cond is not None else None
     if reason:
