@@ -258,3 +258,12 @@ def test_the_conditions_can_be_switched_off(tmp_path):
     row = pd.read_csv(out / "summary.csv").iloc[0]
     assert row["status"] == "ok" and row["accuracy"] == "high_accuracy"  # not measured, not judged
     assert pd.isna(row["max_primal_residual"]) and pd.isna(row["max_cost_error"])
+
+
+def test_only_the_four_profiles_are_judged():
+    from torqueopt_cli.optimality import judged
+
+    over = {"max_primal_residual": 1.0, "max_dual_residual": 0.0, "max_duality_gap": 0.0}
+    assert judged(over, "mid_accuracy") == "max primal residual 1.0e+00 > 1e-06"
+    for profile in (None, "default", "a plug-in's own"):
+        assert judged(over, profile) is None

@@ -397,7 +397,7 @@ def judged(summary: dict[str, float], profile: str | None) -> str | None:
     or None when its steps meet the profile's tolerances (or it has no profile)."""
     from .methods.accuracy import TOLERANCES
 
-    if profile is None:
+    if profile not in TOLERANCES:  # none, or a plug-in's own setting of that name
         return None
     tol = TOLERANCES[profile]
     over = [

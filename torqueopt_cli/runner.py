@@ -29,6 +29,7 @@ from .exceptions import ConfigError, Status
 from .interrupts import stop_pool, worker_init, workers_starting
 from .limits import PhysicalLimits, physical_limits
 from .methods import StepProblem
+from .methods.accuracy import PROFILES
 from .metrics import critical_events, summarize
 from .optimality import condition_summary, judged, run_conditions
 from .outdir import staging_dir
@@ -263,6 +264,8 @@ def accuracy_metrics(
     conditions (`optimality`), and status ``inaccurate`` (with the reason as its message)
     when a run that ended ``ok`` exceeds its profile's tolerances."""
     profile = getattr(spec.settings, "accuracy", None)
+    if not isinstance(profile, str) or profile not in PROFILES:
+        profile = None  # a plug-in's own setting named 'accuracy': not one of the profiles
     cond = conditions_of(plan, sc, spec, rec)
     out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
     reason = judged(out, profile) if status == "ok" and cond is not None else None
