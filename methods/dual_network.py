@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
@@ -29,7 +30,8 @@ from scipy.linalg import lapack
 
 from ..exceptions import ConfigError, Status, StepFailure
 from . import dual_network_kernel as formulas
-from .base import CompiledStep, Method, MethodSettings, StepProblem, StepSolution
+from .accuracy import NetworkAccuracySettings
+from .base import CompiledStep, Method, StepProblem, StepSolution
 from .dual_network_kernel import FREE as _FREE
 from .dual_network_kernel import HIGH as _HIGH
 from .dual_network_kernel import LOW as _LOW
@@ -70,7 +72,7 @@ def initial_state(u0: list[float] | None, size: int, where: str, what: str = "m+
     return np.array(u0, dtype=float)
 
 
-class DualNetworkSettings(MethodSettings):
+class DualNetworkSettings(NetworkAccuracySettings):
     c: float = Field(
         1e-6, gt=0, allow_inf_nan=False, description="Capacitance c in [s] (paper: 1e-6)."
     )
@@ -109,7 +111,8 @@ class DualNetworkSettings(MethodSettings):
     )
 
 
-class DiscreteDualNetworkSettings(MethodSettings):
+class DiscreteDualNetworkSettings(NetworkAccuracySettings):
+    tol_kind: ClassVar[str] = "discrete"
     step_factor: float = Field(
         1.8, gt=0, lt=2, description="Euler step h = step_factor / max(1, λ_max(A)), in τ units."
     )
@@ -487,6 +490,14 @@ class DualNeuralNetwork(Method):
         """m + n: the recorded state is u's task and joint entries (not the rows' neurons)."""
         return self._neurons(n, m)
 
+    @classmethod
+    def state_multipliers(cls, state: np.ndarray, n: int, m: int):
+        """y = −u_task, z_box = −u_joint: the network's equilibrium has Wθ̈ + c = Jᵀu_task +
+        u_joint, u_joint ≥ 0 at a lower bound and ≤ 0 at an upper (docs/dual_network.md)."""
+        if state is None or state.shape[1] != m + n:
+            return None
+        return -state[:, :m], -state[:, m : m + n]
+
     # -- hooks of a network of the same form with other problem data (`simplified_dual_network`)
 
     #: How the length of `u0` is named in its error.
@@ -858,6 +869,14 @@ class DiscreteDualNetwork(Method):
 
     def state_size(self, n: int, m: int) -> int:
         return n + m
+
+    @classmethod
+    def state_multipliers(cls, state: np.ndarray, n: int, m: int):
+        """y = −u_task, z_box = −u_joint: the network's equilibrium has Wθ̈ + c = Jᵀu_task +
+        u_joint, u_joint ≥ 0 at a lower bound and ≤ 0 at an upper (docs/dual_network.md)."""
+        if state is None or state.shape[1] != m + n:
+            return None
+        return -state[:, :m], -state[:, m : m + n]
 
     def reset(self, n: int, m: int) -> None:
         self._u0 = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
