@@ -279,6 +279,8 @@ class LviPdnn(Method):
         self.path_counts = {"settled": 0, "march": 0}
         #: Calls answered by the compiled settled step (diagnostics and tests).
         self.compiled_steps = 0
+        #: Flows the compiled march answered (`_compiled_flow`; diagnostics and tests).
+        self.compiled_marches = 0
         self._kernels = None
         self._params = np.zeros(3)
 
@@ -294,7 +296,7 @@ class LviPdnn(Method):
         self._first = True
         self._kernels = _compiled_kernels() if st.compiled else None
         self._params = np.array([st.gamma, st.tol, st.varpi])  # of compiled.lvi_pdnn_step
-        self.compiled_steps = 0
+        self.compiled_steps = self.compiled_marches = 0
 
     def _pattern_into(self, istate: np.ndarray) -> None:
         """istate = [1, pattern] when the committed pattern is a valid hint, else [0, …];
@@ -371,6 +373,10 @@ class LviPdnn(Method):
         formulas.initial_mode(v, d.lo, d.hi, d.kind, hint if has else mode, has, delta, mode)
         if T == 0.0:
             return u, mode, 0
+        if T != _INF and self._kernels is not None:
+            marched = self._compiled_flow(d, u, mode, T, delta)
+            if marched is not None:
+                return marched
         t = 0.0
         pieces = 0
         budget = 100 * st.max_pieces
@@ -392,6 +398,26 @@ class LviPdnn(Method):
             formulas.reclassify(v, d.lo, d.hi, d.kind, mode, delta)
             if T != _INF and t >= T:
                 return u, mode, pieces
+
+    def _compiled_flow(self, d: _Data, u: np.ndarray, mode: np.ndarray, T: float, delta: float):
+        """`_flow` for a finite T as one numba call (`lvi_pdnn_kernel.flow`), or None.
+
+        The same pieces, enclosures and steps as the Python march below, ~10× cheaper per
+        enclosure step (the matrix exponentials above all); None when the kernel stops where
+        the Python march raises (the caller then redoes the call in Python, which says why).
+        """
+        mode_out = mode.copy()
+        u_out = np.empty(d.N)
+        code, pieces, settled, marched = self._kernels.lvi.flow(
+            d.ImM, d.G, d.p, d.lo, d.hi, d.kind, np.ascontiguousarray(u, dtype=float),
+            mode_out, T, delta, self.settings.max_pieces, u_out,
+        )  # fmt: skip
+        if code != _KERNEL_OK:
+            return None
+        self.path_counts["settled"] += settled
+        self.path_counts["march"] += marched
+        self.compiled_marches += 1
+        return u_out, mode_out, pieces
 
     def _march(self, P: _Piece, u: np.ndarray, T: float, delta: float, budget: int):
         """Where the piece ends: ('end', T, u(T), n) or ('switch', τ, u(τ), n).

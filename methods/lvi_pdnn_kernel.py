@@ -4,8 +4,9 @@
 (`compiled.lvi`) for each call whose saturation pattern is proven final by the log-norm
 bound (the usual case along a trajectory), and the simulation's compiled loop calls it
 through `compiled.lvi_pdnn_step`; a step it cannot prove (a switch ahead, a singular
-piece, a dual at ϖ, the first call of a warm start) returns `FALLBACK` and is redone on
-the Python path (the march), which also raises the precise `StepFailure`. With
+piece, a dual at ϖ, the first call of a warm start) returns `FALLBACK` and is redone by
+`solve`, whose march (`flow` below, compiled; the Python march where it stops) also
+raises the precise `StepFailure`. With
 ``compiled = false`` these functions run as Python (the tests compare the two).
 
 The formulas are those of `lvi_pdnn` (docs/networks.md): M, p, Ω; v = (I − M)u − p; the
@@ -38,9 +39,12 @@ from .dual_network_kernel import (  # noqa: F401 - used by the compiled copies
 OK, FALLBACK = 0, 1
 #: Pivots below this fraction of the largest mark a matrix singular for `lu_solve`.
 LU_RTOL = 1e-13
+#: Return codes of `march_piece`: the call ends in the piece, or a component switches.
+END, SWITCH = 0, 1
 #: The functions `compiled` compiles (they call each other's compiled copies).
 COMPILED = ("reclassify", "initial_mode", "lu_solve", "expm_into", "network_data",
-            "settled_step")  # fmt: skip
+            "settled_step", "quad_root", "v_sw", "piece_into", "final_into", "advance",
+            "march_piece", "flow")  # fmt: skip
 
 _PADE6 = (1.0, 1 / 2, 5 / 44, 1 / 66, 1 / 792, 1 / 15840, 1 / 665280)
 
@@ -308,3 +312,279 @@ def settled_step(W, q, J, A, b, rdd, lower, upper, bounded, varpi, u, hint, has_
     if not math.isfinite(res):
         return FALLBACK, 0.0, 0
     return OK, res, pieces
+
+
+# ---------------------------------------------------------------------- the march (`_flow`)
+# The Python path's `_flow`, `_Piece` and `_march` (`lvi_pdnn.py`) for a finite T, written
+# out for numba: the same pieces, enclosures and step rule. A march that ends the Python way
+# raises (a budget spent, a stall, a non-finite state, a singular exponential) returns
+# `FALLBACK`, and the Python path redoes the call and raises the precise failure.
+
+
+def quad_root(m, r, Z):
+    """Largest L with max(0, r·L + Z·L²/2) ≤ m (m ≥ 0) (`dual_network._quad_root`)."""
+    if m == math.inf:
+        return math.inf
+    if m <= 0.0:
+        return 0.0
+    if Z <= 0.0:
+        return m / r if r > 0.0 else math.inf
+    disc = math.sqrt(r * r + 2.0 * Z * m)
+    return 2.0 * m / (r + disc) if r > 0.0 else (disc - r) / Z
+
+
+def v_sw(Csw, psw, u):
+    """The switching components v_sw = C u − p_sw (plain loops: C may have no rows)."""
+    ns, N = Csw.shape
+    out = np.empty(ns)
+    for k in range(ns):
+        acc = 0.0
+        for j in range(N):
+            acc += Csw[k, j] * u[j]
+        out[k] = acc - psw[k]
+    return out
+
+
+def piece_into(ImM, G, p, lo, hi, mode, sw, delta, B, e, aug, us, rho2, lo_thr, hi_thr):
+    """The affine piece u' = Bu + e of `mode` (`lvi_pdnn._Piece`).
+
+    Writes B, e, aug = [[B, e], [0, 0]], u* (B u* = −e), sup-factors ρ2_i = ‖(C B)_i‖₂ of
+    |v̈_i| and the switching components' thresholds.
+
+    Returns:
+        (μ₂(B), whether u* exists).
+    """
+    N = p.shape[0]
+    K = np.empty((N, N))
+    w = np.empty(N)
+    for i in range(N):
+        free = mode[i] == FREE
+        for j in range(N):
+            K[i, j] = ImM[i, j] if free else 0.0
+        K[i, i] -= 1.0
+        if free:
+            w[i] = -p[i]
+        elif mode[i] == HIGH:
+            w[i] = hi[i]
+        else:
+            w[i] = lo[i]
+    B[:, :] = G @ K
+    e[:] = G @ w
+    aug[:, :] = 0.0
+    aug[:N, :N] = B
+    aug[:N, N] = e
+    mu = np.linalg.eigvalsh(0.5 * (B + B.T))[-1]
+    Bc = B.copy()
+    rhs = np.empty((N, 1))
+    for i in range(N):
+        rhs[i, 0] = -e[i]
+    has_star = lu_solve(Bc, rhs)
+    for i in range(N):
+        us[i] = rhs[i, 0]
+        if not math.isfinite(us[i]):
+            has_star = False
+    for k in range(sw.shape[0]):
+        i = sw[k]
+        acc = 0.0
+        for j in range(N):
+            cb = 0.0
+            for l in range(N):
+                cb += ImM[i, l] * B[l, j]
+            acc += cb * cb
+        rho2[k] = math.sqrt(acc)
+        if mode[i] == FREE:
+            lo_thr[k], hi_thr[k] = lo[i] - delta, hi[i] + delta
+        elif mode[i] == LOW:
+            lo_thr[k], hi_thr[k] = -math.inf, lo[i] + delta
+        else:
+            lo_thr[k], hi_thr[k] = hi[i] - delta, math.inf
+    return mu, has_star
+
+
+def final_into(B, mu, us, has_star, Csw, psw, rho, lo_thr, hi_thr, u, T, out):
+    """u(T) into `out` when the piece is proven to hold on [0, T] (`_Piece.final_at`).
+
+    Returns:
+        1 (proven), 0 (not proven), −1 (the exponential failed).
+    """
+    if not has_star:
+        return 0
+    N = u.shape[0]
+    d0 = u - us
+    r = math.sqrt(np.sum(d0 * d0))
+    if mu > 0.0:
+        r *= math.exp(mu * T) if mu * T < 700.0 else math.inf
+    vstar = v_sw(Csw, psw, us)
+    for k in range(psw.shape[0]):
+        ext = rho[k] * r
+        if not (vstar[k] + ext < hi_thr[k] and vstar[k] - ext > lo_thr[k]):
+            return 0
+    E = np.empty((N, N))
+    if not expm_into(B * T, E):
+        return -1
+    out[:] = us + E @ d0
+    return 1
+
+
+def advance(aug, u, s, out):
+    """u after τ = s in the piece (`_Piece.at`), into `out`; False: the exponential failed."""
+    N = u.shape[0]
+    if s == 0.0:
+        out[:] = u
+        return True
+    E = np.empty((N + 1, N + 1))
+    if not expm_into(aug * s, E):
+        return False
+    for i in range(N):
+        acc = E[i, N]
+        for j in range(N):
+            acc += E[i, j] * u[j]
+        out[i] = acc
+    return True
+
+
+def march_piece(B, e, aug, mu, us, has_star, Csw, psw, rho, rho2, lo_thr, hi_thr, u, T, delta,
+                budget, out):  # fmt: skip
+    """Where the piece ends (`LviPdnn._march`, finite T), u there into `out`.
+
+    Returns:
+        (code, τ, iterations, settled): code `END` (at T), `SWITCH` (at τ) or `FALLBACK`;
+        settled 1 when the end was proven by `final_into`, 0 when marched to T.
+    """
+    near = -0.125 * delta
+    f = final_into(B, mu, us, has_star, Csw, psw, rho, lo_thr, hi_thr, u, T, out)
+    if f != 0:
+        return (END if f == 1 else FALLBACK), T, 0, 1
+    ns = psw.shape[0]
+    a = 0.0
+    ua = u.copy()
+    ub = np.empty_like(u)
+    va = v_sw(Csw, psw, ua)
+    h = T
+    it = 0
+    grow = max(mu, 0.0)
+    while True:
+        it += 1
+        if it > budget:
+            return FALLBACK, a, it, 0
+        b = min(a + h, T)
+        L = b - a
+        if not advance(aug, ua, L, ub):
+            return FALLBACK, a, it, 0
+        for i in range(ub.shape[0]):
+            if not math.isfinite(ub[i]):
+                return FALLBACK, a, it, 0
+        vb = v_sw(Csw, psw, ub)
+        du = B @ ua + e
+        g = math.sqrt(np.sum(du * du)) * math.exp(min(grow * L, 700.0))
+        inside = True
+        for k in range(ns):
+            wide = rho2[k] * g
+            top = max(va[k], vb[k]) + wide * L * L / 8.0
+            bot = min(va[k], vb[k]) - wide * L * L / 8.0
+            if not (top <= hi_thr[k] and bot >= lo_thr[k]):
+                inside = False
+                break
+        if inside:
+            a = b
+            ua[:] = ub
+            va = vb
+            if a >= T:
+                out[:] = ua
+                return END, T, it, 0
+            f = final_into(B, mu, us, has_star, Csw, psw, rho, lo_thr, hi_thr, ua, T - a, out)
+            if f != 0:
+                return (END if f == 1 else FALLBACK), T, it, 1
+            h = 2.0 * L
+            continue
+        vd = v_sw(Csw, np.zeros(ns), du)
+        step = math.inf
+        for k in range(ns):
+            wide = rho2[k] * g
+            step = min(step, quad_root(hi_thr[k] - va[k], vd[k], wide),
+                       quad_root(va[k] - lo_thr[k], -vd[k], wide))  # fmt: skip
+        step = min(step, L)
+        if not step > 0.0 or a + step <= a:
+            return FALLBACK, a, it, 0
+        h = max(2.0 * step, min(0.5 * L, 16.0 * step))
+        a += step
+        if not advance(aug, ua, step, ub):
+            return FALLBACK, a, it, 0
+        ua[:] = ub
+        va = v_sw(Csw, psw, ua)
+        if a >= T:
+            out[:] = ua
+            return END, T, it, 0
+        worst = -math.inf
+        for k in range(ns):
+            worst = max(worst, va[k] - hi_thr[k], lo_thr[k] - va[k])
+        if worst > near:
+            out[:] = ua
+            return SWITCH, a, it, 0
+
+
+def flow(ImM, G, p, lo, hi, kind, u, mode, T, delta, max_pieces, u_out):
+    """Evolve u for a finite τ = T from the pattern `mode` (`LviPdnn._flow`), compiled.
+
+    `mode` is the call's initial pattern and becomes the final one (in place); u(T) goes
+    into `u_out`.
+
+    Returns:
+        (code, pieces, settled, marched): `OK` or `FALLBACK` (redo on the Python path);
+        settled / marched: pieces ended by the proof / by marching to T (`path_counts`).
+    """
+    N = u.shape[0]
+    ns = 0
+    for i in range(N):
+        if kind[i] == KIND_SWITCH:
+            ns += 1
+    sw = np.empty(ns, dtype=np.int64)
+    ns = 0
+    for i in range(N):
+        if kind[i] == KIND_SWITCH:
+            sw[ns] = i
+            ns += 1
+    Csw = np.empty((ns, N))
+    psw = np.empty(ns)
+    rho = np.empty(ns)
+    for k in range(ns):
+        Csw[k, :] = ImM[sw[k]]
+        psw[k] = p[sw[k]]
+        rho[k] = math.sqrt(np.sum(Csw[k] * Csw[k]))
+    B = np.empty((N, N))
+    e = np.empty(N)
+    aug = np.empty((N + 1, N + 1))
+    us = np.empty(N)
+    rho2 = np.empty(ns)
+    lo_thr = np.empty(ns)
+    hi_thr = np.empty(ns)
+    cur = u.copy()
+    t = 0.0
+    pieces = 0
+    settled = 0
+    marched = 0
+    budget = 100 * max_pieces
+    while True:
+        pieces += 1
+        if pieces > max_pieces:
+            return FALLBACK, pieces, settled, marched
+        mu, has_star = piece_into(ImM, G, p, lo, hi, mode, sw, delta, B, e, aug, us, rho2,
+                                  lo_thr, hi_thr)  # fmt: skip
+        code, tau, used, proven = march_piece(B, e, aug, mu, us, has_star, Csw, psw, rho,
+                                              rho2, lo_thr, hi_thr, cur, T - t, delta,
+                                              budget, u_out)  # fmt: skip
+        budget -= used
+        if code == FALLBACK:
+            return FALLBACK, pieces, settled, marched
+        if code == END:
+            if proven:
+                settled += 1
+            else:
+                marched += 1
+            return OK, pieces, settled, marched
+        t += tau
+        cur[:] = u_out
+        v = ImM @ cur - p
+        reclassify(v, lo, hi, kind, mode, delta)
+        if t >= T:
+            return OK, pieces, settled, marched

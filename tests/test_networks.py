@@ -339,6 +339,29 @@ def test_compiled_settled_step_agrees_with_the_python_path(puma, name):
     assert answered >= 6  # most of the 12 moving steps
 
 
+def test_compiled_march_agrees_with_the_python_march(puma):
+    """Steps whose target jumps (switches of the bounds and of the torque rows): the
+    LVI-PDNN's compiled march crosses the same pieces to the same state as the Python one."""
+    problems = step_problems(puma, 4, bounded=True, seed=210, tight=True) + torque_problems(puma, 3)
+    marches = 0
+    for p in problems:
+        out = []
+        for compiled in (True, False):
+            net = lvi(warm_start=True, compiled=compiled)
+            net.solve(replace(p, dt=1e-3))
+            jump = np.array([3.0, -2.0, 1.0])
+            steps = [net.solve(replace(p, dt=1e-3, rdd=p.rdd + k * jump)) for k in (1, 2)]
+            out.append((np.array([s.state for s in steps]), [s.iterations for s in steps]))
+            if compiled:
+                marches += net.compiled_marches
+            else:
+                assert net.compiled_marches == 0
+        (a, pieces_a), (b, pieces_b) = out
+        assert pieces_a == pieces_b and max(pieces_b) > 1  # a switch in the step
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * (1 + np.abs(b).max()))
+    assert marches >= len(problems)
+
+
 @pytest.mark.parametrize("name", NETWORKS)
 def test_compiled_loop_agrees_with_the_python_loop(name):
     """A paper run with a bound episode (μ = 200): the compiled loop equals the Python run."""
