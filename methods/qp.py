@@ -758,23 +758,27 @@ def highs_hot_start(
         The start in [rad/s²], shape (n,), or None.
     """
     x = np.array(x, dtype=float)
-    free = np.ones(p.n, dtype=bool)
+    free = None  # every component
     if p.lower is not None:
-        x[col_active < 0], x[col_active > 0] = p.lower[col_active < 0], p.upper[col_active > 0]
-        free = col_active == 0
+        low, up = col_active < 0, col_active > 0
+        x[low], x[up] = p.lower[low], p.upper[up]
+        if low.any() or up.any():
+            free = ~(low | up)
     elif col_active.any():
         return None  # a bound active in a basis of a box that is gone
     E, e = p.jacobian, np.asarray(p.rdd, dtype=float)
     if p.has_rows:
         lower, upper = row_bounds(p)
         act = row_active != 0
-        E = np.vstack([E, p.rows[act]])
-        e = np.concatenate([e, np.where(row_active[act] < 0, lower[act], upper[act])])
-        if not np.all(np.isfinite(e)):
-            return None  # a side active in the basis is free now
-    if free.any():
-        x[free] += np.linalg.lstsq(E[:, free], e - E @ x, rcond=None)[0]
-    if not np.all(np.isfinite(x)) or np.abs(p.jacobian @ x - p.rdd).max() > tol:
+        if act.any():
+            E = np.vstack([E, p.rows[act]])
+            e = np.concatenate([e, np.where(row_active[act] < 0, lower[act], upper[act])])
+            if not np.isfinite(e).all():
+                return None  # a side active in the basis is free now
+    EF = E if free is None else E[:, free]
+    if EF.shape[1]:
+        x[slice(None) if free is None else free] += _least_norm(EF, e - E @ x)
+    if not np.isfinite(x).all() or np.abs(p.jacobian @ x - p.rdd).max() > tol:
         return None
     if p.lower is not None and ((x < p.lower - tol).any() or (x > p.upper + tol).any()):
         return None
@@ -785,13 +789,28 @@ def highs_hot_start(
     return x
 
 
+def _least_norm(E: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The least-norm δ with Eδ = r: Eᵀ(EEᵀ)⁻¹r when E has no more rows than columns and
+    that solve succeeds (a fifth of `lstsq`'s cost on the PUMA), else `lstsq`'s answer.
+
+    The caller checks the start against `HOT_START_TOL`, so a Gram matrix too ill-conditioned
+    for its solve costs a cold start, never a wrong one.
+    """
+    if E.shape[0] <= E.shape[1]:
+        try:
+            return E.T @ np.linalg.solve(E @ E.T, r)
+        except np.linalg.LinAlgError:
+            pass
+    return np.linalg.lstsq(E, r, rcond=None)[0]
+
+
 class _HighsNative:
-    """A highspy model passed once; costs, bounds, Hessian and the rows' coefficients changed
-    in place; each step hot-started from the previous one's solution and basis.
+    """A highspy solver made once (options set once); each step's model passed in one call
+    (`_pass`) and hot-started from the previous step's solution and basis.
 
     The model's rows are J's (equalities) and then the general rows (row bounds l, u;
-    HiGHS's infinity is ∞); the model is passed again when the box or the number of
-    rows changes.
+    HiGHS's infinity is ∞); a fresh solver is made when the box or the number of rows
+    changes.
 
     Without a start, HiGHS's QP solver finds a feasible vertex by an LP and then sets
     every component and row activity with |·| ≤ 1e-4 to exactly 0 (`computeStartingPointHighs`
@@ -818,6 +837,7 @@ class _HighsNative:
         order = np.lexsort((rows, cols))  # column-wise lower triangle
         self.h_rows, self.h_cols = rows[order], cols[order]
         self.h_start = np.searchsorted(self.h_cols, np.arange(n + 1)).astype(np.int32)
+        self.h_index = self.h_rows.astype(np.int32)
         self.row_options = options
         self.solver, self.key = None, None
         self.warm = None  # (θ̈, basis) of the last step solved, for the next hot start
@@ -841,38 +861,44 @@ class _HighsNative:
     def _setup(self, p: StepProblem, key: tuple[bool, int]) -> None:
         hs = self._hs
         box, k = key
-        n, rows = self.n, self.m + k
-        coeffs, row_lower, row_upper = self._row_data(p)
+        rows = self.m + k
         h = hs.Highs()
         options = self.row_options if k else self.options
         for name, value in {"output_flag": False, **options}.items():
             if h.setOptionValue(name, value) != hs.HighsStatus.kOk:  # else silently ignored
                 raise ValueError(f"HiGHS does not accept the option {name} = {value!r}")
-        lp = hs.HighsLp()
-        lp.num_col_, lp.num_row_ = n, rows
-        lp.col_cost_ = np.asarray(p.c, dtype=float)
-        inf = np.full(n, hs.kHighsInf)
-        lp.col_lower_ = p.lower if box else -inf
-        lp.col_upper_ = p.upper if box else inf
-        lp.row_lower_, lp.row_upper_ = row_lower, row_upper
-        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = np.arange(0, rows * n + 1, rows, dtype=np.int32)
-        lp.a_matrix_.index_ = np.tile(np.arange(rows, dtype=np.int32), n)
-        lp.a_matrix_.value_ = np.ascontiguousarray(coeffs.T).ravel()
-        hess = hs.HighsHessian()
-        hess.dim_ = n
-        hess.format_ = hs.HessianFormat.kTriangular
-        hess.start_, hess.index_ = self.h_start, self.h_rows.astype(np.int32)
-        hess.value_ = p.W[self.h_rows, self.h_cols]
-        model = hs.HighsModel()
-        model.lp_, model.hessian_ = lp, hess
-        h.passModel(model)
-        self.solver, self.hess, self.key = h, hess, key
+        self.solver, self.key = h, key
         self.all_rows = np.arange(rows, dtype=np.int32)
+        # the dense column-wise layout of the rows' matrix, and no integer columns
+        self.a_start = np.arange(0, rows * self.n + 1, rows, dtype=np.int32)
+        self.a_index = np.tile(np.arange(rows, dtype=np.int32), self.n)
+        self.integrality = np.zeros(self.n, dtype=np.int32)
+        self.no_box = np.full(self.n, hs.kHighsInf)
+        self._pass(p)
         # Set per step (`_allow_hot_start`), whatever `solver_options` say: on exactly
         # when this step hands HiGHS a start.
         h.setOptionValue("qp_allow_hot_start", False)
         self.hot = False
+
+    def _pass(self, p: StepProblem) -> None:
+        """Pass the step's whole model in one call (arrays): costs, bounds, the rows' values
+        and the Hessian's lower triangle; a third of the cost of changing them one by one
+        (18 `changeCoeff` calls for the PUMA's J). HiGHS keeps its options and drops the
+        basis, which `_start` sets again."""
+        hs = self._hs
+        coeffs, row_lower, row_upper = self._row_data(p)
+        rows = coeffs.shape[0]
+        box = self.key[0]
+        status = self.solver.passModel(
+            self.n, rows, rows * self.n, self.h_rows.size, int(hs.MatrixFormat.kColwise),
+            int(hs.HessianFormat.kTriangular), int(hs.ObjSense.kMinimize), 0.0,
+            np.asarray(p.c, dtype=float), p.lower if box else -self.no_box,
+            p.upper if box else self.no_box, row_lower, row_upper, self.a_start, self.a_index,
+            np.ascontiguousarray(coeffs.T).ravel(), self.h_start, self.h_index,
+            p.W[self.h_rows, self.h_cols], self.integrality,
+        )  # fmt: skip
+        if status == hs.HighsStatus.kError:  # a warning: entries below 1e-9 dropped
+            raise StepFailure(Status.ERROR, "highs: the step's model was refused")
 
     def _allow_hot_start(self, on: bool) -> None:
         if self.hot != on:
@@ -905,21 +931,7 @@ class _HighsNative:
             self._setup(p, key)
             self.warm = None  # a basis of another model
         else:
-            h = self.solver
-            h.changeColsCost(self.n, self.cols, p.c)
-            if box:
-                h.changeColsBounds(self.n, self.cols, p.lower, p.upper)
-            if key[1]:
-                coeffs, row_lower, row_upper = self._row_data(p)
-                h.changeRowsBounds(self.all_rows.size, self.all_rows, row_lower, row_upper)
-            else:
-                coeffs = p.jacobian
-                h.changeRowsBounds(self.m, self.rows, p.rdd, p.rdd)
-            self.hess.value_ = p.W[self.h_rows, self.h_cols]
-            h.passHessian(self.hess)
-            change = h.changeCoeff
-            for (i, j), value in np.ndenumerate(coeffs):
-                change(i, j, value)
+            self._pass(p)
         hs = self._hs
         hot = self._start(p)
         self._allow_hot_start(hot)
@@ -944,7 +956,9 @@ class _HighsNative:
             self.cold_steps += 1
         x = np.array(h.getSolution().col_value)
         self.warm = (x, h.getBasis())
-        return StepSolution(x, elapsed, iterations=int(h.getInfo().qp_iteration_count))
+        # one value, not the whole HighsInfo copied (~25 µs)
+        iterations = int(h.getInfoValue("qp_iteration_count")[1])
+        return StepSolution(x, elapsed, iterations=iterations)
 
 
 #: Backends with a native fast path.
