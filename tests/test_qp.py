@@ -355,6 +355,22 @@ def test_highs_hot_starts_agree_with_daqp_and_proxqp(puma, with_rows):
     assert native.hot_steps >= len(steps) // 2  # the hot path is what ran
 
 
+def test_hot_start_correction_matches_lstsq(puma):
+    """The hot start's correction: the Gram solve gives lstsq's least-norm answer where E
+    has full row rank; a tall E (more active rows than free joints) goes to lstsq."""
+    from torqueopt_cli.methods.qp import _least_norm
+
+    rng = np.random.default_rng(3)
+    for p in step_problems(puma, 4, bounded=False, seed=8):
+        for E in (p.jacobian, p.jacobian[:, :4], np.vstack([p.jacobian, rng.normal(size=(2, 6))])):
+            r = rng.normal(size=E.shape[0])
+            want = np.linalg.lstsq(E, r, rcond=None)[0]
+            np.testing.assert_allclose(_least_norm(E, r), want, atol=1e-12 * (1 + abs(want).max()))
+    tall = rng.normal(size=(4, 2))
+    r = rng.normal(size=4)
+    np.testing.assert_array_equal(_least_norm(tall, r), np.linalg.lstsq(tall, r, rcond=None)[0])
+
+
 @needs_highs
 def test_highs_hot_start_is_feasible_and_on_the_active_set(puma):
     from torqueopt_cli.methods.qp import HOT_START_TOL, highs_hot_start
