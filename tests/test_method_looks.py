@@ -179,6 +179,7 @@ def test_the_command_line_overrides_the_config(outputs, tmp_path, saved):
     ("entry", "fragments"),
     [
         ('color = "blu"', ["methods[0].color", "not a matplotlib colour", "'blu'"]),
+        ('color = "none"', ["methods[0].color", "not a matplotlib colour", "'none'"]),
         ("color = 3", ["methods[0].color", "string"]),
         ('display_label = ""', ["methods[0].display_label"]),
     ],
@@ -205,6 +206,26 @@ def test_colours_and_labels_that_cannot_tell_rows_apart_are_refused(tmp_path, me
     path = tmp_path / "bad.toml"
     path.write_text(BASE + methods, encoding="utf-8")
     one_error_line(invoke("validate", path), "bad.toml", *fragments)
+
+
+def test_a_hand_edited_colour_in_the_results_is_left_out(outputs, tmp_path, saved):
+    """A results' config.toml edited to a colour matplotlib cannot draw: the figures use
+    the method's default colour (was: 'internal error: ValueError: Invalid RGBA')."""
+    import shutil
+
+    edited = tmp_path / "run"
+    shutil.copytree(outputs / "run", edited)
+    toml = edited / "config.toml"
+    text = toml.read_text(encoding="utf-8")
+    assert 'color = "tab:green"' in text
+    toml.write_text(text.replace('color = "tab:green"', 'color = "bogus"'), encoding="utf-8")
+    res = invoke("compare", edited, "--plot", tmp_path / "s.png", "-o", tmp_path / "t")
+    assert res.exit_code == 0, res.output
+    res = invoke("plot", edited, "--out", tmp_path / "f", "--kind", "joints", "--format", "png")
+    assert res.exit_code == 0, res.output
+    scatter, joints = saved
+    for colours in (legend_colours(scatter, "method"), legend_colours(joints)):
+        assert colours["IWP (Nedungadi)"] == BUILTIN_COLOURS["pseudoinverse"].lower()
 
 
 def test_bad_sweep_plot_options(outputs, tmp_path):

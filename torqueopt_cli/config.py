@@ -302,15 +302,21 @@ class ScenarioConfig(Strict):
     criterion: dict[str, Any] = Field(default_factory=dict)
 
 
+def colour_ok(value: str) -> bool:
+    """Whether `value` is a colour matplotlib draws visibly (not ``none``: no colour)."""
+    from matplotlib.colors import is_color_like  # only when a colour is given
+
+    return is_color_like(value) and value.strip().lower() != "none"
+
+
 def check_colour(value: str) -> str:
     """Check that a method's ``color`` is a colour matplotlib draws.
 
     Raises:
-        ValueError: Not a matplotlib colour (a name, ``#rrggbb``, ``tab:blue``, ``C0``, …).
+        ValueError: Not a matplotlib colour (a name, ``#rrggbb``, ``tab:blue``, ``C0``, …),
+            or ``none`` (the method's lines and markers would not be drawn).
     """
-    from matplotlib.colors import is_color_like  # only when a colour is given
-
-    if not is_color_like(value):
+    if not colour_ok(value):
         raise ValueError("not a matplotlib colour; use e.g. '#1b9e77' or 'tab:blue'")
     return value
 

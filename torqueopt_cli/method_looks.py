@@ -23,8 +23,12 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
 
     Returns:
         Two dicts keyed by row label (the entry's ``label``, else its ``name``); an
-        entry that is not a table, or a value that is not text, is skipped.
+        entry that is not a table, a value that is not text, or a colour matplotlib
+        cannot draw (a hand-edited ``config.toml``: `config.check_colour` checked it when
+        the config was loaded) is skipped.
     """
+    from .config import colour_ok
+
     colours: dict[str, str] = {}
     labels: dict[str, str] = {}
     methods = config.get("methods", [])
@@ -34,7 +38,7 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
         row = entry.get("label") or entry.get("name")
         if not isinstance(row, str):
             continue
-        if isinstance(entry.get("color"), str):
+        if isinstance(entry.get("color"), str) and colour_ok(entry["color"]):
             colours.setdefault(row, entry["color"])
         if isinstance(entry.get("display_label"), str):
             labels.setdefault(row, entry["display_label"])
