@@ -131,6 +131,29 @@ def test_reference_hand_built():
     assert max(residuals(sol)) < 1e-14
 
 
+def test_reference_refuses_an_active_set_with_a_wrong_sign(monkeypatch):
+    """min 5‖x‖² s.t. x₀ = 0, x₁ ≤ 1, −5 ≤ x ≤ 5: the optimum is x = 0, nothing active.
+    proxqp's answer (x = 0) with a stray z = 5e-9 on x₁ ≤ 1 puts that row in the active
+    set; its KKT equations give x = (0, 1) with z = −10, and zero residuals and gap all
+    the same (they do not see z's sign): it must not be the reference (it was, cost 5
+    instead of 0); proxqp's own answer, within the tolerance, is. (A stray z_box puts
+    x₁ on the bound with z_box on the other side, which the gap already shows.)"""
+    import torqueopt_cli.qp_export as qp_export
+
+    problem = qpsolvers.Problem(
+        10.0 * np.eye(2), np.zeros(2), np.array([[0.0, 1.0]]), np.array([1.0]),
+        np.array([[1.0, 0.0]]), np.array([0.0]), np.full(2, -5.0), np.full(2, 5.0),
+    )  # fmt: skip
+    for z, z_box in (([5e-9], [0.0, 0.0]), ([0.0], [0.0, 1.5e-9])):
+        stray = qpsolvers.Solution(problem)
+        stray.found, stray.x, stray.y = True, np.zeros(2), np.zeros(1)
+        stray.z, stray.z_box = np.array(z), np.array(z_box)
+        monkeypatch.setattr(qp_export, "_proxqp", lambda _p, s=stray: s)
+        sol, how = reference_solution(problem)
+        assert how == "proxqp"
+        np.testing.assert_array_equal(sol.x, [0.0, 0.0])
+
+
 def test_reference_with_binding_torque_rows(puma):
     """On step problems whose torque rows bind, the reference is the exact KKT solution of
     its active set and agrees with proxqp's own API at 1e-12."""

@@ -131,7 +131,8 @@ def _solved_on_active_set(problem: qpsolvers.Problem, sol: qpsolvers.Solution):
     positive definite and the active rows are independent: the exact closed form.
 
     Returns:
-        A `qpsolvers.Solution` with x, y, z, z_box, or None (singular system).
+        A `qpsolvers.Solution` with x, y, z, z_box, or None (singular system, or a
+        multiplier of the wrong sign: a row's z < 0 or a bound's on the other side).
     """
     P, q, n = problem.P, problem.q, problem.q.size
     scale = max(1.0, float(np.abs(q).max()))
@@ -157,6 +158,13 @@ def _solved_on_active_set(problem: qpsolvers.Problem, sol: qpsolvers.Solution):
         return None
     x, lam = out[:n], out[n:]
     m, nz = problem.A.shape[0], z_active.size
+    # The residuals do not see a multiplier's sign (qpsolvers' dual residual and gap hold
+    # for any z on an active set): a row's z < 0, or a bound's z_box on the other side,
+    # means the set is not the optimum's, whose x this is not.
+    if np.any(lam[m : m + nz] < -tol) or np.any(
+        np.sign(sol.z_box[box]) * lam[m + nz :] < -tol if box.size else False
+    ):
+        return None
     exact = qpsolvers.Solution(problem)
     exact.found, exact.x, exact.y = True, x, lam[:m]
     if problem.G is not None:
