@@ -115,6 +115,24 @@ def test_export_refuses_existing_and_bad_method(exported, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_export_never_replaces_its_input(tmp_path):
+    """export-qps RESULTS --out RESULTS --force (or an --out holding the input) is refused
+    before anything is written: it replaced the results directory being exported."""
+    results = tmp_path / "res"
+    config = tmp_path / "export.toml"
+    config.write_text(CONFIG.replace("duration = 0.2", "duration = 0.01"))
+    result = runner.invoke(app, ["run", str(config), "--out", str(results), "-q"])
+    assert result.exit_code == 0, result.output
+    before = sorted(p.name for p in results.iterdir())
+    assert "summary.csv" in before
+    for source, out in ((results, results), (results / "config.toml", results),
+                        (results, tmp_path)):  # fmt: skip
+        result = runner.invoke(app, ["export-qps", str(source), "--out", str(out), "--force",
+                                     "--every", "1000"])  # fmt: skip
+        one_error_line(result, str(out), "holds the input", "--out")
+    assert sorted(p.name for p in results.iterdir()) == before
+
+
 def test_reference_hand_built():
     """min ½‖x‖² s.t. x₀ + x₁ + x₂ = 3, x₀ ≤ 0.5, x₁ ≤ 1: x = (0.5, 1, 1.5), y = −1.5,
     the bound's multiplier 1 and the row's 0.5, found exactly on the active set."""

@@ -24,6 +24,22 @@ def _config_of(source: Path):
     return load_config(source)
 
 
+def _not_over_sources(out_dir: Path, sources: list[Path]) -> None:
+    """Refuse an --out that is one of the inputs or holds one (--force would replace the
+    results being exported, their summary and time series, by the test set).
+
+    Raises:
+        ResultsError: `out_dir` is, or contains, a source.
+    """
+    from .exceptions import ResultsError
+
+    out = out_dir.resolve()
+    for source in sources:
+        src = source.resolve()
+        if src == out or out in src.parents:
+            raise ResultsError(str(out_dir), f"holds the input {source}; choose another --out")
+
+
 @app.command("export-qps", cls=HelpCommand)
 @guarded
 def export_qps(
@@ -68,6 +84,7 @@ def export_qps(
                                   f"the scenario name is also in {seen[sc.name]}: problem "
                                   "names would clash; rename one")  # fmt: skip
             seen[sc.name] = plan.loaded.where
+    _not_over_sources(out_dir, sources)
     check_target(out_dir, force)
     exported, runs, configs, labels = [], [], [], []
     for plan in plans:
