@@ -222,6 +222,22 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert "accuracy" in header and "inaccurate" in header
 
 
+def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
+    """-o onto the results' config.toml is refused, as compare refuses it (it was
+    overwritten by the table: export-qps and the figures' colours read it)."""
+    cfg = _write(
+        tmp_path, {**LIMITED, "methods": [{"name": "qp:daqp", "accuracy": "low_accuracy"}]}
+    )
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    before = (out / "config.toml").read_bytes()
+    for name in ("config.toml", "summary.csv", "metadata.json"):
+        result = runner.invoke(app, ["speed-accuracy", str(out), "-o", str(out / name)])
+        one_error_line(result, name, "results being read")
+    assert (out / "config.toml").read_bytes() == before
+
+
 def test_the_dual_networks_own_multipliers_are_used(tmp_path):
     """The dual network's u is its multiplier vector (Hθ̈ + b = J_Eᵀu): with it the dual
     residual is rounding, and the recovered ones give the same picture."""

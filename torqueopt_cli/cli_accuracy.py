@@ -54,7 +54,7 @@ def speed_accuracy(
     avoid = {}
     for p in paths:
         folder = p if p.is_dir() else p.parent
-        for f in (folder / "summary.csv", folder / "metadata.json", p):
+        for f in (folder / "summary.csv", folder / "metadata.json", folder / "config.toml", p):
             avoid[f] = "a file of the results being read"
     for target in (output, plot):
         if target is not None:
