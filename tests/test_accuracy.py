@@ -222,6 +222,22 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert "accuracy" in header and "inaccurate" in header
 
 
+def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
+    """run's closing lines: an inaccurate run is not 'failed ... at t = nan s' (it ran the
+    whole task) but counted and named apart, with why."""
+    loose = {"name": "qp:proxqp", "label": "loose", "accuracy": "high_accuracy",
+             "solver_options": {"eps_abs": 1e-2, "eps_duality_gap_abs": 1e-2}}  # fmt: skip
+    cfg = _write(tmp_path, {**LIMITED, "methods": [loose, {"name": "pseudoinverse"}]})
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    err = result.stderr.splitlines()
+    done = next(line for line in err if line.startswith("done in "))
+    assert done.endswith("2 runs, 0 failed, 1 inaccurate"), done
+    assert not any("failed: " in line or "nan" in line for line in err), err
+    named = [line.strip() for line in err if line.strip().startswith("inaccurate: ")]
+    assert len(named) == 1 and named[0].startswith("inaccurate: line / loose: high_accuracy")
+
+
 def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
     """-o onto the results' config.toml is refused, as compare refuses it (it was
     overwritten by the table: export-qps and the figures' colours read it)."""

@@ -102,7 +102,8 @@ def end_report(
     console: Console, summaries: list[pd.DataFrame], targets: list[Path], started: float,
     plots: bool,
 ) -> None:  # fmt: skip
-    """The lines after the runs: wall time, the failed runs, and the next commands.
+    """The lines after the runs: wall time, the failed and the inaccurate runs, and the next
+    commands.
 
     Args:
         console: Where to write (stderr).
@@ -113,14 +114,21 @@ def end_report(
     """
     wall = time.perf_counter() - started
     rows = pd.concat(summaries, ignore_index=True) if summaries else pd.DataFrame()
-    failed = rows[rows["status"] != "ok"] if len(rows) else rows
+    # An inaccurate run ran the whole task (no failure time): counted and named apart.
+    inaccurate = rows[rows["status"] == "inaccurate"] if len(rows) else rows
+    failed = rows[~rows["status"].isin(["ok", "inaccurate"])] if len(rows) else rows
     say = lambda text: console.print(text, markup=False, highlight=False, soft_wrap=True)  # noqa: E731
-    say(f"done in {wall:.1f} s: {len(rows)} runs, {len(failed)} failed")
+    extra = f", {len(inaccurate)} inaccurate" if len(inaccurate) else ""
+    say(f"done in {wall:.1f} s: {len(rows)} runs, {len(failed)} failed{extra}")
     for row in failed.head(SHOWN_FAILURES).to_dict("records"):
         say(f"  failed: {row['scenario']} / {row['method']}: {row['status']} "
             f"at t = {row['failure_time_s']:.3g} s")  # fmt: skip
     if len(failed) > SHOWN_FAILURES:
         say(f"  … and {len(failed) - SHOWN_FAILURES} more (see summary.csv)")
+    for row in inaccurate.head(SHOWN_FAILURES).to_dict("records"):
+        say(f"  inaccurate: {row['scenario']} / {row['method']}: {row['message']}")
+    if len(inaccurate) > SHOWN_FAILURES:
+        say(f"  … and {len(inaccurate) - SHOWN_FAILURES} more inaccurate (see summary.csv)")
     paths = " ".join(shlex.quote(str(t)) for t in targets)
     say(f"next: torqueopt compare {paths}")
     if plots:
