@@ -74,7 +74,23 @@ def without_timing(frame: pd.DataFrame) -> pd.DataFrame:
 def printed_outputs(path: Path) -> dict[str, str]:
     """Python block → the ```text block right after it (what the page says it prints)."""
     text = path.read_text(encoding="utf-8")
-    return dict(re.findall(r"^```python\n(.*?)^```\n\n```text\n(.*?)^```", text, re.S | re.M))
+    # A block's body never holds a fence: a python block without output must not swallow
+    # the next one (whose output then went unchecked).
+    body = r"((?:(?!^```).)*?)"
+    return dict(re.findall(rf"^```python\n{body}^```\n\n```text\n(.*?)^```", text, re.S | re.M))
+
+
+def test_printed_outputs_pairs_each_block_with_its_own_output(tmp_path):
+    """A python block without a text block, then one with: the second's output is found
+    (it was keyed by both blocks and the fences between, so docs/api.md's ConfigError
+    block was never compared with what it prints)."""
+    page = tmp_path / "page.md"
+    page.write_text("```python\na = 1\n```\n\nText.\n\n```python\nprint(a)\n```\n\n"
+                    "```text\n1\n```\n")  # fmt: skip
+    assert printed_outputs(page) == {"print(a)\n": "1\n"}
+    blocks = code_blocks(ROOT / "docs/api.md", "python")
+    shown = printed_outputs(ROOT / "docs/api.md")
+    assert all(key in blocks for key in shown)
 
 
 def lines(text: str) -> list[str]:
