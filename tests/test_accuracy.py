@@ -299,3 +299,26 @@ def test_only_the_four_profiles_are_judged():
     assert judged(over, "mid_accuracy") == "max primal residual 1.0e+00 > 1e-06"
     for profile in (None, "default", "a plug-in's own"):
         assert judged(over, profile) is None
+
+
+def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
+    """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
+    (it ran the whole task; README: counted apart from failures)."""
+    from torqueopt_cli.reports import failure_note
+
+    frame = pd.DataFrame(
+        [
+            {"scenario": "line", "method": "loose", "status": "inaccurate",
+             "failure_time_s": float("nan"), "message": "high_accuracy: max dual residual"},
+            {"scenario": "line", "method": "qp:daqp", "status": "infeasible",
+             "failure_time_s": 3.2, "message": "daqp exit flag -1"},
+            {"scenario": "line", "method": "pseudoinverse", "status": "ok",
+             "failure_time_s": float("nan"), "message": ""},
+        ]
+    )  # fmt: skip
+    note = failure_note(frame)
+    failed, _, inaccurate = note.partition(" Inaccurate runs")
+    assert failed == "Failed runs: line × qp:daqp, infeasible @ 3.2 s: daqp exit flag -1."
+    assert "loose" in inaccurate and "high_accuracy: max dual residual" in inaccurate
+    assert failure_note(frame.iloc[[0]]).startswith("Inaccurate runs")
+    assert failure_note(frame.iloc[[2]]) is None

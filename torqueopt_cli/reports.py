@@ -325,22 +325,30 @@ def status_text(row: dict[str, Any] | pd.Series) -> str:
 
 
 def failure_note(frame: pd.DataFrame) -> str | None:
-    """Why the failed runs of `frame` failed: each one's status, time and message.
+    """Why the failed runs of `frame` failed: each one's status, time and message; the
+    inaccurate runs apart (they ran the whole task), each with why.
 
     The message is the one recorded in the run's row (a QP backend's own status, e.g.
     ``highs: Infeasible``, and the LP's verdict on the step's constraints). None when
     every run is ok.
     """
-    failed = []
+    failed, inaccurate = [], []
     for r in frame.to_dict("records"):
         if str(r["status"]) == "ok":
             continue
         message = r.get("message")
         detail = f": {message}" if isinstance(message, str) and message.strip() else ""
-        failed.append(f"{r['scenario']} × {r['method']}, {status_text(r)}{detail}")
-    if not failed:
-        return None
-    return "Failed runs: " + "; ".join(failed) + "."
+        if str(r["status"]) == "inaccurate":  # ran through: not a failure (README, Status)
+            inaccurate.append(f"{r['scenario']} × {r['method']}{detail}")
+        else:
+            failed.append(f"{r['scenario']} × {r['method']}, {status_text(r)}{detail}")
+    parts = []
+    if failed:
+        parts.append("Failed runs: " + "; ".join(failed) + ".")
+    if inaccurate:
+        parts.append("Inaccurate runs (the whole task ran, past the accuracy profile's "
+                     "tolerances): " + "; ".join(inaccurate) + ".")  # fmt: skip
+    return " ".join(parts) or None
 
 
 # --------------------------------------------------------------------------- aggregates
