@@ -222,6 +222,38 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert "accuracy" in header and "inaccurate" in header
 
 
+def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
+    """run's closing lines: an inaccurate run is not 'failed ... at t = nan s' (it ran the
+    whole task) but counted and named apart, with why."""
+    loose = {"name": "qp:proxqp", "label": "loose", "accuracy": "high_accuracy",
+             "solver_options": {"eps_abs": 1e-2, "eps_duality_gap_abs": 1e-2}}  # fmt: skip
+    cfg = _write(tmp_path, {**LIMITED, "methods": [loose, {"name": "pseudoinverse"}]})
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    err = result.stderr.splitlines()
+    done = next(line for line in err if line.startswith("done in "))
+    assert done.endswith("2 runs, 0 failed, 1 inaccurate"), done
+    assert not any("failed: " in line or "nan" in line for line in err), err
+    named = [line.strip() for line in err if line.strip().startswith("inaccurate: ")]
+    assert len(named) == 1 and named[0].startswith("inaccurate: line / loose: high_accuracy")
+
+
+def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
+    """-o onto the results' config.toml is refused, as compare refuses it (it was
+    overwritten by the table: export-qps and the figures' colours read it)."""
+    cfg = _write(
+        tmp_path, {**LIMITED, "methods": [{"name": "qp:daqp", "accuracy": "low_accuracy"}]}
+    )
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(cfg), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    before = (out / "config.toml").read_bytes()
+    for name in ("config.toml", "summary.csv", "metadata.json"):
+        result = runner.invoke(app, ["speed-accuracy", str(out), "-o", str(out / name)])
+        one_error_line(result, name, "results being read")
+    assert (out / "config.toml").read_bytes() == before
+
+
 def test_the_dual_networks_own_multipliers_are_used(tmp_path):
     """The dual network's u is its multiplier vector (Hθ̈ + b = J_Eᵀu): with it the dual
     residual is rounding, and the recovered ones give the same picture."""
@@ -267,3 +299,26 @@ def test_only_the_four_profiles_are_judged():
     assert judged(over, "mid_accuracy") == "max primal residual 1.0e+00 > 1e-06"
     for profile in (None, "default", "a plug-in's own"):
         assert judged(over, profile) is None
+
+
+def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
+    """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
+    (it ran the whole task; README: counted apart from failures)."""
+    from torqueopt_cli.reports import failure_note
+
+    frame = pd.DataFrame(
+        [
+            {"scenario": "line", "method": "loose", "status": "inaccurate",
+             "failure_time_s": float("nan"), "message": "high_accuracy: max dual residual"},
+            {"scenario": "line", "method": "qp:daqp", "status": "infeasible",
+             "failure_time_s": 3.2, "message": "daqp exit flag -1"},
+            {"scenario": "line", "method": "pseudoinverse", "status": "ok",
+             "failure_time_s": float("nan"), "message": ""},
+        ]
+    )  # fmt: skip
+    note = failure_note(frame)
+    failed, _, inaccurate = note.partition(" Inaccurate runs")
+    assert failed == "Failed runs: line × qp:daqp, infeasible @ 3.2 s: daqp exit flag -1."
+    assert "loose" in inaccurate and "high_accuracy: max dual residual" in inaccurate
+    assert failure_note(frame.iloc[[0]]).startswith("Inaccurate runs")
+    assert failure_note(frame.iloc[[2]]) is None

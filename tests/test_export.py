@@ -115,6 +115,24 @@ def test_export_refuses_existing_and_bad_method(exported, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_export_never_replaces_its_input(tmp_path):
+    """export-qps RESULTS --out RESULTS --force (or an --out holding the input) is refused
+    before anything is written: it replaced the results directory being exported."""
+    results = tmp_path / "res"
+    config = tmp_path / "export.toml"
+    config.write_text(CONFIG.replace("duration = 0.2", "duration = 0.01"))
+    result = runner.invoke(app, ["run", str(config), "--out", str(results), "-q"])
+    assert result.exit_code == 0, result.output
+    before = sorted(p.name for p in results.iterdir())
+    assert "summary.csv" in before
+    for source, out in ((results, results), (results / "config.toml", results),
+                        (results, tmp_path)):  # fmt: skip
+        result = runner.invoke(app, ["export-qps", str(source), "--out", str(out), "--force",
+                                     "--every", "1000"])  # fmt: skip
+        one_error_line(result, str(out), "holds the input", "--out")
+    assert sorted(p.name for p in results.iterdir()) == before
+
+
 def test_reference_hand_built():
     """min ½‖x‖² s.t. x₀ + x₁ + x₂ = 3, x₀ ≤ 0.5, x₁ ≤ 1: x = (0.5, 1, 1.5), y = −1.5,
     the bound's multiplier 1 and the row's 0.5, found exactly on the active set."""
@@ -129,6 +147,29 @@ def test_reference_hand_built():
     np.testing.assert_allclose(sol.z, [0.5], atol=1e-14)
     np.testing.assert_allclose(sol.z_box, [1.0, 0.0, 0.0], atol=1e-14)
     assert max(residuals(sol)) < 1e-14
+
+
+def test_reference_refuses_an_active_set_with_a_wrong_sign(monkeypatch):
+    """min 5‖x‖² s.t. x₀ = 0, x₁ ≤ 1, −5 ≤ x ≤ 5: the optimum is x = 0, nothing active.
+    proxqp's answer (x = 0) with a stray z = 5e-9 on x₁ ≤ 1 puts that row in the active
+    set; its KKT equations give x = (0, 1) with z = −10, and zero residuals and gap all
+    the same (they do not see z's sign): it must not be the reference (it was, cost 5
+    instead of 0); proxqp's own answer, within the tolerance, is. (A stray z_box puts
+    x₁ on the bound with z_box on the other side, which the gap already shows.)"""
+    import torqueopt_cli.qp_export as qp_export
+
+    problem = qpsolvers.Problem(
+        10.0 * np.eye(2), np.zeros(2), np.array([[0.0, 1.0]]), np.array([1.0]),
+        np.array([[1.0, 0.0]]), np.array([0.0]), np.full(2, -5.0), np.full(2, 5.0),
+    )  # fmt: skip
+    for z, z_box in (([5e-9], [0.0, 0.0]), ([0.0], [0.0, 1.5e-9])):
+        stray = qpsolvers.Solution(problem)
+        stray.found, stray.x, stray.y = True, np.zeros(2), np.zeros(1)
+        stray.z, stray.z_box = np.array(z), np.array(z_box)
+        monkeypatch.setattr(qp_export, "_proxqp", lambda _p, s=stray: s)
+        sol, how = reference_solution(problem)
+        assert how == "proxqp"
+        np.testing.assert_array_equal(sol.x, [0.0, 0.0])
 
 
 def test_reference_with_binding_torque_rows(puma):
