@@ -322,3 +322,24 @@ def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     assert "loose" in inaccurate and "high_accuracy: max dual residual" in inaccurate
     assert failure_note(frame.iloc[[0]]).startswith("Inaccurate runs")
     assert failure_note(frame.iloc[[2]]) is None
+
+
+def test_a_joint_without_limits_leaves_the_others_bounds_measured():
+    """A box with one free joint (±∞, as a continuous joint's) still measures the bounds of
+    the others: x₁ 1e-3 past its upper bound is a primal residual of 1e-3."""
+    from types import SimpleNamespace
+
+    from torqueopt_cli.optimality import run_conditions
+
+    W, c, J, rdd, lower, upper, x_star, _, _ = hand_built()
+    lower, upper = lower.copy(), upper.copy()
+    lower[2], upper[2] = -np.inf, np.inf
+    x = x_star + np.array([1e-3, -1e-3, 0.0])  # on the task, past x₁'s bound
+    rec = SimpleNamespace(
+        qdd=x[None], inertia=W[None], bias=c[None], jacobian=J[None], rdd=rdd[None],
+        lower=lower[None], upper=upper[None], t=np.zeros(1), q=None, qd=None,
+    )  # fmt: skip
+    physical = SimpleNamespace(torque_on=False, torque_rows=None)
+    criterion = SimpleNamespace(is_paper=True, cost=None)
+    cond = run_conditions(rec, physical, criterion)
+    assert cond.primal[0] == pytest.approx(1e-3, rel=1e-9)

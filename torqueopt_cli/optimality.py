@@ -324,7 +324,7 @@ def _chunk(x, W, c, J, rdd, G, h, active_rtol, own=None):
     if mine.any():
         y[mine] = own[0][mine]
     dual = np.abs(gz + np.einsum("kji,kj->ki", J, y)).max(axis=1)
-    hz = np.where(z > 0.0, h * z, 0.0).sum(axis=1)
+    hz = np.where(z > 0.0, h0 * z, 0.0).sum(axis=1)  # h0: a free side (∞) has z = 0
     cx = np.einsum("ki,ki->k", c, x)
     f = 0.5 * np.einsum("ki,ki->k", x, Wx) + cx
     gap = np.abs(2.0 * f - cx + np.einsum("ki,ki->k", rdd, y) + hz)
@@ -375,7 +375,9 @@ def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions
     """
     if rec.rdd is None or rec.bias is None or rec.jacobian is None or len(rec.t) == 0:
         return None
-    bounded = bool(np.all(np.isfinite(rec.lower)))
+    # A joint without limits (a continuous joint: ±∞) leaves the other joints' bounds in:
+    # its sides are free rows (`batch_inequalities`).
+    bounded = bool(np.isfinite(rec.lower).any() or np.isfinite(rec.upper).any())
     return step_conditions(
         rec.qdd,
         rec.inertia,

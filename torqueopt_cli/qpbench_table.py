@@ -103,8 +103,8 @@ def tables(export: Path, csv: Path, paths: list[Path]) -> str:
     side["runs ok"] = side["runs ok"].fillna("—")
     cols = {s: s.replace("_accuracy", "") for s in success.columns}
     out = [
-        f"*qpbenchmark {_version()} on {problems} step QPs (every {info.get('every', '?')}th "
-        f"step of each task, the states along {info.get('method', '?')}'s closed loop): "
+        f"*qpbenchmark {_version()} on {problems} step QPs (steps 0, K, 2K, … of each task, "
+        f"K = {info.get('every', '?')}; the states along {info.get('method', '?')}'s closed loop): "
         "success rate [%] per settings "
         "(found, and primal residual, dual residual and duality gap within the settings' "
         "tolerance).*",
