@@ -310,12 +310,23 @@ def _nearby_steps(problems, count=6, seed=3):
     return out
 
 
+#: The first highspy release whose cold start completes the paper's line (measured: 1.15.1
+#: and 1.16.0 stop at 0.845 s with 'Solve error', 1.16.1 runs through; docs/paper.md).
+HIGHS_COLD_START_FIXED = (1, 16, 1)
+
+
+def _highspy_version() -> tuple[int, ...]:
+    from importlib.metadata import version
+
+    return tuple(int(part) for part in version("highspy").split(".")[:3] if part.isdigit())
+
+
 @needs_highs
 def test_highs_completes_the_paper_line_its_cold_start_fails(monkeypatch):
-    """The paper's μ = 2, η = 0.8 line, first 1.2 s: HiGHS started cold at every step (as
-    before the hot start) stops with 'Solve error' on a feasible step (at 0.845 s); with hot
-    starts it runs through, θ̈ as daqp's within AGREEMENT. If the cold run ever completes,
-    HiGHS has fixed its starting point: update docs/paper.md."""
+    """The paper's μ = 2, η = 0.8 line, first 1.2 s: with hot starts HiGHS runs through,
+    θ̈ as daqp's within AGREEMENT. Started cold at every step (as before the hot start), a
+    highspy before 1.16.1 stops with 'Solve error' on a feasible step (at 0.845 s; its
+    starting point, docs/paper.md); 1.16.1 completes it cold, as close to daqp."""
     from torqueopt_cli.methods import qp
 
     res = _paper_line(1.2, ["qp:highs", "qp:daqp"])
@@ -328,9 +339,15 @@ def test_highs_completes_the_paper_line_its_cold_start_fails(monkeypatch):
     np.testing.assert_allclose(highs, daqp, atol=AGREEMENT["qp:highs"], rtol=0)
 
     monkeypatch.setattr(qp, "highs_hot_start", lambda *args, **kw: None)
-    cold = _paper_line(1.2, ["qp:highs"]).summary.iloc[0]
-    assert cold["status"] == "error" and "highs: Solve error" in cold["message"]
-    assert 0.8 < cold["failure_time_s"] < 0.9
+    cold_res = _paper_line(1.2, ["qp:highs"])
+    cold = cold_res.summary.iloc[0]
+    if _highspy_version() < HIGHS_COLD_START_FIXED:
+        assert cold["status"] == "error" and "highs: Solve error" in cold["message"]
+        assert 0.8 < cold["failure_time_s"] < 0.9
+    else:
+        assert cold["status"] == "ok", cold["message"]
+        cold_qdd = cold_res.timeseries["line_mu2_eta08", "qp:highs"][qdd].to_numpy()
+        np.testing.assert_allclose(cold_qdd, daqp, atol=AGREEMENT["qp:highs"], rtol=0)
 
 
 @needs_highs
