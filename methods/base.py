@@ -103,6 +103,12 @@ class StepSolution:
         iterations: Solver iterations, or linear pieces for the dual network.
         residual: Method-specific residual (e.g. the network's ‖P(y) − y‖).
         state: Method state to record in the time series (e.g. dual variables u).
+        multipliers: The step's KKT multipliers, for a method with `records_multipliers`:
+            [z_box (n), y (m), z_rows (p)] with Wθ̈ + c + Jᵀy + z_box + Aᵀz_rows = 0 at an
+            exact solution, z_box and z_rows > 0 at an upper side and < 0 at a lower one
+            (qpsolvers' signs; z_box zeros without a box, no z_rows without rows). The
+            optimality conditions (`torqueopt_cli.optimality`) measure θ̈ with them. (The
+            order is daqp's, whose λ is then recorded as it comes.)
     """
 
     qdd: np.ndarray
@@ -110,6 +116,7 @@ class StepSolution:
     iterations: int = 0
     residual: float = 0.0
     state: np.ndarray | None = None
+    multipliers: np.ndarray | None = None
 
 
 def _no_sync(*_args) -> None:
@@ -190,6 +197,10 @@ class Method(ABC):
     #: the run's criterion (`criteria`) applies to it; False: it has its own law (the
     #: closed forms) and ignores the criterion (`list` says so). A plug-in opts in.
     follows_criterion: ClassVar[bool] = False
+    #: True when `solve` returns the step's KKT multipliers (`StepSolution.multipliers`):
+    #: the loop records them and the optimality conditions use them instead of recovering
+    #: the best ones for θ̈ (the QP backends' own duals).
+    records_multipliers: ClassVar[bool] = False
     #: True when the method honours the joint-acceleration bounds ("bounds" in
     #: `constraints`; a subclass may set either, the other follows).
     uses_bounds: ClassVar[bool] = True

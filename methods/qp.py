@@ -113,6 +113,40 @@ def all_finite(lower: np.ndarray, upper: np.ndarray) -> bool:
     return math.isfinite(sum(lower.tolist()) + sum(upper.tolist()))
 
 
+def rows_from_sides(problem: StepProblem, z_sides: np.ndarray) -> np.ndarray:
+    """The rows' multipliers z_rows (p,) from those of their finite sides in `row_sides`'
+    order (z ≥ 0 on Gθ̈ ≤ h): + at an upper side, − at a lower one (qpsolvers' signs)."""
+    lower, upper = row_bounds(problem)
+    p = lower.shape[0]
+    if all_finite(lower, upper):  # G = [R; −R]
+        return z_sides[:p] - z_sides[p:]
+    up, lo = np.isfinite(upper), np.isfinite(lower)
+    z = np.zeros(p)
+    z[up] = z_sides[: int(up.sum())]
+    z[lo] -= z_sides[int(up.sum()) :]
+    return z
+
+
+def kkt_multipliers(problem: StepProblem, y, z_box=None, z_rows=None) -> np.ndarray:
+    """`StepSolution.multipliers` [z_box, y, z_rows] of one step (z_box zeros without a
+    box, z_rows only on a step with rows), in qpsolvers' signs. One array filled by slices
+    (it runs at every step of the backends whose duals come in another order)."""
+    m, n = problem.jacobian.shape
+    p = problem.rows.shape[0] if problem.has_rows else 0
+    out = np.empty(n + m + p)
+    out[n : n + m] = y
+    if z_box is None:
+        out[:n] = 0.0
+    else:
+        out[:n] = z_box
+    if p:
+        if z_rows is None:
+            out[n + m :] = 0.0
+        else:
+            out[n + m :] = z_rows
+    return out
+
+
 def constraints_feasible(problem: StepProblem) -> bool:
     """Whether {θ̈ : Jθ̈ = r̈_d, ξ⁻ ≤ θ̈ ≤ ξ⁺, l ≤ Aθ̈ ≤ u} is non-empty.
 
@@ -182,6 +216,7 @@ class DirectQP(Method):
     description = "direct QP of (9)"
     constraints = frozenset({"bounds", "rows"})
     follows_criterion = True
+    records_multipliers = True
 
     @classmethod
     def resolved_settings(cls, settings: MethodSettings) -> dict[str, Any]:
@@ -275,8 +310,22 @@ class DirectQP(Method):
             )
         if commit:
             self._x0 = sol.x
-        state = None if sol.y is None else np.asarray(sol.y, dtype=float)
-        return StepSolution(np.asarray(sol.x, dtype=float), elapsed, state=state)
+        return StepSolution(
+            np.asarray(sol.x, dtype=float), elapsed, multipliers=_generic_multipliers(problem, sol)
+        )
+
+
+def _generic_multipliers(problem: StepProblem, sol: qpsolvers.Solution) -> np.ndarray | None:
+    """qpsolvers' duals of a step as `StepSolution.multipliers` (None where it gave none)."""
+    if sol.y is None or len(sol.y) != problem.m:
+        return None
+    z_box = sol.z_box if sol.z_box is not None and len(sol.z_box) == problem.n else None
+    z_rows = None
+    if problem.has_rows:
+        if sol.z is None:
+            return None
+        z_rows = rows_from_sides(problem, np.asarray(sol.z, dtype=float))
+    return kkt_multipliers(problem, sol.y, z_box, z_rows)
 
 
 def _found(sol: qpsolvers.Solution) -> bool:
@@ -368,8 +417,13 @@ class _DaqpNative:
         if exitflag < 1:
             status = Status.INFEASIBLE if exitflag in (-1, -2) else Status.ERROR
             raise StepFailure(status, f"daqp exit flag {exitflag}")
-        # The multipliers are not recorded (state_size is 0 for the QP variants).
-        return StepSolution(x, elapsed, iterations=int(info["iterations"]))
+        # λ in daqp's order: the box (when there is one), J's rows, the general rows; with
+        # a box that is the multipliers' order (`StepSolution`), recorded as it comes.
+        lam = info["lam"]
+        mult = (
+            lam if p.lower is not None else kkt_multipliers(p, lam[: self.m], None, lam[self.m :])
+        )
+        return StepSolution(x, elapsed, iterations=int(info["iterations"]), multipliers=mult)
 
 
 class _ProxqpNative:
@@ -442,8 +496,10 @@ class _ProxqpNative:
             self.ready = False  # the next step starts from a fresh setup
             raise StepFailure(status, f"proxqp: {info.status.name}")
         res = qp.results
-        return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter),
-                            state=np.concatenate([res.y, res.z]))  # fmt: skip
+        # z: the general rows' multipliers, then the box's (proxsuite's order).
+        k = key[1]
+        mult = kkt_multipliers(p, res.y, res.z[k:] if box else None, res.z[:k])
+        return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter), multipliers=mult)
 
 
 class _SparseNative:
@@ -507,8 +563,13 @@ class _SparseNative:
             if k:
                 self.values[m : m + k] = rows[0]
             self._update(p, self.values.T.ravel(), rows)
-        x, iterations = self._run()
-        return StepSolution(x, time.perf_counter_ns() - start, iterations=iterations)
+        x, iterations, duals = self._run()
+        elapsed = time.perf_counter_ns() - start
+        return StepSolution(x, elapsed, iterations=iterations, multipliers=self._kkt(p, duals, k))
+
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+        """`StepSolution.multipliers` from the backend's duals of the rows [J; D; box]."""
+        raise NotImplementedError
 
 
 class _OsqpNative(_SparseNative):
@@ -553,7 +614,12 @@ class _OsqpNative(_SparseNative):
             raise StepFailure(
                 Status.INFEASIBLE if infeasible else Status.ERROR, f"osqp: {res.info.status}"
             )
-        return np.array(res.x), int(res.info.iter)
+        return np.array(res.x), int(res.info.iter), res.y
+
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+        m = self.m  # y of [J; rows; I], + at an upper side (qpsolvers' signs)
+        z_box = duals[m + k :] if p.lower is not None else None
+        return kkt_multipliers(p, duals[:m], z_box, duals[m : m + k])
 
 
 class _ClarabelNative(_SparseNative):
@@ -601,7 +667,17 @@ class _ClarabelNative(_SparseNative):
             self.solver = None
             kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
             raise StepFailure(kind, f"clarabel: {status}")
-        return np.array(sol.x), int(sol.iterations)
+        return np.array(sol.x), int(sol.iterations), np.asarray(sol.z)
+
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+        # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,
+        # the sides' and the box's (θ̈ ≤ ξ⁺, −θ̈ ≤ −ξ⁻) are + at an upper side.
+        m, n = self.m, self.n
+        z_rows = rows_from_sides(p, duals[m : m + k]) if p.has_rows else None
+        z_box = None
+        if p.lower is not None:
+            z_box = duals[m + k : m + k + n] - duals[m + k + n :]
+        return kkt_multipliers(p, duals[:m], z_box, z_rows)
 
 
 class _QuadprogNative:
@@ -676,11 +752,31 @@ class _QuadprogNative:
             C[:, :m] = p.jacobian.T
         start = time.perf_counter_ns()
         try:  # min ½xᵀGx − aᵀx s.t. Cᵀx ≥ b, the first m rows equalities
-            x, _, _, iterations, _, _ = self._solve(p.W, -p.c, C, bvec, m)
+            x, _, _, iterations, lam, _ = self._solve(p.W, -p.c, C, bvec, m)
         except ValueError as exc:
             status = Status.INFEASIBLE if "inconsistent" in str(exc) else Status.ERROR
             raise StepFailure(status, f"quadprog: {exc}") from exc
-        return StepSolution(x, time.perf_counter_ns() - start, iterations=int(iterations[0]))
+        elapsed = time.perf_counter_ns() - start
+        return StepSolution(x, elapsed, iterations=int(iterations[0]),
+                            multipliers=self._kkt(p, lam))  # fmt: skip
+
+    def _kkt(self, p: StepProblem, lam: np.ndarray) -> np.ndarray:
+        """Multipliers from quadprog's λ (Wθ̈ + c = Cλ, λ ≥ 0 on the inequalities): y = −λ
+        on J's columns; the box's columns I (θ̈ ≥ ξ⁻) and −I (−θ̈ ≥ −ξ⁺) give
+        z_box = λ₋ᵢ − λᵢ; the rows' columns −G (−Gθ̈ ≥ −h) give z ≥ 0 on their sides."""
+        n, m = self.n, self.m
+        nb = 2 * n if p.lower is not None else 0
+        z_box = lam[m + n : m + nb] - lam[m : m + n] if nb else None
+        z_rows = None
+        if p.has_rows:
+            sides = lam[m + nb :]
+            lower, upper = row_bounds(p)
+            if all_finite(lower, upper):  # columns −R (upper sides), then R (lower sides)
+                q = sides.shape[0] // 2
+                z_rows = sides[:q] - sides[q:]
+            else:
+                z_rows = rows_from_sides(p, sides)
+        return kkt_multipliers(p, -lam[:m], z_box, z_rows)
 
 
 class _PiqpNative:
@@ -736,7 +832,10 @@ class _PiqpNative:
             kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
-        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter))
+        z_box = res.z_bu - res.z_bl if box else None
+        z_rows = res.z_u - res.z_l if rows[0] is not None else None
+        mult = kkt_multipliers(p, res.y, z_box, z_rows)
+        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter), multipliers=mult)
 
 
 _highs_banner_done = False
@@ -993,11 +1092,16 @@ class _HighsNative:
             self.hot_steps += 1
         else:
             self.cold_steps += 1
-        x = np.array(h.getSolution().col_value)
+        solution = h.getSolution()
+        x = np.array(solution.col_value)
         self.warm = (x, h.getBasis())
+        # HiGHS's duals have the opposite sign (qpsolvers negates them too).
+        row_dual, m = np.array(solution.row_dual), self.m
+        z_box = -np.array(solution.col_dual) if box else None
+        mult = kkt_multipliers(p, -row_dual[:m], z_box, -row_dual[m:])
         # one value, not the whole HighsInfo copied (~25 µs)
         iterations = int(h.getInfoValue("qp_iteration_count")[1])
-        return StepSolution(x, elapsed, iterations=iterations)
+        return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)
 
 
 #: Backends with a native fast path.

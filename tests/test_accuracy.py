@@ -236,6 +236,15 @@ def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
     assert not any("failed: " in line or "nan" in line for line in err), err
     named = [line.strip() for line in err if line.strip().startswith("inaccurate: ")]
     assert len(named) == 1 and named[0].startswith("inaccurate: line / loose: high_accuracy")
+    # The metadata and the API's results object count them apart too.
+    import json
+
+    from torqueopt_cli.api import load_results
+
+    meta = json.loads((tmp_path / "out" / "metadata.json").read_text())
+    assert (meta["cases"], meta["failed"], meta["inaccurate"]) == (2, 0, 1)
+    assert repr(load_results(tmp_path / "out")).endswith("2 runs, 0 failed, 1 inaccurate, "
+                                                         f"{tmp_path / 'out'})")  # fmt: skip
 
 
 def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):

@@ -66,6 +66,10 @@ def test_export_round_trip(exported):
     out, _ = exported
     manifest = pd.read_csv(out / "manifest.csv")
     assert len(manifest) == 2 * 5  # steps 0, 50, 100, 150, 200 of each scenario
+    from torqueopt_cli.qp_export import MANIFEST_COLUMNS
+
+    assert list(manifest.columns) == list(MANIFEST_COLUMNS)
+    assert not manifest.isna().all().any()  # every declared column filled by manifest_row
     solver = next(s for s in ("quadprog", "piqp", "clarabel") if s in qpsolvers.available_solvers)
     for row in manifest.itertuples():
         problem = qpsolvers.Problem.load(str(out / "problems" / f"{row.problem}.npz"))
@@ -232,3 +236,24 @@ def test_export_from_a_results_directory(exported, tmp_path):
             np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
     result = runner.invoke(app, ["export-qps", str(tmp_path), "--out", str(tmp_path / "x")])
     one_error_line(result, "config.toml")
+
+
+def test_an_export_of_no_problem_has_a_manifest_with_its_header(tmp_path):
+    """Torque limits no θ̈ can meet at the first step: the run is infeasible there, nothing
+    is exported, and manifest.csv still has its columns (pandas reads it as empty)."""
+    from torqueopt_cli.qp_export import MANIFEST_COLUMNS
+
+    config = tmp_path / "none.toml"
+    config.write_text(
+        'name = "none"\n[simulation]\ndt = 0.05\nduration = 0.1\n'
+        "[torque_limits]\nenabled = true\nmax = [0.01, 0.01, 0.01, 0.01, 0.01, 0.01]\n"
+        '[[scenarios]]\nname = "line"\ntrajectory = { kind = "line", length = 0.01 }\n'
+        '[[methods]]\nname = "qp:daqp"\n'
+    )
+    out = tmp_path / "set"
+    result = runner.invoke(app, ["export-qps", str(config), "--out", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    manifest = pd.read_csv(out / "manifest.csv")
+    assert list(manifest.columns) == list(MANIFEST_COLUMNS) and manifest.empty
+    runs = pd.read_csv(out / "runs.csv")
+    assert runs.loc[0, "status"] == "infeasible" and runs.loc[0, "exported"] == 0

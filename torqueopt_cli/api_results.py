@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .exceptions import ResultsError
+from .exceptions import ResultsError, failed_count, inaccurate_count
 from .paths import reading
 from .results import (
     EVENT_COLUMNS,
@@ -132,8 +132,10 @@ class Results:
 
     def __repr__(self) -> str:
         where = str(self.path) if self.path is not None else "in memory"
-        failed = int((self.summary["status"] != "ok").sum())
-        return f"Results({self.name!r}: {len(self.summary)} runs, {failed} failed, {where})"
+        status = self.summary["status"]
+        failed, inaccurate = failed_count(status), inaccurate_count(status)
+        extra = f", {inaccurate} inaccurate" if inaccurate else ""
+        return f"Results({self.name!r}: {len(self.summary)} runs, {failed} failed{extra}, {where})"
 
 
 def load_results(path: str | Path) -> Results:

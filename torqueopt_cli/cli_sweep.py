@@ -26,7 +26,7 @@ from . import interrupts
 from .cli import app, err, guarded, max_memory_option, out
 from .cli_help import HelpCommand
 from .columns import REPORT
-from .exceptions import ConfigError
+from .exceptions import ConfigError, failed_count
 from .figure_options import (
     PLOT_FORMATS,
     color_option,
@@ -216,7 +216,7 @@ def sweep(
         def on_result(result: dict) -> None:
             store.write_case(by_id[result["case_id"]], result)
             counts["done"] += 1
-            counts["failed"] += result["row"]["status"] != "ok"
+            counts["failed"] += failed_count([result["row"]["status"]])
             progress.update(
                 task,
                 advance=1,

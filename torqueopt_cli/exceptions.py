@@ -32,6 +32,21 @@ class Status(StrEnum):
     INACCURATE = "inaccurate"
 
 
+#: The statuses of runs that ran the whole task (`failed_count` counts the others).
+COMPLETED = (Status.OK, Status.INACCURATE)
+
+
+def failed_count(statuses) -> int:
+    """Runs that failed among `statuses` (a pandas Series or an iterable of statuses): not
+    ``ok`` and not ``inaccurate`` (which ran the whole task, and is counted apart)."""
+    return sum(1 for s in statuses if s not in COMPLETED)
+
+
+def inaccurate_count(statuses) -> int:
+    """Runs among `statuses` that are ``inaccurate``."""
+    return sum(1 for s in statuses if s == Status.INACCURATE)
+
+
 class TorqueoptError(Exception):
     """Base class of every error raised on purpose by torqueopt."""
 

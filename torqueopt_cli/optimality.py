@@ -22,8 +22,9 @@ test — with y eliminated through an orthonormal basis of J's null space
 (`scipy.optimize.nnls`); so the numbers mean the same for every method, QP backend or
 network or closed form.
 
-A method whose recorded state holds its own multipliers (`Method.state_multipliers`:
-the dual network's u) is measured with them instead, on runs without torque rows.
+A method with its own multipliers is measured with them instead: the QP backends' duals,
+recorded at every step (`Method.records_multipliers`, torque rows included), and the dual
+network's u from its recorded state (`Method.state_multipliers`, runs without torque rows).
 
 The reference x* is the exact closed form of the equality-constrained QP on every step
 where it meets the bounds and rows (it is then the QP's solution), and else a QP solved
@@ -240,9 +241,10 @@ def step_conditions(
         q, qd: θ [rad] and θ̇ [rad/s] per step (N, n) (for `cost`).
         reference_steps: At most this many QP references per run (see the module).
         active_rtol: A constraint with slack ≤ active_rtol·(1 + |h|) may get a multiplier.
-        multipliers: The method's own (y (N, m), z_box (N, n)) (`Method.state_multipliers`),
-            used on the steps where they are finite, without torque rows only (None: the
-            best multipliers are recovered on every step).
+        multipliers: The method's own (y (N, m), z_box (N, n), z_rows (N, p) or None)
+            (`split_multipliers`, `Method.state_multipliers`), used on the steps where
+            they are finite (and, with torque rows, only with z_rows); None: the best
+            multipliers are recovered on every step.
     """
     N = qdd.shape[0]
     primal, dual, gap, f = np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N)
@@ -269,8 +271,12 @@ def step_conditions(
     for start in range(0, N, CHUNK):
         sl = slice(start, min(start + CHUNK, N))
         W, c, G, h = problem(sl)
-        own = None if multipliers is None else (multipliers[0][sl], multipliers[1][sl])
-        p, d, g, fk, e, o = _chunk(qdd[sl], W, c, J[sl], rdd[sl], G, h, active_rtol, own)
+        own = None
+        if multipliers is not None and (torque_rows is None or multipliers[2] is not None):
+            zr = None if torque_rows is None else multipliers[2][sl]
+            own = (multipliers[0][sl], multipliers[1][sl], zr)
+        box = lower is not None
+        p, d, g, fk, e, o = _chunk(qdd[sl], W, c, J[sl], rdd[sl], G, h, active_rtol, own, box)
         primal[sl], dual[sl], gap[sl], f[sl], err[sl], ok[sl] = p, d, g, fk, e, o
     # Cost error where the closed form leaves a bound or row: a QP reference (every K-th).
     constrained = np.flatnonzero(~ok)
@@ -290,14 +296,15 @@ def step_conditions(
 CHUNK = CONDITIONS_CHUNK
 
 
-def _chunk(x, W, c, J, rdd, G, h, active_rtol, own=None):
+def _chunk(x, W, c, J, rdd, G, h, active_rtol, own=None, box=True):
     """The conditions of a batch of steps: (primal, dual, gap, f(θ̈), cost error against the
     closed form (NaN where it is not feasible), whether it is feasible), each (K,); `own`:
-    the method's (y, z_box) for these steps, or None."""
-    m, n = J.shape[1], x.shape[1]
+    the method's (y, z_box, z_rows or None) for these steps, or None; `box`: G's first 2n
+    rows are the box's (`batch_inequalities`), the rest the torque rows'."""
+    m = J.shape[1]
     mine = np.zeros(x.shape[0], dtype=bool)
     if own is not None:
-        mine = np.isfinite(own[0]).all(axis=1) & np.isfinite(own[1]).all(axis=1)
+        mine = np.all([np.isfinite(v).all(axis=1) for v in own if v is not None], axis=0)
     eq = np.abs(np.einsum("kij,kj->ki", J, x) - rdd).max(axis=1, initial=0.0)
     slack = h - np.einsum("kij,kj->ki", G, x)
     primal = np.maximum(eq, np.max(-slack, axis=1, initial=0.0)) + 0.0  # no −0
@@ -314,11 +321,16 @@ def _chunk(x, W, c, J, rdd, G, h, active_rtol, own=None):
         GA = G[k][active[k]]
         z[k, active[k]] = _nnls_z(Q2[k], g[k], GA, slack[k][active[k]])
     if mine.any():  # z_box > 0 at an upper bound: G = [−I; I] gives z = ([−z_box]⁺, [z_box]⁺)
-        zb = own[1][mine]
-        if G.shape[1] == 2 * n:
-            z[mine] = np.concatenate([np.maximum(-zb, 0.0), np.maximum(zb, 0.0)], axis=1)
+        parts = [own[1][mine]] if box else []
+        parts += [] if own[2] is None else [own[2][mine]]  # the rows' (−A; A) likewise
+        z[mine] = np.concatenate(
+            [side for v in parts for side in (np.maximum(-v, 0.0), np.maximum(v, 0.0))]
+            or [np.zeros((int(mine.sum()), 0))],
+            axis=1,
+        )
+        z[mine] = np.where(np.isfinite(h[mine]), z[mine], 0.0)  # a free side has none
     gz = g + np.einsum("kji,kj->ki", G, z)
-    if mine.any() and G.shape[1] != 2 * n:  # no box: the joint multipliers should vanish
+    if mine.any() and not box:  # no box: the joint multipliers should vanish
         gz[mine] += own[1][mine]
     y = -np.linalg.solve(R1, np.einsum("kji,kj->ki", Q1, gz)[..., None])[..., 0]
     if mine.any():
@@ -346,6 +358,15 @@ def _closed_form(W, c, J, rdd) -> np.ndarray:
     return np.linalg.solve(K, rhs)[:, :n, 0]
 
 
+def split_multipliers(
+    M: np.ndarray, n: int, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The recorded multipliers (`RunRecord.multipliers`, rows [z_box, y, z_rows]) as
+    (y (N, m), z_box (N, n), z_rows (N, p) or None without rows)."""
+    zb, y, zr = M[:, :n], M[:, n : n + m], M[:, m + n :]
+    return y, zb, zr if zr.shape[1] else None
+
+
 def condition_summary(cond: StepConditions | None) -> dict[str, float]:
     """Max and median of each condition over a run (the summary's columns; NaN without)."""
     out = {}
@@ -370,8 +391,8 @@ def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions
         rec: The run's `simulation.RunRecord`.
         physical: The run's `limits.PhysicalLimits` (its torque rows where they are on).
         criterion: The run's `criteria.Criterion`.
-        multipliers: The method's own (y, z_box) per step (`Method.state_multipliers`), or
-            None; not used with torque rows (the rows' multipliers are not recorded).
+        multipliers: The method's own (y, z_box[, z_rows]) per step (`split_multipliers`,
+            `Method.state_multipliers`), or None; with torque rows used only with z_rows.
     """
     if rec.rdd is None or rec.bias is None or rec.jacobian is None or len(rec.t) == 0:
         return None
@@ -390,8 +411,13 @@ def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions
         cost=None if criterion.is_paper else criterion.cost,
         q=rec.q,
         qd=rec.qd,
-        multipliers=None if physical.torque_on else multipliers,
+        multipliers=None if multipliers is None else (*multipliers[:2], _rows_of(multipliers)),
     )
+
+
+def _rows_of(multipliers: tuple) -> np.ndarray | None:
+    """z_rows of a (y, z_box[, z_rows]) tuple (None where the method gives none)."""
+    return multipliers[2] if len(multipliers) > 2 else None
 
 
 def judged(summary: dict[str, float], profile: str | None) -> str | None:

@@ -371,6 +371,14 @@ def export_plan(plan, every: int, label: str | None = None,
     return exported, runs
 
 
+#: The columns of ``manifest.csv`` (`manifest_row`'s keys), written also when no problem was
+#: exported (every run failed before its first step), so the file always has its header.
+MANIFEST_COLUMNS = (
+    "problem", "scenario", "step", "t_s", "n", "m", "bounds", "rows", "active_bounds",
+    "active_rows", "reference", "cost", "primal_residual", "dual_residual", "duality_gap",
+)  # fmt: skip
+
+
 def manifest_row(e: Exported) -> dict:
     """One line of ``manifest.csv``: the problem, where it came from, its reference."""
     qp, sol = e.problem, e.solution
@@ -415,7 +423,8 @@ def write_export(stage: Path, exported: list[Exported], runs: list[dict], config
                  z_box=s.z_box if s.z_box is not None else none,
                  cost=np.array(_cost(e.problem, s.x))),
         )  # fmt: skip
-    write_csv(stage / "manifest.csv", pd.DataFrame([manifest_row(e) for e in exported]))
+    rows = [manifest_row(e) for e in exported]
+    write_csv(stage / "manifest.csv", pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS)))
     write_csv(stage / "runs.csv", pd.DataFrame(runs))
     atomic_write_text(stage / TEST_SET_MODULE, TEST_SET_SOURCE)
     atomic_write_text(stage / "config.toml", tomli_w.dumps(config))

@@ -70,7 +70,7 @@ EVENT_SIDES = ("lower", "upper")
 SWEEP_TEXT_COLUMNS = ("case_id", "task_kind")
 #: Fields of ``metadata.json`` that torqueopt writes and reads: their JSON types and
 #: meaning (docs/results.md). Absent fields are accepted: results of earlier versions
-#: may lack some; a sweep's has ``sweep``, a run's ``config_path`` … ``failed``.
+#: may lack some; a sweep's has ``sweep``, a run's ``config_path`` … ``inaccurate``.
 METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "schema_version": ((int,), "version of the results schema (`SCHEMA_VERSION`; absent: 1)"),
     "created": ((str,), "when the results were made, ISO 8601 in UTC"),
@@ -89,7 +89,10 @@ METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "robot": ((str,), "the robot's name"),
     "inputs": ((dict,), "SHA-256 of every file the runs read (a URDF), by path"),
     "cases": ((int,), "runs (scenario × method)"),
-    "failed": ((int,), "runs whose status is not ok"),
+    "failed": ((int,), "runs that failed: status neither ok nor inaccurate (before "
+               "2026-12-21 inaccurate runs were counted here too)"),
+    "inaccurate": ((int,), "runs whose status is inaccurate (the whole task ran; absent "
+                   "in results written before it was counted apart)"),
     "sweep": ((dict,), "a sweep's grid and seed (`torqueopt sweep` only)"),
     "export": ((dict,), "an export's step interval, method and problem count "
                "(`torqueopt export-qps` only)"),

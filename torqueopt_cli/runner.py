@@ -25,13 +25,13 @@ from .build import (
 )
 from .config import LoadedConfig, Scenario, parse_config
 from .criteria import Criterion, resolve
-from .exceptions import ConfigError, Status
+from .exceptions import ConfigError, Status, failed_count, inaccurate_count
 from .interrupts import stop_pool, worker_init, workers_starting
 from .limits import PhysicalLimits, physical_limits
 from .methods import StepProblem
 from .methods.accuracy import PROFILES
 from .metrics import critical_events, summarize
-from .optimality import condition_summary, judged, run_conditions
+from .optimality import condition_summary, judged, run_conditions, split_multipliers
 from .outdir import staging_dir
 from .plant import build_plant
 from .results import (
@@ -249,7 +249,9 @@ def conditions_of(plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord):
         return None
     n, m = plan.robot.n, plan.robot.m
     own = None
-    if rec.state is not None and len(rec.t):
+    if rec.multipliers is not None and len(rec.t):  # the method's own, as it solved
+        own = split_multipliers(rec.multipliers, n, m)
+    elif rec.state is not None and len(rec.t):
         try:
             own = spec.cls.state_multipliers(rec.state, n, m)
         except Exception:  # a plug-in's bug: its multipliers are recovered instead
@@ -481,7 +483,11 @@ def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
     except Exception:  # a plug-in's bug: its run records no state (simulate)
         k_state = 0
     rk4 = sc.simulation.integrator == "rk4"
-    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled, sc.plant.enabled)
+    k_mult = 0
+    if getattr(spec.cls, "records_multipliers", False) and not sc.plant.enabled:
+        rows = "rows" in spec.cls.constraints and plan.limits_of(sc).torque_on
+        k_mult = m + n + (n if rows else 0)  # as `simulation.loop.multiplier_size`
+    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled, sc.plant.enabled, k_mult)
 
 
 def case_bytes(
@@ -731,7 +737,8 @@ def run_metadata(plan: Plan, inputs: dict[str, str], summary: pd.DataFrame) -> d
             "robot": plan.robot.name,
             "inputs": inputs,
             "cases": len(summary),
-            "failed": int((summary["status"] != "ok").sum()),
+            "failed": failed_count(summary["status"]),
+            "inaccurate": inaccurate_count(summary["status"]),
         },
     )
 

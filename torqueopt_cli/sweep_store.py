@@ -31,7 +31,7 @@ import pandas as pd
 import tomli_w
 
 from . import columns
-from .exceptions import ConfigError, ResultsError
+from .exceptions import ConfigError, ResultsError, failed_count, inaccurate_count
 from .outdir import (
     MARKER,
     check_target,
@@ -207,7 +207,8 @@ class SweepStore:
                     "param_columns": plan.param_columns,
                 },
                 "cases": len(summary),
-                "failed": int((summary["status"] != "ok").sum()),
+                "failed": failed_count(summary["status"]),
+                "inaccurate": inaccurate_count(summary["status"]),
                 **extra,
             },
         )

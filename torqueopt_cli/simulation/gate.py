@@ -190,12 +190,16 @@ class Gate:
             the step's rows (default: `formulas`, as Python).
     """
 
-    __slots__ = ("f", "k_state", "n", "solve", "t_solved", "who")
+    __slots__ = ("f", "k_mult", "k_state", "multipliers", "n", "solve", "t_solved", "who")
 
-    def __init__(self, method: Method, n: int, k_state: int, who: str, f=None):
+    def __init__(self, method: Method, n: int, k_state: int, who: str, f=None, k_mult: int = 0):
         self.solve, self.n, self.k_state, self.who = method.solve, n, k_state, who
         self.f = f  # the loop's formulas, for the row check (None: Python)
         self.t_solved = 0
+        #: The last solution's multipliers (`StepSolution.multipliers`) when the run records
+        #: k_mult of them, else None; ones of another size or type are not recorded (the
+        #: optimality conditions then recover the best multipliers for that step).
+        self.k_mult, self.multipliers = k_mult, None
 
     def __call__(self, problem: StepProblem, commit: bool, finite: bool = True,
                  rows: bool = True) -> Checked:  # fmt: skip
@@ -216,6 +220,13 @@ class Gate:
             ) from exc
         self.t_solved = _clock()
         checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
+        if self.k_mult:
+            mult = sol.multipliers
+            self.multipliers = (
+                mult
+                if type(mult) is np.ndarray and mult.dtype == _F64 and mult.shape == (self.k_mult,)
+                else None
+            )
         if rows and problem.has_rows:  # a θ̈ outside the constraints of an infeasible step
             failure = self.row_failure(problem, checked[0])
             if failure is not None:

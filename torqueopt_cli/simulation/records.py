@@ -29,6 +29,9 @@ class RunRecord:
         lower, upper: ξ± at each step [rad/s²] (NaN when limits are off).
         solve_time_ns, iterations, residual: The method's per-step diagnostics.
         state: Method state (e.g. dual variables u), (len, k), or None.
+        multipliers: The method's own KKT multipliers per step (`StepSolution.multipliers`:
+            [z_box, y, z_rows]), (len, n + m + p), NaN on a step without them; None for a
+            method that does not record them (`Method.records_multipliers`).
         status: ``ok`` or the failure status; `failure_time`, `message` describe it.
         wall_time: Wall-clock time of the whole loop in [s].
         compiled_steps: Steps run by the compiled stepper; the rest ran on the Python path.
@@ -69,6 +72,7 @@ class RunRecord:
     tau_applied: np.ndarray | None = None
     rdd: np.ndarray | None = None
     bias: np.ndarray | None = None
+    multipliers: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -117,9 +121,10 @@ class Recorder:
         m: Task dimension (3: position, 6: pose).
         N: Steps + 1.
         k_state: Length of the method's recorded state (0: none).
+        k_mult: Length of the method's recorded multipliers (0: none).
     """
 
-    def __init__(self, n: int, m: int, N: int, k_state: int):
+    def __init__(self, n: int, m: int, N: int, k_state: int, k_mult: int = 0):
         self.X = np.empty((N, 2 * n))  # X[k] = [θ; θ̇] at t_k
         self.QDD = np.empty((N, n))
         self.HH, self.BB = np.empty((N, n, n)), np.empty((N, n))
@@ -132,6 +137,8 @@ class Recorder:
         self.state = np.full((N, k_state), np.nan) if k_state else None
         #: The state records as the kernels take them (no columns when there is no state).
         self.STATE = self.state if self.state is not None else np.zeros((N, 0))
+        self.k_mult = k_mult
+        self.MULT = np.full((N, k_mult), np.nan) if k_mult else None
         #: With a plant (`with_plant`): commanded and applied τ, the plant's θ̈.
         self.TAU = self.TAU_APPLIED = self.QDD_PLANT = None
 
@@ -210,6 +217,7 @@ class Recorder:
             iterations=self.ITERS[:L],
             residual=self.RESID[:L],
             state=None if self.state is None else self.state[:L],
+            multipliers=None if self.MULT is None or self.TAU is not None else self.MULT[:L],
             dt=data.dt,
             jacobian=JJ,
             tau_applied=tau_applied,

@@ -26,6 +26,7 @@ class RunSize:
         rk4: The rk4 integrator (the path at the half steps is kept too).
         limits: Joint limits on (ξ± columns in the time series).
         plant: A torque-level plant (commanded and applied τ, the plant's θ̈ recorded).
+        multipliers: Recorded KKT multipliers per step (`loop.multiplier_size`).
     """
 
     n: int
@@ -35,6 +36,7 @@ class RunSize:
     rk4: bool = False
     limits: bool = True
     plant: bool = False
+    multipliers: int = 0
 
     def floats_per_step(self) -> int:
         """8-byte values per record row that `simulate` and the metrics hold at their peak.
@@ -58,6 +60,7 @@ class RunSize:
             + (9 if pose else 0)  # a pose task: the tip rotations
             + 3  # solve time, iterations, residual
             + self.state
+            + self.multipliers
             + 1  # distance of the desired point from the base
         )
         if self.plant:

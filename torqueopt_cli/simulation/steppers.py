@@ -172,7 +172,7 @@ class PythonStepper:
         self.f = f
         self.robot_terms = robot.terms
         # The method's solve through the gate: a checked (θ̈, ns, iterations, residual, state).
-        self.solve = Gate(method, data.n, rec.k_state, who, f)
+        self.solve = Gate(method, data.n, rec.k_state, who, f, rec.k_mult)
         self.data, self.rec, self.profile = data, rec, profile
         n, m = data.n, data.m
         self._no_err = np.zeros(m)
@@ -249,6 +249,8 @@ class PythonStepper:
         qdd = sol[0]
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
+        if rec.MULT is not None and self.solve.multipliers is not None:
+            rec.MULT[k] = self.solve.multipliers
         if d.euler or k == d.steps:
             code = self.f.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
         elif not self.f.finite(qdd):
@@ -352,6 +354,8 @@ class HybridStepper(PythonStepper):
             raise stop_of(nonfinite_failure(qdd, prob, gate.who), d.t_list[k], k - 1) from None
         if state is not None and rec.state is not None:
             rec.state[k, : len(state)] = state
+        if rec.MULT is not None and gate.multipliers is not None:
+            rec.MULT[k] = gate.multipliers
         if prof is not None:
             prof[k, 4] = _clock()
         self.steps += not self.off
