@@ -257,3 +257,23 @@ def test_an_export_of_no_problem_has_a_manifest_with_its_header(tmp_path):
     assert list(manifest.columns) == list(MANIFEST_COLUMNS) and manifest.empty
     runs = pd.read_csv(out / "runs.csv")
     assert runs.loc[0, "status"] == "infeasible" and runs.loc[0, "exported"] == 0
+
+
+def test_the_qpbenchmark_line_names_the_runs_own_versions(tmp_path):
+    """The README's 'qpbenchmark measured on' line comes from qpbenchmark's report beside
+    its results (the CSV records no versions), not from the machine that writes the table."""
+    from torqueopt_cli.qpbench_table import qpbenchmark_machine
+
+    csv = tmp_path / "results.csv"
+    csv.write_text("problem,solver\n")
+    assert "this machine: the run's report is not beside" in qpbenchmark_machine(csv, ["default"])
+    (tmp_path / "set.md").write_text(
+        "| CPU                | [Some CPU 9000](#cpu-info) |\n\n## Solvers\n\n"
+        "| solver   | version   |\n|:---------|:----------|\n| daqp     | 0.1.2    |\n"
+        "| highs    | 1.16.0    |\n\nAll solvers were called via "
+        "[qpsolvers](https://github.com/qpsolvers/qpsolvers) v4.13.0.\n\n## Results\n"
+    )
+    line = qpbenchmark_machine(csv, ["default"])
+    assert line.startswith(
+        "CPU: Some CPU 9000; solvers: qpsolvers 4.13.0, daqp 0.1.2, highs 1.16.0"
+    )

@@ -116,7 +116,7 @@ def tables(export: Path, csv: Path, paths: list[Path]) -> str:
         "",
         _markdown(runtime.rename(columns=cols).rename_axis("solver").reset_index(), ".2f"),
         "",
-        f"qpbenchmark measured on {current(success.columns).line()}.",
+        f"qpbenchmark measured on {qpbenchmark_machine(csv, success.columns)}.",
         "",
         "*Default settings, per backend: qpbenchmark's success rate and median time per "
         "independent problem (through qpsolvers, cold) beside torqueopt's closed loop on "
@@ -128,6 +128,29 @@ def tables(export: Path, csv: Path, paths: list[Path]) -> str:
         *[f"torqueopt measured on {m}." for m in machines],
     ]
     return "\n".join(out) + "\n"
+
+
+def qpbenchmark_machine(csv: Path, profiles) -> str:
+    """The machine and solver versions of the qpbenchmark run that wrote `csv`, from the
+    report qpbenchmark writes beside it (``*.md``: its CPU line and its table of solver
+    versions; the results CSV records neither); when there is none, this machine's, said
+    to be so."""
+    for report in sorted(Path(csv).parent.glob("*.md")):
+        text = report.read_text(encoding="utf-8", errors="replace")
+        section = text.split("## Solvers", 1)[-1].split("##", 1)[0]
+        row = r"^\|\s*([A-Za-z0-9_]+)\s*\|\s*([0-9][^|\s]*)\s*\|\s*$"
+        solvers = dict(re.findall(row, section, re.M))
+        if not solvers:
+            continue
+        cpu = re.search(r"^\|\s*CPU\s*\|\s*\[?([^\]|]+?)\]?(\(#[^)]*\))?\s*\|", text, re.M)
+        via = re.search(r"via \[qpsolvers\]\([^)]*\) v([0-9][^\s.]*(?:\.[0-9]+)*)", text)
+        names = ([f"qpsolvers {via.group(1)}"] if via else []) + [
+            f"{name} {version}" for name, version in solvers.items()
+        ]
+        return (f"CPU: {cpu.group(1).strip() if cpu else 'not in the report'}; solvers: "
+                f"{', '.join(names)} (qpbenchmark's report {report.name}); settings: "
+                f"{', '.join(profiles)}")  # fmt: skip
+    return f"{current(profiles).line()} (this machine: the run's report is not beside {csv})"
 
 
 def _version() -> str:
