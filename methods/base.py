@@ -108,7 +108,10 @@ class StepSolution:
             exact solution, z_box and z_rows > 0 at an upper side and < 0 at a lower one
             (qpsolvers' signs; z_box zeros without a box, no z_rows without rows). The
             optimality conditions (`torqueopt_cli.optimality`) measure θ̈ with them. (The
-            order is daqp's, whose λ is then recorded as it comes.)
+            order is daqp's, whose λ is then recorded as it comes.) Either the array or a
+            function of no argument returning it, which the loop calls after the solve's
+            clock has stopped, so a conversion from the backend's layout is not timed as
+            the solve; `multiplier_values` gives the array either way.
     """
 
     qdd: np.ndarray
@@ -116,7 +119,12 @@ class StepSolution:
     iterations: int = 0
     residual: float = 0.0
     state: np.ndarray | None = None
-    multipliers: np.ndarray | None = None
+    multipliers: np.ndarray | Callable[[], np.ndarray] | None = None
+
+    def multiplier_values(self) -> np.ndarray | None:
+        """`multipliers` as an array (calling it when the method handed a function)."""
+        m = self.multipliers
+        return m() if callable(m) else m
 
 
 def _no_sync(*_args) -> None:

@@ -14,6 +14,7 @@ import os
 import sys
 import time
 import warnings
+from functools import partial
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -311,21 +312,54 @@ class DirectQP(Method):
         if commit:
             self._x0 = sol.x
         return StepSolution(
-            np.asarray(sol.x, dtype=float), elapsed, multipliers=_generic_multipliers(problem, sol)
+            np.asarray(sol.x, dtype=float),
+            elapsed,
+            multipliers=partial(_generic_multipliers, problem, sol),
         )
 
 
 def _generic_multipliers(problem: StepProblem, sol: qpsolvers.Solution) -> np.ndarray | None:
-    """qpsolvers' duals of a step as `StepSolution.multipliers` (None where it gave none)."""
+    """qpsolvers' duals of a step as `StepSolution.multipliers` (None where it gave none, or
+    not all: a backend wrapper that leaves z_box or z unset gets its multipliers recovered,
+    not zeros taken for its own)."""
     if sol.y is None or len(sol.y) != problem.m:
         return None
-    z_box = sol.z_box if sol.z_box is not None and len(sol.z_box) == problem.n else None
+    z_box = None
+    if problem.lower is not None:
+        if sol.z_box is None or len(sol.z_box) != problem.n:
+            return None
+        z_box = sol.z_box
     z_rows = None
     if problem.has_rows:
-        if sol.z is None:
+        G, _ = row_sides(problem)
+        if sol.z is None or len(sol.z) != G.shape[0]:
             return None
         z_rows = rows_from_sides(problem, np.asarray(sol.z, dtype=float))
     return kkt_multipliers(problem, sol.y, z_box, z_rows)
+
+
+def _daqp_no_box(p: StepProblem, lam: np.ndarray, m: int) -> np.ndarray:
+    """daqp's λ of a step without a box ([J's rows, the general rows]) as multipliers."""
+    return kkt_multipliers(p, lam[:m], None, lam[m:])
+
+
+def _proxqp_multipliers(p: StepProblem, res, k: int, box: bool) -> np.ndarray:
+    """proxqp's y and z (the general rows' k multipliers, then the box's) as multipliers."""
+    return kkt_multipliers(p, res.y, res.z[k:] if box else None, res.z[:k])
+
+
+def _piqp_multipliers(p: StepProblem, res, box: bool, rows: bool) -> np.ndarray:
+    """piqp's y and its lower/upper z of the box and the rows as multipliers."""
+    z_box = res.z_bu - res.z_bl if box else None
+    return kkt_multipliers(p, res.y, z_box, res.z_u - res.z_l if rows else None)
+
+
+def _highs_multipliers(p: StepProblem, solution, m: int, box: bool) -> np.ndarray:
+    """HiGHS's row and column duals as multipliers: the opposite sign (qpsolvers negates
+    them too)."""
+    row_dual = np.array(solution.row_dual)
+    z_box = -np.array(solution.col_dual) if box else None
+    return kkt_multipliers(p, -row_dual[:m], z_box, -row_dual[m:])
 
 
 def _found(sol: qpsolvers.Solution) -> bool:
@@ -420,9 +454,7 @@ class _DaqpNative:
         # λ in daqp's order: the box (when there is one), J's rows, the general rows; with
         # a box that is the multipliers' order (`StepSolution`), recorded as it comes.
         lam = info["lam"]
-        mult = (
-            lam if p.lower is not None else kkt_multipliers(p, lam[: self.m], None, lam[self.m :])
-        )
+        mult = lam if p.lower is not None else partial(_daqp_no_box, p, lam, self.m)
         return StepSolution(x, elapsed, iterations=int(info["iterations"]), multipliers=mult)
 
 
@@ -497,8 +529,7 @@ class _ProxqpNative:
             raise StepFailure(status, f"proxqp: {info.status.name}")
         res = qp.results
         # z: the general rows' multipliers, then the box's (proxsuite's order).
-        k = key[1]
-        mult = kkt_multipliers(p, res.y, res.z[k:] if box else None, res.z[:k])
+        mult = partial(_proxqp_multipliers, p, res, key[1], box)
         return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter), multipliers=mult)
 
 
@@ -565,7 +596,8 @@ class _SparseNative:
             self._update(p, self.values.T.ravel(), rows)
         x, iterations, duals = self._run()
         elapsed = time.perf_counter_ns() - start
-        return StepSolution(x, elapsed, iterations=iterations, multipliers=self._kkt(p, duals, k))
+        mult = partial(self._kkt, p, duals, k)
+        return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
         """`StepSolution.multipliers` from the backend's duals of the rows [J; D; box]."""
@@ -667,12 +699,13 @@ class _ClarabelNative(_SparseNative):
             self.solver = None
             kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
             raise StepFailure(kind, f"clarabel: {status}")
-        return np.array(sol.x), int(sol.iterations), np.asarray(sol.z)
+        return np.array(sol.x), int(sol.iterations), sol.z
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
         # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,
         # the sides' and the box's (θ̈ ≤ ξ⁺, −θ̈ ≤ −ξ⁻) are + at an upper side.
         m, n = self.m, self.n
+        duals = np.asarray(duals)
         z_rows = rows_from_sides(p, duals[m : m + k]) if p.has_rows else None
         z_box = None
         if p.lower is not None:
@@ -758,7 +791,7 @@ class _QuadprogNative:
             raise StepFailure(status, f"quadprog: {exc}") from exc
         elapsed = time.perf_counter_ns() - start
         return StepSolution(x, elapsed, iterations=int(iterations[0]),
-                            multipliers=self._kkt(p, lam))  # fmt: skip
+                            multipliers=partial(self._kkt, p, lam))  # fmt: skip
 
     def _kkt(self, p: StepProblem, lam: np.ndarray) -> np.ndarray:
         """Multipliers from quadprog's λ (Wθ̈ + c = Cλ, λ ≥ 0 on the inequalities): y = −λ
@@ -832,9 +865,7 @@ class _PiqpNative:
             kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
-        z_box = res.z_bu - res.z_bl if box else None
-        z_rows = res.z_u - res.z_l if rows[0] is not None else None
-        mult = kkt_multipliers(p, res.y, z_box, z_rows)
+        mult = partial(_piqp_multipliers, p, res, box, rows[0] is not None)
         return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter), multipliers=mult)
 
 
@@ -1095,10 +1126,7 @@ class _HighsNative:
         solution = h.getSolution()
         x = np.array(solution.col_value)
         self.warm = (x, h.getBasis())
-        # HiGHS's duals have the opposite sign (qpsolvers negates them too).
-        row_dual, m = np.array(solution.row_dual), self.m
-        z_box = -np.array(solution.col_dual) if box else None
-        mult = kkt_multipliers(p, -row_dual[:m], z_box, -row_dual[m:])
+        mult = partial(_highs_multipliers, p, solution, self.m, box)
         # one value, not the whole HighsInfo copied (~25 µs)
         iterations = int(h.getInfoValue("qp_iteration_count")[1])
         return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)

@@ -68,8 +68,7 @@ def test_export_round_trip(exported):
     assert len(manifest) == 2 * 5  # steps 0, 50, 100, 150, 200 of each scenario
     from torqueopt_cli.qp_export import MANIFEST_COLUMNS
 
-    assert list(manifest.columns) == list(MANIFEST_COLUMNS)
-    assert not manifest.isna().all().any()  # every declared column filled by manifest_row
+    assert list(manifest.columns) == list(MANIFEST_COLUMNS)  # as declared for an empty one
     solver = next(s for s in ("quadprog", "piqp", "clarabel") if s in qpsolvers.available_solvers)
     for row in manifest.itertuples():
         problem = qpsolvers.Problem.load(str(out / "problems" / f"{row.problem}.npz"))
@@ -260,20 +259,30 @@ def test_an_export_of_no_problem_has_a_manifest_with_its_header(tmp_path):
 
 
 def test_the_qpbenchmark_line_names_the_runs_own_versions(tmp_path):
-    """The README's 'qpbenchmark measured on' line comes from qpbenchmark's report beside
-    its results (the CSV records no versions), not from the machine that writes the table."""
+    """The README's 'qpbenchmark measured on' line comes from qpbenchmark's report of that
+    results file (its checksum), beside it (the CSV records no versions), not from the
+    machine that writes the table; another run's report is not taken for it."""
+    import hashlib
+
     from torqueopt_cli.qpbench_table import qpbenchmark_machine
 
     csv = tmp_path / "results.csv"
     csv.write_text("problem,solver\n")
-    assert "this machine: the run's report is not beside" in qpbenchmark_machine(csv, ["default"])
-    (tmp_path / "set.md").write_text(
-        "| CPU                | [Some CPU 9000](#cpu-info) |\n\n## Solvers\n\n"
-        "| solver   | version   |\n|:---------|:----------|\n| daqp     | 0.1.2    |\n"
-        "| highs    | 1.16.0    |\n\nAll solvers were called via "
-        "[qpsolvers](https://github.com/qpsolvers/qpsolvers) v4.13.0.\n\n## Results\n"
-    )
+    assert "this machine: no report of this run beside" in qpbenchmark_machine(csv, ["default"])
+
+    def report(checksum, daqp):
+        return (
+            "| CPU                | [Some CPU 9000](#cpu-info) |\n"
+            f"| Results checksum   | ``{checksum}`` |\n\n## Solvers\n\n"
+            "| solver   | version   |\n|:---------|:----------|\n"
+            f"| daqp     | {daqp}    |\n| highs    | 1.16.0rc1 |\n\nAll solvers were called via "
+            "[qpsolvers](https://github.com/qpsolvers/qpsolvers) v4.13.0.\n\n## Results\n"
+        )
+
+    (tmp_path / "a_older_run.md").write_text(report("0" * 64, "0.0.1"))
+    assert "this machine" in qpbenchmark_machine(csv, ["default"])
+    (tmp_path / "set.md").write_text(report(hashlib.sha256(csv.read_bytes()).hexdigest(), "0.1.2"))
     line = qpbenchmark_machine(csv, ["default"])
     assert line.startswith(
-        "CPU: Some CPU 9000; solvers: qpsolvers 4.13.0, daqp 0.1.2, highs 1.16.0"
-    )
+        "CPU: Some CPU 9000; solvers: qpsolvers 4.13.0, daqp 0.1.2, highs 1.16.0rc1"
+    ), line

@@ -40,10 +40,9 @@ def _check(p, sol, tol):
     """Stationarity Wθ̈ + c + Jᵀy + z_box + Rᵀz_rows = 0, and each multiplier's sign on
     the side it holds (+ upper, − lower, 0 on an inactive side)."""
     x = sol.qdd
-    assert sol.multipliers is not None and sol.multipliers.shape == (
-        p.m + p.n + (p.rows.shape[0] if p.has_rows else 0),
-    )
-    y, z_box, z_rows = _split(p, sol.multipliers)
+    mult = sol.multiplier_values()
+    assert mult is not None and mult.shape == (p.m + p.n + (p.rows.shape[0] if p.has_rows else 0),)
+    y, z_box, z_rows = _split(p, mult)
     g = p.W @ x + p.c
     scale = 1.0 + np.abs(g).max()
     r = g + p.jacobian.T @ y + z_box + (p.rows.T @ z_rows if p.has_rows else 0.0)
@@ -96,7 +95,7 @@ def test_multipliers_agree_with_proxqps_duals_where_they_are_unique(puma, name):
             p.W, p.c, G, h, p.jacobian, p.rdd, solver="proxqp", eps_abs=1e-12, eps_rel=0
         )
         assert ref is not None
-        y, _, _ = _split(p, sol.multipliers)
+        y, _, _ = _split(p, sol.multiplier_values())
         Gr = np.vstack([-np.eye(6), np.eye(6), -p.rows, p.rows])
         # proxqp's y through its own stationarity, z of the active set from it.
         g = p.W @ ref + p.c
@@ -175,7 +174,7 @@ def test_conditions_with_own_multipliers_see_a_wrong_one(puma):
     (p,) = step_problems(puma, 1, bounded=True, seed=4, tight=True)
     x = reference(p)
     sol = _make("qp:daqp", "native").solve(p)
-    y, z_box, _ = _split(p, sol.multipliers)
+    y, z_box, _ = _split(p, sol.multiplier_values())
     G, h = inequalities(x, p.lower, p.upper, None)
     z = np.concatenate([np.maximum(-z_box, 0), np.maximum(z_box, 0)])
     good = conditions(x, p.W, p.c, p.jacobian, p.rdd, G, h, y, z)
@@ -206,3 +205,36 @@ def test_every_backend_is_measured_with_its_own_duals_in_a_run(tmp_path):
         assert s.loc[name, "status"] == "ok", s.loc[name, "message"]
         tol = 100 * STATIONARITY.get(name, 1e-8) * (1 + s.loc[name, "peak_torque_Nm"])
         assert s.loc[name, "max_dual_residual"] < tol, (name, s.loc[name, "max_dual_residual"])
+
+
+def test_the_gate_converts_multipliers_after_the_solve_clock(puma):
+    """A method may hand its multipliers as a function: the loop calls it after stamping
+    the solve's end, so converting a backend's duals is not timed as its solve."""
+    import time
+
+    from torqueopt_cli.methods.qp import make_variant
+    from torqueopt_cli.simulation.gate import Gate
+
+    called = {}
+
+    class Late(make_variant("daqp")):
+        name = "late_multipliers"
+
+        def solve(self, problem, commit=True):
+            sol = super().solve(problem, commit)
+            values = sol.multiplier_values()
+
+            def late():
+                called["t"] = time.perf_counter_ns()
+                return values
+
+            sol.multipliers = late
+            return sol
+
+    method = Late(Late.Settings())
+    method.reset(6, 3)
+    (p,) = step_problems(puma, 1, bounded=True, seed=4, tight=True)
+    gate = Gate(method, 6, 0, "method 'late'", None, 9)
+    gate(p, True)
+    assert called["t"] >= gate.t_solved
+    assert gate.multipliers is not None and gate.multipliers.shape == (9,)

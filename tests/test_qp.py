@@ -312,17 +312,19 @@ def _nearby_steps(problems, count=6, seed=3):
 
 #: The first highspy release whose cold start completes the paper's line (measured: 1.15.1
 #: and 1.16.0 stop at 0.845 s with 'Solve error', 1.16.1 runs through; docs/paper.md).
-HIGHS_COLD_START_FIXED = (1, 16, 1)
+HIGHS_COLD_START_FIXED = "1.16.1"
 
 
-def _highspy_version() -> tuple[int, ...]:
+def _highspy_version():
     from importlib.metadata import version
 
-    return tuple(int(part) for part in version("highspy").split(".")[:3] if part.isdigit())
+    from packaging.version import Version
+
+    return Version(version("highspy"))
 
 
 @needs_highs
-def test_highs_completes_the_paper_line_its_cold_start_fails(monkeypatch):
+def test_highs_completes_the_paper_line_and_its_cold_start_as_its_version_does(monkeypatch):
     """The paper's μ = 2, η = 0.8 line, first 1.2 s: with hot starts HiGHS runs through,
     θ̈ as daqp's within AGREEMENT. Started cold at every step (as before the hot start), a
     highspy before 1.16.1 stops with 'Solve error' on a feasible step (at 0.845 s; its
@@ -341,7 +343,9 @@ def test_highs_completes_the_paper_line_its_cold_start_fails(monkeypatch):
     monkeypatch.setattr(qp, "highs_hot_start", lambda *args, **kw: None)
     cold_res = _paper_line(1.2, ["qp:highs"])
     cold = cold_res.summary.iloc[0]
-    if _highspy_version() < HIGHS_COLD_START_FIXED:
+    from packaging.version import Version
+
+    if _highspy_version() < Version(HIGHS_COLD_START_FIXED):
         assert cold["status"] == "error" and "highs: Solve error" in cold["message"]
         assert 0.8 < cold["failure_time_s"] < 0.9
     else:

@@ -224,7 +224,7 @@ def step_conditions(
     qd: np.ndarray | None = None,
     reference_steps: int = REFERENCE_STEPS,
     active_rtol: float = ACTIVE_RTOL,
-    multipliers: tuple[np.ndarray, np.ndarray] | None = None,
+    multipliers: tuple | None = None,
 ) -> StepConditions:
     """The optimality conditions of every step of a run, in bulk (NNLS per step only where
     a constraint is active; see the module).
@@ -247,6 +247,8 @@ def step_conditions(
             multipliers are recovered on every step.
     """
     N = qdd.shape[0]
+    if multipliers is not None and len(multipliers) == 2:  # (y, z_box): no rows' multipliers
+        multipliers = (*multipliers, None)
     primal, dual, gap, f = np.zeros(N), np.zeros(N), np.zeros(N), np.zeros(N)
     err = np.full(N, np.nan)
     ok = np.zeros(N, dtype=bool)

@@ -424,7 +424,9 @@ def write_export(stage: Path, exported: list[Exported], runs: list[dict], config
                  cost=np.array(_cost(e.problem, s.x))),
         )  # fmt: skip
     rows = [manifest_row(e) for e in exported]
-    write_csv(stage / "manifest.csv", pd.DataFrame(rows, columns=list(MANIFEST_COLUMNS)))
+    # The declared columns only give an empty manifest its header (never drop a key).
+    manifest = pd.DataFrame(rows) if rows else pd.DataFrame(columns=list(MANIFEST_COLUMNS))
+    write_csv(stage / "manifest.csv", manifest)
     write_csv(stage / "runs.csv", pd.DataFrame(runs))
     atomic_write_text(stage / TEST_SET_MODULE, TEST_SET_SOURCE)
     atomic_write_text(stage / "config.toml", tomli_w.dumps(config))

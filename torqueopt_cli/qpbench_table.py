@@ -132,25 +132,30 @@ def tables(export: Path, csv: Path, paths: list[Path]) -> str:
 
 def qpbenchmark_machine(csv: Path, profiles) -> str:
     """The machine and solver versions of the qpbenchmark run that wrote `csv`, from the
-    report qpbenchmark writes beside it (``*.md``: its CPU line and its table of solver
-    versions; the results CSV records neither); when there is none, this machine's, said
-    to be so."""
-    for report in sorted(Path(csv).parent.glob("*.md")):
+    report qpbenchmark writes beside it (``*.md`` whose "Results checksum" is the CSV's
+    SHA-256: its CPU line and its "## Solvers" table; the CSV records neither); when there
+    is no such report, this machine's, said to be so."""
+    import hashlib
+
+    csv = Path(csv)
+    digest = hashlib.sha256(csv.read_bytes()).hexdigest() if csv.is_file() else None
+    for report in sorted(csv.parent.glob("*.md")):
         text = report.read_text(encoding="utf-8", errors="replace")
-        section = text.split("## Solvers", 1)[-1].split("##", 1)[0]
-        row = r"^\|\s*([A-Za-z0-9_]+)\s*\|\s*([0-9][^|\s]*)\s*\|\s*$"
-        solvers = dict(re.findall(row, section, re.M))
-        if not solvers:
-            continue
+        if digest is None or digest not in text or "## Solvers" not in text:
+            continue  # another run's report, or not qpbenchmark's
+        section = text.split("## Solvers", 1)[1].split("\n## ", 1)[0]
+        row = r"^\|\s*([A-Za-z0-9_]+)\s*\|\s*([^|\s]+)\s*\|\s*$"
+        solvers = {k: v for k, v in re.findall(row, section, re.M) if k != "solver"}
+        solvers = {k: v for k, v in solvers.items() if not set(v) <= set(":-")}
         cpu = re.search(r"^\|\s*CPU\s*\|\s*\[?([^\]|]+?)\]?(\(#[^)]*\))?\s*\|", text, re.M)
-        via = re.search(r"via \[qpsolvers\]\([^)]*\) v([0-9][^\s.]*(?:\.[0-9]+)*)", text)
+        via = re.search(r"via \[qpsolvers\]\([^)]*\) v(\S+?)\.?$", text, re.M)
         names = ([f"qpsolvers {via.group(1)}"] if via else []) + [
             f"{name} {version}" for name, version in solvers.items()
         ]
         return (f"CPU: {cpu.group(1).strip() if cpu else 'not in the report'}; solvers: "
-                f"{', '.join(names)} (qpbenchmark's report {report.name}); settings: "
-                f"{', '.join(profiles)}")  # fmt: skip
-    return f"{current(profiles).line()} (this machine: the run's report is not beside {csv})"
+                f"{', '.join(names) or 'not in the report'} (qpbenchmark's report "
+                f"{report.name}); settings: {', '.join(profiles)}")  # fmt: skip
+    return f"{current(profiles).line()} (this machine: no report of this run beside {csv})"
 
 
 def _version() -> str:

@@ -221,7 +221,10 @@ class Gate:
         self.t_solved = _clock()
         checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
         if self.k_mult:
-            mult = sol.multipliers
+            try:  # after the clock: a conversion of the backend's duals is not its solve
+                mult = sol.multiplier_values()
+            except Exception:  # a plug-in's converter failed: its multipliers are recovered
+                mult = None
             self.multipliers = (
                 mult
                 if type(mult) is np.ndarray and mult.dtype == _F64 and mult.shape == (self.k_mult,)
