@@ -413,13 +413,8 @@ def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions
         cost=None if criterion.is_paper else criterion.cost,
         q=rec.q,
         qd=rec.qd,
-        multipliers=None if multipliers is None else (*multipliers[:2], _rows_of(multipliers)),
+        multipliers=multipliers,
     )
-
-
-def _rows_of(multipliers: tuple) -> np.ndarray | None:
-    """z_rows of a (y, z_box[, z_rows]) tuple (None where the method gives none)."""
-    return multipliers[2] if len(multipliers) > 2 else None
 
 
 def judged(summary: dict[str, float], profile: str | None) -> str | None:

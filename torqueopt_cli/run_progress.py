@@ -23,6 +23,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from .exceptions import COMPLETED, Status
+
 #: A run of at least this many control steps gets its own bar (with one job).
 LONG_RUN_STEPS = 10_000
 #: Failed runs named one by one at the end (the rest counted).
@@ -115,8 +117,8 @@ def end_report(
     wall = time.perf_counter() - started
     rows = pd.concat(summaries, ignore_index=True) if summaries else pd.DataFrame()
     # An inaccurate run ran the whole task (no failure time): counted and named apart.
-    inaccurate = rows[rows["status"] == "inaccurate"] if len(rows) else rows
-    failed = rows[~rows["status"].isin(["ok", "inaccurate"])] if len(rows) else rows
+    inaccurate = rows[rows["status"] == Status.INACCURATE] if len(rows) else rows
+    failed = rows[~rows["status"].isin(COMPLETED)] if len(rows) else rows
     say = lambda text: console.print(text, markup=False, highlight=False, soft_wrap=True)  # noqa: E731
     extra = f", {len(inaccurate)} inaccurate" if len(inaccurate) else ""
     say(f"done in {wall:.1f} s: {len(rows)} runs, {len(failed)} failed{extra}")

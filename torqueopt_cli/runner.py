@@ -47,6 +47,7 @@ from .results import (
 )
 from .robots import Robot, input_hashes
 from .simulation import RunRecord, RunSize, failed_record, simulate
+from .simulation.size import multiplier_count
 
 
 @dataclass
@@ -483,10 +484,9 @@ def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
     except Exception:  # a plug-in's bug: its run records no state (simulate)
         k_state = 0
     rk4 = sc.simulation.integrator == "rk4"
-    k_mult = 0
-    if getattr(spec.cls, "records_multipliers", False) and not sc.plant.enabled:
-        rows = "rows" in spec.cls.constraints and plan.limits_of(sc).torque_on
-        k_mult = m + n + (n if rows else 0)  # as `simulation.loop.multiplier_size`
+    rows = "rows" in spec.cls.constraints and plan.limits_of(sc).torque_on
+    records = bool(getattr(spec.cls, "records_multipliers", False))
+    k_mult = multiplier_count(records, n, m, rows, sc.plant.enabled)
     return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled, sc.plant.enabled, k_mult)
 
 

@@ -36,6 +36,7 @@ from .gate import kernel_is_its_own
 from .plant_step import CompiledPlantStepper, PlantStepper
 from .records import Recorder, RunRecord, failed_record
 from .setup import LoopData, prepare_loop
+from .size import multiplier_count
 from .steppers import CompiledStepper, HybridStepper, PythonStepper, Stop, compiled_loop_off
 
 
@@ -105,7 +106,8 @@ def simulate(
     except StepFailure as exc:  # the method could not be set up: its row says why
         failure = StepFailure(exc.status, f"{who}: {exc.message}")
         return failed_record(robot.n, robot.m, dt, failure.status, failure.message)
-    k_mult = multiplier_size(method, data, plant is not None)
+    records = bool(getattr(method, "records_multipliers", False))
+    k_mult = multiplier_count(records, data.n, data.m, data.rows, plant is not None)
     rec = Recorder(robot.n, robot.m, data.N, k_state, k_mult)
     rec.X[0, : robot.n], rec.X[0, robot.n :] = q0, qd0
     python, fast = _steppers(robot, method, data, rec, profile, who, use_compiled, plant)
@@ -185,15 +187,6 @@ def _formulas(use_compiled: bool):
     from . import formulas
 
     return formulas
-
-
-def multiplier_size(method: Method, data: LoopData, plant: bool = False) -> int:
-    """Length of the multipliers a run records (`StepSolution.multipliers`): m + n, and
-    + n torque rows where the method gets them; 0 for a method that has none to record,
-    and with a plant (whose records hold the plant's θ̈, not the method's)."""
-    if not getattr(method, "records_multipliers", False) or plant:
-        return 0
-    return data.m + data.n + (data.n if data.rows else 0)
 
 
 def _set_up(method: Method, n: int, m: int) -> int:

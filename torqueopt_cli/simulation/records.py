@@ -217,7 +217,7 @@ class Recorder:
             iterations=self.ITERS[:L],
             residual=self.RESID[:L],
             state=None if self.state is None else self.state[:L],
-            multipliers=None if self.MULT is None or self.TAU is not None else self.MULT[:L],
+            multipliers=None if self.MULT is None else self.MULT[:L],
             dt=data.dt,
             jacobian=JJ,
             tau_applied=tau_applied,

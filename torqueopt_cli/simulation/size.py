@@ -14,6 +14,14 @@ TIMESERIES_BYTES_PER_VALUE = {"csv": 80, "parquet": 16}
 CONDITIONS_CHUNK = 128
 
 
+def multiplier_count(records: bool, n: int, m: int, rows: bool, plant: bool) -> int:
+    """Multipliers a run records per step (`StepSolution.multipliers`): n + m, and + n
+    torque rows where the method gets them; 0 for a method that records none
+    (`Method.records_multipliers`) and with a plant (whose records hold the plant's θ̈,
+    not the method's)."""
+    return 0 if not records or plant else n + m + (n if rows else 0)
+
+
 @dataclass(frozen=True)
 class RunSize:
     """What sets the memory one run takes (see `bytes`).
@@ -26,7 +34,7 @@ class RunSize:
         rk4: The rk4 integrator (the path at the half steps is kept too).
         limits: Joint limits on (ξ± columns in the time series).
         plant: A torque-level plant (commanded and applied τ, the plant's θ̈ recorded).
-        multipliers: Recorded KKT multipliers per step (`loop.multiplier_size`).
+        multipliers: Recorded KKT multipliers per step (`multiplier_count`).
     """
 
     n: int
