@@ -33,8 +33,11 @@ import types as _pytypes
 import numba
 import numpy as np
 
+from ..kernel_cache import install as _install_cache_locator
 from . import dual_network_kernel, lvi_pdnn_kernel, simplified_dual_network_kernel
 from .closed_form import RCOND_SINGULAR
+
+_install_cache_locator()  # before the first kernel: found by its sources, not its path
 
 OK, FALLBACK = 0, 1
 #: Kernel ids of `method_step` (`CompiledStep.kernel`).

@@ -155,3 +155,50 @@ def test_unusable_numba_cache_dir_is_replaced(tmp_path):
     for package in (Path(torqueopt_cli.__file__).parent, Path(methods.__file__).parent):
         assert not chosen.resolve().is_relative_to(package.resolve())
         assert not list(package.rglob("*.nbi")) and not list(package.rglob("*.nbc"))
+
+
+def _installed_copy(into: Path) -> Path:
+    """The package as ``pip install .`` lays it out (methods/ as torqueopt_cli/methods)."""
+    import shutil
+
+    ignore = shutil.ignore_patterns("__pycache__")
+    shutil.copytree(ROOT / "torqueopt_cli", into / "torqueopt_cli", ignore=ignore)
+    shutil.copytree(ROOT / "methods", into / "torqueopt_cli" / "methods", ignore=ignore)
+    return into
+
+
+def test_kernels_compiled_once_for_every_install_of_the_same_sources(tmp_path):
+    # numba files a cache under its sources' absolute path: the quick start's wheel and the
+    # editable install of the tests would each compile the kernels (~2.5 CPU-min).
+    code = (
+        "import numpy as np; from torqueopt_cli.methods import compiled as c; "
+        "x = np.zeros(3); assert c.kkt_solve(np.eye(2), np.zeros(2), np.ones((1, 2)), "
+        "np.ones(1), x); s = c.kkt_solve.stats; "
+        "print(c.__file__, sum(s.cache_hits.values()), sum(s.cache_misses.values()))"
+    )
+    cache = tmp_path / "cache"
+    seen = []
+    for name in ("a", "b"):
+        where = _installed_copy(tmp_path / name)
+        done = _python(code, tmp_path, PYTHONPATH=str(where), NUMBA_CACHE_DIR=str(cache))
+        assert done.returncode == 0, done.stderr
+        seen.append(done.stdout.split())
+    (file_a, hits_a, misses_a), (file_b, hits_b, misses_b) = seen
+    assert file_a.startswith(str(tmp_path / "a")) and file_b.startswith(str(tmp_path / "b"))
+    assert (hits_a, misses_a) == ("0", "1")  # compiled and cached
+    assert (hits_b, misses_b) == ("1", "0")  # the other copy loaded it
+    # An edit of any kernel source compiles afresh (the fused loop calls other modules).
+    formulas = tmp_path / "b" / "torqueopt_cli" / "simulation" / "formulas.py"
+    formulas.write_text(formulas.read_text() + "\n# edited\n")
+    done = _python(code, tmp_path, PYTHONPATH=str(tmp_path / "b"), NUMBA_CACHE_DIR=str(cache))
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split()[1:] == ["0", "1"]
+
+
+def test_other_numba_functions_keep_numbas_locators(tmp_path):
+    from torqueopt_cli.kernel_cache import SourcesLocator
+
+    def f():
+        return 1
+
+    assert SourcesLocator.from_function(f, str(tmp_path / "elsewhere.py")) is None

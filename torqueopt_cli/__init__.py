@@ -7,6 +7,7 @@ that ``import torqueopt_cli`` (and the CLI's start) stays cheap.
 
 from __future__ import annotations
 
+import functools
 import os
 import stat
 import sys
@@ -53,7 +54,7 @@ def _numba_cache_dir() -> str:
     """
     import platformdirs
 
-    path = os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba", _sources_key())
+    path = os.path.join(platformdirs.user_cache_dir("torqueopt"), "numba", sources_key())
     if _writable_dir(path):
         return path
     if not hasattr(os, "getuid"):  # no owners to check (Windows): a fresh folder each time
@@ -66,24 +67,33 @@ def _numba_cache_dir() -> str:
     return path if _private_dir(path) else _fresh_private_dir()
 
 
-def _sources_key() -> str:
+@functools.cache
+def kernel_folders() -> tuple[str, ...]:
+    """The folders of the numba-compiled kernels' sources (the simulation's and the methods')."""
+    import importlib.util
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    folders = [os.path.join(here, "simulation")]
+    spec = importlib.util.find_spec("torqueopt_cli.methods")
+    if spec is not None and spec.submodule_search_locations:
+        folders += [os.path.abspath(f) for f in spec.submodule_search_locations]
+    return tuple(folders)
+
+
+@functools.cache
+def sources_key() -> str:
     """A digest of the compiled kernels' sources, naming the cache folder.
 
     numba checks a cached function against its own file only: a kernel that calls
     functions of another module (the loop's fused step calls `simulation.formulas` and
     the methods' kernels) would keep running their old code after they change. A folder
-    per version of these sources makes every edit or upgrade compile afresh.
+    per version of these sources makes every edit or upgrade compile afresh. The digest
+    depends on the sources only, not on where they are installed (`kernel_cache`).
     """
     import hashlib
-    import importlib.util
 
     digest = hashlib.sha256()
-    here = os.path.dirname(os.path.abspath(__file__))
-    folders = [os.path.join(here, "simulation")]
-    spec = importlib.util.find_spec("torqueopt_cli.methods")
-    if spec is not None and spec.submodule_search_locations:
-        folders += list(spec.submodule_search_locations)
-    for folder in folders:
+    for folder in kernel_folders():
         try:
             names = sorted(n for n in os.listdir(folder) if n.endswith(".py"))
         except OSError:
