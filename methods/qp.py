@@ -538,8 +538,8 @@ class _SparseNative:
 
     P is H's upper triangle; the constraint rows are [J; D; I] (or [J; D; I; −I] for a
     one-sided cone form), D the general rows in the backend's form (dense, k rows, none
-    without rows), so only the values change from step to step; a change of the box or
-    of k makes the solver again.
+    without rows), so only the values change from step to step; a change of the box, of
+    its sides that enter (`_box_sides`) or of k makes the solver again.
     """
 
     #: Rows stacked under J and D in the constraint matrix, each scaling the identity.
@@ -556,16 +556,22 @@ class _SparseNative:
         self.solver, self.key = None, None
         self._sp = sp
 
-    def _constraints(self, box: bool, k: int):
+    def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        """Which joints' rows each identity block has (all: the backend takes ±∞ sides)."""
+        every = np.ones(self.n, dtype=bool)
+        return tuple(every for _ in self.identity_blocks)
+
+    def _constraints(self, k: int, sides: tuple[np.ndarray, ...]):
+        """The constraint matrix's CSC pattern, its dense values (J and D left to fill) and
+        the mask that reads its CSC data off them (column by column, rows in order)."""
         n, m = self.n, self.m
         blocks = [np.ones((m + k, n))]  # ones: a dense pattern (csc drops zeros)
-        blocks += [s * np.eye(n) for s in self.identity_blocks] if box else []
-        A = self._sp.csc_matrix(np.vstack(blocks))
-        # Column-major values of A: J's and D's column, then one identity entry per block.
-        values = np.empty((m + k + (len(self.identity_blocks) if box else 0), n))
-        if box:
-            values[m + k :] = np.asarray(self.identity_blocks)[:, None]
-        return A, values
+        # sides: one mask per identity block, or none without a box
+        blocks += [
+            s * np.eye(n)[mask] for s, mask in zip(self.identity_blocks, sides, strict=False)
+        ]
+        dense = np.vstack(blocks)
+        return self._sp.csc_matrix(dense), dense, (dense != 0.0).T
 
     def _p_values(self, p: StepProblem) -> np.ndarray:
         return p.W[self.p_rows, self.p_cols]
@@ -580,26 +586,28 @@ class _SparseNative:
         k = 0 if rows is None else rows[0].shape[0]
         m = self.m
         start = time.perf_counter_ns()
-        if self.solver is None or (box, k) != self.key:
-            self.A, self.values = self._constraints(box, k)
-            self.values[:m] = p.jacobian
-            if k:
-                self.values[m : m + k] = rows[0]
-            self.A.data[:] = self.values.T.ravel()
+        sides = self._box_sides(p) if box else ()
+        key = (k, tuple(side.tobytes() for side in sides), box)
+        fresh = self.solver is None or key != self.key
+        if fresh:
+            self.A, self.dense, self.pattern = self._constraints(k, sides)
+        self.dense[:m] = p.jacobian
+        if k:
+            self.dense[m : m + k] = rows[0]
+        a_values = self.dense.T[self.pattern]
+        if fresh:
+            self.A.data[:] = a_values
             self.P.data[:] = self._p_values(p)
-            self._setup(p, box, rows)
-            self.key = (box, k)
+            self._setup(p, sides, rows)
+            self.key = key
         else:
-            self.values[:m] = p.jacobian
-            if k:
-                self.values[m : m + k] = rows[0]
-            self._update(p, self.values.T.ravel(), rows)
+            self._update(p, a_values, sides, rows)
         x, iterations, duals = self._run()
         elapsed = time.perf_counter_ns() - start
-        mult = partial(self._kkt, p, duals, k)
+        mult = partial(self._kkt, p, duals, k, sides)
         return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)
 
-    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         """`StepSolution.multipliers` from the backend's duals of the rows [J; D; box]."""
         raise NotImplementedError
 
@@ -622,7 +630,7 @@ class _OsqpNative(_SparseNative):
         box_lo, box_up = ((p.lower,), (p.upper,)) if p.lower is not None else ((), ())
         return np.concatenate([p.rdd, lower, *box_lo]), np.concatenate([p.rdd, upper, *box_up])
 
-    def _setup(self, p: StepProblem, box: bool, rows) -> None:
+    def _setup(self, p: StepProblem, sides, rows) -> None:
         import osqp
 
         self._status = osqp.SolverStatus
@@ -630,7 +638,7 @@ class _OsqpNative(_SparseNative):
         self.solver = osqp.OSQP()
         self.solver.setup(P=self.P, q=p.c, A=self.A, l=lo, u=up, verbose=False, **self.options)
 
-    def _update(self, p: StepProblem, a_values: np.ndarray, rows) -> None:
+    def _update(self, p: StepProblem, a_values: np.ndarray, sides, rows) -> None:
         lo, up = self._bounds(p, rows)
         self.solver.update(q=p.c, l=lo, u=up, Px=self._p_values(p), Ax=a_values)
 
@@ -648,7 +656,7 @@ class _OsqpNative(_SparseNative):
             )
         return np.array(res.x), int(res.info.iter), res.y
 
-    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         m = self.m  # y of [J; rows; I], + at an upper side (qpsolvers' signs)
         z_box = duals[m + k :] if p.lower is not None else None
         return kkt_multipliers(p, duals[:m], z_box, duals[m : m + k])
@@ -659,21 +667,25 @@ class _ClarabelNative(_SparseNative):
 
     The general rows enter as their finite sides Gθ̈ ≤ h (`row_sides`, D = G): with the
     box's rows, one nonnegative cone s = h − Gθ̈ ≥ 0 after the task's zero cone. k is the
-    number of finite sides.
+    number of finite sides. The box enters by its finite sides too (a continuous joint's
+    ±∞ would make the cone's data infinite: clarabel then stops "DualInfeasible").
     """
 
     identity_blocks = (1.0, -1.0)  # ξ⁻ ≤ θ̈ ≤ ξ⁺ as θ̈ ≤ ξ⁺ and −θ̈ ≤ −ξ⁻
 
+    def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        return np.isfinite(p.upper), np.isfinite(p.lower)
+
     def _rows(self, p: StepProblem) -> tuple:
         return row_sides(p)
 
-    def _rhs(self, p: StepProblem, rows) -> np.ndarray:
+    def _rhs(self, p: StepProblem, sides, rows) -> np.ndarray:
         parts = [p.rdd] + ([] if rows is None else [rows[1]])
-        if p.lower is not None:
-            parts += [p.upper, -p.lower]
+        if sides:
+            parts += [p.upper[sides[0]], -p.lower[sides[1]]]
         return np.asarray(parts[0], dtype=float) if len(parts) == 1 else np.concatenate(parts)
 
-    def _setup(self, p: StepProblem, box: bool, rows) -> None:
+    def _setup(self, p: StepProblem, sides, rows) -> None:
         import clarabel
 
         settings = clarabel.DefaultSettings()
@@ -682,15 +694,17 @@ class _ClarabelNative(_SparseNative):
         for key, value in self.options.items():
             setattr(settings, key, value)
         cones = [clarabel.ZeroConeT(self.m)]
-        inequalities = (0 if rows is None else rows[0].shape[0]) + (2 * self.n if box else 0)
+        inequalities = (0 if rows is None else rows[0].shape[0]) + sum(
+            int(side.sum()) for side in sides
+        )
         if inequalities:
             cones.append(clarabel.NonnegativeConeT(inequalities))
         self.solver = clarabel.DefaultSolver(
-            self.P, p.c, self.A, self._rhs(p, rows), cones, settings
+            self.P, p.c, self.A, self._rhs(p, sides, rows), cones, settings
         )
 
-    def _update(self, p: StepProblem, a_values: np.ndarray, rows) -> None:
-        self.solver.update(P=self._p_values(p), q=p.c, A=a_values, b=self._rhs(p, rows))
+    def _update(self, p: StepProblem, a_values: np.ndarray, sides, rows) -> None:
+        self.solver.update(P=self._p_values(p), q=p.c, A=a_values, b=self._rhs(p, sides, rows))
 
     def _run(self):
         sol = self.solver.solve()
@@ -701,15 +715,20 @@ class _ClarabelNative(_SparseNative):
             raise StepFailure(kind, f"clarabel: {status}")
         return np.array(sol.x), int(sol.iterations), sol.z
 
-    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int) -> np.ndarray:
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,
-        # the sides' and the box's (θ̈ ≤ ξ⁺, −θ̈ ≤ −ξ⁻) are + at an upper side.
-        m, n = self.m, self.n
+        # the sides' and the box's (θ̈ ≤ ξ⁺, −θ̈ ≤ −ξ⁻) are + at an upper side; a free
+        # side has none.
+        m = self.m
         duals = np.asarray(duals)
         z_rows = rows_from_sides(p, duals[m : m + k]) if p.has_rows else None
         z_box = None
         if p.lower is not None:
-            z_box = duals[m + k : m + k + n] - duals[m + k + n :]
+            upper, lower = sides
+            box = duals[m + k :]
+            z_box = np.zeros(self.n)
+            z_box[upper] = box[: int(upper.sum())]
+            z_box[lower] -= box[int(upper.sum()) :]
         return kkt_multipliers(p, duals[:m], z_box, z_rows)
 
 

@@ -78,6 +78,36 @@ def test_every_backends_multipliers_satisfy_stationarity_and_signs(puma, name, a
     assert active > 1.0  # some bounds and rows are active: their signs were checked
 
 
+def _free_sides(p):
+    """`p` with joint 4's lower side and joint 6 free (±∞), as a continuous joint's."""
+    from dataclasses import replace
+
+    lower, upper = p.lower.copy(), p.upper.copy()
+    lower[3], lower[5], upper[5] = -np.inf, -np.inf, np.inf
+    return replace(p, lower=lower, upper=upper)
+
+
+@pytest.mark.parametrize("api", APIS)
+@pytest.mark.parametrize("name", QP_METHODS)
+def test_a_box_with_free_sides_is_solved_by_every_backend(puma, name, api):
+    """A joint without a side (a continuous joint's ±∞ bounds) among bounded ones: every
+    path gives the reference solution and multipliers that hold (clarabel's native path
+    stopped "DualInfeasible" at every such step), also after steps with a full box."""
+    method = _make(name, api)
+    tol = STATIONARITY.get(name, 1e-8)
+    full = step_problems(puma, 6, bounded=True, seed=7, tight=True)
+    rows = torque_problems(puma, 6, seed=8, tight=True)
+    problems = full[:3] + [_free_sides(p) for p in full] + full[3:]
+    problems += [_free_sides(p) for p in rows] + rows[:2]
+    free = 0
+    for p in problems:
+        sol = method.solve(p)
+        np.testing.assert_allclose(sol.qdd, reference(p), atol=10 * tol, rtol=0)
+        _check(p, sol, tol)
+        free += int(np.isinf(p.lower[3]))
+    assert free == len(full) + len(rows)
+
+
 @pytest.mark.parametrize("name", QP_METHODS)
 def test_multipliers_agree_with_proxqps_duals_where_they_are_unique(puma, name):
     """On problems whose active constraints are independent the multipliers are unique:
