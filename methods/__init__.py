@@ -13,6 +13,7 @@ same way; a collision is then an error.
 from __future__ import annotations
 
 import importlib.metadata
+import inspect
 import multiprocessing
 import re
 import warnings
@@ -63,7 +64,7 @@ PLUGIN_NOTES: list[str] = []
 #: Methods registered at runtime by `register_method` (this process only: not in workers).
 RUNTIME_METHODS: dict[str, type[Method]] = {}
 #: A method name, as a row label must be (see `torqueopt_cli.config.MethodConfig`).
-_NAME = re.compile(r"^[A-Za-z0-9_:.\-]+$")
+_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_:.\-]*$")
 
 
 def _note(text: str) -> None:
@@ -122,7 +123,10 @@ def registration_problem(name: object, cls: object) -> str | None:
     if not (isinstance(cls.Settings, type) and issubclass(cls.Settings, MethodSettings)):
         return f"{name!r} has Settings that do not subclass MethodSettings"
     if not isinstance(name, str) or not _NAME.match(name) or name == "qp:*":
-        return f"method name {name!r} is not letters, digits and _:.-"
+        return f"method name {name!r} is not letters, digits and _:.-, from a letter, digit or _"
+    if inspect.isabstract(cls):
+        missing = ", ".join(sorted(cls.__abstractmethods__))
+        return f"{name!r} is abstract: it does not define {missing}"
     if name in BUILTIN_METHODS:
         return f"method {name!r} collides with the built-in {name!r}, which is kept (rename it)"
     return None
@@ -153,6 +157,8 @@ def register_method(cls: type[Method], *, replace: bool = False) -> type[Method]
     problem = registration_problem(name, cls)
     if not (isinstance(cls, type) and issubclass(cls, Method)):  # it has no method name
         problem = f"{shown} is not a Method subclass (torqueopt_cli.methods.Method)"
+    elif name == Method.name:  # the base class's placeholder
+        problem = f"{shown} has no name of its own (set the class attribute name = '…')"
     if problem is None and name in RUNTIME_METHODS and not replace:
         problem = (f"method {name!r} is already registered by register_method (pass "
                    "replace=True to replace it, or give the class another name)")  # fmt: skip
@@ -171,7 +177,7 @@ def unregister_method(name: str) -> None:
     Raises:
         RegistrationError: `name` was not registered with `register_method`.
     """
-    if name not in RUNTIME_METHODS:
+    if not isinstance(name, str) or name not in RUNTIME_METHODS:
         raise RegistrationError(
             f"unregister_method({name!r})", "not a method registered with register_method"
         )

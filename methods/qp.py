@@ -379,9 +379,19 @@ def _backend_status(sol: qpsolvers.Solution) -> str | None:
     return str(getattr(status, "name", status))
 
 
+#: The `make_variant` classes by backend: one class per backend in a process.
+_VARIANTS: dict[str, type[DirectQP]] = {}
+
+
 def make_variant(backend: str) -> type[DirectQP]:
-    """A `DirectQP` subclass bound to one backend, registered as ``qp:<backend>``."""
-    return type(
+    """A `DirectQP` subclass bound to one backend, registered as ``qp:<backend>``.
+
+    Named ``DirectQP_<backend>`` in this module, so that it pickles (a config or a method
+    sent to another process) and unpickles there (`__getattr__` makes it on demand).
+    """
+    if backend in _VARIANTS:
+        return _VARIANTS[backend]
+    cls = type(
         f"DirectQP_{backend}",
         (DirectQP,),
         {
@@ -389,8 +399,18 @@ def make_variant(backend: str) -> type[DirectQP]:
             "name": f"qp:{backend}",
             "description": f"direct QP of (9) with {backend} "
             + ("on its native API" if default_api(backend) == "native" else "through qpsolvers"),
+            "__module__": __name__,
         },
     )
+    _VARIANTS[backend] = cls
+    return cls
+
+
+def __getattr__(name: str):
+    """``DirectQP_<backend>``: the backend's `make_variant` class (made on first use)."""
+    if name.startswith("DirectQP_") and name[len("DirectQP_") :]:
+        return make_variant(name[len("DirectQP_") :])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class _DaqpNative:

@@ -430,3 +430,191 @@ def test_the_api_is_importable_from_the_package_without_loading_it_on_import():
     assert out.stdout.strip() == "torqueopt_cli.api"
     with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
         torqueopt_cli.nothing  # noqa: B018
+
+
+# --------------------------------------------------------------------------- hostile use
+
+
+def test_one_config_run_from_two_threads_gives_the_serial_numbers():
+    # The plan's robot holds Pinocchio's workspace: two threads on it changed the numbers
+    # (0.5 % in a torque cost) or raised LinAlgError. They take turns now.
+    import threading
+
+    config = api.load_config(ROOT / "configs/circle.toml").override({"simulation.duration": 0.1})
+    ref = without_timing(api.run(config).summary)
+    out = {}
+
+    def work(i):
+        out[i] = without_timing(api.run(config).summary)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(out) == 3
+    for frame in out.values():
+        pd.testing.assert_frame_equal(frame, ref)
+
+
+def test_a_config_refuses_a_method_class_replaced_or_removed_since_it_was_loaded():
+    api.register_method(Renamed)
+    config = api.load_config(tiny(methods=[{"name": "renamed_pinv"}]))
+    api.register_method(type("Renamed", (Renamed,), {}), replace=True)
+    with pytest.raises(
+        UnknownMethodError,
+        match=r"methods\[0\]\.name: method 'renamed_pinv' "
+        r"was registered again \(another class\) after this config was loaded",
+    ):
+        api.run(config)
+    fresh = api.load_config(config.to_dict())
+    assert api.run(fresh).summary["status"].tolist() == ["ok"]
+    api.unregister_method("renamed_pinv")
+    with pytest.raises(UnknownMethodError, match="'renamed_pinv' was unregistered after"):
+        api.run(fresh)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"jobs": 0}, "jobs: expected a whole number ≥ 1 or None (got 0)"),
+        ({"jobs": True}, "jobs: expected a whole number"),
+        ({"jobs": 1.5}, "jobs: expected a whole number"),
+        ({"max_memory": float("nan")}, "max_memory: expected a finite number of GB"),
+        ({"max_memory": 0}, "max_memory: expected a finite number of GB ≥ 0.001"),
+        ({"max_memory": "1"}, "max_memory: expected"),
+        ({"timeseries": "yes"}, "timeseries: expected True, False or None"),
+        ({"progress": 3}, "progress: expected a function"),
+        ({"out": 3}, "out: expected a path (str or Path), got int"),
+    ],
+)
+def test_run_refuses_bad_arguments_before_anything_runs(kwargs, fragment):
+    # max_memory = nan turned the memory refusal off (nan > limit is never true).
+    calls = []
+    kwargs = {"progress": lambda s, m: calls.append(m), **kwargs}
+    with pytest.raises(TorqueoptError) as info:
+        api.run(tiny(), **kwargs)
+    assert fragment in str(info.value) and not calls
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "fragment"),
+    [
+        ({"robot": 3}, "simulate_one: robot: expected a table"),
+        ({"method": 3}, "simulate_one: method: expected a table"),
+        ({"trajectory": "line"}, "simulate_one: trajectory: expected a table"),
+        ({"simulation": "x"}, "simulate_one: simulation: expected a table"),
+        ({"settings": [1]}, "simulate_one: settings: expected a table"),
+        ({"plant": True}, "simulate_one: plant: expected a table"),
+        ({"criterion": 3}, "simulate_one: criterion: expected a table"),
+        ({"settings": {"name": "null_space"}}, "settings.name: give the method's name as"),
+        ({"dt": 1e-3, "simulation": {"dt": 5e-4}}, "dt: given twice"),
+        ({"duration": 0.02, "simulation": {"duration": 0.01}}, "duration: given twice"),
+    ],
+)
+def test_simulate_one_refuses_malformed_or_conflicting_arguments(kwargs, fragment):
+    # settings = {"name": …} ran another method than `method` said; dt and duration given
+    # twice resolved one way for dt and the other for duration.
+    with pytest.raises(ConfigError) as info:
+        api.simulate_one(**kwargs)
+    assert fragment in str(info.value)
+
+
+def test_simulate_one_takes_dt_from_its_simulation_table():
+    run = api.simulate_one(simulation={"dt": 5e-4, "duration": 0.01})
+    assert run.summary["dt_s"] == 5e-4 and run.summary["steps"] == 20
+
+
+def test_api_arguments_of_the_wrong_type_raise_the_calls_own_error(tmp_path):
+    results = api.run(tiny())
+    calls = [
+        (lambda: api.load_config(tiny()).override({1: 2}), "override: a path is dotted names"),
+        (lambda: api.load_config(tiny()).override({"": 2}), "override: a path is dotted"),
+        (lambda: api.load_results(3), "path: expected a path"),
+        (lambda: api.compare(3), "results: expected a path"),
+        (lambda: api.compare(results, tie_rtol="x"), "tie_rtol: expected a finite number"),
+        (lambda: api.compare(results, caption=3), "caption: expected a string"),
+        (lambda: api.compare(results, labels=["x"]), "labels: expected a dict"),
+        (lambda: api.compare(results, metrics=3), "metrics: expected a name or a list"),
+        (lambda: api.plot(results, tmp_path, formats=("jpg",)), "unsupported format 'jpg'"),
+        (lambda: api.plot(results, tmp_path, colours={"pseudoinverse": "notacolour"}),
+         "colours: 'notacolour' (for pseudoinverse) is not a colour"),
+        (lambda: api.plot(results, tmp_path, methods=["nope"]), "no method 'nope' in the"),
+        (lambda: api.compare_figure(results, colours={"pseudoinverse": 3}), "colours: expected"),
+        (lambda: api.unregister_method(["a"]), "not a method registered with register_method"),
+    ]  # fmt: skip
+    for call, fragment in calls:
+        with pytest.raises(TorqueoptError) as info:
+            call()
+        assert fragment in str(info.value), (fragment, str(info.value))
+    assert not list(tmp_path.iterdir())  # nothing drawn before the refusal
+
+
+def test_one_name_where_a_list_is_expected_is_a_list_of_one(tmp_path):
+    # A str was iterated: metrics="torque_cost" said "'t' is not a numeric summary column".
+    results = api.run(tiny())
+    assert api.compare(results, metrics="torque_cost") == api.compare(
+        results, metrics=["torque_cost"]
+    )
+    written = api.plot(results, tmp_path, kinds="joints", formats="png")
+    assert [p.suffix for p in written] == [".png"] and "joints" in written[0].name
+
+
+def test_register_method_refuses_a_class_without_a_name_or_a_solve():
+    from torqueopt_cli.methods import Method
+
+    nameless = type("Nameless", (InertiaWeightedPseudoinverse,), {})
+    nameless.name = Method.name
+    with pytest.raises(RegistrationError, match="Nameless has no name of its own"):
+        api.register_method(nameless)
+    with pytest.raises(RegistrationError, match="'abstract1' is abstract: it does not define"):
+        api.register_method(type("Abstract", (Method,), {"name": "abstract1"}))
+    with pytest.raises(RegistrationError, match="method name '..' is not letters"):
+        api.register_method(type("Dots", (InertiaWeightedPseudoinverse,), {"name": ".."}))
+
+
+def test_a_config_with_qp_methods_pickles_into_another_process(tmp_path):
+    import pickle
+
+    config = api.load_config(tiny(methods=[{"name": "qp:*"}, {"name": "pseudoinverse"}]))
+    assert pickle.loads(pickle.dumps(config)).methods == config.methods
+    (tmp_path / "c.pkl").write_bytes(pickle.dumps(config))
+    code = ("import pickle, sys; c = pickle.load(open(sys.argv[1], 'rb')); "
+            "import torqueopt_cli as to; print(to.run(c).summary['status'].tolist())")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "c.pkl")], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(["ok"] * len(config.methods))
+
+
+def test_api_compare_warns_when_results_mix_robots_or_control_periods(tmp_path):
+    a = api.run(tiny(), out=tmp_path / "a")
+    other = tiny(simulation={"dt": 0.025, "duration": 0.1})
+    other["scenarios"][0]["name"] = "line2"
+    b = api.run(other, out=tmp_path / "b")
+    for inputs in ((a, b), (tmp_path / "a", tmp_path / "b")):
+        with pytest.warns(UserWarning, match=r"results mix control periods dt \(0\.05 s vs "
+                          r"0\.025 s\); their numbers are not like for like"):  # fmt: skip
+            api.compare(*inputs)
+        with pytest.warns(UserWarning, match="results mix control periods"):
+            api.compare_figure(*inputs)
+
+
+def test_empty_events_in_memory_are_typed_as_read_back(tmp_path):
+    results = api.run(tiny(), out=None)
+    back = api.run(tiny(), out=tmp_path / "r")
+    assert results.events.empty and back.events.empty
+    assert results.events.dtypes.tolist() == back.events.dtypes.tolist()
+
+
+def test_overriding_a_row_of_qp_star_by_its_label_says_how():
+    config = api.load_config(tiny(methods=[{"name": "qp:*"}]))
+    row = config.methods[0]
+    with pytest.raises(ConfigError, match=re.escape(
+        f"override.methods.{row}.accuracy: row '{row}' comes from the 'qp:*' entry: set "
+        f"methods.qp:*.accuracy (every backend), or give {row} an entry of its own"
+    )):  # fmt: skip
+        config.override({f"methods.{row}.accuracy": "high_accuracy"})
+    assert config.override({"methods.qp:*.accuracy": "high_accuracy"}).methods[0] == (
+        f"{row}-high_accuracy"
+    )

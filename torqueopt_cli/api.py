@@ -19,7 +19,6 @@ safety rules (marker, lock, ``force``, atomic rename: `outdir`).
 from __future__ import annotations
 
 import re
-import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,9 +26,10 @@ from typing import Any, Literal
 
 import pandas as pd
 
+from . import api_args as args
 from .api_config import Config, load_config
 from .api_figures import compare_figure, plot
-from .api_results import Results, gather, load_results, typed_events, typed_summary
+from .api_results import Results, gather, load_results, typed_events, typed_summary, warn_mixed
 from .exceptions import CompareError, ConfigError
 from .methods import register_method, unregister_method
 from .simulation import RunRecord
@@ -92,24 +92,34 @@ def run(
     from .results import check_timeseries_format
     from .runner import auto_jobs, execute_plan, resolved_config
 
+    jobs, max_memory = args.jobs(jobs), args.max_memory(max_memory)
+    if timeseries is not None and not isinstance(timeseries, bool):
+        raise ConfigError("timeseries", "expected True, False or None", timeseries)
+    if progress is not None and not callable(progress):
+        raise ConfigError("progress", "expected a function of (scenario, method) or None",
+                          type(progress).__name__)  # fmt: skip
     if timeseries_format is not None:
         check_timeseries_format(timeseries_format, "timeseries_format")
+    out = None if out is None else args.path(out, "out")
     config = load_config(config)
     plan = config.plan
+    config.check_registered()
     if jobs is None:
         jobs = auto_jobs(
             plan, timeseries if out is not None else False, max_memory, timeseries_format
         )
     on_case = (lambda res: progress(res.scenario, res.method)) if progress else None
     if out is not None:
-        out = Path(out)
         check_target(out, force)  # before anything runs, as `torqueopt run`
-        execute_plan(
-            plan, out, force, on_case, timeseries, jobs, max_memory,
-            timeseries_format=timeseries_format,
-        )  # fmt: skip
+        with config.running():
+            execute_plan(
+                plan, out, force, on_case, timeseries, jobs, max_memory,
+                timeseries_format=timeseries_format,
+            )  # fmt: skip
         return load_results(out)
-    done = execute_plan(plan, None, False, on_case, timeseries, jobs, max_memory, in_memory=True)
+    with config.running():
+        done = execute_plan(plan, None, False, on_case, timeseries, jobs, max_memory,
+                            in_memory=True)  # fmt: skip
     return Results(
         typed_summary(done.summary),
         typed_events(done.events),
@@ -148,6 +158,9 @@ class Run:
                 f"max position error {s['max_position_error_m']:.3g} m)")  # fmt: skip
 
 
+#: `simulate_one`'s control period when none is given [s].
+DEFAULT_DT = 1e-3
+
 #: How `simulate_one` names its arguments in errors: config locations → argument names.
 _ARGUMENT_NAMES = ((r": scenarios(\[0\]|\.[^.]+)\.", ": "), (r": methods(\[0\])?", ": method"))
 
@@ -159,7 +172,7 @@ def simulate_one(
     *,
     settings: Mapping[str, Any] | None = None,
     duration: float | None = None,
-    dt: float = 1e-3,
+    dt: float | None = None,
     simulation: Mapping[str, Any] | None = None,
     joint_limits: bool | Mapping[str, Any] = True,
     feedback: Mapping[str, Any] | None = None,
@@ -172,13 +185,15 @@ def simulate_one(
 
     Args:
         robot: ``puma560``, ``panda``, a URDF path, or a ``[robot]`` table as a dict
-            (``{"name": "panda", "task": "pose"}``).
+            (``{"name": "panda", "task": "pose"}``, with ``joint_limits={"reference":
+            "midpoint"}``: the Panda's joint 4 range does not straddle 0).
         trajectory: A scenario's ``trajectory`` table, e.g. ``{"kind": "circle",
             "radius": 0.1}`` (default: the paper's 0.3 m line over 10 s).
         method: A method name (``torqueopt list``), or a ``[[methods]]`` entry as a dict.
         settings: The method's settings (e.g. ``{"c": 1e-6}``).
-        duration: Simulated time in [s] (default: the trajectory's).
-        dt: Control period in [s].
+        duration: Simulated time in [s] (default: the trajectory's; or in `simulation`, not
+            both).
+        dt: Control period in [s] (default 1e-3; or ``simulation={"dt": …}``, not both).
         simulation: Further ``[simulation]`` fields (``integrator``, ``q0`` …).
         joint_limits: False to turn the bounds off, or a ``[joint_limits]`` table.
         feedback: A ``[feedback]`` table (``{"kp": …, "kd": …}``).
@@ -196,33 +211,56 @@ def simulate_one(
     """
     from .runner import case_timeseries, run_case
 
-    trajectory = dict(trajectory or {"kind": "line"})
+    where = "simulate_one"
+    trajectory = args.table(trajectory, f"{where}: trajectory") or {"kind": "line"}
     name = trajectory.get("kind") if trajectory.get("kind") in ("line", "circle") else "run"
-    entry = {"name": method} if isinstance(method, str) else dict(method)
-    limits = {"enabled": joint_limits} if isinstance(joint_limits, bool) else dict(joint_limits)
+    entry = {"name": method} if isinstance(method, str) else args.table(method, f"{where}: method")
+    given = args.table(settings, f"{where}: settings")
+    for key in ("name", "label"):
+        if key in given:
+            raise ConfigError(f"{where}: settings.{key}", f"give the method's {key} as `method`")
+    limits = (
+        {"enabled": joint_limits}
+        if isinstance(joint_limits, bool)
+        else args.table(joint_limits, f"{where}: joint_limits")
+    )
+    if isinstance(robot, str | Path):
+        robot_table = {"name": str(robot)}
+    else:
+        robot_table = args.table(robot, f"{where}: robot")
+    sim = args.table(simulation, f"{where}: simulation")
+    for key, value in (("dt", dt), ("duration", duration)):
+        if key in sim and value is not None:
+            raise ConfigError(f"{where}: {key}",
+                              f"given twice, as `{key}` and as simulation.{key}")  # fmt: skip
+    if dt is None and "dt" not in sim:
+        dt = DEFAULT_DT
+    if isinstance(criterion, str):
+        crit = {"name": criterion}
+    else:
+        crit = args.table(criterion, f"{where}: criterion")
     raw = {
         "name": "simulate_one",
-        "robot": {"name": robot} if isinstance(robot, str | Path) else dict(robot),
-        "simulation": {"dt": dt, **dict(simulation or {})},
+        "robot": robot_table,
+        "simulation": {**sim, **({} if dt is None else {"dt": dt})},
         "joint_limits": limits,
-        "feedback": dict(feedback or {}),
+        "feedback": args.table(feedback, f"{where}: feedback"),
         "scenarios": [{"name": name, "trajectory": trajectory}],
-        "criterion": {"name": criterion} if isinstance(criterion, str) else dict(criterion or {}),
-        "methods": [{**entry, **dict(settings or {})}],
+        "criterion": crit,
+        "methods": [{**entry, **given}],
     }
     if plant is not None:
-        raw["plant"] = {"enabled": True, **dict(plant)}
+        raw["plant"] = {"enabled": True, **args.table(plant, f"{where}: plant")}
     if duration is not None:
         raw["simulation"]["duration"] = duration
-    if isinstance(raw["robot"]["name"], Path):
-        raw["robot"]["name"] = str(raw["robot"]["name"])
     try:
         config = load_config(raw, name="simulate_one")
     except ConfigError as exc:
         raise _named_as_arguments(exc) from None
     plan = config.plan
     scenario, spec = plan.cases[0]
-    res = run_case(plan, scenario, spec)
+    with config.running():
+        res = run_case(plan, scenario, spec)
     summary = typed_summary(pd.DataFrame([res.row]).reindex(columns=_summary_columns())).iloc[0]
     events = typed_events(pd.DataFrame(res.events))
     return Run(summary, events, case_timeseries(plan, res, spec), res.record, config)
@@ -286,22 +324,23 @@ def compare(
             or baseline (messages name the CLI options: ``--metrics`` is `metrics` …).
         ResultsError: A malformed results folder, or a run present twice.
     """
-    from .machine import machine_warning, of_metadata, report_lines
+    from .machine import report_lines
     from .method_looks import with_defaults
-    from .reports import report, version_warning
+    from .reports import report
 
+    metrics, scenarios = args.names(metrics, "metrics"), args.names(scenarios, "scenarios")
+    for arg, value in (("baseline", baseline), ("caption", caption), ("label", label)):
+        args.text(value, arg)
+    tie_rtol = args.number(tie_rtol, "tie_rtol")
+    labels = args.pairs(labels, "labels", "--method-label")
     if not results:
         raise CompareError("compare: give at least one Results or results folder")
     if fmt not in ("markdown", "latex", "csv"):
         raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
     if by not in ("scenario", "method"):
         raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
-    frame, metas, configured, summaries = gather(results)
-    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
-                                                                        strict=True)]  # fmt: skip
-    for warning in (machine_warning(machines), version_warning(metas)):
-        if warning:
-            warnings.warn(warning, UserWarning, stacklevel=2)
+    frame, metas, configured, summaries, setups = gather(results)
+    machines = warn_mixed(metas, summaries, setups)
     _, labels = with_defaults(frame["method"], configured, None, labels)
     if fmt != "latex" and (siunitx or tabular_only):
         raise CompareError("siunitx, tabular_only: only for fmt='latex'")

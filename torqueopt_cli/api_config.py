@@ -14,14 +14,16 @@ replaces that top-level entry whole.
 
 from __future__ import annotations
 
+import contextlib
 import copy
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from .config import LoadedConfig, parse_config
 from .config import load_config as load_config_file
-from .exceptions import ConfigError
+from .exceptions import ConfigError, UnknownMethodError
 from .runner import Plan, make_plan
 
 #: The name of a config given as a dict, in error messages.
@@ -40,6 +42,45 @@ class Config:
         self._source = source
         self._overridden = overridden
         self.plan: Plan = make_plan(loaded)
+        # The plan's robot holds Pinocchio's workspace (pin.Data), which every step writes:
+        # two threads running one Config take turns (two Configs run side by side).
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        del state["_lock"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+    @contextlib.contextmanager
+    def running(self):
+        """Hold this config's plan for one run (threads running it take turns)."""
+        with self._lock:
+            yield self.plan
+
+    def check_registered(self) -> None:
+        """Refuse to run a method class that `register_method` replaced or
+        `unregister_method` removed since this config was loaded.
+
+        Raises:
+            UnknownMethodError: Naming the method entry and what to do.
+        """
+        from .methods import METHODS
+
+        for i, spec in enumerate(self.plan.methods):
+            name = spec.name or spec.label
+            current = METHODS.get(name)
+            if current is spec.cls:
+                continue
+            what = "unregistered" if current is None else "registered again (another class)"
+            raise UnknownMethodError(
+                f"{self.where}: methods[{i}].name",
+                f"method {name!r} was {what} after this config was loaded; load the config "
+                "again (load_config(config.to_dict()) or the file)",
+            )
 
     @property
     def name(self) -> str:
@@ -102,18 +143,44 @@ class Config:
         """
         from .sweep import apply_param, resolve_grid
 
+        if changes is not None and not isinstance(changes, Mapping):
+            raise ConfigError(f"{self.where}: override", "expected a dict of path → value",
+                              type(changes).__name__)  # fmt: skip
         items = {**dict(changes or {}), **{k.replace("__", "."): v for k, v in fields.items()}}
+        for key in items:
+            if not isinstance(key, str) or not key or "" in key.split("."):
+                raise ConfigError(f"{self.where}: override",
+                                  "a path is dotted names, e.g. 'simulation.dt'", key)  # fmt: skip
         raw = self.to_dict()
         for path, value in items.items():  # whole top-level entries first, then fields
             if "." not in path:
                 raw[path] = copy.deepcopy(value)
         for path, value in items.items():
             if "." in path:
-                (param,) = resolve_grid({path: [value]}, raw, self.where, table="override")
+                try:
+                    (param,) = resolve_grid({path: [value]}, raw, self.where, table="override")
+                except ConfigError as exc:
+                    raise self._row_of_an_entry(path) or exc from None
                 apply_param(raw, param, value)
         overridden = self._overridden + tuple(p for p in items if p not in self._overridden)
         where = f"{self._source} (overridden: {', '.join(overridden)})" if overridden else None
         return Config(_parse(raw, where or self._source, self.path), self._source, overridden)
+
+    def _row_of_an_entry(self, path: str) -> ConfigError | None:
+        """The error for ``methods.<row>.<setting>`` where the row is one of an entry's
+        rows (``qp:*``) but no entry's name or label; None for any other path."""
+        parts = path.split(".")
+        if len(parts) != 3 or parts[0] != "methods":
+            return None
+        entries = [e for e in self._loaded.raw.get("methods", []) if isinstance(e, Mapping)]
+        named = {str(e.get(k)) for e in entries for k in ("name", "label") if e.get(k)}
+        if parts[1] in named or parts[1] not in self.methods:
+            return None
+        return ConfigError(
+            f"{self.where}: override.{path}",
+            f"row '{parts[1]}' comes from the 'qp:*' entry: set methods.qp:*.{parts[2]} (every "
+            f"backend), or give {parts[1]} an entry of its own (override 'methods')",
+        )
 
     def __repr__(self) -> str:
         return (f"Config({self.name!r}: {len(self.scenarios)} scenarios × {len(self.methods)} "

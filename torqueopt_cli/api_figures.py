@@ -7,7 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from .api_results import Results, gather
+from . import api_args as args
+from .api_results import Results, gather, warn_mixed
 from .exceptions import CompareError, ResultsError
 
 
@@ -28,10 +29,10 @@ def plot(
         results: Results with time series, or a results folder.
         out: Folder to write (default: the results folder's ``figures/``; needed for
             results kept in memory).
-        kinds: Figure kinds (``--kind``: path, errors, joints, joint_rates, torques,
-            dual; default all).
+        kinds: Figure kinds (``--kind``: path, errors, joints, rates, torques, dual;
+            default all; one kind alone may be a str).
         methods: Only these methods, in this drawing order (default all).
-        formats: File formats (``png``, ``pdf``).
+        formats: File formats (``png`` and/or ``pdf``).
         style: ``default`` (screen) or ``paper`` (``--style paper``: print sizes).
         colours: Colour of some methods (``--color``), over the config's ``color``.
         labels: Text shown for some methods (``--method-label``), over the config's
@@ -49,12 +50,24 @@ def plot(
     from .plots import draw_runs, figures_of, make_runs, plot_results
 
     figure_settings(style, None, None)  # an unknown style: the CLI's message
+    kinds = args.names(kinds, "kinds", ResultsError)
+    methods = args.names(methods, "methods", ResultsError)
+    formats = args.formats(formats)
+    colours = args.pairs(colours, "colours", "--color")
+    labels = args.pairs(labels, "labels", "--method-label")
+    out = None if out is None else args.path(out, "out")
     if not isinstance(results, Results) or results.path is not None:
-        folder = results.path if isinstance(results, Results) else Path(results)
+        folder = results.path if isinstance(results, Results) else args.path(results, "results")
         return plot_results(folder, out, methods, formats, kinds, style, colours, labels)
     if out is None:
         raise ResultsError("out", "results kept in memory need a folder to write figures to")
     figures = figures_of(kinds)
+    if methods:
+        known = list(dict.fromkeys(results.summary["method"]))
+        unknown = [m for m in methods if m not in known]
+        if unknown:
+            raise ResultsError("methods", f"no method {unknown[0]!r} in the results; choose "
+                               "from " + ", ".join(known))  # fmt: skip
     runs = make_runs(Path(results.name), results.summary, results.config, results.metadata,
                      results.timeseries, methods)  # fmt: skip
     if not runs:
@@ -82,7 +95,9 @@ def compare_figure(
         labels: Text shown for some methods, over the configs' ``display_label``.
 
     Returns:
-        The `matplotlib.figure.Figure` (drawn on its own canvas; no pyplot state).
+        The `matplotlib.figure.Figure` (drawn on its own canvas; no pyplot state). Inputs
+        that mix machines, versions, robots, dt or integrators give a `UserWarning` each,
+        as for `compare`.
 
     Raises:
         CompareError: Nothing to compare, an unknown scenario or file type.
@@ -96,16 +111,20 @@ def compare_figure(
     from .results import atomic_write_bytes
 
     figure_settings(style, None, None)
+    scenarios = args.names(scenarios, "scenarios")
+    colours = args.pairs(colours, "colours", "--color")
+    labels = args.pairs(labels, "labels", "--method-label")
     kind = None
     if path is not None:
-        path = Path(path)
+        path = args.path(path, "path")
         kind = path.suffix.lower().lstrip(".")
         if kind not in PLOT_FORMATS:
             raise CompareError(f"path: {path}: unsupported file type '{path.suffix}' (use "
                                f"{', '.join('.' + f for f in PLOT_FORMATS)})")  # fmt: skip
     if not results:
         raise CompareError("compare_figure: give at least one Results or results folder")
-    frame, _, configured, _ = gather(results)
+    frame, metas, configured, summaries, setups = gather(results)
+    warn_mixed(metas, summaries, setups)
     colours, labels = with_defaults(frame["method"], configured, colours, labels)
     look = make_look(frame["method"], style, colours, labels)
     with look.style.context():

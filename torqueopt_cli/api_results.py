@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from . import api_args as args
 from .exceptions import ResultsError, failed_count, inaccurate_count
 from .paths import reading
 from .results import (
@@ -151,7 +152,7 @@ def load_results(path: str | Path) -> Results:
         ResultsError: Not a results folder, or a malformed file (one line naming the
             file and the column and row or field, as ``torqueopt compare`` says it).
     """
-    folder = Path(path)
+    folder = args.path(path, "path")
     with reading(folder):
         if not folder.is_dir():
             raise ResultsError(str(folder), "not a folder (give a results folder)")
@@ -180,33 +181,52 @@ def _read_config(path: Path) -> dict[str, Any]:
 
 def gather(results: tuple[Results | str | Path, ...]):
     """(combined summary, metadata by source, configured colours and labels, summary by
-    source) of inputs.
+    source, setup by source: `reports.setup_of`) of inputs.
 
     Raises:
         ResultsError: A malformed results folder, or a run present twice.
     """
     from .method_looks import configured as configured_looks
     from .method_looks import read_configured
-    from .reports import combine
+    from .reports import combine, read_config_toml, setup_of
     from .results import expand_results
 
-    summaries, metas = [], []
+    summaries, metas, setups = [], [], []
     colours: dict[str, str] = {}
     labels: dict[str, str] = {}
     for item in results:
         if isinstance(item, Results):
             summaries.append((item.source, item.summary))
             metas.append((item.source, item.metadata))
+            setups.append((item.source, setup_of(item.summary, item.metadata, item.config)))
             more = configured_looks(item.config)
         else:
-            paths = expand_results([Path(item)])
+            paths = expand_results([args.path(item, "results")])
             for path in paths:
                 frame, meta = read_summary(path)
                 summaries.append((str(path), frame))
                 metas.append((str(path), meta))
+                folder = path if path.is_dir() else path.parent
+                setups.append((str(path), setup_of(frame, meta, read_config_toml(folder))))
             more = read_configured(paths)
         colours, labels = {**more[0], **colours}, {**more[1], **labels}
-    return combine(summaries), metas, (colours, labels), summaries
+    return combine(summaries), metas, (colours, labels), summaries, setups
+
+
+def warn_mixed(metas, summaries, setups, stacklevel: int = 3) -> list[tuple[str, Any]]:
+    """A `UserWarning` for each thing the inputs mix (machines, versions, robots, dt,
+    integrators: the CLI's ``warning:`` lines); returns the machines by source."""
+    import warnings
+
+    from .machine import machine_warning, of_metadata
+    from .reports import setup_warning, version_warning
+
+    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
+                                                                        strict=True)]  # fmt: skip
+    for warning in (machine_warning(machines), version_warning(metas), setup_warning(setups)):
+        if warning:
+            warnings.warn(warning, UserWarning, stacklevel=stacklevel)
+    return machines
 
 
 def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:
@@ -241,4 +261,5 @@ def typed_events(frame: pd.DataFrame) -> pd.DataFrame:
 def _text(column: pd.Series) -> pd.Series:
     """A text column as plain ``str`` values ('' where missing; a `Status` as its value)."""
     values = ["" if v is None or (isinstance(v, float) and np.isnan(v)) else str(v) for v in column]
-    return pd.Series(values, index=column.index, dtype=column.dtype if len(column) else object)
+    # An empty column typed as read_csv(dtype=str) types it (a folder's empty events.csv).
+    return pd.Series(values, index=column.index, dtype=column.dtype if len(column) else str)

@@ -45,35 +45,13 @@ def _read_files(results: Path) -> list[Path]:
 
 
 def _setup(results: Path, frame, meta: dict) -> dict[str, list[str]]:
-    """Robot, control periods and integrators of one input (`reports.setup_warning`).
+    """Robot, control periods and integrators of one input (`reports.setup_of`); a missing
+    or unreadable config.toml only leaves the integrators out: it is not needed for the
+    tables."""
+    from .reports import read_config_toml, setup_of
 
-    dt comes from the summary (per run); the robot from metadata.json or config.toml;
-    the integrators from config.toml, scenario overrides included. A missing or
-    unreadable config.toml only leaves those out: it is not needed for the tables.
-    """
-    import tomllib
-
-    setup: dict[str, list[str]] = {
-        "dt_s": [f"{float(v):g} s" for v in dict.fromkeys(frame["dt_s"]) if v == v]
-    }
     folder = results if results.is_dir() else results.parent
-    try:
-        cfg = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        cfg = {}
-    robot = meta.get("robot") or (cfg.get("robot") or {}).get("name")
-    if robot:
-        setup["robot"] = [str(robot)]
-    sim = cfg.get("simulation") if isinstance(cfg.get("simulation"), dict) else None
-    if sim is not None:
-        default = str(sim.get("integrator", "euler"))
-        integrators = [default]
-        for sc in cfg.get("scenarios", []):
-            own = sc.get("simulation", {}) if isinstance(sc, dict) else {}
-            if isinstance(own, dict):
-                integrators.append(str(own.get("integrator", default)))
-        setup["integrator"] = list(dict.fromkeys(integrators))
-    return setup
+    return setup_of(frame, meta, read_config_toml(folder))
 
 
 @app.command(cls=HelpCommand)

@@ -24,6 +24,7 @@ import io
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -184,6 +185,40 @@ def version_warning(metas: list[tuple[str, dict[str, Any]]]) -> str | None:
 
 #: What a comparison should not mix, as `setup_warning` names it.
 SETUP_FIELDS = {"robot": "robots", "dt_s": "control periods dt", "integrator": "integrators"}
+
+
+def read_config_toml(folder: Path) -> dict:
+    """A results folder's config.toml as a dict ({} when missing or unreadable)."""
+    import tomllib
+
+    try:
+        return tomllib.loads((Path(folder) / "config.toml").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return {}
+
+
+def setup_of(frame: pd.DataFrame, meta: dict, cfg: dict) -> dict[str, list[str]]:
+    """Robot, control periods and integrators of one input (`setup_warning`).
+
+    dt comes from the summary (per run); the robot from the metadata or the config; the
+    integrators from the config (`cfg`: config.toml's data), scenario overrides included.
+    """
+    setup: dict[str, list[str]] = {
+        "dt_s": [f"{float(v):g} s" for v in dict.fromkeys(frame["dt_s"]) if v == v]
+    }
+    robot = meta.get("robot") or (cfg.get("robot") or {}).get("name")
+    if robot:
+        setup["robot"] = [str(robot)]
+    sim = cfg.get("simulation") if isinstance(cfg.get("simulation"), dict) else None
+    if sim is not None:
+        default = str(sim.get("integrator", "euler"))
+        integrators = [default]
+        for sc in cfg.get("scenarios", []):
+            own = sc.get("simulation", {}) if isinstance(sc, dict) else {}
+            if isinstance(own, dict):
+                integrators.append(str(own.get("integrator", default)))
+        setup["integrator"] = list(dict.fromkeys(integrators))
+    return setup
 
 
 def setup_warning(setups: list[tuple[str, dict[str, list[str]]]]) -> str | None:
