@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 from collections.abc import Callable
@@ -468,6 +469,11 @@ def memory_limit(max_memory: float | None = None) -> tuple[float, str]:
             process may use (`physical_memory`; `FALLBACK_MEMORY_LIMIT` where unknown).
     """
     if max_memory is not None:
+        # Checked here too (every caller's path): a NaN limit would refuse nothing.
+        if not (isinstance(max_memory, int | float) and math.isfinite(max_memory)
+                and max_memory > 0):  # fmt: skip
+            raise ConfigError("--max-memory", "expected a finite number of GB above 0",
+                              max_memory)  # fmt: skip
         return max_memory * 1e9, "--max-memory"
     ram = physical_memory()
     if ram is None:
