@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 import qpsolvers
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from ..exceptions import Status, StepFailure
 from .accuracy import PROFILES, Profile, qp_options
@@ -200,6 +200,17 @@ class QPSettings(MethodSettings):
     solver_options: dict[str, Any] = Field(
         default_factory=dict, description="Backend options (override the defaults)."
     )
+
+    @field_validator("solver_options")
+    @classmethod
+    def _finite_options(cls, value: dict[str, Any]) -> dict[str, Any]:
+        # A NaN tolerance validated, ran every step and then broke the resolved config.
+        for key, option in value.items():
+            items = option if isinstance(option, list | tuple) else [option]
+            if any(isinstance(v, float) and not math.isfinite(v) for v in items):
+                raise ValueError(f"{key}: should be a finite number")
+        return value
+
     api: Literal["native", "qpsolvers"] = Field(
         "native",
         description="'native': the backend's own API where torqueopt has a fast path for it "

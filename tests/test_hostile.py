@@ -97,6 +97,14 @@ def test_a_misspelt_solver_option_is_a_configone_error_line(tmp_path, name):
     assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
 
 
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), [1.0, float("-inf")]])
+def test_a_solver_option_that_is_not_finite_is_refused(tmp_path, value):
+    # A NaN tolerance validated, ran every step and then broke the resolved config.toml.
+    data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": value}}])
+    line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    assert "solver_options" in line and "eps_abs: should be a finite number" in line
+
+
 def test_valid_solver_options_still_pass(tmp_path):
     data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": 1e-9}}])
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0

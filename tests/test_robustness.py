@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 import signal
@@ -261,6 +262,75 @@ def test_killed_run_leaves_nothing_compare_reads(tmp_path, point, start_paused):
         for f in files:  # every file present is complete (written by rename)
             pd.read_csv(f) if f.suffix == ".csv" else pd.read_parquet(f)
         assert not (partial / "summary.csv").exists()
+
+
+# A process that makes a pool the way torqueopt does (spawned workers, `worker_init` told
+# the main pid), gives a worker a 10-minute task, prints the worker's pid and waits.
+_POOL_OWNER = """
+import multiprocessing, os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from torqueopt_cli.interrupts import worker_init
+
+if __name__ == "__main__":
+    main_pid = int(sys.argv[1]) if sys.argv[1] != "self" else os.getpid()
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=worker_init, initargs=(main_pid,))
+    pool.submit(time.sleep, 600)
+    while not pool._processes:
+        time.sleep(0.01)
+    time.sleep(0.5)  # the initializer has run (a spawned worker imports first)
+    print(*pool._processes, flush=True)
+    time.sleep(600)
+"""
+
+
+def _gone(pid: int, within: float) -> bool:
+    import time
+
+    import psutil
+
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        try:
+            if psutil.Process(pid).status() == psutil.STATUS_ZOMBIE:
+                return True
+        except psutil.NoSuchProcess:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.parametrize("main", ["parent", "other"])
+def test_workers_end_when_the_main_process_is_killed(tmp_path, main):
+    # A SIGKILLed run cannot stop its pool: its workers computed on for minutes, unread.
+    # 'parent': the pool's maker is killed (its workers are re-parented); 'other': the main
+    # process is not the pool's parent (a forkserver's workers).
+    import subprocess
+    import sys
+
+    script = tmp_path / "owner.py"
+    script.write_text(_POOL_OWNER)
+    other = subprocess.Popen(["sleep", "600"]) if main == "other" else None
+    owner = subprocess.Popen(
+        [sys.executable, str(script), str(other.pid) if other else "self"],
+        stdout=subprocess.PIPE, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    worker = None
+    try:
+        worker = int(owner.stdout.readline().split()[0])
+        assert not _gone(worker, within=1.5)  # alive while its main process is
+        victim = other or owner
+        victim.kill()
+        victim.wait()
+        assert _gone(worker, within=30.0)
+    finally:
+        for proc in (owner, other):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if worker is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(worker, signal.SIGKILL)
 
 
 def test_results_columns_are_stable():

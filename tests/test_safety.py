@@ -643,3 +643,84 @@ def test_resume_never_writes_through_a_symlinked_subfolder(tmp_path, configs, su
     line = one_error_line(result)
     assert f"{out / sub}: " in line and "symbolic link" in line
     assert _tree(tmp_path) == before
+
+
+# --------------------------------------------------------------------------- a hostile user's
+
+
+def test_force_keeps_the_users_own_files_in_a_results_folder(tmp_path):
+    # --force replaced the folder whole: a notes file and a folder of the user's were gone.
+    cfg = _config(tmp_path)
+    out = tmp_path / "keep"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q"]).exit_code == 0
+    assert sorted(read_marker(out)["files"]) == sorted(
+        p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file() and p.name != MARKER
+    )
+    drawn = runner.invoke(app, ["plot", str(out)])  # figures/: torqueopt's own, replaced
+    assert drawn.exit_code == 0, drawn.output
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q", "--force"]).exit_code == 0
+    (out / "notes.txt").write_text("mine")
+    (out / "mine").mkdir()
+    (out / "mine" / "data").write_text("x")
+    result = runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q", "--force"])
+    line = one_error_line(result, "holds files torqueopt did not write (mine/data, notes.txt)")
+    assert "move them out first" in line
+    assert (out / "notes.txt").read_text() == "mine" and (out / "mine" / "data").is_file()
+
+
+@pytest.mark.parametrize(
+    "target",
+    ["timeseries/line__pseudoinverse.parquet", ".torqueopt-results", "events.csv", "new.md"],
+)
+def test_output_files_are_never_written_inside_a_results_folder(tmp_path, target):
+    cfg = _config(tmp_path)
+    out = tmp_path / "r"
+    other = tmp_path / "other"
+    for folder in (out, other):
+        assert runner.invoke(app, ["run", str(cfg), "-o", str(folder), "-q"]).exit_code == 0
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    for args in (["compare", str(out), "-o", str(out / target)],
+                 ["compare", str(other), "-o", str(out / target)],
+                 ["compare", str(other), "--plot", str(out / "x.png")]):  # fmt: skip
+        result = runner.invoke(app, args)
+        one_error_line(result, f"is inside the torqueopt results folder {out}")
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_parent_folder_read_by_compare_and_plot_skips_hidden_partial_trees(tmp_path):
+    # A run killed before its final rename leaves .NAME.partial-…: compare read it as results.
+    import shutil
+
+    cfg = _config(tmp_path)
+    parent = tmp_path / "res"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(parent / "good"), "-q"]).exit_code == 0
+    shutil.copytree(parent / "good", parent / ".good.partial-deadbeef")
+    shutil.copytree(parent / "good", parent / ".good.old-deadbeef")
+    result = runner.invoke(app, ["compare", str(parent), "--format", "csv"])
+    assert result.exit_code == 0, result.output
+    assert "partial" not in result.stdout and "old-" not in result.stdout
+    drawn = runner.invoke(app, ["plot", str(parent), "--kind", "path", "-o", str(tmp_path / "f")])
+    assert drawn.exit_code == 0, drawn.output
+    assert not [p for p in (tmp_path / "f").rglob("*") if "partial" in str(p) or "old-" in str(p)]
+
+
+def test_timeseries_format_with_no_timeseries_is_refused(tmp_path):
+    cfg = _config(tmp_path)
+    out = tmp_path / "r"
+    result = runner.invoke(app, ["run", str(cfg), "-o", str(out), "--timeseries", "csv",
+                                 "--no-timeseries"])  # fmt: skip
+    assert "--timeseries" in one_error_line(result, "give one of the two")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("suffix", ["..", "../"])
+def test_a_results_folder_named_through_dotdot_is_refused(tmp_path, suffix):
+    # 'x/..' names x's parent by its child: its lock and staging siblings went inside x.
+    cfg = _config(tmp_path)
+    (tmp_path / "x").mkdir()
+    before = _tree(tmp_path)
+    for force in ([], ["--force"]):
+        result = runner.invoke(app, ["run", str(cfg), "-o", f"{tmp_path / 'x'}/{suffix}", "-q",
+                                     *force])  # fmt: skip
+        one_error_line(result, "give the results folder by its own name")
+    assert _tree(tmp_path) == before

@@ -25,7 +25,7 @@ from rich.table import Table
 
 from . import interrupts
 from .cli_help import HelpCommand, HelpGroup
-from .exceptions import TorqueoptError
+from .exceptions import ConfigError, TorqueoptError
 from .reports import format_sig
 
 app = typer.Typer(
@@ -318,6 +318,9 @@ def run(
     started = time.perf_counter()
     if timeseries_format is not None:
         check_timeseries_format(timeseries_format)
+        if no_timeseries:
+            raise ConfigError("--timeseries", "a format for time series --no-timeseries does "
+                              "not write; give one of the two")  # fmt: skip
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
     keep = False if no_timeseries else None
     fmt = timeseries_format

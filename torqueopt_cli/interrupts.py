@@ -17,8 +17,10 @@ Worker processes leave both signals to the parent (`worker_init`).
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 
@@ -110,14 +112,48 @@ def workers_starting() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
-def worker_init() -> None:
+def worker_init(main_pid: int | None = None) -> None:
     """Pool initializer: SIGINT ignored (Ctrl-C reaches the whole process group; the
     parent stops the workers), SIGTERM back to its default (a forked worker inherits
     the parent's handler), so that `stop_pool` ends a worker at once; then both
-    signals are let through (`workers_starting` held them)."""
+    signals are let through (`workers_starting` held them). With `main_pid` (the
+    process that made the pool, ``initargs=(os.getpid(),)``) the worker ends once that
+    process is gone (`_watch_parent`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, SIGNALS)
+    if main_pid is not None:
+        _watch_parent(main_pid)
+
+
+#: How often a worker checks that the process that started it is alive [s].
+PARENT_POLL_S = 1.0
+
+
+def _watch_parent(main_pid: int) -> None:
+    """End this worker once the main process is gone (a SIGKILLed main process cannot
+    stop its pool: its workers ran on for minutes, computing results nobody reads). The
+    main process, not the parent: a forkserver's workers are its children."""
+
+    child = os.getppid() == main_pid  # spawned by it (a forkserver's are not)
+
+    def gone() -> bool:
+        if child and os.getppid() != main_pid:  # re-parented: dead, even if not yet reaped
+            return True
+        try:
+            os.kill(main_pid, 0)
+        except ProcessLookupError:
+            return True
+        except OSError:  # alive (another user's pid would be EPERM: not ours to judge)
+            return False
+        return False
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="torqueopt-parent-watch", daemon=True).start()
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:

@@ -28,6 +28,7 @@ import contextlib
 import fcntl
 import json
 import os
+import re
 import secrets
 import shutil
 from collections.abc import Iterator
@@ -51,16 +52,53 @@ FORCE_HINT = "use --force to replace it"
 # --------------------------------------------------------------------------- marker
 
 
-def write_marker(directory: Path, kind: str) -> None:
-    """Mark `directory` as a results directory of `kind` (one of `KINDS`)."""
+def write_marker(directory: Path, kind: str, files: list[str] | None = None) -> None:
+    """Mark `directory` as a results directory of `kind` (one of `KINDS`).
+
+    Args:
+        files: The files torqueopt wrote in it (paths relative to it, '/'-separated), when
+            complete: what ``--force`` may replace (`foreign_files`).
+    """
     if kind not in KINDS:
         raise ValueError(f"unknown results kind {kind!r}")
-    data = {
+    data: dict[str, Any] = {
         "schema_version": MARKER_SCHEMA_VERSION,
         "kind": kind,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
     }
+    if files is not None:
+        before = read_marker(directory)
+        if before is not None and isinstance(before.get("created"), str):
+            data["created"] = before["created"]  # when it was started
+        data["files"] = files
     atomic_write_text(Path(directory) / MARKER, json.dumps(data) + "\n")
+
+
+def tree_files(directory: Path) -> list[str]:
+    """Every file and symbolic link under `directory` but its marker, relative, sorted."""
+    directory = Path(directory)
+    out = []
+    for root, dirs, files in os.walk(directory):
+        here = Path(root)
+        names = files + [d for d in dirs if (here / d).is_symlink()]  # os.walk does not enter
+        out += [(here / n).relative_to(directory).as_posix() for n in names]
+    return sorted(p for p in out if p != MARKER)
+
+
+#: Files ``torqueopt plot`` adds to a results directory after it is written (its default
+#: figure folder): replaced with it.
+_ADDED_LATER = re.compile(r"^(?:.*/)?figures/[^/]+\.(?:png|pdf|svg)$")
+
+
+def foreign_files(directory: Path, marker: dict[str, Any]) -> list[str]:
+    """The files under a results directory that torqueopt did not write (its marker's
+    ``files``, and `torqueopt plot`'s figures); none for a marker without a file list
+    (written before the list was kept, or a sweep's: written as it goes)."""
+    listed = marker.get("files")
+    if not isinstance(listed, list):
+        return []
+    known = set(map(str, listed))
+    return [p for p in tree_files(directory) if p not in known and not _ADDED_LATER.match(p)]
 
 
 def read_marker(directory: Path) -> dict[str, Any] | None:
@@ -143,6 +181,10 @@ def check_target(out: Path, force: bool, hint: str = FORCE_HINT) -> bool:
     """
     out = Path(out)
     refuse_forbidden(out)
+    if os.path.basename(os.path.normpath(str(out))) != out.name or out.name in ("", ".", ".."):
+        # 'x/..' names x by its child: its lock and partial siblings would go inside x.
+        raise ResultsError(str(out), "give the results folder by its own name (no trailing "
+                           "'.' or '..')")  # fmt: skip
     if out.is_symlink():
         raise ResultsError(str(out), "is a symbolic link; refusing to replace it")
     if not out.exists():
@@ -163,6 +205,16 @@ def check_target(out: Path, force: bool, hint: str = FORCE_HINT) -> bool:
     if not force:
         what = "directory" if empty else "results directory"
         raise ResultsError(str(out), f"{what} exists; {hint}")
+    marker = read_marker(out) if not empty else None
+    foreign = foreign_files(out, marker) if marker else []
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
+                                          else "")  # fmt: skip
+        raise ResultsError(
+            str(out),
+            f"holds files torqueopt did not write ({shown}); --force replaces only what "
+            "torqueopt wrote: move them out first",
+        )
     return True
 
 
@@ -270,7 +322,10 @@ def _commit(stage: Path, out: Path, replace: bool) -> None:
             ) from None
         return
     old = _sibling(out, "old")
-    os.rename(out, old)
+    try:
+        os.rename(out, old)
+    except OSError as exc:  # a mount point, a name such as 'x/..': nothing was moved
+        raise ResultsError(str(out), f"cannot be replaced ({exc.strerror or exc})") from None
     try:
         os.rename(stage, out)
     except BaseException:
@@ -305,6 +360,7 @@ def staging_dir(out: Path, force: bool, kind: str = "run") -> Iterator[Path]:
         try:
             write_marker(stage, kind)
             yield stage
+            write_marker(stage, kind, tree_files(stage))  # complete: what it holds
             with interrupts.deferred():  # the renames are not stopped half-way
                 _commit(stage, out, existed)
                 committed = True

@@ -792,7 +792,10 @@ def reproduce(
             # process boundaries). A main run draws its experiment's figures in its worker.
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(
-                max_workers=min(jobs, len(tasks)), mp_context=context, initializer=worker_init
+                max_workers=min(jobs, len(tasks)),
+                mp_context=context,
+                initializer=worker_init,
+                initargs=(os.getpid(),),
             ) as pool:
                 try:
                     with workers_starting():

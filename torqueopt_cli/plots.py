@@ -909,7 +909,11 @@ def _results_dirs(root: Path) -> list[Path]:
             return [root]
         if not root.is_dir():
             raise ResultsError(str(root), "no such directory")
-        subs = sorted(p for p in root.iterdir() if p.is_dir() and (p / "summary.csv").is_file())
+        subs = sorted(
+            p
+            for p in root.iterdir()
+            if p.is_dir() and not p.name.startswith(".") and (p / "summary.csv").is_file()
+        )  # fmt: skip (hidden: `outdir`'s)
     if not subs:
         raise ResultsError(str(root), "no summary.csv here or in its sub-directories "
                            "(not a torqueopt results directory)")  # fmt: skip

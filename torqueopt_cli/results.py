@@ -614,7 +614,9 @@ def expand_results(paths: list[Path]) -> list[Path]:
         children = []
         with reading(path):
             if path.is_dir() and not (path / "summary.csv").exists():
-                children = sorted(p.parent for p in path.glob("*/summary.csv"))
+                # Not a hidden folder: a run's partial or replaced tree (`outdir`).
+                children = sorted(p.parent for p in path.glob("*/summary.csv")
+                                  if not p.parent.name.startswith("."))  # fmt: skip
         out.extend(children or [path])
     return out
 

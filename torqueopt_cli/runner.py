@@ -687,7 +687,10 @@ def execute_plan(
         done: dict[int, CaseResult] = {}
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(
-            max_workers=min(jobs, count), mp_context=context, initializer=worker_init
+            max_workers=min(jobs, count),
+            mp_context=context,
+            initializer=worker_init,
+            initargs=(os.getpid(),),
         ) as pool:
             try:
                 with workers_starting():

@@ -14,6 +14,7 @@ import json
 import logging
 import math
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -185,7 +186,10 @@ def _run_local(
     on_start: Callable[[], None],
 ) -> None:
     pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=_pool_context(), initializer=worker_init
+        max_workers=workers,
+        mp_context=_pool_context(),
+        initializer=worker_init,
+        initargs=(os.getpid(),),
     )
     try:
         with workers_starting():
