@@ -918,11 +918,20 @@ class DiscreteDualNetwork(Method):
                         Status.DIVERGED, f"discrete dual network diverged after {it} iterations"
                     )
             if it >= st.max_iter:
+                # Not settling is no proof of inconsistent constraints (it converges
+                # linearly): an LP tells, as for a QP backend stopped at its limit.
+                from .qp import constraints_feasible
+
+                said = (f"discrete dual network not converged after {it} iterations "
+                        f"(residual {res:.3e} > {tol:.3e})")  # fmt: skip
+                if constraints_feasible(problem):
+                    raise StepFailure(
+                        Status.ERROR, f"{said} although the QP is feasible (checked by an LP)"
+                    )
                 raise StepFailure(
-                    Status.NO_EQUILIBRIUM,
-                    f"discrete dual network not converged after {it} iterations "
-                    f"(residual {res:.3e} > {tol:.3e})",
-                )
+                    Status.INFEASIBLE, f"{said}: the QP's constraints are infeasible (checked "
+                    "by an LP)",
+                )  # fmt: skip
             w *= h
             u += w
             it += 1

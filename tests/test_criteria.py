@@ -149,8 +149,10 @@ def test_every_qp_type_method_solves_the_criterions_qp(puma, method, name, tight
         except StepFailure as exc:
             # The discrete network's Euler iteration converges linearly: a tight problem
             # may need more than its max_iter (one of these does under every criterion,
-            # the paper's too); it must say so, and solve the others.
-            assert method == "dual_network_discrete" and exc.status == Status.NO_EQUILIBRIUM
+            # the paper's too); it must say so (an error: the QP is feasible), and solve the
+            # others.
+            assert method == "dual_network_discrete" and exc.status == Status.ERROR
+            assert "not converged" in exc.message and "feasible (checked by an LP)" in exc.message
             continue
         solved += 1
         ref = reference(p)

@@ -634,7 +634,7 @@ def test_discrete_variant_warm_start_and_failure(puma):
     p.lower, p.upper = np.zeros(6), np.zeros(6)
     with pytest.raises(StepFailure) as info:
         discrete(max_iter=2000).solve(p)
-    assert info.value.status in ("no_equilibrium", "diverged")
+    assert info.value.status in ("infeasible", "diverged")  # a box θ̈ = 0 against Jθ̈ = r̈
 
 
 def test_line_task_error_falls_with_c_to_the_integration_floor():

@@ -65,6 +65,19 @@ def test_bench_never_writes_over_its_config(tmp_path):
     assert "same file" in one_error_line(runner.invoke(app, args)) and not out.exists()
 
 
+def test_bench_refuses_a_run_that_is_all_warm_up(tmp_path):
+    # A table of dashes with status 'ok': every step was in the 50-step warm-up.
+    short = _write(tmp_path, tiny(simulation={"dt": 0.01, "duration": 0.3}))  # 30 steps
+    line = one_error_line(runner.invoke(app, ["bench", str(short)]))
+    assert "scenarios.line: 30 control steps leave none timed after the 50-step warm-up" in line
+    long = _write(tmp_path, tiny(simulation={"dt": 0.01, "duration": 2.0}), "long.toml")
+    line = one_error_line(runner.invoke(app, ["bench", str(long), "--steps", "50"]))
+    assert line.startswith("error: --steps: 50 control steps leave none timed")
+    result = runner.invoke(app, ["bench", str(long), "--steps", "51"])
+    assert result.exit_code == 0, result.output
+    assert "pseudoinverse" in result.stdout and " — " not in result.stdout.split("medians")[1]
+
+
 @pytest.mark.parametrize("stem", ["a[b]c", "tab\there", "x[link=javascript:x]y"])
 def test_a_file_stem_name_has_the_charset_of_name(tmp_path, stem):
     data = tiny(name=None)

@@ -129,7 +129,7 @@ def test_machine_warning_and_profiles():
 
 
 def test_bench_prints_the_machine():
-    result = runner.invoke(app, ["bench", "--smoke", "--steps", "30"])
+    result = runner.invoke(app, ["bench", "--smoke", "--steps", "60"])
     assert result.exit_code == 0, result.output
     line = next(ln for ln in result.stdout.splitlines() if ln.startswith("measured on"))
     assert cpu_model() in line and "solvers:" in line and "accuracy profile" in line

@@ -325,6 +325,19 @@ def test_plot_without_timeseries_is_a_one_line_error(tmp_path):
     assert missing.exit_code == 2 and "\n" not in missing.stderr.strip()
 
 
+def test_plot_of_a_method_not_in_the_results_names_those_that_are(tmp_path):
+    # It said "no time series for methods nope (rerun without --no-timeseries)".
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(SHORT.format(name="c", mu=20.0, claim="qp:proxqp"))
+    out = tmp_path / "r"
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(out), "-q"]).exit_code == 0
+    result = runner.invoke(app, ["plot", str(out), "-m", "nope", "-o", str(tmp_path / "f")])
+    assert result.exit_code == 2
+    err = result.stderr.strip()
+    assert "no method nope in its summary; choose from: " in err and "qp:proxqp" in err
+    assert "--no-timeseries" not in err and "\n" not in err
+
+
 def test_method_colours_are_fixed_and_distinct():
     assert method_colour("dual_network") == METHOD_COLOURS["dual_network"]
     assert len(set(METHOD_COLOURS.values())) == len(METHOD_COLOURS)

@@ -448,6 +448,11 @@ def test_malformed_metadata_is_a_one_line_error(results, tmp_path, text, fragmen
         ("status", "", "unknown value"),
         ("loop", "gpu", "unknown value ('gpu')"),
         ("dt_s", "fast", "not a number"),
+        ("dt_s", "0", "should be a finite time step above 0"),
+        ("dt_s", "inf", "should be a finite time step above 0"),
+        ("max_position_error_m", "inf", "infinite on a row whose status is ok"),
+        ("torque_cost", "inf", "infinite on a row whose status is ok"),
+        ("wall_time_s", "inf", "infinite on a row whose status is ok"),
     ],
 )
 def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column, value, fragment):
@@ -455,6 +460,15 @@ def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column
     edit_summary(res, 1, column, value)
     for command in ("compare", "plot", "sweep-report"):
         one_error_line(invoke(command, res), "summary.csv", f"'{column}' row 2", fragment)
+
+
+def test_an_infinite_limit_margin_is_a_value(results, tmp_path):
+    # A continuous joint's limits are ±inf: its margin is inf on a completed run.
+    res = copy_of(results, tmp_path)
+    edit_summary(res, 1, "min_limit_margin_rad", "inf")
+    result = invoke("compare", res, "-m", "min_limit_margin_rad", "--format", "csv")
+    assert result.exit_code == 0, result.output
+    assert "inf" in result.stdout
 
 
 def test_a_negative_limit_margin_is_a_value(results, tmp_path):

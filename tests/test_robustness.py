@@ -300,17 +300,18 @@ def _gone(pid: int, within: float) -> bool:
     return False
 
 
-@pytest.mark.parametrize("main", ["parent", "other"])
+@pytest.mark.parametrize("main", ["parent", "other", "zombie"])
 def test_workers_end_when_the_main_process_is_killed(tmp_path, main):
     # A SIGKILLed run cannot stop its pool: its workers computed on for minutes, unread.
     # 'parent': the pool's maker is killed (its workers are re-parented); 'other': the main
-    # process is not the pool's parent (a forkserver's workers).
+    # process is not the pool's parent (a forkserver's workers); 'zombie': that process is
+    # killed and not yet reaped (its pid still answers a signal).
     import subprocess
     import sys
 
     script = tmp_path / "owner.py"
     script.write_text(_POOL_OWNER)
-    other = subprocess.Popen(["sleep", "600"]) if main == "other" else None
+    other = subprocess.Popen(["sleep", "600"]) if main != "parent" else None
     owner = subprocess.Popen(
         [sys.executable, str(script), str(other.pid) if other else "self"],
         stdout=subprocess.PIPE, text=True, cwd=tmp_path,
@@ -321,7 +322,8 @@ def test_workers_end_when_the_main_process_is_killed(tmp_path, main):
         assert not _gone(worker, within=1.5)  # alive while its main process is
         victim = other or owner
         victim.kill()
-        victim.wait()
+        if main != "zombie":
+            victim.wait()
         assert _gone(worker, within=30.0)
     finally:
         for proc in (owner, other):

@@ -235,6 +235,35 @@ def test_force_replaces_what_torqueopt_wrote(tmp_path, configs, command):
     assert read_marker(empty)["kind"] == command
 
 
+@pytest.mark.parametrize("exchange", [True, False])
+def test_force_replaces_in_one_step_where_the_system_can(tmp_path, monkeypatch, exchange):
+    # Two renames (out → .old, stage → out) left no `out` to a SIGKILL between them.
+    from torqueopt_cli import outdir
+
+    cfg = _config(tmp_path)
+    out = tmp_path / "res"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q"]).exit_code == 0
+    first = read_marker(out)["files"]
+    if not exchange:  # a system or file system without renameat2's RENAME_EXCHANGE
+        monkeypatch.setattr(outdir, "_renameat2", lambda: None)
+    real = os.rename
+    moved = []
+
+    def rename(src, dst, *args, **kwargs):
+        moved.append(Path(src))
+        return real(src, dst, *args, **kwargs)
+
+    monkeypatch.setattr(outdir.os, "rename", rename)
+    result = runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q", "--force"])
+    assert result.exit_code == 0, result.output
+    if exchange and outdir._renameat2() is not None:
+        assert out not in moved  # never moved away: swapped with the stage
+    else:
+        assert out in moved
+    assert read_marker(out)["files"] == first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res", "tiny.toml"]  # nothing left
+
+
 def test_results_without_marker_are_still_read_but_not_replaced(tmp_path, configs):
     out = tmp_path / "old"
     assert runner.invoke(app, _write_args("run", configs, out)).exit_code == 0
@@ -724,3 +753,48 @@ def test_a_results_folder_named_through_dotdot_is_refused(tmp_path, suffix):
                                      *force])  # fmt: skip
         one_error_line(result, "give the results folder by its own name")
     assert _tree(tmp_path) == before
+
+
+def test_force_after_plot_of_a_reproduce_folder_and_its_experiment_alone(tmp_path, configs):
+    # plot writes figures/<experiment>/… into a reproduce folder, and an experiment's reruns
+    # (half_dt/, rk4/, …) are moved in after its own marker was written: --force refused
+    # both as files torqueopt did not write.
+    from torqueopt_cli.outdir import foreign_files
+
+    out = tmp_path / "rq"
+    assert runner.invoke(app, _write_args("reproduce", configs, out)).exit_code == 0
+    exp = out / "line_limits"
+    assert "half_dt/summary.csv" in read_marker(exp)["files"]
+    assert foreign_files(exp, read_marker(exp)) == []
+    drawn = runner.invoke(app, ["plot", str(out), "--kind", "path", "--format", "png"])
+    assert drawn.exit_code == 0, drawn.output
+    assert list((out / "figures" / "line_limits").glob("*.png"))
+    result = runner.invoke(app, _write_args("reproduce", configs, out, "--force"))
+    assert result.exit_code == 0, result.output
+
+
+@pytest.mark.parametrize(
+    ("own", "refused"),
+    [
+        ("figures/x.svg", True),  # plot writes PNG and PDF only
+        ("notes/figures/photo.png", True),  # not plot's folder
+        ("figures/a/b/deep.png", True),
+        ("figures/line_path.png", False),
+        ("__pycache__/torqueopt_steps.cpython-311.pyc", False),  # an export's module imported
+        (".DS_Store", False),
+        ("timeseries/.DS_Store", False),
+    ],
+)
+def test_force_tells_the_users_files_from_what_torqueopt_and_the_system_add(tmp_path, own, refused):
+    cfg = _config(tmp_path)
+    out = tmp_path / "r"
+    assert runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q"]).exit_code == 0
+    (out / own).parent.mkdir(parents=True, exist_ok=True)
+    (out / own).write_text("mine")
+    result = runner.invoke(app, ["run", str(cfg), "-o", str(out), "-q", "--force"])
+    if refused:
+        one_error_line(result, f"holds files torqueopt did not write ({own})")
+        assert (out / own).read_text() == "mine"
+    else:
+        assert result.exit_code == 0, result.output
+        assert not (out / own).exists()

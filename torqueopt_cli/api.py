@@ -100,6 +100,9 @@ def run(
                           type(progress).__name__)  # fmt: skip
     if timeseries_format is not None:
         check_timeseries_format(timeseries_format, "timeseries_format")
+        if timeseries is False:  # as the CLI's --timeseries with --no-timeseries
+            raise ConfigError("timeseries_format", "a format for time series timeseries=False "
+                              "does not write; give one of the two")  # fmt: skip
     out = None if out is None else args.path(out, "out")
     config = load_config(config)
     plan = config.plan

@@ -52,7 +52,13 @@ def _plant_ns(plant, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarr
     return out
 
 
-def bench_plan(plan: Plan, steps: int | None, repeat: int, warmup: int = 50) -> list[dict]:
+#: Steps left out at the start of each timed repetition (caches, branch predictors).
+WARMUP_STEPS = 50
+
+
+def bench_plan(
+    plan: Plan, steps: int | None, repeat: int, warmup: int = WARMUP_STEPS
+) -> list[dict]:
     """Time every method of the plan's first scenario.
 
     Args:

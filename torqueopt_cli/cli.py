@@ -438,7 +438,7 @@ def bench(
 
     import pandas as pd
 
-    from .bench import PARTS, TABLE_COLUMNS, bench_plan
+    from .bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
     from .config import load_config
     from .machine import current
     from .paper import CONFIG_DIR
@@ -460,6 +460,13 @@ def bench(
         steps = steps or 300
     sc = plan.loaded.scenarios[0]  # the task bench times, for at most `steps` steps
     timed = sc.steps if steps is None else min(sc.steps, steps)
+    if timed <= WARMUP_STEPS:  # every step would be warm-up: a table of dashes
+        field = "--steps" if steps is not None and steps < sc.steps else f"scenarios.{sc.name}"
+        raise ConfigError(
+            field,
+            f"{timed} control steps leave none timed after the {WARMUP_STEPS}-step warm-up; "
+            f"give more than {WARMUP_STEPS}",
+        )
     profile = 40 * (timed + 1)  # its 5 int64 stamps per step
     sizes = [
         (

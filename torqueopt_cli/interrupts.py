@@ -136,10 +136,14 @@ def _watch_parent(main_pid: int) -> None:
     main process, not the parent: a forkserver's workers are its children."""
 
     child = os.getppid() == main_pid  # spawned by it (a forkserver's are not)
+    started = _start_time(main_pid)
 
     def gone() -> bool:
         if child and os.getppid() != main_pid:  # re-parented: dead, even if not yet reaped
             return True
+        if started is not None:  # Linux: a zombie, or its pid reused, is gone too
+            now = _start_time(main_pid)
+            return now is None or now != started or _process_state(main_pid) == "Z"
         try:
             os.kill(main_pid, 0)
         except ProcessLookupError:
@@ -154,6 +158,29 @@ def _watch_parent(main_pid: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="torqueopt-parent-watch", daemon=True).start()
+
+
+def _stat_fields(pid: int) -> list[str] | None:
+    """The fields of ``/proc/<pid>/stat`` after the command name, or None (no such
+    process, or no /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return None
+    return text[text.rfind(")") + 2 :].split()  # the name may hold spaces and ')'
+
+
+def _process_state(pid: int) -> str | None:
+    """The process state letter (``Z``: a zombie), or None."""
+    fields = _stat_fields(pid)
+    return fields[0] if fields else None
+
+
+def _start_time(pid: int) -> str | None:
+    """When the process started (clock ticks since boot; with the pid, its identity)."""
+    fields = _stat_fields(pid)
+    return fields[19] if fields and len(fields) > 19 else None
 
 
 def stop_pool(pool: ProcessPoolExecutor) -> None:

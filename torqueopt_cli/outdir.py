@@ -25,12 +25,16 @@ complete. Directories are created with mode ``0o777 & ~umask``.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import fcntl
+import functools
 import json
 import os
 import re
 import secrets
 import shutil
+import sys
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -85,9 +89,15 @@ def tree_files(directory: Path) -> list[str]:
     return sorted(p for p in out if p != MARKER)
 
 
-#: Files ``torqueopt plot`` adds to a results directory after it is written (its default
-#: figure folder): replaced with it.
-_ADDED_LATER = re.compile(r"^(?:.*/)?figures/[^/]+\.(?:png|pdf|svg)$")
+#: Files added to a results directory after it was written that are replaced with it:
+#: ``torqueopt plot``'s default figure folder (a reproduce folder's: one level deeper, per
+#: experiment), Python's byte code of an export's module (qpbenchmark imports it) and the
+#: desktops' folder metadata.
+_ADDED_LATER = re.compile(
+    r"^figures/(?:[^/]+/)?[^/]+\.(?:png|pdf)$"
+    r"|^(?:.*/)?__pycache__/[^/]+\.pyc$"
+    r"|^(?:.*/)?(?:\.DS_Store|Thumbs\.db|desktop\.ini)$"
+)
 
 
 def foreign_files(directory: Path, marker: dict[str, Any]) -> list[str]:
@@ -307,8 +317,47 @@ def discard(out: Path) -> None:
     """
     out = Path(out)
     old = _sibling(out, "old")
-    os.rename(out, old)
+    try:
+        os.rename(out, old)
+    except OSError as exc:  # a mount point: nothing was moved
+        raise ResultsError(str(out), f"cannot be replaced ({exc.strerror or exc})") from None
     shutil.rmtree(old, ignore_errors=True)
+
+
+@functools.cache
+def _renameat2():
+    """libc's ``renameat2`` (Linux, glibc ≥ 2.28), or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the names of `a` and `b` in one step (``renameat2(RENAME_EXCHANGE)``); False,
+    with nothing changed, where the system or the file system cannot (then two renames)."""
+    fn = _renameat2()
+    if fn is None:
+        return False
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err == errno.ENOENT and os.path.lexists(a) and not os.path.lexists(b):
+        os.rename(a, b)  # `b` was removed meanwhile: nothing to replace
+        return True
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False  # not supported here: the two renames below
+    raise ResultsError(str(b), f"cannot be replaced ({os.strerror(err)})")
 
 
 def _commit(stage: Path, out: Path, replace: bool) -> None:
@@ -320,6 +369,9 @@ def _commit(stage: Path, out: Path, replace: bool) -> None:
             raise ResultsError(
                 str(out), f"appeared while results were being written; not replaced ({exc})"
             ) from None
+        return
+    if _exchange(stage, out):  # one atomic step: `out` is never missing, even on SIGKILL
+        shutil.rmtree(stage, ignore_errors=True)  # the old tree, now at the stage's name
         return
     old = _sibling(out, "old")
     try:

@@ -59,7 +59,7 @@ import pandas as pd
 from .config import LoadedConfig, load_config, parse_config
 from .exceptions import ConfigError
 from .interrupts import stop_pool, worker_init, workers_starting
-from .outdir import staging_dir
+from .outdir import MARKER, staging_dir, tree_files, write_marker
 from .reports import format_sig
 from .results import atomic_write_text, git_commit, write_csv
 from .runner import CaseResult, Plan, make_plan, run_plan
@@ -837,6 +837,8 @@ def reproduce(
             for kind in RUN_KINDS[1:]:
                 if (reruns / ep.name / kind).exists():
                     os.replace(reruns / ep.name / kind, stage / ep.name / kind)
+            if (stage / ep.name / MARKER).is_file():  # its reruns are its files too (--force)
+                write_marker(stage / ep.name, "run", tree_files(stage / ep.name))
         shutil.rmtree(reruns, ignore_errors=True)
         claims = claims_frame(at_dt, at_half, method, note, at_rk4, at_rk4_half)
         write_csv(stage / "claims.csv", claims)

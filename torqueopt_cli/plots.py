@@ -252,6 +252,10 @@ def load_runs(results_dir: str | Path, methods: Iterable[str] | None = None) -> 
             files[run] = path
     runs = make_runs(results_dir, summary, cfg, meta, files, methods)
     if not runs:
+        present = list(dict.fromkeys(summary["method"]))
+        if methods is not None and not set(methods) & set(present):
+            raise ResultsError(str(results_dir), f"no method {', '.join(methods)} in its "
+                               f"summary; choose from: {', '.join(present)}")  # fmt: skip
         which = "" if methods is None else f" for methods {', '.join(methods)}"
         raise ResultsError(
             str(results_dir),
