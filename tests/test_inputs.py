@@ -82,6 +82,15 @@ def test_method_settings_are_strict(tmp_path, method, line, where, reason):
     assert f"{path}: {where}:" in error and reason in error
 
 
+@pytest.mark.parametrize("method", ["dual_network", "lvi_pdnn", "simplified_dual_network"])
+def test_an_initial_state_of_the_wrong_size_names_the_file_and_the_entry(tmp_path, method):
+    # It said "methods.dual_network.u0: …", without the config file, unlike every other error.
+    path = _config(tmp_path, TINY + f"[[methods]]\nname = '{method}'\nu0 = [1.0, 2.0]\n")
+    for args in (["validate"], ["run", "-o", str(tmp_path / "o")]):
+        error = one_error_line(runner.invoke(app, [*args, str(path)]))
+        assert error.startswith(f"error: {path}: methods ({method}).u0: needs "), error
+
+
 @pytest.mark.parametrize(
     ("line", "where"),
     [
@@ -895,3 +904,15 @@ def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
     monkeypatch.setattr(runner_module, "CGROUP_LIMITS", (str(v2), str(v1), str(tmp_path / "no")))
     assert runner_module.memory_limit() == (1.5e9, "the default: half of the 3 GB of memory")
     assert runner_module.memory_limit(20.0) == (20e9, "--max-memory")
+
+
+def test_two_configs_of_one_name_are_refused_naming_both(tmp_path):
+    # It said only "two configs would write the same results directory".
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        _config(tmp_path / sub, TINY + "[[methods]]\nname = 'pseudoinverse'\n", name="same.toml")
+    a, b = tmp_path / "a" / "same.toml", tmp_path / "b" / "same.toml"
+    out = tmp_path / "o"
+    error = one_error_line(runner.invoke(app, ["run", str(a), str(b), "-o", str(out), "-q"]))
+    assert f"{out / 'same'}: {a} and {b} would both write this results directory" in error
+    assert not out.exists()

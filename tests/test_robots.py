@@ -137,3 +137,16 @@ def test_urdf_path_and_bad_inputs(tmp_path):
         load_robot(tmp_path / "missing.urdf", tip_frame="x")
     with pytest.raises(RobotError, match="unknown robot"):
         load_robot("puma561")
+    (tmp_path / "folder.urdf").mkdir()  # it said "does not exist"
+    with pytest.raises(RobotError, match="is a folder, not a URDF file"):
+        load_robot(tmp_path / "folder.urdf", tip_frame="x")
+
+
+def test_a_malformed_urdf_is_one_message_with_urdfdoms_reason(tmp_path, capfd):
+    # urdfdom printed its reason as two lines of its own on stderr, beside torqueopt's error.
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("not xml <<")
+    with pytest.raises(RobotError) as info:
+        load_robot(bad, tip_frame="x")
+    assert "cannot parse URDF" in str(info.value) and "urdfdom: " in str(info.value)
+    assert capfd.readouterr().err == ""

@@ -337,8 +337,14 @@ def run(
             target = out_dir / plan.loaded.name
         check_target(target, force)  # every target before anything runs
         targets.append(target)
-    if len(set(targets)) != len(targets):
-        fail("two configs would write the same results directory; give them distinct names")
+    seen: dict[Path, str] = {}
+    for plan, target in zip(plans, targets, strict=True):
+        key = target.resolve()
+        if key in seen:
+            fail(f"{target}: {seen[key]} and {plan.loaded.where} would both write this results "
+                 f"directory (both named '{plan.loaded.name}'); give them distinct names, or "
+                 "run them one at a time")  # fmt: skip
+        seen[key] = plan.loaded.where
     summaries = []
     for plan, target, n_jobs in zip(plans, targets, workers, strict=True):
         with RunProgress(err, plan, n_jobs, shown(err, quiet)) as progress:

@@ -98,9 +98,14 @@ def make_plan(loaded: LoadedConfig) -> Plan:
         check_limit_reference(robot, sc, source)
     for spec in methods:
         try:
-            spec.instantiate().reset(robot.n, robot.m)  # settings whose length depends on n, m
-        except ConfigError:
-            raise
+            method = spec.instantiate()
+            method.reset(robot.n, robot.m)  # settings whose length depends on n, m
+        except ConfigError as exc:  # 'methods.<name>.u0' → the config's file and entry
+            own = f"methods.{spec.name}."
+            field = exc.where[len(own) :] if exc.where.startswith(own) else None
+            where = (f"{source}: methods ({spec.label}).{field}" if field
+                     else f"{source}: {exc.where}")  # fmt: skip
+            raise ConfigError(where, exc.reason, exc.value) from None
         except Exception:  # a plug-in's bug: its run's row says what (simulate)
             pass
         check_solver_options(spec, robot.n, robot.m, source)
