@@ -14,8 +14,8 @@ error); `DiscreteDualNetwork` is the explicit Euler iteration of the same flow r
 convergence at each step (a different, discrete-time method).
 
 The model, the units of u and y, the state and time conventions, the integration scheme
-with its error statement, and the failures (``no_equilibrium``, ``error``) are derived in
-`docs/dual_network.md`.
+with its error statement, and the failures (``no_equilibrium`` of the flow; ``error`` or
+``infeasible`` of the discrete iteration at its cap) are derived in `docs/dual_network.md`.
 """
 
 from __future__ import annotations
@@ -920,18 +920,13 @@ class DiscreteDualNetwork(Method):
             if it >= st.max_iter:
                 # Not settling is no proof of inconsistent constraints (it converges
                 # linearly): an LP tells, as for a QP backend stopped at its limit.
-                from .qp import constraints_feasible
+                from .qp import lp_failure
 
-                said = (f"discrete dual network not converged after {it} iterations "
-                        f"(residual {res:.3e} > {tol:.3e})")  # fmt: skip
-                if constraints_feasible(problem):
-                    raise StepFailure(
-                        Status.ERROR, f"{said} although the QP is feasible (checked by an LP)"
-                    )
-                raise StepFailure(
-                    Status.INFEASIBLE, f"{said}: the QP's constraints are infeasible (checked "
-                    "by an LP)",
-                )  # fmt: skip
+                raise lp_failure(
+                    f"discrete dual network not converged after {it} iterations "
+                    f"(residual {res:.3e} > {tol:.3e})",
+                    problem,
+                )
             w *= h
             u += w
             it += 1

@@ -149,7 +149,33 @@ def kkt_multipliers(problem: StepProblem, y, z_box=None, z_rows=None) -> np.ndar
 
 
 def constraints_feasible(problem: StepProblem) -> bool:
-    """Whether {θ̈ : Jθ̈ = r̈_d, ξ⁻ ≤ θ̈ ≤ ξ⁺, l ≤ Aθ̈ ≤ u} is non-empty.
+    """Whether {θ̈ : Jθ̈ = r̈_d, ξ⁻ ≤ θ̈ ≤ ξ⁺, l ≤ Aθ̈ ≤ u} is non-empty, as far as an LP
+    tells (`lp_verdict`; undecided counts as not shown feasible)."""
+    return lp_verdict(problem) is True
+
+
+#: What a step's failure message adds for each `lp_verdict`.
+LP_SAYS = {
+    True: "although the QP is feasible (checked by an LP)",
+    False: "the QP's constraints are infeasible (checked by an LP)",
+    None: "an LP could not decide whether the QP's constraints are feasible",
+}
+
+
+def lp_failure(said: str, problem: StepProblem) -> StepFailure:
+    """The failure of a solver that stopped without a solution (`said`): ``infeasible``
+    where an LP shows the constraints are, else ``error`` (feasible, or undecided)."""
+    verdict = lp_verdict(problem)
+    if verdict is False:
+        return StepFailure(Status.INFEASIBLE, f"{said}: {LP_SAYS[False]}")
+    sep = " " if verdict else ": "
+    return StepFailure(Status.ERROR, f"{said}{sep}{LP_SAYS[verdict]}")
+
+
+def lp_verdict(problem: StepProblem) -> bool | None:
+    """Whether {θ̈ : Jθ̈ = r̈_d, ξ⁻ ≤ θ̈ ≤ ξ⁺, l ≤ Aθ̈ ≤ u} is non-empty: True (a feasible
+    point found), False (HiGHS proved it empty), None (HiGHS stopped undecided: an
+    iteration limit, numerical trouble).
 
     An LP solved by scipy's HiGHS; the rows enter through their finite sides.
     """
@@ -173,7 +199,7 @@ def constraints_feasible(problem: StepProblem) -> bool:
         bounds=bounds,
         method="highs",
     )
-    return res.status == 0
+    return {0: True, 2: False}.get(res.status)  # linprog: 0 solved, 2 infeasible
 
 
 def installed_backends() -> list[str]:
@@ -267,18 +293,15 @@ class DirectQP(Method):
                 # limit there) is 'infeasible', as on the generic path.
                 if exc.status not in (Status.INFEASIBLE, Status.ERROR):
                     raise
-                feasible = constraints_feasible(problem)
-                if exc.status == Status.INFEASIBLE and feasible:
-                    raise StepFailure(
-                        Status.ERROR,
-                        f"{exc.message}: reported infeasible although the QP's constraints are "
-                        "feasible (checked by an LP)",
-                    ) from None
-                if exc.status == Status.ERROR and not feasible:
-                    raise StepFailure(
-                        Status.INFEASIBLE,
-                        f"{exc.message}: the QP's constraints are infeasible (checked by an LP)",
-                    ) from None
+                verdict = lp_verdict(problem)
+                if exc.status == Status.INFEASIBLE and verdict is not False:
+                    why = ("although the QP's constraints are feasible (checked by an LP)"
+                           if verdict else f"but {LP_SAYS[None]}")  # fmt: skip
+                    message = f"{exc.message}: reported infeasible {why}"
+                    raise StepFailure(Status.ERROR, message) from None
+                if exc.status == Status.ERROR and verdict is False:
+                    message = f"{exc.message}: {LP_SAYS[False]}"
+                    raise StepFailure(Status.INFEASIBLE, message) from None
                 raise
         G, h = row_sides(problem)
         if G is not None and G.shape[0] == 0:
@@ -313,13 +336,7 @@ class DirectQP(Method):
             # backend's own status (where qpsolvers passes it on) in the message.
             own = _backend_status(sol)
             said = f"{self.backend}: {own}" if own else f"{self.backend}: no solution"
-            if constraints_feasible(problem):
-                raise StepFailure(
-                    Status.ERROR, f"{said} although the QP is feasible (checked by an LP)"
-                )
-            raise StepFailure(
-                Status.INFEASIBLE, f"{said}: the QP's constraints are infeasible (checked by an LP)"
-            )
+            raise lp_failure(said, problem)
         if commit:
             self._x0 = sol.x
         return StepSolution(

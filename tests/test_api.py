@@ -486,7 +486,7 @@ def test_a_config_refuses_a_method_class_replaced_or_removed_since_it_was_loaded
         ({"timeseries": "yes"}, "timeseries: expected True, False or None"),
         ({"progress": 3}, "progress: expected a function"),
         ({"out": 3}, "out: expected a path (str or Path), got int"),
-        ({"timeseries": False, "timeseries_format": "csv"}, "timeseries_format: a format for"),
+        ({"timeseries": False, "timeseries_format": "csv"}, "timeseries_format: timeseries=False"),
     ],
 )
 def test_run_refuses_bad_arguments_before_anything_runs(kwargs, fragment):

@@ -450,9 +450,6 @@ def test_malformed_metadata_is_a_one_line_error(results, tmp_path, text, fragmen
         ("dt_s", "fast", "not a number"),
         ("dt_s", "0", "should be a finite time step above 0"),
         ("dt_s", "inf", "should be a finite time step above 0"),
-        ("max_position_error_m", "inf", "infinite on a row whose status is ok"),
-        ("torque_cost", "inf", "infinite on a row whose status is ok"),
-        ("wall_time_s", "inf", "infinite on a row whose status is ok"),
     ],
 )
 def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column, value, fragment):

@@ -493,3 +493,36 @@ def test_the_generic_path_keeps_the_backends_own_status(puma, backend):
     assert info.value.status == "infeasible" and "checked by an LP" in message
     own = message.removeprefix(f"{backend}: ").split(":")[0]
     assert own and own != "no solution" and "infeasible" in own.lower(), message
+
+
+@pytest.mark.parametrize("api", ["native", "qpsolvers"])
+def test_an_undecided_lp_never_confirms_infeasible(puma, monkeypatch, api):
+    # linprog's status 1 (iteration limit) or 4 (numerical trouble) was taken as a proof of
+    # infeasibility ("checked by an LP").
+    import scipy.optimize
+
+    from torqueopt_cli.methods import qp
+    from torqueopt_cli.methods.dual_network import DiscreteDualNetwork
+
+    p = step_problems(puma, 1, bounded=True)[0]
+    p.lower, p.upper = np.zeros(6), np.zeros(6)  # infeasible
+    assert qp.lp_verdict(p) is False
+    real = scipy.optimize.linprog
+
+    def stopped(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.status = 1  # HiGHS at its iteration limit
+        return res
+
+    monkeypatch.setattr(scipy.optimize, "linprog", stopped)
+    assert qp.lp_verdict(p) is None
+    solvers = [_make("qp:proxqp", api)]
+    if api == "native":
+        solvers.append(DiscreteDualNetwork(DiscreteDualNetwork.Settings(max_iter=200)))
+    for solver in solvers:
+        with pytest.raises(StepFailure) as info:
+            solver.reset(puma.n, 3)
+            solver.solve(p)
+        assert info.value.status in ("error", "diverged"), info.value.message
+        if info.value.status == "error":
+            assert "could not decide" in info.value.message, info.value.message

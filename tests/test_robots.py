@@ -142,11 +142,11 @@ def test_urdf_path_and_bad_inputs(tmp_path):
         load_robot(tmp_path / "folder.urdf", tip_frame="x")
 
 
-def test_a_malformed_urdf_is_one_message_with_urdfdoms_reason(tmp_path, capfd):
+def test_a_urdf_that_is_not_xml_is_one_message_with_the_reason(tmp_path, capfd):
     # urdfdom printed its reason as two lines of its own on stderr, beside torqueopt's error.
     bad = tmp_path / "bad.urdf"
-    bad.write_text("not xml <<")
+    bad.write_text("<robot name='r'>\n  <link name='a'>\n</robot>\n")
     with pytest.raises(RobotError) as info:
         load_robot(bad, tip_frame="x")
-    assert "cannot parse URDF" in str(info.value) and "urdfdom: " in str(info.value)
+    assert "cannot parse URDF: not well-formed XML (mismatched tag: line 3" in str(info.value)
     assert capfd.readouterr().err == ""

@@ -769,6 +769,9 @@ def test_force_after_plot_of_a_reproduce_folder_and_its_experiment_alone(tmp_pat
     drawn = runner.invoke(app, ["plot", str(out), "--kind", "path", "--format", "png"])
     assert drawn.exit_code == 0, drawn.output
     assert list((out / "figures" / "line_limits").glob("*.png"))
+    alone = runner.invoke(app, ["plot", str(exp), "--kind", "path", "--format", "pdf"])
+    assert alone.exit_code == 0, alone.output
+    assert list((exp / "figures").glob("*.pdf"))
     result = runner.invoke(app, _write_args("reproduce", configs, out, "--force"))
     assert result.exit_code == 0, result.output
 
@@ -779,7 +782,9 @@ def test_force_after_plot_of_a_reproduce_folder_and_its_experiment_alone(tmp_pat
         ("figures/x.svg", True),  # plot writes PNG and PDF only
         ("notes/figures/photo.png", True),  # not plot's folder
         ("figures/a/b/deep.png", True),
+        ("figures/drafts/thesis_fig3.pdf", True),  # not a name plot writes
         ("figures/line_path.png", False),
+        ("figures/joint4_comparison.pdf", False),
         ("__pycache__/torqueopt_steps.cpython-311.pyc", False),  # an export's module imported
         (".DS_Store", False),
         ("timeseries/.DS_Store", False),

@@ -101,8 +101,8 @@ def run(
     if timeseries_format is not None:
         check_timeseries_format(timeseries_format, "timeseries_format")
         if timeseries is False:  # as the CLI's --timeseries with --no-timeseries
-            raise ConfigError("timeseries_format", "a format for time series timeseries=False "
-                              "does not write; give one of the two")  # fmt: skip
+            raise ConfigError("timeseries_format", "timeseries=False writes no time series "
+                              "to give a format; give one of the two")  # fmt: skip
     out = None if out is None else args.path(out, "out")
     config = load_config(config)
     plan = config.plan

@@ -319,8 +319,8 @@ def run(
     if timeseries_format is not None:
         check_timeseries_format(timeseries_format)
         if no_timeseries:
-            raise ConfigError("--timeseries", "a format for time series --no-timeseries does "
-                              "not write; give one of the two")  # fmt: skip
+            raise ConfigError("--timeseries", "--no-timeseries writes no time series to give "
+                              "a format; give one of the two")  # fmt: skip
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
     keep = False if no_timeseries else None
     fmt = timeseries_format

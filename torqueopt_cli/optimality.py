@@ -102,6 +102,8 @@ def _nnls_z(Q2: np.ndarray, g: np.ndarray, GA: np.ndarray, sA: np.ndarray) -> np
     """z_A ≥ 0 minimising ‖Q₂ᵀ(g + G_Aᵀz)‖² + ‖diag(s_A) z‖² (see `recovered_multipliers`)."""
     A = np.vstack([Q2.T @ GA.T, np.diag(np.maximum(sA, 0.0))])
     rhs = np.concatenate([-(Q2.T @ g), np.zeros(sA.size)])
+    if not (np.isfinite(A).all() and np.isfinite(rhs).all()):  # overflowed (θ̈ ~ 1e200)
+        return np.full(sA.size, np.nan)  # no multipliers: the step's conditions are NaN
     return nnls(A, rhs)[0]
 
 

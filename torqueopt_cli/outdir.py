@@ -89,15 +89,25 @@ def tree_files(directory: Path) -> list[str]:
     return sorted(p for p in out if p != MARKER)
 
 
-#: Files added to a results directory after it was written that are replaced with it:
-#: ``torqueopt plot``'s default figure folder (a reproduce folder's: one level deeper, per
-#: experiment), Python's byte code of an export's module (qpbenchmark imports it) and the
-#: desktops' folder metadata.
-_ADDED_LATER = re.compile(
-    r"^figures/(?:[^/]+/)?[^/]+\.(?:png|pdf)$"
-    r"|^(?:.*/)?__pycache__/[^/]+\.pyc$"
-    r"|^(?:.*/)?(?:\.DS_Store|Thumbs\.db|desktop\.ini)$"
+#: The stems' endings of the figures ``torqueopt plot`` writes (``<scenario>_<kind>``, and
+#: the joint-4 comparison), in PNG and PDF (`plots.FIGURES`, `plots.FORMATS`).
+_FIGURE = (
+    r"(?:[^/]+_(?:path|errors|joints|joint_rates|torques|dual)|joint4_comparison)\.(?:png|pdf)"
 )
+
+
+def _added_later(kind: str) -> re.Pattern[str]:
+    """Files added to a results directory of `kind` after it was written that are replaced
+    with it: ``torqueopt plot``'s figures in its default folder ``figures/`` (of a run; of a
+    reproduce folder or of one of its experiments, one folder deeper per experiment),
+    Python's byte code of an export's module (qpbenchmark imports it) and the desktops'
+    folder metadata."""
+    up = r"(?:[^/]+/)?" if kind == "reproduce" else ""
+    return re.compile(
+        rf"^{up}figures/(?:[^/]+/)?(?:{_FIGURE})$"
+        r"|^(?:.*/)?__pycache__/[^/]+\.pyc$"
+        r"|^(?:.*/)?(?:\.DS_Store|Thumbs\.db|desktop\.ini)$"
+    )
 
 
 def foreign_files(directory: Path, marker: dict[str, Any]) -> list[str]:
@@ -108,7 +118,8 @@ def foreign_files(directory: Path, marker: dict[str, Any]) -> list[str]:
     if not isinstance(listed, list):
         return []
     known = set(map(str, listed))
-    return [p for p in tree_files(directory) if p not in known and not _ADDED_LATER.match(p)]
+    added = _added_later(str(marker.get("kind")))
+    return [p for p in tree_files(directory) if p not in known and not added.match(p)]
 
 
 def read_marker(directory: Path) -> dict[str, Any] | None:
@@ -345,19 +356,19 @@ _RENAME_EXCHANGE = 2
 
 def _exchange(a: Path, b: Path) -> bool:
     """Swap the names of `a` and `b` in one step (``renameat2(RENAME_EXCHANGE)``); False,
-    with nothing changed, where the system or the file system cannot (then two renames)."""
+    with nothing changed, where it fails (the system or the file system cannot, or `b` is
+    a mount point): the caller then renames twice."""
     fn = _renameat2()
     if fn is None:
         return False
     if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
         return True
-    err = ctypes.get_errno()
-    if err == errno.ENOENT and os.path.lexists(a) and not os.path.lexists(b):
+    if ctypes.get_errno() == errno.ENOENT and os.path.lexists(a) and not os.path.lexists(b):
         os.rename(a, b)  # `b` was removed meanwhile: nothing to replace
         return True
-    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
-        return False  # not supported here: the two renames below
-    raise ResultsError(str(b), f"cannot be replaced ({os.strerror(err)})")
+    # Not supported here (EINVAL, ENOSYS; EPERM in a seccomp sandbox) or another failure:
+    # the two renames, which report a real one.
+    return False
 
 
 def _commit(stage: Path, out: Path, replace: bool) -> None:
@@ -371,7 +382,11 @@ def _commit(stage: Path, out: Path, replace: bool) -> None:
             ) from None
         return
     if _exchange(stage, out):  # one atomic step: `out` is never missing, even on SIGKILL
-        shutil.rmtree(stage, ignore_errors=True)  # the old tree, now at the stage's name
+        old = _sibling(out, "old")  # the old tree, at the stage's name: named as old first
+        with contextlib.suppress(OSError):
+            os.rename(stage, old)
+            stage = old
+        shutil.rmtree(stage, ignore_errors=True)
         return
     old = _sibling(out, "old")
     try:

@@ -443,6 +443,9 @@ def _layout(fig, look: Look, legend_rows: int = 0) -> None:
     bottom = (legend_rows * 1.6 * look.style.legend_pt / 72 + 0.12) / height if legend_rows else 0
     top = 1 - 0.4 / height if look.style.titles else 1
     fig.tight_layout(rect=(0, min(bottom, 0.3), 1, top))
+    # tight_layout leaves a placeholder layout engine, and with any engine set savefig
+    # draws the whole figure once more before drawing it (a quarter of a figure's cost).
+    fig.set_layout_engine(None)
 
 
 def _near_limits(y: np.ndarray, lo: float, hi: float, e_lo: float, e_hi: float) -> list[float]:

@@ -744,31 +744,12 @@ def _check_non_negative(frame: pd.DataFrame, cols, path: Path) -> None:
             raise _row_error(path, col, negative, frame, "cannot be negative")
 
 
-#: Columns that are finite on every row a completed run ("ok") writes: an infinite one is a
-#: corrupt or hand-edited summary (a margin to a continuous joint's limit may be inf, so not
-#: every column is here).
-FINITE_WHEN_OK = (
-    "max_position_error_m", "rms_position_error_m", "final_position_error_m",
-    "max_acceleration_error_m_s2", "peak_torque_Nm", "rms_torque_Nm", "torque_cost",
-    "kinetic_energy_integral", "max_joint_speed_rad_s", "solve_time_median_us",
-    "solve_time_p99_us", "wall_time_s",
-)  # fmt: skip
-
-
-def _check_finite_when_ok(frame: pd.DataFrame, path: Path) -> None:
-    """The time step is a finite number above 0 on every row; `FINITE_WHEN_OK` are not
-    infinite on an "ok" row (a missing value is accepted)."""
+def _check_time_step(frame: pd.DataFrame, path: Path) -> None:
+    """The time step is a finite number above 0 on every row (a missing value is accepted)."""
     dt = frame["dt_s"]
     bad = dt.notna() & ~(np.isfinite(dt) & (dt > 0))
     if bad.any():
         raise _row_error(path, "dt_s", bad, frame, "should be a finite time step above 0")
-    ok = frame["status"] == "ok"
-    for col in FINITE_WHEN_OK:
-        if col in frame.columns:
-            infinite = ok & np.isinf(frame[col])
-            if infinite.any():
-                raise _row_error(path, col, infinite, frame, "infinite on a row whose status "
-                                 "is ok (a completed run measures a finite value)")  # fmt: skip
 
 
 def _check_integers(frame: pd.DataFrame, cols, path: Path) -> None:
@@ -864,7 +845,7 @@ def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     _check_non_negative(frame, NON_NEGATIVE_COLUMNS, summary)
     _check_integers(frame, INTEGER_COLUMNS, summary)
     _check_choice(frame, "status", STATUSES, summary)
-    _check_finite_when_ok(frame, summary)
+    _check_time_step(frame, summary)
     if "loop" in frame.columns:
         _check_choice(frame, "loop", ("", *LOOPS), summary)
     for col in frame.columns:

@@ -6,14 +6,10 @@ resolves without a path.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import importlib.metadata
-import os
-import sys
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
+from xml.etree import ElementTree
 
 import pinocchio as pin
 
@@ -101,40 +97,25 @@ def input_hashes(name_or_path: str | Path, cache: dict[str, str] | None = None) 
     return out
 
 
-@contextlib.contextmanager
-def _stderr_captured() -> Iterator[list[str]]:
-    """Capture what C++ code writes to file descriptor 2 (urdfdom prints its parse errors
-    there, lines apart from the exception Pinocchio raises); the list gets the text."""
-    got: list[str] = []
-    sys.stderr.flush()
-    with tempfile.TemporaryFile() as tmp:
-        saved = os.dup(2)
-        try:
-            os.dup2(tmp.fileno(), 2)
-            yield got
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            got.append(tmp.read().decode(errors="replace"))
-
-
 def _load_urdf(path: Path, where: str) -> pin.Model:
     if path.is_dir():
         raise RobotError(where, "is a folder, not a URDF file", str(path))
     if not path.is_file():
         raise RobotError(where, "URDF file does not exist", str(path))
-    try:
-        with _stderr_captured() as printed:
-            model = pin.buildModelFromUrdf(str(path))
-    except Exception as exc:  # Pinocchio raises plain ValueError/RuntimeError
-        said = " ".join(printed[0].split()) if printed and printed[0].strip() else ""
-        detail = f" (urdfdom: {said[:160]})" if said else ""
+    try:  # not XML: said here (urdfdom prints its reason as lines of its own on stderr)
+        ElementTree.parse(path)
+    except ElementTree.ParseError as exc:
         raise RobotError(
-            where, f"cannot parse URDF: {str(exc).splitlines()[0]}{detail}", str(path)
+            where, f"cannot parse URDF: not well-formed XML ({exc})", str(path)
         ) from None
-    if printed and printed[0].strip():  # warnings of a model that loaded: not swallowed
-        sys.stderr.write(printed[0])
+    except OSError as exc:
+        raise RobotError(where, f"cannot read URDF ({exc.strerror or exc})", str(path)) from None
+    try:
+        model = pin.buildModelFromUrdf(str(path))
+    except Exception as exc:  # Pinocchio raises plain ValueError/RuntimeError
+        raise RobotError(
+            where, f"cannot parse URDF: {str(exc).splitlines()[0]}", str(path)
+        ) from None
     return model
 
 
