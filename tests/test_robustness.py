@@ -339,3 +339,44 @@ def test_results_columns_are_stable():
     plan = _plan()
     summary, events = run_plan(plan, None)
     assert list(summary.columns) == list(SUMMARY_COLUMNS)
+
+
+class _Huge(Method):
+    """A plug-in returning a finite but absurd θ̈ (it ignores its problem)."""
+
+    name = "huge_qdd_test"
+    description = "returns θ̈ = value on every joint"
+    uses_bounds = False
+    value = 1e200
+
+    def reset(self, n, m):
+        pass
+
+    def solve(self, problem, commit=True):
+        return StepSolution(np.full(problem.n, self.value), 0)
+
+
+@pytest.mark.parametrize(
+    ("value", "status"), [(1e200, "diverged"), (1e140, "ok")], ids=["overflows", "huge"]
+)
+def test_a_finite_but_absurd_acceleration_is_measured_or_stops_as_diverged(value, status):
+    # θ̈ = 1e200 gave status ok with NaN torques (a ValueError traceback from the optimality
+    # conditions' NNLS for a longer run); θ̈ = 1e140: an infinite RMS torque of finite torques.
+    from torqueopt_cli import api
+
+    cls = type("Huge", (_Huge,), {"value": value})
+    api.register_method(cls, replace=True)
+    try:
+        data = tiny(simulation={"dt": 0.05, "duration": 0.3}, methods=[{"name": cls.name}])
+        row = api.run(data).summary.iloc[0]
+    finally:
+        api.unregister_method(cls.name)
+    assert row["status"] == status, row["message"]
+    if status == "diverged":
+        assert "torques τ = Hθ̈ + b overflowed at t = 0.05 s" in row["message"]
+        assert row["failure_time_s"] == 0.05
+    for col in ("rms_torque_Nm", "peak_torque_Nm", "max_joint_speed_rad_s"):
+        assert np.isfinite(row[col]), (col, row[col])
+    assert row["rms_torque_Nm"] <= row["peak_torque_Nm"]
+    if status == "ok":
+        assert row["torque_cost"] == np.inf  # ½τᵀH⁻¹τ ~ 1e558: beyond float, not NaN

@@ -5,6 +5,8 @@ Integrals use the trapezoidal rule over the recorded control instants.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .config import JointLimitsConfig
@@ -19,7 +21,10 @@ def _finite_max(x: np.ndarray) -> float:
 def _integral(y: np.ndarray, dt: float) -> float:
     if y.size < 2:
         return 0.0
-    return float(dt * (y.sum() - 0.5 * (y[0] + y[-1])))
+    value = float(dt * (y.sum() - 0.5 * (y[0] + y[-1])))
+    if math.isnan(value) and not np.isnan(y).any():  # inf − inf: the integral is inf
+        value = float(dt * (y[1:-1].sum() + 0.5 * (y[0] + y[-1])))
+    return value
 
 
 #: A value beyond its limit by more than this fraction of the limit is a violation (the QP
@@ -97,6 +102,31 @@ def saturation_time(rec: RunRecord) -> float:
     return float(rec.dt * np.count_nonzero(np.any(rec.tau_applied != rec.tau, axis=1)))
 
 
+def _rms(x: np.ndarray) -> float:
+    """√mean(x²); scaled by max|x| where x² overflows (finite values have a finite RMS)."""
+    if not x.size:
+        return float("nan")
+    plain = float(np.sqrt(np.mean(x**2)))
+    scale = float(np.max(np.abs(x)))
+    if math.isfinite(plain) or not math.isfinite(scale):
+        return plain
+    return scale * float(np.sqrt(np.mean((x / scale) ** 2)))
+
+
+def _overflowed_cost(cost: np.ndarray, tau: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """½τᵀH⁻¹τ where it overflowed to NaN (±inf terms of a finite τ): +inf, its true sign
+    (H is positive definite), from the scaled form ½s²(τ/s)ᵀH⁻¹(τ/s)."""
+    bad = ~np.isfinite(cost) & np.isfinite(tau).all(axis=1)
+    if not bad.any():
+        return cost
+    s = np.abs(tau[bad]).max(axis=1)
+    u = tau[bad] / np.where(s > 0, s, 1.0)[:, None]
+    form = np.einsum("ki,ki->k", u, np.linalg.solve(inertia[bad], u[..., None])[..., 0])
+    out = cost.copy()
+    out[bad] = 0.5 * form * s * s
+    return out
+
+
 def summarize(
     rec: RunRecord,
     lower: np.ndarray,
@@ -120,6 +150,7 @@ def summarize(
     if len(tau):
         hinv_tau = np.linalg.solve(rec.inertia, tau[..., None])[..., 0]
         cost = 0.5 * np.einsum("ki,ki->k", tau, hinv_tau)
+        cost = _overflowed_cost(cost, tau, rec.inertia)
         kin = 0.5 * np.einsum("ki,kij,kj->k", rec.qd, rec.inertia, rec.qd)
         excess = np.maximum(np.maximum(lower - rec.q, rec.q - upper), 0.0)
         margin = np.minimum(rec.q - lower, upper - rec.q)
@@ -137,11 +168,11 @@ def summarize(
         "steps": rec.steps,
         "dt_s": rec.dt,
         "max_position_error_m": _finite_max(pos),
-        "rms_position_error_m": float(np.sqrt(np.mean(pos**2))) if pos.size else float("nan"),
+        "rms_position_error_m": _rms(pos),
         "final_position_error_m": float(pos[-1]) if pos.size else float("nan"),
         "max_acceleration_error_m_s2": _finite_max(acc),
         "peak_torque_Nm": _finite_max(np.abs(tau)),
-        "rms_torque_Nm": float(np.sqrt(np.mean(tau**2))) if tau.size else float("nan"),
+        "rms_torque_Nm": _rms(tau),
         "torque_cost": _integral(cost, rec.dt),
         "kinetic_energy_integral": _integral(kin, rec.dt),
         "max_joint_speed_rad_s": _finite_max(np.abs(rec.qd)),

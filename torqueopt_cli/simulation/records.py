@@ -193,6 +193,18 @@ class Recorder:
             tau = np.einsum("kij,kj->ki", HH, QDD) + BB
         else:  # with a plant: the command as sent, the motion the plant made
             tau, tau_applied, QDD = self.TAU[:L], self.TAU_APPLIED[:L], self.QDD_PLANT[:L]
+        if outcome.get("status") == Status.OK and L:
+            # A finite θ̈ (all the loop checks) whose torques overflow, e.g. a plug-in's
+            # θ̈ ~ 1e200: the run ends at that step, 'diverged', not 'ok' with inf torques.
+            bad = ~(np.isfinite(tau).all(axis=1) & np.isfinite(BB).all(axis=1))
+            if bad.any():
+                k = int(np.argmax(bad))
+                biggest = float(np.abs(QDD[k]).max())
+                message = (f"the joint torques τ = Hθ̈ + b overflowed at t = {data.t[k]:.6g} s "
+                           f"(|θ̈| up to {biggest:.3g} rad/s²)")  # fmt: skip
+                stopped = {**outcome, "status": Status.DIVERGED, "message": message,
+                           "failure_time": float(data.t[k])}  # fmt: skip
+                return self.finish(data, k - 1, **stopped)
         acc_actual = np.einsum("kij,kj->ki", JJ, QDD) + JD
         perr = data.pos_d[:L] - self.POS[:L]
         if self.ROT is not None and L:
