@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+# isort: off
+import torqueopt_cli  # noqa: F401 (first: it has proxsuite load its portable build)
+
+# isort: on
 import numpy as np
 import pytest
 import qpsolvers

@@ -139,6 +139,10 @@ def _set_numba_cache_dir() -> None:
 
 _set_numba_cache_dir()
 
+from .simd import portable_proxsuite  # noqa: E402 (before anything imports proxsuite)
+
+portable_proxsuite()
+
 #: The names of `torqueopt_cli.api` importable from the package itself (`__getattr__`).
 _API_NAMES = (
     "Config", "Results", "Run", "compare", "compare_figure", "load_config", "load_results",

@@ -35,6 +35,7 @@ from . import columns
 from .exceptions import ResultsError, Status
 from .machine import cpu_model
 from .paths import inside, make_dir, reading, safe_component
+from .simd import proxsuite_build
 
 #: The version of the results schema this torqueopt writes (``metadata.json``'s
 #: ``schema_version``; docs/results.md): 2 writes time series as Parquet by default.
@@ -84,6 +85,10 @@ METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
                   "before it was recorded)"),
     "packages": ((dict,), "version of each installed distribution the results depend on "
                  "(torqueopt, its requirements and theirs, the QP backends, plug-ins)"),
+    "proxsuite_build": ((str,), "proxsuite's build that ran qp:proxqp: `portable` "
+                        "(torqueopt's choice: results that repeat bit for bit), `avx2` or "
+                        "`avx512` (TORQUEOPT_PROXSUITE_SIMD=1, or proxsuite imported before "
+                        "torqueopt); absent without proxsuite, or in older results"),
     "config_name": ((str,), "the config's name"),
     "config_path": ((str, type(None)), "the config file, absolute (null: given as data)"),
     "robot": ((str,), "the robot's name"),
@@ -423,6 +428,7 @@ def metadata(config_digest: str, extra: dict[str, Any] | None = None) -> dict[st
         "cpu_count": os.cpu_count(),
         "cpu_model": cpu_model(),
         "packages": dict(package_versions()),
+        **({"proxsuite_build": build} if (build := proxsuite_build()) else {}),
         **(extra or {}),
     }
 
