@@ -324,6 +324,12 @@ def test_simulate_one_is_the_run_of_its_one_scenario_config():
         ({"simulation": {"q0": [0.0]}}, "simulate_one: simulation.q0: needs 6 values"),
         ({"dt": 0.0}, "simulate_one: simulation.dt: input should be greater than 0"),
         ({"method": "nope"}, "simulate_one: method.name: unknown method"),
+        ({"max_memory": -1}, "max_memory: expected a finite number of GB"),
+        # Held to the memory limit as `run` is (it ran 800 000 steps toward ~53 GB).
+        ({"trajectory": {"kind": "line", "duration": 40000.0}},
+         "simulate_one: the run and its time series: its records need ~"),
+        ({"duration": 10.0, "max_memory": 0.001},
+         "simulate_one: the run and its time series: its records need ~"),
     ]:  # fmt: skip
         with pytest.raises(ConfigError) as info:
             api.simulate_one(**kwargs)

@@ -561,6 +561,10 @@ def test_latex_escape():
         r"a\_b\%c\&d\#e\$f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
     )
     assert reports.latex_escape("µs mm/s²") == r"\textmu{}s mm/s\textsuperscript{2}"
+    # OT1 prints | < > as — ¡ ¿; a newline would end a % comment, a blank line a paragraph.
+    assert reports.latex_escape("a|b<c>d") == r"a\textbar{}b\textless{}c\textgreater{}d"
+    assert reports.latex_escape("a\n\nb\tc\u2028d") == "a  b c d"
+    assert reports.markdown_escape("a\nb|c") == r"a b\|c"
 
 
 def test_shifted_geometric_mean():

@@ -20,9 +20,11 @@ def _write(tmp_path, data, filename="c.toml"):
     return path
 
 
-def test_a_run_of_no_step_is_refused(tmp_path):
-    # duration < dt/2 ran 0 steps with status ok and every error 0.
-    path = _write(tmp_path, tiny(simulation={"dt": 1e-3, "duration": 1e-4}))
+@pytest.mark.parametrize("duration", [1e-4, 5e-4])
+def test_a_run_of_no_step_is_refused(tmp_path, duration):
+    # duration < dt/2 ran 0 steps with status ok and every error 0; so did duration = dt/2
+    # (the step count rounds half to even: round(0.5) = 0).
+    path = _write(tmp_path, tiny(simulation={"dt": 1e-3, "duration": duration}))
     line = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert "simulation.duration" in line and "no step would run" in line
 

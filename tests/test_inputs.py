@@ -7,6 +7,7 @@ import importlib.metadata
 import json
 import sys
 import textwrap
+import tomllib
 import warnings
 
 import numpy as np
@@ -554,6 +555,23 @@ def test_a_robot_with_enough_joints_runs(tmp_path):
     path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 0, result.output
+
+
+def test_a_results_config_of_a_relative_urdf_reruns_from_the_results_folder(tmp_path):
+    # config.toml kept robot.name = "arm.urdf", relative to the first config's folder, and
+    # was read against the results folder: 'URDF file does not exist (got out/arm.urdf)'.
+    (tmp_path / "arm.urdf").write_text(_chain_urdf(4, "arm"))
+    path = _config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["run", str(path), "-o", str(out), "-q"])
+    assert result.exit_code == 0, result.output
+    written = tomllib.loads((out / "config.toml").read_text(encoding="utf-8"))
+    assert written["robot"]["name"] == str((tmp_path / "arm.urdf").resolve())
+    again = runner.invoke(app, ["run", str(out / "config.toml"), "-o", str(tmp_path / "o2")])
+    assert again.exit_code == 0, again.output
+    first, second = (pd.read_csv(d / "summary.csv") for d in (out, tmp_path / "o2"))
+    cols = ["max_position_error_m", "peak_torque_Nm", "torque_cost"]
+    pd.testing.assert_frame_equal(first[cols], second[cols])
 
 
 # --------------------------------------------------------------------------- §6 step cap, memory

@@ -328,31 +328,34 @@ def test_the_row_check_is_one_formula_python_and_compiled():
             assert f.outside(A, qdd, lo, hi, blo, bhi, ROW_CHECK_RTOL) is expected, (qdd, f)
 
 
-def test_a_method_that_changes_its_rows_ends_its_run_with_an_error_not_a_bad_read():
-    """The gate's compiled row check reads without bounds checks: rows whose bounds a method
-    shortened are refused first, as that method's error."""
-    from torqueopt_cli.exceptions import Status, StepFailure
+def test_a_plug_in_that_changes_its_problem_changes_only_its_own_copy():
+    """A plug-in gets a copy of its problem (`gate.problem_copy`): rows it shortens (the
+    gate's compiled row check reads without bounds checks) and arrays it overwrites never
+    reach the problem the loop records and checks its θ̈ against."""
     from torqueopt_cli.methods import Method, StepProblem, StepSolution
     from torqueopt_cli.simulation import kernels
     from torqueopt_cli.simulation.gate import Gate
 
-    class Shortens(Method):
-        name = "shortens"
+    class Scribbles(Method):
+        name = "scribbles"
         constraints = frozenset({"bounds", "rows"})
 
         def solve(self, problem, commit=True):
             problem.rows_lower = problem.rows_lower[:2]
+            problem.jacobian[:] = 0.0
+            problem.inertia[0, 0] = -1.0
+            problem.upper *= 0.0
             return StepSolution(np.zeros(problem.n), 0, 1, 0.0, None)
 
     n = 6
     p = StepProblem(np.eye(n), np.zeros(n), np.ones((3, n)), np.zeros(3), -np.ones(n),
                     np.ones(n), 0.0, 1e-3, np.zeros(n), np.zeros(n))  # fmt: skip
     p.rows, p.rows_lower, p.rows_upper = np.eye(n), -np.ones(n), np.ones(n)
-    gate = Gate(Shortens(Shortens.Settings()), n, 0, "method 'shortens'", kernels)
-    with pytest.raises(StepFailure) as info:
-        gate(p, True)
-    assert info.value.status == Status.ERROR
-    assert info.value.message.startswith("method 'shortens': the step's rows (6, 6)")
+    gate = Gate(Scribbles(Scribbles.Settings()), n, 0, "method 'scribbles'", kernels)
+    qdd = gate(p, True)[0]
+    np.testing.assert_array_equal(qdd, np.zeros(n))
+    assert p.rows_lower.shape == (n,) and (p.jacobian == 1.0).all()
+    assert p.inertia[0, 0] == 1.0 and (p.upper == 1.0).all()
 
 
 @pytest.mark.parametrize("name", ["dual_network", "simplified_dual_network"])

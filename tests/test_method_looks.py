@@ -182,6 +182,10 @@ def test_the_command_line_overrides_the_config(outputs, tmp_path, saved):
         ('color = "none"', ["methods[0].color", "not a matplotlib colour", "'none'"]),
         ("color = 3", ["methods[0].color", "string"]),
         ('display_label = ""', ["methods[0].display_label"]),
+        (
+            'display_label = "x\\n\\\\input{y}"',
+            ["methods[0].display_label", "one line", "'\\n'"],
+        ),  # fmt: skip
     ],
 )
 def test_bad_colours_and_labels_are_one_line_naming_the_field(tmp_path, entry, fragments):

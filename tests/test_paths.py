@@ -450,6 +450,9 @@ def test_malformed_metadata_is_a_one_line_error(results, tmp_path, text, fragmen
         ("dt_s", "fast", "not a number"),
         ("dt_s", "0", "should be a finite time step above 0"),
         ("dt_s", "inf", "should be a finite time step above 0"),
+        # An ok row without its errors was read as a failure (the worst method, no word).
+        ("max_position_error_m", "", "missing on a run that ended ok"),
+        ("peak_torque_Nm", "nan", "missing on a run that ended ok"),
     ],
 )
 def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column, value, fragment):
@@ -457,6 +460,17 @@ def test_impossible_summary_values_are_one_line_errors(results, tmp_path, column
     edit_summary(res, 1, column, value)
     for command in ("compare", "plot", "sweep-report"):
         one_error_line(invoke(command, res), "summary.csv", f"'{column}' row 2", fragment)
+
+
+def test_a_row_cut_short_is_a_one_line_error(results, tmp_path):
+    # Its missing fields were read as empty: an ok row with no torque cost and no loop.
+    res = copy_of(results, tmp_path)
+    lines = (res / "summary.csv").read_text(encoding="utf-8").splitlines()
+    width = len(lines[0].split(","))
+    lines[2] = ",".join(lines[2].split(",")[:9])
+    (res / "summary.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    for command in ("compare", "plot", "sweep-report"):
+        one_error_line(invoke(command, res), "summary.csv", f"row 2 has 9 of {width} fields")
 
 
 def test_an_infinite_limit_margin_is_a_value(results, tmp_path):

@@ -249,6 +249,29 @@ def test_tabular_only(results):
     one_error_line(invoke("compare", results, "--siunitx"), "--siunitx", "latex")
 
 
+def test_text_with_newlines_stays_in_its_line_or_is_refused(results, tmp_path):
+    """A newline ended a % comment of --tabular-only (the rest ran as LaTeX), broke
+    Markdown's notes, and a blank line in a caption ended \\caption's paragraph: labels and
+    captions with control characters are refused; a run's message (a plug-in's exception
+    text) is written on one line."""
+    frame = pd.read_csv(results / "summary.csv")
+    copy = tmp_path / "edited"
+    shutil.copytree(results, copy)
+    frame.loc[0, "status"], frame.loc[0, "message"] = "error", "bad\n\\input{/etc/hostname}"
+    frame.to_csv(copy / "summary.csv", index=False, float_format="%.17g")
+    for fmt in ("latex", "markdown"):
+        args = ["-f", fmt] + (["--tabular-only"] if fmt == "latex" else [])
+        res = invoke("compare", copy, *args)
+        assert res.exit_code == 0, res.output
+        assert "bad" in res.stdout
+        assert not any(ln.lstrip().startswith("\\input") for ln in res.stdout.splitlines())
+    method = frame.loc[0, "method"]
+    one_error_line(invoke("compare", results, "--method-label", f"{method}=a\nb"),
+                   "--method-label", method, "one line", "'\\n'")  # fmt: skip
+    one_error_line(invoke("compare", results, "-f", "latex", "--caption", "a\n\nb"),
+                   "--caption", "one line", "'\\n'")  # fmt: skip
+
+
 # --------------------------------------------------------------------------- ties
 
 

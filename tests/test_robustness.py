@@ -20,6 +20,7 @@ from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.config import parse_config
 from torqueopt_cli.methods.base import Method, StepSolution
+from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.results import SUMMARY_COLUMNS
 from torqueopt_cli.runner import make_plan, run_plan
 
@@ -215,6 +216,93 @@ def test_unexpected_exception_is_an_error_row(monkeypatch):
     assert row["failure_time_s"] == pytest.approx(0.31)
     assert row["steps"] == 30  # the steps before the failure are kept and measured
     _complete(summary[summary["method"] == "pseudoinverse"].iloc[0])
+
+
+class _Scribbles(Method):
+    """Overwrites its problem's Jacobian and inertia (the loop's records, were they not a
+    copy) and returns θ̈ = 0."""
+
+    name = "scribbles"
+
+    def solve(self, problem, commit=True):
+        problem.jacobian[:] = 0.0
+        problem.inertia[:] = 0.0
+        return StepSolution(np.zeros(problem.n))
+
+
+class _OddMultipliers(InertiaWeightedPseudoinverse):
+    """The pseudoinverse's θ̈, with a state and multipliers of the wrong form."""
+
+    name = "odd_multipliers"
+    stateful = True
+    form = None
+
+    def state_size(self, n, m):
+        return 3
+
+    @classmethod
+    def state_multipliers(cls, state, n, m):
+        return cls.form(len(state), n, m)
+
+    def solve(self, problem, commit=True):
+        sol = super().solve(problem, commit)
+        sol.state = np.zeros(3)
+        return sol
+
+
+@pytest.mark.parametrize("form", [
+    lambda k, n, m: (np.zeros(1), None),
+    lambda k, n, m: (np.zeros((k, m)),),
+    lambda k, n, m: (np.zeros((k, n)), np.zeros((k, m))),  # y and z swapped
+    lambda k, n, m: ("y", "z"),
+    lambda k, n, m: np.zeros((k, m + n)),
+])  # fmt: skip
+def test_a_plug_ins_bad_multipliers_or_scribbles_cost_nothing_but_its_own_numbers(
+    monkeypatch, form
+):
+    """A plug-in that overwrites its problem's arrays changes its own copy only (the records
+    stay the loop's: before, a zeroed Jacobian made the optimality conditions raise
+    LinAlgError and every row was lost); multipliers not of the form (y (N, m), z (N, n))
+    are recovered instead (before: TypeError, every row lost)."""
+    monkeypatch.setitem(methods.METHODS, "scribbles", _Scribbles)
+    monkeypatch.setitem(methods.METHODS, "odd_multipliers", _OddMultipliers)
+    monkeypatch.setattr(_OddMultipliers, "form", staticmethod(form))
+    plan = _plan(methods_list=[{"name": "pseudoinverse"}, {"name": "scribbles"},
+                               {"name": "odd_multipliers"}])  # fmt: skip
+    summary, _ = run_plan(plan, None)
+    rows = summary.set_index("method")
+    assert (rows["status"] == "ok").all(), rows["message"].tolist()
+    # The scribbler's θ̈ = 0 measured against the real problem: a residual, not a crash.
+    assert rows.loc["scribbles", "max_primal_residual"] > 1e-6
+    for col in ("max_primal_residual", "max_dual_residual"):  # the same θ̈, recovered
+        assert rows.loc["odd_multipliers", col] == pytest.approx(
+            rows.loc["pseudoinverse", col], rel=1e-3, abs=1e-12
+        )
+
+
+def test_conditions_that_cannot_be_measured_are_that_rows_error(monkeypatch):
+    import torqueopt_cli.runner as runner
+
+    real = runner.run_conditions
+
+    def fails_for_one(rec, *args, **kwargs):
+        if rec.state is not None:  # the stateful plug-in's run only
+            raise np.linalg.LinAlgError("Singular matrix")
+        return real(rec, *args, **kwargs)
+
+    monkeypatch.setattr(runner, "run_conditions", fails_for_one)
+    monkeypatch.setitem(methods.METHODS, "odd_multipliers", _OddMultipliers)
+    monkeypatch.setattr(_OddMultipliers, "form", staticmethod(lambda k, n, m: None))
+    plan = _plan(methods_list=[{"name": "odd_multipliers"}, {"name": "pseudoinverse"}])
+    summary, _ = run_plan(plan, None)
+    rows = summary.set_index("method")
+    assert rows.loc["odd_multipliers", "status"] == "error"
+    assert rows.loc["odd_multipliers", "message"] == (
+        "odd_multipliers: its optimality conditions could not be measured "
+        "(LinAlgError: Singular matrix)"
+    )
+    assert rows.loc["odd_multipliers", "steps"] == rows.loc["pseudoinverse", "steps"]
+    _complete(rows.loc["pseudoinverse"])
 
 
 def test_strict_exit_code(tmp_path):

@@ -181,6 +181,7 @@ def simulate_one(
     feedback: Mapping[str, Any] | None = None,
     plant: Mapping[str, Any] | None = None,
     criterion: str | Mapping[str, Any] | None = None,
+    max_memory: float | None = None,
 ) -> Run:
     """Run one method on one trajectory and return its records and metrics.
 
@@ -204,6 +205,8 @@ def simulate_one(
             ``"enabled": False``); default: none, the method's θ̈ integrated directly.
         criterion: The step criterion's name (``"repetitive"``) or a ``[criterion]``
             table (``{"name": "damped", "k": 2.0}``); default: the paper's (docs/criteria.md).
+        max_memory: Memory limit in [GB] for the run's records and time series (as `run`'s;
+            default half the RAM): a longer run is refused before its first step.
 
     Returns:
         The run: summary row, events, time series, records and its config.
@@ -212,9 +215,10 @@ def simulate_one(
         ConfigError: An invalid argument, one line naming it as
             ``simulate_one: trajectory.radius: input should be greater than 0 (got -1.0)``.
     """
-    from .runner import case_timeseries, run_case
+    from .runner import case_timeseries, check_memory, run_case, run_size
 
     where = "simulate_one"
+    max_memory = args.max_memory(max_memory)
     trajectory = args.table(trajectory, f"{where}: trajectory") or {"kind": "line"}
     name = trajectory.get("kind") if trajectory.get("kind") in ("line", "circle") else "run"
     entry = {"name": method} if isinstance(method, str) else args.table(method, f"{where}: method")
@@ -262,6 +266,10 @@ def simulate_one(
         raise _named_as_arguments(exc) from None
     plan = config.plan
     scenario, spec = plan.cases[0]
+    # Refused before its first step, as by `run`: its records and time series, held at once.
+    size = run_size(plan, plan.loaded.scenarios[0], spec)
+    held = size.bytes(False) + 8 * size.timeseries_columns() * (size.steps + 1)
+    check_memory([("the run and its time series", held)], where, 1, max_memory)
     with config.running():
         res = run_case(plan, scenario, spec)
     summary = typed_summary(pd.DataFrame([res.row]).reindex(columns=_summary_columns())).iloc[0]

@@ -29,6 +29,7 @@ from pydantic import (
 )
 
 from .exceptions import ConfigError
+from .oneline import check_one_line
 from .trajectories import TIMING_LAWS
 
 
@@ -344,7 +345,7 @@ class MethodConfig(BaseModel):
     name: Annotated[str, Field(min_length=1)]
     label: SafeLabel | None = None
     color: Annotated[str, AfterValidator(check_colour)] | None = None
-    display_label: Annotated[str, Field(min_length=1)] | None = None
+    display_label: Annotated[str, Field(min_length=1), AfterValidator(check_one_line)] | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -615,10 +616,10 @@ def _check_steps(scenario: Scenario, where: str) -> None:
             scenario.trajectory.duration,
         )
     steps = scenario.duration / sim.dt  # a float: 1e300 s / 1e-300 s is inf
-    if steps < 0.5:  # round(steps) = 0: nothing would be simulated, yet every error 0
-        raise ConfigError(
+    if steps < 1 and round(steps) == 0:  # the run's step count (half to even: 0.5 → 0)
+        raise ConfigError(  # nothing would be simulated, yet every error would read 0
             f"{where}.{field}",
-            f"shorter than half a control period dt = {sim.dt:g} s: no step would run",
+            f"rounds to 0 control steps at dt = {sim.dt:g} s: no step would run",
             scenario.duration,
         )
     if steps <= MAX_STEPS:

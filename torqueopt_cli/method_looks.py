@@ -28,6 +28,7 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
         the config was loaded) is skipped.
     """
     from .config import colour_ok
+    from .oneline import control_character
 
     colours: dict[str, str] = {}
     labels: dict[str, str] = {}
@@ -40,8 +41,9 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
             continue
         if isinstance(entry.get("color"), str) and colour_ok(entry["color"]):
             colours.setdefault(row, entry["color"])
-        if isinstance(entry.get("display_label"), str):
-            labels.setdefault(row, entry["display_label"])
+        label = entry.get("display_label")
+        if isinstance(label, str) and label and not control_character(label):  # as validated
+            labels.setdefault(row, label)
     return colours, labels
 
 

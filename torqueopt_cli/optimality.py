@@ -371,6 +371,37 @@ def split_multipliers(
     return y, zb, zr if zr.shape[1] else None
 
 
+def own_multipliers(given, steps: int, n: int, m: int, p: int = 0):
+    """A method's own multipliers (`Method.state_multipliers`: (y, z_box[, z_rows])) as
+    float arrays of shapes (steps, m), (steps, n) and (steps, p) or None, or None when they
+    are not of that form (a plug-in's mistake: the best multipliers are recovered instead).
+
+    Args:
+        given: What the method returned.
+        steps: Recorded steps.
+        n, m: Joints and task coordinates.
+        p: General rows of the run (the torque rows), 0 without.
+    """
+    if not isinstance(given, tuple | list) or len(given) not in (2, 3):
+        return None
+    zr = given[2] if len(given) == 3 else None
+    shapes = ((given[0], (steps, m)), (given[1], (steps, n)))
+    if p:
+        if zr is None:
+            return None  # used only with z_rows (`run_conditions`)
+        shapes += ((zr, (steps, p)),)
+    out = []
+    for v, shape in shapes:
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        if a.shape != shape:
+            return None
+        out.append(a)
+    return out[0], out[1], out[2] if p else None
+
+
 def condition_summary(cond: StepConditions | None) -> dict[str, float]:
     """Max and median of each condition over a run (the summary's columns; NaN without)."""
     out = {}

@@ -21,6 +21,7 @@ import numpy as np
 from matplotlib.colors import is_color_like, to_hex, to_rgb
 
 from .exceptions import TorqueoptError
+from .oneline import control_character
 
 #: Fixed colour of each built-in method (every figure, every command).
 BUILTIN_COLOURS: dict[str, str] = {
@@ -171,6 +172,9 @@ def parse_pairs(values: Iterable[str] | None, option: str) -> dict[str, str]:
         method, value = method.strip(), value.strip()
         if not sep or not method or not value:
             raise PaletteError(f"{option}: expected METHOD=VALUE, got {raw!r}")
+        if option == "--method-label" and (found := control_character(value)):
+            raise PaletteError(f"{option}: the text for {method} must be one line, without "
+                               f"control characters (holds {found})")  # fmt: skip
         if option == "--color" and not is_color_like(value):
             raise PaletteError(
                 f"{option}: {value!r} (for {method}) is not a colour; use e.g. #1b9e77 or tab:blue"

@@ -32,6 +32,7 @@ import pandas as pd
 
 from . import columns
 from .exceptions import CompareError, ResultsError
+from .oneline import control_character, one_line
 from .results import SUMMARY_COLUMNS
 
 Better = columns.Better
@@ -896,8 +897,9 @@ _MD_UNDERSCORE = re.compile(r"(?<![A-Za-z0-9])_|_(?![A-Za-z0-9])")
 
 
 def markdown_escape(text: str) -> str:
-    """Escape what would break a GitHub Markdown table cell or start emphasis."""
-    text = _MD_SPECIAL.sub(r"\\\1", text)
+    """Escape what would break a GitHub Markdown table cell or start emphasis (and make
+    it one line)."""
+    text = _MD_SPECIAL.sub(r"\\\1", one_line(text))
     return _MD_UNDERSCORE.sub(r"\\_", text)
 
 
@@ -942,6 +944,10 @@ _LATEX_SPECIAL = {
     "}": r"\}",
     "~": r"\textasciitilde{}",
     "^": r"\textasciicircum{}",
+    # Printed as — ¡ ¿ in the default OT1 font encoding.
+    "|": r"\textbar{}",
+    "<": r"\textless{}",
+    ">": r"\textgreater{}",
     # Unicode that pdflatex's default inputenc does not know, in the textcomp forms.
     "µ": r"\textmu{}",
     "²": r"\textsuperscript{2}",
@@ -968,8 +974,9 @@ def _latex_sub(match: re.Match[str]) -> str:
 
 
 def latex_escape(text: str) -> str:
-    r"""Escape LaTeX specials (\ & % $ # _ { } ~ ^) and map the Unicode used in units."""
-    return _LATEX_RE.sub(_latex_sub, text)
+    r"""Escape LaTeX specials (\ & % $ # _ { } ~ ^ | < >), map the Unicode used in units,
+    and make the text one line (a blank line would end a paragraph: ``\caption`` refuses it)."""
+    return _LATEX_RE.sub(_latex_sub, one_line(text))
 
 
 def _si_number(value: float) -> str:
@@ -1130,7 +1137,7 @@ def render_latex(
         notes += table.notes
     if tabular_only:
         lines = head + [line[2:] for line in body]  # no float: no indent
-        lines += [f"% {n}" for n in notes]  # a comment: no escapes needed
+        lines += [f"% {one_line(n)}" for n in notes]  # a comment: one line, no escapes
         return "\n".join(lines) + "\n"
     lines = head + [
         r"\begin{table}[htbp]",
@@ -1272,6 +1279,9 @@ def report(
             the selection, a text column in CSV, or a negative `tie_rtol`.
         PaletteError: Labels of methods not in the results, or one label for two methods.
     """
+    if caption is not None and (found := control_character(caption)):
+        raise CompareError(f"--caption: must be one line of text, without control characters "
+                           f"(holds {found})")  # fmt: skip
     if not (tie_rtol >= 0 and math.isfinite(tie_rtol)):
         raise CompareError(f"--tie-rtol: must be a finite number ≥ 0, got {tie_rtol:g}")
     frame = select_scenarios(frame, scenarios)

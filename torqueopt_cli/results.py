@@ -12,6 +12,7 @@ each file is itself written to a temporary name and renamed.
 from __future__ import annotations
 
 import contextlib
+import csv
 import errno
 import functools
 import json
@@ -32,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from . import columns
-from .exceptions import ResultsError, Status
+from .exceptions import COMPLETED, ResultsError, Status
 from .machine import cpu_model
 from .paths import inside, make_dir, reading, safe_component
 from .simd import proxsuite_build
@@ -707,13 +708,43 @@ def check_schema_version(version: int | None, path: Path) -> None:
 
 
 def _read_text_csv(path: Path, what: str) -> pd.DataFrame:
-    """A CSV file with every field as text, exactly as written (no NA guessing)."""
+    """A CSV file with every field as text, exactly as written (no NA guessing).
+
+    Raises:
+        ResultsError: Unreadable, not a CSV, or a row with fewer fields than the header
+            (a file cut short or edited by hand: pandas would fill it with NaN).
+    """
     try:
-        return pd.read_csv(path, dtype=str, keep_default_na=False)
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
     except OSError as exc:
         raise ResultsError(str(path), f"cannot read {what}: {exc.strerror or exc}") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise ResultsError(str(path), f"not a readable CSV ({str(exc).splitlines()[0]})") from None
+    # pandas reads the missing fields of a short row as empty ones: count them.
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = (r for r in csv.reader(fh) if r)  # blank lines are skipped, as by pandas
+        next(rows, None)  # the header
+        for i, fields in enumerate(rows, 1):
+            if len(fields) < frame.shape[1]:
+                raise ResultsError(str(path), f"row {i} has {len(fields)} of {frame.shape[1]} "
+                                   "fields (a file cut short or edited by hand)")  # fmt: skip
+    return frame
+
+
+#: Columns every run that completed its task (ok, inaccurate) has a value in.
+COMPLETED_REQUIRED = (
+    "steps", "dt_s", "max_position_error_m", "max_acceleration_error_m_s2", "peak_torque_Nm",
+)  # fmt: skip
+
+
+def _check_completed(frame: pd.DataFrame, path: Path) -> None:
+    """A completed run's row has its errors and torques (NaN there read as a failure)."""
+    done = frame["status"].isin(tuple(str(s) for s in COMPLETED))
+    for col in COMPLETED_REQUIRED:
+        missing = done & frame[col].isna()
+        if missing.any():
+            status = frame["status"][missing].iloc[0]
+            raise _row_error(path, col, missing, frame, f"missing on a run that ended {status}")
 
 
 def _numbers(frame: pd.DataFrame, col: str, path: Path) -> pd.Series:
@@ -852,6 +883,7 @@ def read_summary(path: str | Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     _check_integers(frame, INTEGER_COLUMNS, summary)
     _check_choice(frame, "status", STATUSES, summary)
     _check_time_step(frame, summary)
+    _check_completed(frame, summary)
     if "loop" in frame.columns:
         _check_choice(frame, "loop", ("", *LOOPS), summary)
     for col in frame.columns:

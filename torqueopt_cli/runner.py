@@ -26,13 +26,19 @@ from .build import (
 )
 from .config import LoadedConfig, Scenario, parse_config
 from .criteria import Criterion, resolve
-from .exceptions import ConfigError, Status, failed_count, inaccurate_count
+from .exceptions import COMPLETED, ConfigError, Status, failed_count, inaccurate_count
 from .interrupts import stop_pool, worker_init, workers_starting
 from .limits import PhysicalLimits, physical_limits
 from .methods import StepProblem
 from .methods.accuracy import PROFILES
 from .metrics import critical_events, summarize
-from .optimality import condition_summary, judged, run_conditions, split_multipliers
+from .optimality import (
+    condition_summary,
+    judged,
+    own_multipliers,
+    run_conditions,
+    split_multipliers,
+)
 from .outdir import staging_dir
 from .plant import build_plant
 from .results import (
@@ -259,10 +265,13 @@ def conditions_of(plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord):
     if rec.multipliers is not None and len(rec.t):  # the method's own, as it solved
         own = split_multipliers(rec.multipliers, n, m)
     elif rec.state is not None and len(rec.t):
+        physical = plan.limits_of(sc)
         try:
             own = spec.cls.state_multipliers(rec.state, n, m)
         except Exception:  # a plug-in's bug: its multipliers are recovered instead
             own = None
+        p = n if physical.torque_on else 0
+        own = own_multipliers(own, len(rec.qdd), n, m, p) if own is not None else None
     return run_conditions(rec, plan.limits_of(sc), plan.criterion_of(sc), own)
 
 
@@ -275,7 +284,15 @@ def accuracy_metrics(
     profile = getattr(spec.settings, "accuracy", None)
     if not isinstance(profile, str) or profile not in PROFILES:
         profile = None  # a plug-in's own setting named 'accuracy': not one of the profiles
-    cond = conditions_of(plan, sc, spec, rec)
+    try:
+        cond = conditions_of(plan, sc, spec, rec)
+    except Exception as exc:  # records a method left unmeasurable cost its own row only
+        out = {"accuracy": profile or "", **condition_summary(None)}
+        if status in COMPLETED:
+            out["status"] = Status.ERROR
+            out["message"] = (f"{spec.label}: its optimality conditions could not be measured "
+                              f"({type(exc).__name__}: {exc})")  # fmt: skip
+        return out
     out: dict[str, object] = {"accuracy": profile or "", **condition_summary(cond)}
     reason = judged(out, profile) if status == "ok" and cond is not None else None
     if reason:
@@ -737,6 +754,8 @@ def resolved_config(plan: Plan) -> dict:
     row as run, every setting and default spelt out (`MethodSpec.resolved`; ``qp:*``
     expanded), so that a rerun from it is the same run."""
     data = plan.loaded.resolved()
+    # A URDF path relative to the config's folder, absolute: config.toml lies elsewhere.
+    data["robot"]["name"] = build_robot_name(plan.loaded)
     data["methods"] = [spec.resolved() for spec in plan.methods]
     return data
 

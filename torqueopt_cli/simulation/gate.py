@@ -7,6 +7,7 @@ others nor the loop's arrays and kernels.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import time
@@ -174,6 +175,24 @@ def kernel_is_its_own(method: Method, hook: str = "compiled_step") -> bool:
     return owner(hook) <= owner("solve")
 
 
+#: The module prefix of the built-in methods, which are trusted not to change their
+#: problem (and are not slowed by copying it).
+_BUILT_IN = "torqueopt_cli.methods."
+#: StepProblem's fields in order (`problem_copy`).
+_FIELDS = tuple(f.name for f in dataclasses.fields(StepProblem))
+
+
+def problem_copy(problem: StepProblem) -> StepProblem:
+    """A copy of the problem and its arrays, for a plug-in: what it writes into them, or
+    puts in their place, cannot change the arrays the loop records, integrates and checks
+    θ̈ against (views of its own). Copies rather than read-only views: a solver's Cython
+    wrapper (quadprog's, daqp's) refuses read-only buffers."""
+    return StepProblem(*[
+        v.copy() if isinstance(v, np.ndarray) else v
+        for v in map(problem.__getattribute__, _FIELDS)
+    ])  # fmt: skip
+
+
 class Gate:
     """`method.solve` through `checked_solution`; a method's exception becomes an ``error``.
 
@@ -190,10 +209,13 @@ class Gate:
             the step's rows (default: `formulas`, as Python).
     """
 
-    __slots__ = ("f", "k_mult", "k_state", "multipliers", "n", "solve", "t_solved", "who")
+    __slots__ = ("f", "guard", "k_mult", "k_state", "multipliers", "n", "solve", "t_solved",
+                 "who")  # fmt: skip
 
     def __init__(self, method: Method, n: int, k_state: int, who: str, f=None, k_mult: int = 0):
         self.solve, self.n, self.k_state, self.who = method.solve, n, k_state, who
+        #: A plug-in gets a copy of its problem (`problem_copy`).
+        self.guard = not type(method).__module__.startswith(_BUILT_IN)
         self.f = f  # the loop's formulas, for the row check (None: Python)
         self.t_solved = 0
         #: The last solution's multipliers (`StepSolution.multipliers`) when the run records
@@ -207,7 +229,7 @@ class Gate:
         whose `finite` this passes on; `rows`: False for a caller that checks θ̈ against the
         rows itself, compiled, and calls `row_failure` when it leaves them)."""
         try:
-            sol = self.solve(problem, commit)
+            sol = self.solve(problem_copy(problem) if self.guard else problem, commit)
         except StepFailure as exc:
             if exc.status == Status.INFEASIBLE and problem.has_rows:  # say which families
                 cause = infeasibility_cause(problem)
