@@ -339,6 +339,24 @@ def test_simulate_one_is_the_run_of_its_one_scenario_config():
 # --------------------------------------------------------------------------- register_method
 
 
+@pytest.mark.parametrize(("settings", "fragment"), [
+    ({"x": None}, "(TypeError: Object of type 'NoneType' is not TOML serializable)"),
+    ({"x": np.arange(3)}, "(TypeError: Object of type 'ndarray' is not TOML serializable)"),
+    ({"x": {"y": [1.0, float("nan")]}}, "x.y.1 = nan, which a config cannot hold"),
+])  # fmt: skip
+def test_settings_config_toml_cannot_hold_are_said_at_validation(settings, fragment):
+    # They failed when config.toml was written: an internal error (CLI), a raw TypeError
+    # (API); a NaN was written as `nan`, which a rerun from config.toml refused.
+    cls = type("Unwritable", (InertiaWeightedPseudoinverse,), {
+        "name": "unwritable", "resolved_settings": classmethod(lambda c, s: settings)})  # fmt: skip
+    api.register_method(cls)
+    with pytest.raises(ConfigError) as info:
+        _ = api.load_config(tiny(methods=[{"name": "unwritable"}])).plan
+    assert str(info.value) == "<dict>: methods[0]: Unwritable.resolved_settings gave " + (
+        fragment if "nan" in fragment else f"settings config.toml cannot hold {fragment}"
+    )
+
+
 class Renamed(InertiaWeightedPseudoinverse):
     name = "renamed_pinv"
     description = "the pseudoinverse under another name"

@@ -597,6 +597,12 @@ def finished_sweep(tmp_path_factory):
         (lambda d: d["row"].update(status=3), "field 'row.status' must be a string"),
         (lambda d: d["row"].update(steps="many"), "field 'row.steps' must be a number"),
         (lambda d: d.update(events={}), "field 'events'"),
+        # Values summary.csv is held to: resume gathered them, then compare refused them.
+        (lambda d: d["row"].update(status="bogus"), "field 'row.status': unknown value"),
+        (lambda d: d["row"].update(max_position_error_m=-5), "cannot be negative (-5)"),
+        (lambda d: d["row"].update(dt_s=0), "field 'row.dt_s' should be a finite time step"),
+        (lambda d: d["row"].update(loop="gpu"), "field 'row.loop': unknown value 'gpu'"),
+        (lambda d: d["row"].update(peak_torque_Nm=None), "missing on a run that ended ok"),
     ],
 )
 def test_sweep_case_file_without_its_row_is_a_one_line_error(

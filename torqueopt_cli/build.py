@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 from pydantic import ValidationError
 
 from .config import PRESENTATION_FIELDS, LoadedConfig, Scenario, validation_to_config_error
@@ -66,6 +68,39 @@ def build_robot(loaded: LoadedConfig) -> Robot:
         raise RobotError(f"{loaded.where}: {exc.where}", exc.reason, exc.value) from None
 
 
+def _nan_at(value: Any, key: str = "") -> str | None:
+    """The key of the first NaN in plain data (TOML writes ``nan``; a config refuses it)."""
+    if isinstance(value, float) and math.isnan(value):
+        return key
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(
+        value, list | tuple) else ()  # fmt: skip
+    for k, v in items:
+        found = _nan_at(v, f"{key}.{k}" if key else str(k))
+        if found is not None:
+            return found
+    return None
+
+
+def check_resolved(spec: MethodSpec, where: str) -> None:
+    """The method's resolved entry (`MethodSpec.resolved`) can be written to config.toml
+    and read back: a plug-in's ``resolved_settings`` that raises or returns None, an array
+    or NaN is said at validation, before anything runs.
+
+    Raises:
+        ConfigError: Naming the entry, the method's class and the value.
+    """
+    owner = f"{spec.cls.__name__}.resolved_settings"
+    try:
+        entry = spec.resolved()
+        tomli_w.dumps({"methods": [entry]})
+    except Exception as exc:  # a plug-in's bug, said before the run
+        raise ConfigError(where, f"{owner} gave settings config.toml cannot hold "
+                          f"({type(exc).__name__}: {exc})") from None  # fmt: skip
+    found = _nan_at(entry)
+    if found is not None:
+        raise ConfigError(where, f"{owner} gave {found} = nan, which a config cannot hold")
+
+
 def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
     """Validate every method entry; ``qp:*`` expands to every installed backend (rows
     ``qp:<backend>``, or ``qp:<backend>-<profile>`` under an accuracy profile other than
@@ -107,7 +142,9 @@ def build_methods(loaded: LoadedConfig) -> list[MethodSpec]:
             profile = getattr(settings, "accuracy", "default")
             if entry.name == "qp:*" and profile != "default":
                 label = f"{name}-{profile}"  # qp:* under several profiles: one row each
-            specs.append(MethodSpec(label, cls, settings, name, entry.color, entry.display_label))
+            spec = MethodSpec(label, cls, settings, name, entry.color, entry.display_label)
+            check_resolved(spec, where)
+            specs.append(spec)
             entry_of.append(i)
     labels = [s.label for s in specs]
     dup = sorted({x for x in labels if labels.count(x) > 1})

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import difflib
 import json
+import math
 import os
 import re
 import tomllib
@@ -42,8 +43,12 @@ from .outdir import (
 )
 from .paths import inside, reading, safe_component
 from .results import (
+    COMPLETED_REQUIRED,
     EVENT_COLUMNS,
+    LOOPS,
+    NON_NEGATIVE_COLUMNS,
     OPTIONAL_COLUMNS,
+    STATUSES,
     SUMMARY_COLUMNS,
     TEXT_COLUMNS,
     atomic_write_bytes,
@@ -340,6 +345,25 @@ def _case_problem(data: dict[str, Any], case_id: str) -> str | None:
                 return f"field 'row.{col}' must be a string"
         elif isinstance(value, bool) or not isinstance(value, int | float | type(None)):
             return f"field 'row.{col}' must be a number or null"
+    # The values summary.csv is held to when read (`read_summary`): a case file edited by
+    # hand was gathered into a summary that compare then refused.
+    status = row["status"]
+    if status not in STATUSES:
+        return f"field 'row.status': unknown value {status!r}"
+    for col in NON_NEGATIVE_COLUMNS:
+        value = row.get(col)
+        if value is not None and value < 0:
+            return f"field 'row.{col}' cannot be negative ({value!r})"
+    dt = row["dt_s"]
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        return f"field 'row.dt_s' should be a finite time step above 0 ({dt!r})"
+    if row.get("loop", "") not in ("", *LOOPS):
+        return f"field 'row.loop': unknown value {row['loop']!r}"
+    if status in ("ok", "inaccurate"):
+        for col in COMPLETED_REQUIRED:
+            value = row[col]
+            if value is None or (isinstance(value, float) and math.isnan(value)):
+                return f"field 'row.{col}' missing on a run that ended {status}"
     events = data.get("events")
     if not isinstance(events, list) or not all(isinstance(e, dict) for e in events):
         return "field 'events' missing or not an array of objects"
