@@ -215,7 +215,7 @@ def simulate_one(
         ConfigError: An invalid argument, one line naming it as
             ``simulate_one: trajectory.radius: input should be greater than 0 (got -1.0)``.
     """
-    from .runner import case_timeseries, check_memory, run_case, run_size
+    from .runner import case_timeseries, check_kept_memory, run_case
 
     where = "simulate_one"
     max_memory = args.max_memory(max_memory)
@@ -267,9 +267,7 @@ def simulate_one(
     plan = config.plan
     scenario, spec = plan.cases[0]
     # Refused before its first step, as by `run`: its records and time series, held at once.
-    size = run_size(plan, plan.loaded.scenarios[0], spec)
-    held = size.bytes(False) + 8 * size.timeseries_columns() * (size.steps + 1)
-    check_memory([("the run and its time series", held)], where, 1, max_memory)
+    check_kept_memory(plan, True, max_memory, what="the run and its time series", drop="")
     with config.running():
         res = run_case(plan, scenario, spec)
     summary = typed_summary(pd.DataFrame([res.row]).reindex(columns=_summary_columns())).iloc[0]

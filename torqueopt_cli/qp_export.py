@@ -30,6 +30,7 @@ from .methods import StepProblem
 from .methods.qp import row_sides
 from .paths import inside, safe_component
 from .results import atomic_write_bytes, atomic_write_text, metadata, write_csv
+from .simulation.gate import problem_copy
 
 #: File name of the test-set module; qpbenchmark loads the class `TorqueoptSteps` from it
 #: (its loader turns the module name into the class name: ``name.title()`` without ``_``).
@@ -283,19 +284,12 @@ def recording_spec(spec, every: int, sink: list):
             sol = super().solve(problem, commit)
             if commit:
                 if self._k % every == 0:
-                    sink.append((self._k, _copied(problem)))
+                    sink.append((self._k, problem_copy(problem)))  # owns its arrays
                 self._k += 1
             return sol
 
     Recording.__name__ = Recording.__qualname__ = f"Recording{base.__name__}"
     return dataclasses.replace(spec, cls=Recording)
-
-
-def _copied(p: StepProblem) -> StepProblem:
-    """A copy that owns its arrays (the loop's may be views of the Pinocchio data)."""
-    fields = {f.name: getattr(p, f.name) for f in dataclasses.fields(p)}
-    return StepProblem(**{k: np.array(v) if isinstance(v, np.ndarray) else v
-                          for k, v in fields.items()})  # fmt: skip
 
 
 def pick_method(plan, label: str | None, where: str):

@@ -777,12 +777,18 @@ def run_metadata(plan: Plan, inputs: dict[str, str], summary: pd.DataFrame) -> d
 
 
 def check_kept_memory(
-    plan: Plan, timeseries: bool | None = None, max_memory: float | None = None
+    plan: Plan,
+    timeseries: bool | None = None,
+    max_memory: float | None = None,
+    *,
+    what: str | None = None,
+    drop: str = "timeseries=False, or write them to a folder",
 ) -> None:
     """Refuse a run whose time series, all kept in memory at once, would not fit.
 
     Each kept frame takes 8 B per value (`simulation.RunSize.timeseries_columns` per row);
-    the largest run's records are held beside them while it runs.
+    the largest run's records are held beside them while it runs. `what` names them in
+    the message, `drop` says how to leave the time series out ("": no such way).
 
     Raises:
         ConfigError: As `check_memory`, for the frames kept and the largest run together.
@@ -795,6 +801,5 @@ def check_kept_memory(
         peak = max(peak, size.bytes(False))
         if sc.simulation.timeseries if timeseries is None else timeseries:
             frames += 8 * size.timeseries_columns() * (size.steps + 1)
-    what = f"the time series of {len(plan.cases)} runs kept in memory"
-    drop = "timeseries=False, or write them to a folder"
+    what = what or f"the time series of {len(plan.cases)} runs kept in memory"
     check_memory([(what, frames + peak)], plan.loaded.where, 1, max_memory, drop=drop)
