@@ -18,6 +18,7 @@ from collections import Counter
 
 import numpy as np
 
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.methods.base import StepProblem
 from torqueopt_cli.methods.dual_network import (
     DiscreteDualNetwork,
@@ -25,7 +26,6 @@ from torqueopt_cli.methods.dual_network import (
     DualNetworkSettings,
     DualNeuralNetwork,
 )
-from torqueopt_cli.robots import load_robot
 
 
 def line(t: float, r0: np.ndarray, length=0.30, T=10.0):

@@ -1,7 +1,7 @@
 """Speedup of 2 local jobs over 1, and the per-case overhead of the dask executor.
 
 Runs one 200-case sweep (100 random PUMA 560 tasks × pseudoinverse and qp:daqp,
-dt = 2 ms, 1–2 s motions) through `torqueopt_cli.sweep_exec.execute`, with
+dt = 2 ms, 1–2 s motions) through `torqueopt_cli.sweep.execute.execute`, with
 the case files written as the CLI writes them, and prints:
 
 * serial (in-process) wall time T₁, 2-process pool wall time T₂ (worker
@@ -24,10 +24,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from torqueopt_cli.results import TIMING_COLUMNS
-from torqueopt_cli.sweep import plan_sweep
-from torqueopt_cli.sweep_exec import dask_client, execute, payload
-from torqueopt_cli.sweep_store import SweepStore
+from torqueopt_cli.store.results import TIMING_COLUMNS
+from torqueopt_cli.sweep.execute import dask_client, execute, payload
+from torqueopt_cli.sweep.spec import plan_sweep
+from torqueopt_cli.sweep.store import SweepStore
 
 
 def bench_config(count: int, dt: float) -> dict:
@@ -100,7 +100,7 @@ def main() -> None:
 
         start = time.perf_counter()
         client, cluster = dask_client(2)
-        client.run(importlib.import_module, "torqueopt_cli.sweep_exec")  # warm the workers
+        client.run(importlib.import_module, "torqueopt_cli.sweep.execute")  # warm the workers
         startup = time.perf_counter() - start
         try:
             td, sd = timed_sweep(plan, tmp / "dask2", executor="dask", client=client)

@@ -18,19 +18,19 @@ import multiprocessing
 import re
 import warnings
 
-from ..exceptions import RegistrationError, UnknownMethodError
-from .base import Method, MethodSettings, StepProblem, StepSolution
+from torqueopt_cli.exceptions import RegistrationError, UnknownMethodError
+from torqueopt_cli.methods.base import Method, MethodSettings, StepProblem, StepSolution
 
 METHODS: dict[str, type[Method]] = {}
 
-from .null_space import NullSpace  # noqa: E402
-from .pseudoinverse import InertiaWeightedPseudoinverse  # noqa: E402
+from torqueopt_cli.methods.null_space import NullSpace  # noqa: E402
+from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse  # noqa: E402
 
 METHODS[InertiaWeightedPseudoinverse.name] = InertiaWeightedPseudoinverse
 METHODS[NullSpace.name] = NullSpace
 
 try:
-    from .dual_network import DISCRETE_METHODS, DualNeuralNetwork  # noqa: E402
+    from torqueopt_cli.methods.dual_network import DISCRETE_METHODS, DualNeuralNetwork  # noqa: E402
 
     METHODS[DualNeuralNetwork.name] = DualNeuralNetwork
     for _cls in DISCRETE_METHODS:
@@ -39,15 +39,15 @@ except ImportError:  # pragma: no cover - module added in its own issue
     pass
 
 try:
-    from .lvi_pdnn import LviPdnn  # noqa: E402
-    from .simplified_dual_network import SimplifiedDualNetwork  # noqa: E402
+    from torqueopt_cli.methods.lvi_pdnn import LviPdnn  # noqa: E402
+    from torqueopt_cli.methods.simplified_dual_network import SimplifiedDualNetwork  # noqa: E402
 
     METHODS[LviPdnn.name] = LviPdnn
     METHODS[SimplifiedDualNetwork.name] = SimplifiedDualNetwork
 except ImportError:  # pragma: no cover - modules added in their own issue
     pass
 
-from .qp import KNOWN_BACKENDS, installed_backends, make_variant  # noqa: E402
+from torqueopt_cli.methods.qp import KNOWN_BACKENDS, installed_backends, make_variant  # noqa: E402
 
 for _backend in installed_backends():
     METHODS[f"qp:{_backend}"] = make_variant(_backend)
@@ -63,7 +63,7 @@ PLUGIN_ORIGINS: dict[str, str] = {}
 PLUGIN_NOTES: list[str] = []
 #: Methods registered at runtime by `register_method` (this process only: not in workers).
 RUNTIME_METHODS: dict[str, type[Method]] = {}
-#: A method name, as a row label must be (see `torqueopt_cli.config.MethodConfig`).
+#: A method name, as a row label must be (see `torqueopt_cli.core.config.MethodConfig`).
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_:.\-]*$")
 
 

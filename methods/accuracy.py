@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
-from .base import MethodSettings
+from torqueopt_cli.methods.base import MethodSettings
 
 #: The profiles, in the order tables list them.
 PROFILES: tuple[str, ...] = ("default", "low_accuracy", "mid_accuracy", "high_accuracy")

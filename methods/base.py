@@ -107,7 +107,7 @@ class StepSolution:
             [z_box (n), y (m), z_rows (p)] with Wθ̈ + c + Jᵀy + z_box + Aᵀz_rows = 0 at an
             exact solution, z_box and z_rows > 0 at an upper side and < 0 at a lower one
             (qpsolvers' signs; z_box zeros without a box, no z_rows without rows). The
-            optimality conditions (`torqueopt_cli.optimality`) measure θ̈ with them. (The
+            optimality conditions (`torqueopt_cli.runner.optimality`) measure θ̈ with them. (The
             order is daqp's, whose λ is then recorded as it comes.) Either the array or a
             function of no argument returning it, which the loop calls after the solve's
             clock has stopped, so a conversion from the backend's layout is not timed as
@@ -173,7 +173,7 @@ class CompiledStep:
 class MethodSettings(BaseModel):
     """Settings of a method; subclasses add fields.
 
-    As strict as the rest of the config (`torqueopt_cli.config.STRICT`), for built-in
+    As strict as the rest of the config (`torqueopt_cli.core.config.STRICT`), for built-in
     and plug-in methods alike (a subclass inherits this config): unknown fields are
     errors, values are not coerced (a TOML boolean or string is not a number, a
     number or string is not a boolean, a float is not an integer; an integer is a
@@ -251,7 +251,7 @@ class Method(ABC):
         cls, state: np.ndarray, n: int, m: int
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The method's own KKT multipliers from its recorded states, for the optimality
-        conditions the framework measures (`torqueopt_cli.optimality`), or None (the
+        conditions the framework measures (`torqueopt_cli.runner.optimality`), or None (the
         default: the best multipliers for its θ̈ are recovered instead).
 
         Args:

@@ -21,8 +21,8 @@ import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from ..exceptions import Status, StepFailure
-from .base import MethodSettings, StepProblem
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods.base import MethodSettings, StepProblem
 
 #: A KKT matrix whose LU factor has min |u_ii| / max |u_ii| below this is treated as
 #: singular (an estimate of its reciprocal condition number): the methods then stop

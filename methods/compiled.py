@@ -33,11 +33,15 @@ import types as _pytypes
 import numba
 import numpy as np
 
-from ..kernel_cache import install as _install_cache_locator
-from . import dual_network_kernel, lvi_pdnn_kernel, simplified_dual_network_kernel
-from .closed_form import RCOND_SINGULAR
+from torqueopt_cli.methods import (
+    dual_network_kernel,
+    lvi_pdnn_kernel,
+    simplified_dual_network_kernel,
+)
+from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
+from torqueopt_cli.runtime import kernel_cache
 
-_install_cache_locator()  # before the first kernel: found by its sources, not its path
+kernel_cache.prepare()  # before the first kernel: its cache folder, found by its sources
 
 OK, FALLBACK = 0, 1
 #: Kernel ids of `method_step` (`CompiledStep.kernel`).

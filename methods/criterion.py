@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import StepProblem
+from torqueopt_cli.methods.base import StepProblem
 
 
 def criterion(problem: StepProblem) -> tuple[np.ndarray, np.ndarray]:

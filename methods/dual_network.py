@@ -28,13 +28,13 @@ import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from ..exceptions import ConfigError, Status, StepFailure
-from . import dual_network_kernel as formulas
-from .accuracy import NetworkAccuracySettings
-from .base import CompiledStep, Method, StepProblem, StepSolution
-from .dual_network_kernel import FREE as _FREE
-from .dual_network_kernel import HIGH as _HIGH
-from .dual_network_kernel import LOW as _LOW
+from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
+from torqueopt_cli.methods import dual_network_kernel as formulas
+from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
+from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.dual_network_kernel import FREE as _FREE
+from torqueopt_cli.methods.dual_network_kernel import HIGH as _HIGH
+from torqueopt_cli.methods.dual_network_kernel import LOW as _LOW
 
 _INF = math.inf
 
@@ -139,7 +139,7 @@ def _formulas(compiled: bool):
     """The dual network's formulas: compiled (`compiled.network`) or as Python."""
     if compiled:
         try:
-            from .compiled import network
+            from torqueopt_cli.methods.compiled import network
         except ImportError:  # pragma: no cover - numba is a dependency
             return formulas
         return network
@@ -843,7 +843,7 @@ class DualNeuralNetwork(Method):
 def _compiled_kernels():
     """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
     try:
-        from . import compiled
+        from torqueopt_cli.methods import compiled
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
     return compiled
@@ -920,7 +920,7 @@ class DiscreteDualNetwork(Method):
             if it >= st.max_iter:
                 # Not settling is no proof of inconsistent constraints (it converges
                 # linearly): an LP tells, as for a QP backend stopped at its limit.
-                from .qp import lp_failure
+                from torqueopt_cli.methods.qp import lp_failure
 
                 raise lp_failure(
                     f"discrete dual network not converged after {it} iterations "

@@ -28,14 +28,14 @@ import time
 import numpy as np
 from pydantic import Field
 
-from ..exceptions import Status, StepFailure
-from . import dual_network_kernel as formulas
-from .accuracy import NetworkAccuracySettings
-from .base import CompiledStep, Method, StepProblem, StepSolution
-from .criterion import criterion
-from .dual_network import _quad_root, _rows, initial_state, sized_state
-from .dual_network_kernel import EQ, FREE, HIGH, KIND_SWITCH, LOW
-from .lvi_pdnn_kernel import OK as _KERNEL_OK
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods import dual_network_kernel as formulas
+from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
+from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.criterion import criterion
+from torqueopt_cli.methods.dual_network import _quad_root, _rows, initial_state, sized_state
+from torqueopt_cli.methods.dual_network_kernel import EQ, FREE, HIGH, KIND_SWITCH, LOW
+from torqueopt_cli.methods.lvi_pdnn_kernel import OK as _KERNEL_OK
 
 _INF = math.inf
 
@@ -251,7 +251,7 @@ class _Piece:
 def _compiled_kernels():
     """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
     try:
-        from . import compiled
+        from torqueopt_cli.methods import compiled
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
     return compiled

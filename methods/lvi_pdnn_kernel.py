@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .dual_network_kernel import (  # noqa: F401 - used by the compiled copies
+from torqueopt_cli.methods.dual_network_kernel import (  # noqa: F401 - used by the compiled copies
     EQ,
     FREE,
     HIGH,

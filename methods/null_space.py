@@ -27,9 +27,14 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, field_validator
 
-from ..exceptions import ConfigError, Status, StepFailure
-from .base import CompiledStep, Method, StepProblem, StepSolution
-from .closed_form import RCOND_SINGULAR, EqualityQP, NullSpaceDampingSettings, damp_null_space
+from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
+from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.closed_form import (
+    RCOND_SINGULAR,
+    EqualityQP,
+    NullSpaceDampingSettings,
+    damp_null_space,
+)
 
 
 class NullSpaceSettings(NullSpaceDampingSettings):
@@ -67,7 +72,7 @@ class NullSpace(Method):
         if self.settings.formula != "closed_form" or self.settings.null_space_damping:
             return None
         try:
-            from .compiled import NULL_SPACE
+            from torqueopt_cli.methods.compiled import NULL_SPACE
         except ImportError:  # pragma: no cover - numba is a dependency
             return None
         w = np.ones(self._n) if self._w is None else self._w  # W = I: exact ones

@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from .base import CompiledStep, Method, StepProblem, StepSolution
-from .closed_form import EqualityQP, NullSpaceDampingSettings, damp_null_space
+from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.closed_form import EqualityQP, NullSpaceDampingSettings, damp_null_space
 
 
 class InertiaWeightedPseudoinverse(Method):
@@ -33,7 +33,7 @@ class InertiaWeightedPseudoinverse(Method):
         if self.settings.null_space_damping:  # the kernel is the undamped law
             return None
         try:
-            from .compiled import PSEUDOINVERSE
+            from torqueopt_cli.methods.compiled import PSEUDOINVERSE
         except ImportError:  # pragma: no cover - numba is a dependency
             return None
         return CompiledStep(PSEUDOINVERSE, np.zeros(0))

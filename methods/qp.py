@@ -21,9 +21,9 @@ import numpy as np
 import qpsolvers
 from pydantic import Field, field_validator
 
-from ..exceptions import Status, StepFailure
-from .accuracy import PROFILES, Profile, qp_options
-from .base import Method, MethodSettings, StepProblem, StepSolution
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods.accuracy import PROFILES, Profile, qp_options
+from torqueopt_cli.methods.base import Method, MethodSettings, StepProblem, StepSolution
 
 #: Backends that torqueopt knows, with the pip extra or package that brings each.
 KNOWN_BACKENDS: dict[str, str] = {

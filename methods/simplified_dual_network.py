@@ -23,14 +23,14 @@ import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from ..exceptions import Status, StepFailure
-from . import dual_network_kernel as formulas
-from .accuracy import NetworkAccuracySettings
-from .base import StepProblem
-from .closed_form import RCOND_SINGULAR
-from .criterion import criterion
-from .dual_network import DualNeuralNetwork, _rows, _StepData
-from .dual_network_kernel import KIND_SWITCH
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods import dual_network_kernel as formulas
+from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
+from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
+from torqueopt_cli.methods.criterion import criterion
+from torqueopt_cli.methods.dual_network import DualNeuralNetwork, _rows, _StepData
+from torqueopt_cli.methods.dual_network_kernel import KIND_SWITCH
 
 _INF = math.inf
 

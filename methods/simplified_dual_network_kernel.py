@@ -18,8 +18,8 @@ import math
 
 import numpy as np
 
-from .closed_form import RCOND_SINGULAR
-from .dual_network_kernel import (  # noqa: F401 - used by the compiled copies
+from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
+from torqueopt_cli.methods.dual_network_kernel import (  # noqa: F401 - used by the compiled copies
     EQ,
     FALLBACK,
     FREE,

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import qpsolvers
 
-from torqueopt_cli.config import JointLimitsConfig
-from torqueopt_cli.limits import acceleration_bounds
+from torqueopt_cli.core.config import JointLimitsConfig
+from torqueopt_cli.core.limits import acceleration_bounds
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.methods import METHODS, StepProblem
-from torqueopt_cli.robots import load_robot
 
 
 @pytest.fixture(scope="session")
@@ -272,7 +272,7 @@ def _start_paused(tmp_path, args, target, when="after", nth=1, match="", timeout
     Args:
         args: Command-line arguments of `torqueopt`.
         tmp_path: Folder for the signal file.
-        target: ``module:attribute`` (e.g. ``torqueopt_cli.runner:write_csv``) to pause at.
+        target: ``module:attribute`` (e.g. ``torqueopt_cli.runner.plan:write_csv``) to pause at.
         when: ``before`` or ``after`` the call.
         nth: Pause at the nth call (counting only calls whose arguments contain `match`).
         match: Substring of the call's arguments that makes a call count ('' counts all).

@@ -14,7 +14,7 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import PROFILES, TOLERANCES, eps_options
 from torqueopt_cli.methods.qp import DEFAULT_OPTIONS, ROW_OPTIONS, QPSettings
-from torqueopt_cli.optimality import (
+from torqueopt_cli.runner.optimality import (
     condition_summary,
     conditions,
     inequalities,
@@ -209,7 +209,7 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert fig.read_bytes()[:4] == b"\x89PNG"
     # compare's aggregates (shown from two scenarios on; computed for any): inaccurate
     # runs counted apart, not as successes; shifted geometric means of the residuals.
-    from torqueopt_cli.reports import aggregate_table, aggregates
+    from torqueopt_cli.report.reports import aggregate_table, aggregates
 
     agg = aggregates(summary.reset_index()).table.set_index("method")
     assert agg.loc["loose", "inaccurate"] == 1 and agg.loc["qp:daqp", "inaccurate"] == 0
@@ -302,7 +302,7 @@ def test_the_conditions_can_be_switched_off(tmp_path):
 
 
 def test_only_the_four_profiles_are_judged():
-    from torqueopt_cli.optimality import judged
+    from torqueopt_cli.runner.optimality import judged
 
     over = {"max_primal_residual": 1.0, "max_dual_residual": 0.0, "max_duality_gap": 0.0}
     assert judged(over, "mid_accuracy") == "max primal residual 1.0e+00 > 1e-06"
@@ -313,7 +313,7 @@ def test_only_the_four_profiles_are_judged():
 def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
     (it ran the whole task; README: counted apart from failures)."""
-    from torqueopt_cli.reports import failure_note
+    from torqueopt_cli.report.reports import failure_note
 
     frame = pd.DataFrame(
         [
@@ -338,7 +338,7 @@ def test_a_joint_without_limits_leaves_the_others_bounds_measured():
     the others: x₁ 1e-3 past its upper bound is a primal residual of 1e-3."""
     from types import SimpleNamespace
 
-    from torqueopt_cli.optimality import run_conditions
+    from torqueopt_cli.runner.optimality import run_conditions
 
     W, c, J, rdd, lower, upper, x_star, _, _ = hand_built()
     lower, upper = lower.copy(), upper.copy()

@@ -32,8 +32,8 @@ from torqueopt_cli.exceptions import (
     UnknownMethodError,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.results import TIMING_COLUMNS
-from torqueopt_cli.runner import run_size
+from torqueopt_cli.runner.plan import run_size
+from torqueopt_cli.store.results import TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
 cli = CliRunner()
@@ -451,7 +451,7 @@ def test_the_api_is_importable_from_the_package_without_loading_it_on_import():
         "assert 'pandas' not in sys.modules; print(torqueopt_cli.simulate_one.__module__)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "torqueopt_cli.api"
+    assert out.stdout.strip() == "torqueopt_cli.api.runs"
     with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
         torqueopt_cli.nothing  # noqa: B018
 

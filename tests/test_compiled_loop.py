@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from torqueopt_cli.build import build_trajectory
-from torqueopt_cli.config import FeedbackConfig, load_config, parse_config
+from torqueopt_cli.core.config import FeedbackConfig, load_config, parse_config
 from torqueopt_cli.methods import METHODS
-from torqueopt_cli.runner import make_plan
+from torqueopt_cli.runner.build import build_trajectory
+from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.simulation import simulate
 
 CASES = [

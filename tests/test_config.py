@@ -9,7 +9,7 @@ import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torqueopt_cli.config import load_config, parse_config
+from torqueopt_cli.core.config import load_config, parse_config
 from torqueopt_cli.exceptions import ConfigError
 
 BASE = {
@@ -105,8 +105,8 @@ def test_every_shipped_config_validates():
     """The example configs and sweeps the README points to are valid as shipped."""
     from pathlib import Path
 
-    from torqueopt_cli.config import load_config
-    from torqueopt_cli.runner import make_plan
+    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.runner.plan import make_plan
 
     root = Path(__file__).resolve().parents[1] / "configs"
     paths = sorted(p for p in root.rglob("*.toml") if "sweeps" not in p.parts)

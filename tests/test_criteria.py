@@ -25,12 +25,12 @@ from conftest import (
 from typer.testing import CliRunner
 
 import torqueopt_cli as to
-from torqueopt_cli import criteria_table
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import CRITERIA, CriterionConfig, JointLimitsConfig, parse_config
-from torqueopt_cli.criteria import Criterion, resolve
+from torqueopt_cli.core.config import CRITERIA, CriterionConfig, JointLimitsConfig, parse_config
+from torqueopt_cli.core.criteria import Criterion, resolve
+from torqueopt_cli.core.limits import acceleration_bounds
+from torqueopt_cli.docgen import criteria as criteria_table
 from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
-from torqueopt_cli.limits import acceleration_bounds
 from torqueopt_cli.methods import METHODS, StepProblem
 from torqueopt_cli.methods.dual_network import (
     DiscreteDualNetwork,
@@ -394,7 +394,7 @@ def test_simulate_one_takes_a_criterion():
 
 
 def test_a_sweep_grid_varies_the_criterion_and_its_cases_carry_it():
-    from torqueopt_cli.sweep import plan_sweep
+    from torqueopt_cli.sweep.spec import plan_sweep
 
     raw = config(0.10, {"circle": {}}, [{"name": "qp:daqp"}, {"name": "pseudoinverse"}])
     raw["sweep"] = {"grid": {"criterion.name": ["paper", "repetitive"],

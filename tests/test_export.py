@@ -11,7 +11,7 @@ from conftest import one_error_line, reference, torque_problems
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.qp_export import (
+from torqueopt_cli.runner.export_qps import (
     TEST_SET_MODULE,
     load_reference,
     reference_solution,
@@ -66,7 +66,7 @@ def test_export_round_trip(exported):
     out, _ = exported
     manifest = pd.read_csv(out / "manifest.csv")
     assert len(manifest) == 2 * 5  # steps 0, 50, 100, 150, 200 of each scenario
-    from torqueopt_cli.qp_export import MANIFEST_COLUMNS
+    from torqueopt_cli.runner.export_qps import MANIFEST_COLUMNS
 
     assert list(manifest.columns) == list(MANIFEST_COLUMNS)  # as declared for an empty one
     solver = next(s for s in ("quadprog", "piqp", "clarabel") if s in qpsolvers.available_solvers)
@@ -159,7 +159,7 @@ def test_reference_refuses_an_active_set_with_a_wrong_sign(monkeypatch):
     the same (they do not see z's sign): it must not be the reference (it was, cost 5
     instead of 0); proxqp's own answer, within the tolerance, is. (A stray z_box puts
     x₁ on the bound with z_box on the other side, which the gap already shows.)"""
-    import torqueopt_cli.qp_export as qp_export
+    import torqueopt_cli.runner.export_qps as qp_export
 
     problem = qpsolvers.Problem(
         10.0 * np.eye(2), np.zeros(2), np.array([[0.0, 1.0]]), np.array([1.0]),
@@ -195,7 +195,7 @@ def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
     from qpbenchmark.results import Results
     from qpbenchmark.run import run
 
-    from torqueopt_cli.qpbench_table import tables
+    from torqueopt_cli.docgen.qpbench import tables
 
     out, config = exported
     csv = tmp_path / "qpbench.csv"
@@ -240,7 +240,7 @@ def test_export_from_a_results_directory(exported, tmp_path):
 def test_an_export_of_no_problem_has_a_manifest_with_its_header(tmp_path):
     """Torque limits no θ̈ can meet at the first step: the run is infeasible there, nothing
     is exported, and manifest.csv still has its columns (pandas reads it as empty)."""
-    from torqueopt_cli.qp_export import MANIFEST_COLUMNS
+    from torqueopt_cli.runner.export_qps import MANIFEST_COLUMNS
 
     config = tmp_path / "none.toml"
     config.write_text(
@@ -264,7 +264,7 @@ def test_the_qpbenchmark_line_names_the_runs_own_versions(tmp_path):
     machine that writes the table; another run's report is not taken for it."""
     import hashlib
 
-    from torqueopt_cli.qpbench_table import qpbenchmark_machine
+    from torqueopt_cli.docgen.qpbench import qpbenchmark_machine
 
     csv = tmp_path / "results.csv"
     csv.write_text("problem,solver\n")

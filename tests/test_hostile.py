@@ -9,7 +9,7 @@ from conftest import one_error_line, tiny
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.trajectories import Line
+from torqueopt_cli.core.trajectories import Line
 
 runner = CliRunner()
 
@@ -129,7 +129,7 @@ def test_reproduce_with_edited_configs_says_it_is_not_the_papers_setup(tmp_path)
     # claims.md said "PUMA 560, T = 10 s" and "reproduced" for a 0.5 s run with μ = 200.
     import shutil
 
-    from torqueopt_cli.paper import CONFIG_DIR
+    from torqueopt_cli.paper.reproduce import CONFIG_DIR
 
     cfg = tmp_path / "cfg"
     shutil.copytree(CONFIG_DIR, cfg)

@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config
+from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.exceptions import StepFailure
 from torqueopt_cli.methods.base import (
     CompiledStep,
@@ -28,7 +28,7 @@ from torqueopt_cli.methods.base import (
     StepSolution,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.runner import make_plan, run_plan
+from torqueopt_cli.runner.plan import make_plan, run_plan
 from torqueopt_cli.simulation import checked_solution
 
 runner = CliRunner()
@@ -580,7 +580,7 @@ def test_a_results_config_of_a_relative_urdf_reruns_from_the_results_folder(tmp_
 @pytest.fixture
 def no_simulation(monkeypatch):
     """Fail the test if anything is simulated (a refusal must come before any allocation)."""
-    from torqueopt_cli import runner as runner_module
+    from torqueopt_cli.runner import plan as runner_module
 
     def refuse(*args, **kwargs):
         raise AssertionError("simulate was called")
@@ -649,8 +649,8 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_sim
 
 def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
     """-j N holds N runs' records at once: refused past the limit; the default -j fits it."""
-    from torqueopt_cli import runner as runner_module
-    from torqueopt_cli.config import load_config
+    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.runner import plan as runner_module
 
     text = LONG.format(duration="", trajectory="60.0")
     path = _config(tmp_path, text + "[[methods]]\nname = 'null_space'\n")
@@ -687,7 +687,7 @@ def test_the_memory_estimate_bounds_a_real_run(tmp_path, method, settings, task,
 
     import pyarrow as pa
 
-    from torqueopt_cli.runner import _finish_case, run_size, timeseries_format_of
+    from torqueopt_cli.runner.plan import _finish_case, run_size, timeseries_format_of
 
     simulation = {"dt": 1e-3, "duration": 2.0, **settings}
     raw = {
@@ -722,7 +722,7 @@ def test_the_memory_estimate_bounds_a_real_run(tmp_path, method, settings, task,
 def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
     tmp_path, monkeypatch, no_simulation
 ):
-    from torqueopt_cli import sweep_exec
+    from torqueopt_cli.sweep import execute as sweep_exec
 
     path = _config(
         tmp_path,
@@ -749,7 +749,7 @@ HUGE_GRID = "".join(
 
 def test_a_huge_sweep_is_refused_before_it_is_planned(tmp_path, monkeypatch):
     """10⁶ grid points × 2 methods: one line with the count, nothing planned or drawn."""
-    from torqueopt_cli import sweep as sweep_module
+    from torqueopt_cli.sweep import spec as sweep_module
 
     def refuse(*args, **kwargs):
         raise AssertionError("planned")
@@ -859,8 +859,8 @@ def test_relative_urdf_paths_on_a_grid_resolve_against_the_config(tmp_path, monk
 
 
 def test_a_urdf_changed_after_planning_is_an_error_row(tmp_path):
-    from torqueopt_cli.sweep import load_sweep
-    from torqueopt_cli.sweep_exec import payload, run_payload
+    from torqueopt_cli.sweep.execute import payload, run_payload
+    from torqueopt_cli.sweep.spec import load_sweep
 
     urdf = tmp_path / "arm.urdf"
     urdf.write_text(_chain_urdf(4, "arm"))
@@ -914,7 +914,7 @@ def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
 
 def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
     """In a container or batch job limited below the RAM, half of that limit is the default."""
-    from torqueopt_cli import runner as runner_module
+    from torqueopt_cli.runner import plan as runner_module
 
     v2, v1 = tmp_path / "memory.max", tmp_path / "memory.limit_in_bytes"
     v2.write_text("max\n")  # cgroup v2 without a limit

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from conftest import tiny
 
-from torqueopt_cli.config import parse_config
+from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.limits import physical_limits, run_bounds
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.limits import physical_limits, run_bounds
 from torqueopt_cli.methods import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.metrics import VIOLATION_RTOL, limit_usage
-from torqueopt_cli.robots import load_robot
-from torqueopt_cli.runner import make_plan, run_case
+from torqueopt_cli.runner.metrics import VIOLATION_RTOL, limit_usage
+from torqueopt_cli.runner.plan import make_plan, run_case
 
 # A fast line for the Panda from its ready pose: without limits the joints exceed the URDF's
 # θ̇max (the local torque optimum's self-motion grows), with them the QP keeps every θ̇ inside.
@@ -132,7 +132,7 @@ class _Recorder(Method):
 
 def test_recorded_bounds_are_the_loops():
     """The records' ξ± (derived in bulk) equal the bounds the loop handed the method."""
-    from torqueopt_cli.build import build_trajectory
+    from torqueopt_cli.runner.build import build_trajectory
     from torqueopt_cli.simulation import simulate
 
     data = {**FAST_PANDA, "joint_limits": {"enabled": True, "reference": "midpoint"},
@@ -206,7 +206,7 @@ class _RowsReference(Method):
 
 
 def _line_run(method, torque_max, duration=0.3, compiled=True):
-    from torqueopt_cli.build import build_trajectory
+    from torqueopt_cli.runner.build import build_trajectory
     from torqueopt_cli.simulation import simulate
 
     data = tiny(torque_limits={"enabled": True, "max": list(torque_max)},
@@ -256,7 +256,7 @@ def test_torque_limits_below_gravity_are_infeasible_naming_the_family():
 
 
 def test_self_motion_speed_is_the_null_space_part_of_the_joint_velocity():
-    from torqueopt_cli.metrics import self_motion_speed
+    from torqueopt_cli.runner.metrics import self_motion_speed
 
     J = rng_problem_jacobians(5)
     null = np.array([np.linalg.svd(j)[2][-1] for j in J])  # unit vectors with Jv = 0
@@ -286,7 +286,7 @@ def test_every_constrained_method_keeps_the_torque_rows_and_stops_where_they_can
     free run's peaks): the QP and the network keep |τ| ≤ τmax while the step QP has a
     solution and stop 'infeasible' at the step where it has none (found by the QP; the
     network's θ̈ leaves the rows there and an LP confirms); the pseudoinverse exceeds them."""
-    from torqueopt_cli.config import load_config
+    from torqueopt_cli.core.config import load_config
 
     loaded = load_config("configs/paper/line_limits.toml")
     raw = dict(loaded.raw)
@@ -309,7 +309,7 @@ def test_the_row_check_is_one_formula_python_and_compiled():
     """`formulas.outside` (the gate's check of a θ̈ against the rows and bounds) as Python
     and compiled, on hand-built cases: inside, a row side, a box side, within the relative
     tolerance, and infinite sides that never bind."""
-    from torqueopt_cli.limits import ROW_CHECK_RTOL
+    from torqueopt_cli.core.limits import ROW_CHECK_RTOL
     from torqueopt_cli.simulation import formulas, kernels
 
     A = np.array([[1.0, 2.0], [0.0, 1.0]])
@@ -365,7 +365,7 @@ def test_the_networks_keep_the_torque_rows_on_the_compiled_loop(name):
     [J; I; H]) and gives the Python stepper's θ̈ (the same kernel: to rounding), its own
     Python formulas' (LAPACK, not the kernel's Cholesky) and proxqp's on the same states
     (at c = 1e-6 s the network has settled within each 1 ms step: its θ̈ is the KKT point)."""
-    from torqueopt_cli.config import load_config
+    from torqueopt_cli.core.config import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     tmax = np.array([1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2])

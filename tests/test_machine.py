@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.machine import (
+from torqueopt_cli.store.provenance import (
     DEFAULT_PROFILE,
     Machine,
     cpu_model,

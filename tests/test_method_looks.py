@@ -18,11 +18,11 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import api
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import PRESENTATION_FIELDS, parse_config
+from torqueopt_cli.core.config import PRESENTATION_FIELDS, parse_config
 from torqueopt_cli.exceptions import ResultsError
-from torqueopt_cli.figstyle import MIN_PRINT_PT, TWO_COLUMNS_IN
+from torqueopt_cli.figures.palette import BUILTIN_COLOURS, palette
+from torqueopt_cli.figures.style import MIN_PRINT_PT, TWO_COLUMNS_IN
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.palette import BUILTIN_COLOURS, palette
 
 runner = CliRunner()
 
@@ -324,7 +324,7 @@ def test_built_in_colours_are_far_apart():
     """The fixed colours keep the distance a plug-in's free colour must keep (ΔE ≥ 20)."""
     from itertools import combinations
 
-    from torqueopt_cli.palette import MIN_DELTA_E, delta_e
+    from torqueopt_cli.figures.palette import MIN_DELTA_E, delta_e
 
     close = [(a, b) for a, b in combinations(BUILTIN_COLOURS, 2)
              if delta_e(BUILTIN_COLOURS[a], BUILTIN_COLOURS[b]) < MIN_DELTA_E]  # fmt: skip

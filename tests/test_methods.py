@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import kkt_residual, make_method, reference, step_problems
 
-from torqueopt_cli.config import JointLimitsConfig
+from torqueopt_cli.core.config import JointLimitsConfig
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.null_space import NullSpace
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
@@ -93,9 +93,9 @@ def test_third_party_methods_register_through_entry_points(monkeypatch):
 
 def test_simulation_bounds_are_the_formula_of_the_spec(puma):
     """The ξ± recorded by a run equal μ(ηθ± − θ) evaluated on its own θ (the paper's (8))."""
-    from torqueopt_cli.config import FeedbackConfig
+    from torqueopt_cli.core.config import FeedbackConfig
+    from torqueopt_cli.core.trajectories import Line
     from torqueopt_cli.simulation import simulate
-    from torqueopt_cli.trajectories import Line
 
     limits = JointLimitsConfig(mu=20.0, eta=0.9)
     rec = simulate(

@@ -11,10 +11,10 @@ from conftest import QP_METHODS, reference, step_problems, torque_problems
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config
+from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods import METHODS
-from torqueopt_cli.optimality import conditions, inequalities
-from torqueopt_cli.runner import make_plan, run_case
+from torqueopt_cli.runner.optimality import conditions, inequalities
+from torqueopt_cli.runner.plan import make_plan, run_case
 
 APIS = ["native", "qpsolvers"]
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are
@@ -142,7 +142,7 @@ def test_multipliers_agree_with_proxqps_duals_where_they_are_unique(puma, name):
 def _line(methods, torque=True, duration=1.0):
     """The paper's line with limits (and torque limits that bind: 0.9 × the free run's
     peaks, feasible for the first 3 s) for `duration` [s]: its cases by method."""
-    from torqueopt_cli.config import load_config
+    from torqueopt_cli.core.config import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     tmax = [1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2]
@@ -224,7 +224,7 @@ def _cli_run(tmp_path, cfg):
 def test_every_backend_is_measured_with_its_own_duals_in_a_run(tmp_path):
     """`torqueopt run` on the paper's line with binding torque limits: every backend's dual
     residual, measured with its own duals, is at its tolerance."""
-    from torqueopt_cli.config import load_config
+    from torqueopt_cli.core.config import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     raw["torque_limits"] = {"enabled": True, "max": [1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2]}

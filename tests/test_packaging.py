@@ -96,11 +96,28 @@ def _cache_env(tmp_path: Path, **env) -> dict:
 
 
 def _cache_dir(tmp_path: Path, env: dict) -> Path:
-    code = "import os, torqueopt_cli; print(os.environ['NUMBA_CACHE_DIR'])"
+    code = (
+        "import os; from torqueopt_cli.runtime import kernel_cache; kernel_cache.prepare(); "
+        "print(os.environ['NUMBA_CACHE_DIR'])"
+    )
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                           text=True, env=env, timeout=300)  # fmt: skip
     assert done.returncode == 0, done.stderr
     return Path(done.stdout.strip())
+
+
+def test_nothing_is_set_up_on_import(tmp_path):
+    # numba's cache folder is chosen (and made) by the kernels' modules, not by the package.
+    env = _cache_env(tmp_path)
+    code = (
+        "import os, sys, torqueopt_cli, torqueopt_cli.api; "
+        "print('NUMBA_CACHE_DIR' in os.environ, 'numba' in sys.modules)"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                          text=True, env=env, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "False"]
+    assert list((tmp_path / "tmp").iterdir()) == []
 
 
 @pytest.mark.skipif(not hasattr(os, "getuid"), reason="no file owners")
@@ -196,7 +213,7 @@ def test_kernels_compiled_once_for_every_install_of_the_same_sources(tmp_path):
 
 
 def test_other_numba_functions_keep_numbas_locators(tmp_path):
-    from torqueopt_cli.kernel_cache import SourcesLocator
+    from torqueopt_cli.runtime.kernel_cache import SourcesLocator
 
     def f():
         return 1

@@ -16,11 +16,11 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from torqueopt_cli import paper
 from torqueopt_cli.cli import app
-from torqueopt_cli.plots import METHOD_COLOURS, method_colour
-from torqueopt_cli.robots import load_robot
-from torqueopt_cli.runner import run_case
+from torqueopt_cli.core.robots import load_robot
+from torqueopt_cli.figures.plots import METHOD_COLOURS, method_colour
+from torqueopt_cli.paper import reproduce as paper
+from torqueopt_cli.runner.plan import run_case
 
 runner = CliRunner()
 CLAIM, CLAIM_NOTE = paper.claim_method()

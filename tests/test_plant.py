@@ -11,11 +11,11 @@ from conftest import one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import PlantConfig, parse_config
+from torqueopt_cli.core.config import PlantConfig, parse_config
+from torqueopt_cli.core.plant import build_plant, plant_model, rotor_of
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.plant import build_plant, plant_model, rotor_of
-from torqueopt_cli.robots import load_robot
-from torqueopt_cli.runner import make_plan, run_case
+from torqueopt_cli.runner.plan import make_plan, run_case
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
 LINE = {
@@ -225,7 +225,7 @@ def test_saturation_time_on_a_case_built_to_saturate():
 
 
 def test_timeseries_has_commanded_and_applied_torque():
-    from torqueopt_cli.results import timeseries_frame
+    from torqueopt_cli.store.results import timeseries_frame
 
     res = _runs(_config(plant={"enabled": True}, methods=["pseudoinverse"]))["pseudoinverse"]
     names = [f"j{i}" for i in range(6)]
@@ -268,7 +268,7 @@ def test_saturation_needs_torque_limits(tmp_path):
 
 
 def test_plant_settings_are_sweep_paths():
-    from torqueopt_cli.sweep import plan_sweep
+    from torqueopt_cli.sweep.spec import plan_sweep
 
     data = _config(plant={"enabled": True}, methods=["pseudoinverse"])
     data["sweep"] = {"grid": {"plant.payload_mass": [0.0, 2.0], "feedback.kp": [0.0, 100.0]}}
@@ -281,7 +281,7 @@ def test_cli_run_writes_the_plant_columns_and_compare_reads_them(tmp_path):
     import pandas as pd
     import tomli_w
 
-    from torqueopt_cli.results import read_timeseries
+    from torqueopt_cli.store.results import read_timeseries
 
     data = _config(plant={"enabled": True, "saturation": True}, methods=["pseudoinverse"],
                    torque_limits={"max": [97.6, 20.0, 89.4, 24.2, 20.1, 21.3]})  # fmt: skip

@@ -16,8 +16,8 @@ from matplotlib.text import Text
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.figstyle import MIN_PRINT_PT, ONE_COLUMN_IN, TWO_COLUMNS_IN
-from torqueopt_cli.palette import BUILTIN_COLOURS, MIN_DELTA_E, delta_e, palette
+from torqueopt_cli.figures.palette import BUILTIN_COLOURS, MIN_DELTA_E, delta_e, palette
+from torqueopt_cli.figures.style import MIN_PRINT_PT, ONE_COLUMN_IN, TWO_COLUMNS_IN
 
 # Two scenarios × four methods, 10 steps each, with time series; in `tight` both QP
 # backends turn infeasible (the scatter's "not shown" note has something to list).

@@ -279,7 +279,7 @@ needs_highs = pytest.mark.skipif("qp:highs" not in QP_METHODS, reason="highspy n
 def _paper_line(duration, methods):
     """The paper's line with μ = 2, η = 0.8 for its first `duration` [s], in memory."""
     import torqueopt_cli as to
-    from torqueopt_cli.paper import CONFIG_DIR
+    from torqueopt_cli.paper.reproduce import CONFIG_DIR
 
     config = to.load_config(CONFIG_DIR / "line_mu2_eta08.toml").override(
         {"simulation.duration": duration, "methods": [{"name": m} for m in methods]}
@@ -555,8 +555,8 @@ def _proxqp_answers(objects: int = 40) -> int:
 def test_proxqp_gives_one_answer_to_one_problem_whatever_its_memory():
     # proxsuite's AVX2 build rounds with the alignment of its work arrays: this QP solved by
     # 40 fresh solver objects gave 2 bitwise-different answers (11th digit), so reruns and
-    # -j 1 / -j 2 differed. torqueopt loads its portable build (torqueopt_cli.simd).
-    from torqueopt_cli.simd import proxsuite_build
+    # -j 1 / -j 2 differed. torqueopt loads its portable build (torqueopt_cli.runtime.proxsuite).
+    from torqueopt_cli.runtime.proxsuite import proxsuite_build
 
     assert proxsuite_build() == "portable"
     assert _proxqp_answers() == 1
@@ -567,7 +567,8 @@ def test_proxsuites_own_build_is_kept_when_asked_or_imported_first(tmp_path):
     import sys
 
     code = ("import {first}; import torqueopt_cli; "
-            "from torqueopt_cli.simd import proxsuite_build; print(proxsuite_build())")  # fmt: skip
+            "from torqueopt_cli.runtime.proxsuite import proxsuite_build; "
+            "print(proxsuite_build())")  # fmt: skip
     env = {k: v for k, v in os.environ.items() if k != "TORQUEOPT_PROXSUITE_SIMD"}
 
     def build(first, **extra):

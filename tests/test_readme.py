@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from typer.main import get_command
 
-from torqueopt_cli.bench import TABLE_COLUMNS
 from torqueopt_cli.cli import app
+from torqueopt_cli.runner.bench import TABLE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from torqueopt_cli import results
 from torqueopt_cli.exceptions import ResultsError
-from torqueopt_cli.results import atomic_write_text, expand_results, read_summary, write_csv
+from torqueopt_cli.store import results
+from torqueopt_cli.store.results import atomic_write_text, expand_results, read_summary, write_csv
 
 floats = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True, width=64)
 

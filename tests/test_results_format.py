@@ -16,12 +16,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from torqueopt_cli import columns, results, schema_doc
 from torqueopt_cli.api import load_results
 from torqueopt_cli.cli import app
+from torqueopt_cli.docgen import schema as schema_doc
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.methods import METHODS, get_method_class
-from torqueopt_cli.results import (
+from torqueopt_cli.store import columns, results
+from torqueopt_cli.store.results import (
     TIMING_COLUMNS,
     read_summary,
     read_timeseries,
@@ -189,7 +190,9 @@ def test_newer_schema_is_refused_in_one_line(run_dir, tmp_path, version):
 
 def test_the_documented_schema_is_the_declared_one():
     text = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
-    assert schema_doc.check(text) == [], "run: python -m torqueopt_cli.schema_doc docs/results.md"
+    assert schema_doc.check(text) == [], (
+        "run: python -m torqueopt_cli.docgen.schema docs/results.md"
+    )
     assert schema_doc.rewrite(text) == text
 
 

@@ -7,9 +7,9 @@ import pinocchio as pin
 import pytest
 from conftest import random_state
 
+from torqueopt_cli.core.robots import load_robot, panda_urdf
+from torqueopt_cli.core.robots.puma560 import DH, GEAR_RATIO, MOTOR_INERTIA
 from torqueopt_cli.exceptions import RobotError
-from torqueopt_cli.robots import load_robot, panda_urdf
-from torqueopt_cli.robots.puma560 import DH, GEAR_RATIO, MOTOR_INERTIA
 
 
 def dh_tip(q: np.ndarray) -> np.ndarray:

@@ -18,11 +18,11 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config
+from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.results import SUMMARY_COLUMNS
-from torqueopt_cli.runner import make_plan, run_plan
+from torqueopt_cli.runner.plan import make_plan, run_plan
+from torqueopt_cli.store.results import SUMMARY_COLUMNS
 
 runner = CliRunner()
 
@@ -281,7 +281,7 @@ def test_a_plug_ins_bad_multipliers_or_scribbles_cost_nothing_but_its_own_number
 
 
 def test_conditions_that_cannot_be_measured_are_that_rows_error(monkeypatch):
-    import torqueopt_cli.runner as runner
+    import torqueopt_cli.runner.plan as runner
 
     real = runner.run_conditions
 
@@ -322,9 +322,9 @@ def test_strict_exit_code(tmp_path):
 # Where the run is killed: while simulating (nothing written), after the first time series,
 # and with every file but the summary in place (the summary is written last).
 KILL_POINTS = {
-    "simulating": ("torqueopt_cli.runner:simulate_scenario", "before", ""),
-    "timeseries": ("torqueopt_cli.runner:write_timeseries", "after", "timeseries"),
-    "before-summary": ("torqueopt_cli.runner:write_csv", "before", "summary.csv"),
+    "simulating": ("torqueopt_cli.runner.plan:simulate_scenario", "before", ""),
+    "timeseries": ("torqueopt_cli.runner.plan:write_timeseries", "after", "timeseries"),
+    "before-summary": ("torqueopt_cli.runner.plan:write_csv", "before", "summary.csv"),
 }
 
 
@@ -357,7 +357,7 @@ def test_killed_run_leaves_nothing_compare_reads(tmp_path, point, start_paused):
 _POOL_OWNER = """
 import multiprocessing, os, sys, time
 from concurrent.futures import ProcessPoolExecutor
-from torqueopt_cli.interrupts import worker_init
+from torqueopt_cli.runtime.interrupts import worker_init
 
 if __name__ == "__main__":
     main_pid = int(sys.argv[1]) if sys.argv[1] != "self" else os.getpid()

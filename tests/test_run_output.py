@@ -10,9 +10,9 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config, read_toml
-from torqueopt_cli.run_progress import RunProgress, shown
-from torqueopt_cli.runner import make_plan, run_plan
+from torqueopt_cli.cli.progress import RunProgress, shown
+from torqueopt_cli.core.config import parse_config, read_toml
+from torqueopt_cli.runner.plan import make_plan, run_plan
 
 runner = CliRunner()
 
@@ -128,7 +128,7 @@ def test_progress_counts_every_step_of_every_run(tmp_path):
 
 
 def test_a_long_run_gets_a_bar_of_its_steps(tmp_path, monkeypatch):
-    from torqueopt_cli import run_progress
+    from torqueopt_cli.cli import progress as run_progress
 
     cfg = tmp_path / "p.toml"
     cfg.write_text(CONFIG)
@@ -164,7 +164,7 @@ def test_the_longest_built_in_name_stays_whole_at_100_columns(tmp_path):
 
 
 def test_labels_fold_after_separators():
-    from torqueopt_cli.cli import fold_label
+    from torqueopt_cli.cli.common import fold_label
 
     assert fold_label("simplified_dual_network", 21) == ["simplified_dual_", "network"]
     assert fold_label("qp:proxqp", 12) == ["qp:proxqp"]

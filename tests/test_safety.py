@@ -20,11 +20,12 @@ import tomli_w
 from conftest import LONG, one_error_line, tiny
 from typer.testing import CliRunner
 
-from torqueopt_cli import interrupts, paper
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import parse_config
+from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.exceptions import ConfigError, ResultsError
-from torqueopt_cli.outdir import (
+from torqueopt_cli.paper import reproduce as paper
+from torqueopt_cli.runtime import interrupts
+from torqueopt_cli.store.outdir import (
     MARKER,
     check_target,
     lock_path,
@@ -238,7 +239,7 @@ def test_force_replaces_what_torqueopt_wrote(tmp_path, configs, command):
 @pytest.mark.parametrize("exchange", [True, False])
 def test_force_replaces_in_one_step_where_the_system_can(tmp_path, monkeypatch, exchange):
     # Two renames (out → .old, stage → out) left no `out` to a SIGKILL between them.
-    from torqueopt_cli import outdir
+    from torqueopt_cli.store import outdir
 
     cfg = _config(tmp_path)
     out = tmp_path / "res"
@@ -387,7 +388,7 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
     config.write_text(LONG)
     out = tmp_path / "res"
     args = ["run", str(config), "--out", str(out), "-q", "-j", "1"]
-    paused = ("torqueopt_cli.runner:simulate_scenario", "before")
+    paused = ("torqueopt_cli.runner.plan:simulate_scenario", "before")
     # A new OUT: the first writer is paused while simulating, holding the lock.
     first = start_paused(args, *paused)
     second = runner.invoke(app, args)
@@ -418,7 +419,7 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
 def test_sweep_holds_the_lock_until_its_summary(tmp_path, configs, start_paused):
     out = tmp_path / "sw"
     proc = start_paused(
-        _write_args("sweep", configs, out), "torqueopt_cli.sweep_store:SweepStore.write_case"
+        _write_args("sweep", configs, out), "torqueopt_cli.sweep.store:SweepStore.write_case"
     )
     for extra in (["--resume"], ["--force"]):
         result = runner.invoke(app, _write_args("sweep", configs, out, *extra))
@@ -477,8 +478,8 @@ def _leftovers(folder: Path) -> list[str]:
 
 # Paused before the first case (stage and marker written), and after the first time series.
 RUN_PAUSES = {
-    "simulating": ("torqueopt_cli.runner:simulate_scenario", "before", ""),
-    "timeseries": ("torqueopt_cli.runner:write_timeseries", "after", "timeseries"),
+    "simulating": ("torqueopt_cli.runner.plan:simulate_scenario", "before", ""),
+    "timeseries": ("torqueopt_cli.runner.plan:write_timeseries", "after", "timeseries"),
 }
 
 
@@ -509,7 +510,7 @@ def test_signal_keeps_the_results_it_would_replace(tmp_path, start_paused, name)
     args = ["run", config, "--out", out, "-q", "-j", "1"]
     assert runner.invoke(app, list(map(str, args))).exit_code == 0
     before = _tree(out)
-    proc = start_paused([*args, "--force"], "torqueopt_cli.runner:simulate_scenario", "before",
+    proc = start_paused([*args, "--force"], "torqueopt_cli.runner.plan:simulate_scenario", "before",
                         stderr=subprocess.PIPE)  # fmt: skip
     assert _stop(proc, signum).splitlines() == [f"{word}: {out} not replaced"]
     assert proc.returncode == code
@@ -517,8 +518,8 @@ def test_signal_keeps_the_results_it_would_replace(tmp_path, start_paused, name)
 
 
 PARALLEL = {  # (command, where the parent pauses once its workers are started)
-    "run": "torqueopt_cli.runner:as_completed",
-    "reproduce": "torqueopt_cli.paper:as_completed",
+    "run": "torqueopt_cli.runner.plan:as_completed",
+    "reproduce": "torqueopt_cli.paper.reproduce:as_completed",
 }
 
 
@@ -553,7 +554,7 @@ def test_signal_stops_a_sweep_and_keeps_its_cases(tmp_path, configs, start_pause
     out = tmp_path / "sw"
     args = _write_args("sweep", configs, out)
     args[args.index("-j") + 1] = "2"
-    proc = start_paused(args, "torqueopt_cli.sweep_store:SweepStore.write_case", "after",
+    proc = start_paused(args, "torqueopt_cli.sweep.store:SweepStore.write_case", "after",
                         stderr=subprocess.PIPE, start_new_session=True)  # fmt: skip
     workers = _workers(proc.pid)
     assert workers and all(map(_alive, workers))
@@ -759,7 +760,7 @@ def test_force_after_plot_of_a_reproduce_folder_and_its_experiment_alone(tmp_pat
     # plot writes figures/<experiment>/… into a reproduce folder, and an experiment's reruns
     # (half_dt/, rk4/, …) are moved in after its own marker was written: --force refused
     # both as files torqueopt did not write.
-    from torqueopt_cli.outdir import foreign_files
+    from torqueopt_cli.store.outdir import foreign_files
 
     out = tmp_path / "rq"
     assert runner.invoke(app, _write_args("reproduce", configs, out)).exit_code == 0

@@ -6,12 +6,12 @@ import numba
 import numpy as np
 import pytest
 
-from torqueopt_cli.build import build_trajectory
-from torqueopt_cli.config import load_config
+from torqueopt_cli.core.config import load_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution
 from torqueopt_cli.methods.compiled import kkt_solve
-from torqueopt_cli.runner import make_plan
+from torqueopt_cli.runner.build import build_trajectory
+from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.simulation import formulas, kernels, simulate
 from torqueopt_cli.simulation.formulas import (
     BOUNDED,
@@ -206,7 +206,7 @@ def test_a_method_solution_is_recorded_as_given():
 def test_readme_columns_table_is_the_declared_one():
     from pathlib import Path
 
-    from torqueopt_cli.results import columns_markdown
+    from torqueopt_cli.store.results import columns_markdown
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     assert columns_markdown() in readme  # regenerate with results.columns_markdown()

@@ -13,11 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.config import JointLimitsConfig, parse_config
+from torqueopt_cli.core.config import JointLimitsConfig, parse_config
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.results import SUMMARY_COLUMNS, TIMING_COLUMNS, read_summary
-from torqueopt_cli.robots import load_robot
-from torqueopt_cli.sweep import (
+from torqueopt_cli.store.results import SUMMARY_COLUMNS, TIMING_COLUMNS, read_summary
+from torqueopt_cli.sweep.spec import (
     CASE_ID_LENGTH,
     load_sweep,
     plan_sweep,
@@ -25,7 +25,7 @@ from torqueopt_cli.sweep import (
     task_bounds,
     task_path,
 )
-from torqueopt_cli.sweep_store import report_frame
+from torqueopt_cli.sweep.store import report_frame
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parent.parent
@@ -230,7 +230,7 @@ def test_killed_sweep_resumes_to_the_uninterrupted_rows(tmp_path, start_paused):
     # Paused in the main process right after its 4th case file; the workers go on meanwhile.
     proc = start_paused(
         ["sweep", cfg, "--out", out, "--jobs", "2", "-q"],
-        "torqueopt_cli.sweep_store:SweepStore.write_case", "after", nth=4,
+        "torqueopt_cli.sweep.store:SweepStore.write_case", "after", nth=4,
         start_new_session=True,  # its own process group: SIGKILL reaches every worker
     )  # fmt: skip
     os.killpg(proc.pid, signal.SIGKILL)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from torqueopt_cli.trajectories import TIMING_LAWS, Circle, Line
+from torqueopt_cli.core.trajectories import TIMING_LAWS, Circle, Line
 
 R0 = np.array([0.4521, -0.15005, 0.68805])
 CASES = (

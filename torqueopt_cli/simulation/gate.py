@@ -14,9 +14,10 @@ import time
 
 import numpy as np
 
-from ..exceptions import Status, StepFailure
-from ..limits import infeasibility_cause, unmet_infeasible_step
-from ..methods import Method, StepProblem, StepSolution
+from torqueopt_cli.core.limits import ROW_CHECK_RTOL, infeasibility_cause
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods import Method, StepProblem, StepSolution
+from torqueopt_cli.simulation import formulas
 
 _clock = time.perf_counter_ns
 
@@ -270,3 +271,50 @@ class Gate:
                 Status.INFEASIBLE, f"{self.who}: the step's QP has no solution: {cause}"
             )
         return None
+
+
+def _floats(values) -> np.ndarray:
+    """`values` as a C-contiguous float64 array (the one type the compiled check takes)."""
+    return np.ascontiguousarray(values, dtype=float)
+
+
+_EMPTY = np.empty(0)
+
+
+def unmet_infeasible_step(problem, qdd: np.ndarray, f=None) -> str:
+    """Why a step with rows has no solution, when the method's θ̈ leaves its constraints.
+
+    A method that cannot report infeasibility itself (a network flowing towards an
+    equilibrium that does not exist) still returns some θ̈; when that θ̈ leaves the rows or
+    bounds, LP checks tell a transient (the QP is feasible: "") from an infeasible step.
+
+    Args:
+        problem: The step's problem (with rows).
+        qdd: The method's θ̈ [rad/s²].
+        f: The loop's formulas (`simulation.formulas` or its compiled `kernels`: a check
+            costs ~2 µs compiled; as numpy calls it cost ~30 µs per step); default: Python.
+
+    Returns:
+        The cause (`infeasibility_cause`), or "" when θ̈ meets the constraints or the QP is
+        feasible.
+    """
+    if f is None:
+        f = formulas
+    p = problem.rows.shape[0]
+    lower = np.full(p, -np.inf) if problem.rows_lower is None else _floats(problem.rows_lower)
+    upper = np.full(p, np.inf) if problem.rows_upper is None else _floats(problem.rows_upper)
+    box = problem.lower is not None
+    rows, qdd = _floats(problem.rows), _floats(qdd)
+    box_lo = _floats(problem.lower) if box else _EMPTY
+    box_hi = _floats(problem.upper) if box else _EMPTY
+    n = qdd.shape[0]
+    # The compiled check reads without bounds checks: shapes first (a method may have
+    # changed its problem's arrays).
+    if (rows.ndim != 2 or rows.shape[1] != n or lower.shape != (p,) or upper.shape != (p,)
+            or (box and (box_lo.shape != (n,) or box_hi.shape != (n,)))):  # fmt: skip
+        raise ValueError(
+            f"the step's rows {rows.shape}, their bounds {lower.shape} and {upper.shape} and "
+            f"the box {box_lo.shape} do not fit θ̈ of {n} joints"
+        )
+    out = f.outside(rows, qdd, lower, upper, box_lo, box_hi, ROW_CHECK_RTOL)
+    return infeasibility_cause(problem) if out else ""

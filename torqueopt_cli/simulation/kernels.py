@@ -29,10 +29,14 @@ from numba import types
 from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
-from ..limits import ROW_CHECK_RTOL
-from ..methods.compiled import compile_module, method_rows_step, method_step
-from . import formulas
-from .formulas import BOUNDED, DT, RCOND2
+from torqueopt_cli.core.limits import ROW_CHECK_RTOL
+from torqueopt_cli.methods.compiled import (  # sets up numba's cache first
+    compile_module,
+    method_rows_step,
+    method_step,
+)
+from torqueopt_cli.simulation import formulas
+from torqueopt_cli.simulation.formulas import BOUNDED, DT, RCOND2
 
 
 @intrinsic

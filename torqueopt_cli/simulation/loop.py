@@ -4,7 +4,7 @@ At each control instant t_k the robot terms are computed once, the step's QP (th
 paper's (9) with the bounds (8)) is assembled and handed to the method, and the state
 is integrated to t_{k+1}, by the fastest stepper that applies (`steppers`), with the Python
 stepper as the reference and the fallback. A run with a torque-level plant
-(`torqueopt_cli.plant`) steps on `plant_step.CompiledPlantStepper` for a method with a built-in
+(`torqueopt_cli.core.plant`) steps on `plant_step.CompiledPlantStepper` for a method with a built-in
 kernel (Euler, a position task), else on `plant_step.PlantStepper`. A `StepFailure` (or a non-finite
 value) ends the run with a status and the time it happened; what was computed
 up to then is kept.
@@ -24,20 +24,26 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..config import FeedbackConfig, JointLimitsConfig
-from ..criteria import Criterion
-from ..exceptions import ConfigError, Status, StepFailure
-from ..limits import PhysicalLimits
-from ..methods import Method
-from ..plant import Plant
-from ..robots import Robot
-from ..trajectories import Trajectory
-from .gate import kernel_is_its_own
-from .plant_step import CompiledPlantStepper, PlantStepper
-from .records import Recorder, RunRecord, failed_record
-from .setup import LoopData, prepare_loop
-from .size import multiplier_count
-from .steppers import CompiledStepper, HybridStepper, PythonStepper, Stop, compiled_loop_off
+from torqueopt_cli.core.config import FeedbackConfig, JointLimitsConfig
+from torqueopt_cli.core.criteria import Criterion
+from torqueopt_cli.core.limits import PhysicalLimits
+from torqueopt_cli.core.plant import Plant
+from torqueopt_cli.core.robots import Robot
+from torqueopt_cli.core.trajectories import Trajectory
+from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
+from torqueopt_cli.methods import Method
+from torqueopt_cli.simulation.gate import kernel_is_its_own
+from torqueopt_cli.simulation.plant_step import CompiledPlantStepper, PlantStepper
+from torqueopt_cli.simulation.records import Recorder, RunRecord, failed_record
+from torqueopt_cli.simulation.setup import LoopData, prepare_loop
+from torqueopt_cli.simulation.size import multiplier_count
+from torqueopt_cli.simulation.steppers import (
+    CompiledStepper,
+    HybridStepper,
+    PythonStepper,
+    Stop,
+    compiled_loop_off,
+)
 
 
 def simulate(
@@ -179,12 +185,12 @@ def _formulas(use_compiled: bool):
     numba and it imports, else the same functions as Python (`formulas`)."""
     if use_compiled:
         try:
-            from . import kernels
+            from torqueopt_cli.simulation import kernels
 
             return kernels
         except ImportError:  # numba missing or broken: the Python path alone
             pass
-    from . import formulas
+    from torqueopt_cli.simulation import formulas
 
     return formulas
 
@@ -216,7 +222,7 @@ def _plant_stepper(robot, method, data: LoopData, rec: Recorder, profile, who, p
     if compiled is None or not isinstance(compiled.kernel, int | np.integer):
         return None
     try:
-        from . import kernels
+        from torqueopt_cli.simulation import kernels
     except ImportError as exc:  # numba missing or broken: the Python path alone
         compiled_loop_off(exc)
         return None
@@ -251,7 +257,7 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
     if compiled is None and not data.euler:
         return None
     try:
-        from . import kernels
+        from torqueopt_cli.simulation import kernels
     except ImportError as exc:  # numba missing or broken: the Python path alone
         compiled_loop_off(exc)
         return None

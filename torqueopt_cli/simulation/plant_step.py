@@ -2,7 +2,7 @@
 
 The method gets its step problem from the controller's model at the *measured* state; its
 θ̈ becomes the command τ = Ĥθ̈ + b̂ (the controller's H and b at that state), the plant
-(`torqueopt_cli.plant.Plant`) applies it to its own model at the *true* state, and the
+(`torqueopt_cli.core.plant.Plant`) applies it to its own model at the *true* state, and the
 integrator advances the true state with the plant's θ̈ (rk4: the controller, the method and
 the plant at each stage). Only runs with a ``[plant]`` take this stepper; every other run
 keeps its stepper unchanged.
@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..exceptions import Status
-from ..plant import Plant
-from . import formulas
-from .formulas import NONFINITE_QDD, NONFINITE_STATE
-from .records import Recorder
-from .setup import LoopData
-from .steppers import (
+from torqueopt_cli.core.plant import Plant
+from torqueopt_cli.exceptions import Status
+from torqueopt_cli.simulation import formulas
+from torqueopt_cli.simulation.formulas import NONFINITE_QDD, NONFINITE_STATE
+from torqueopt_cli.simulation.records import Recorder
+from torqueopt_cli.simulation.setup import LoopData
+from torqueopt_cli.simulation.steppers import (
     CompiledStepper,
     PythonStepper,
     Stop,

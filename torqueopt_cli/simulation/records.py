@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ..exceptions import Status
-from ..limits import run_bounds
-from .formulas import KD, KP
+from torqueopt_cli.core.limits import run_bounds
+from torqueopt_cli.exceptions import Status
+from torqueopt_cli.simulation.formulas import KD, KP
 
 
 @dataclass

@@ -6,12 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import FeedbackConfig, JointLimitsConfig
-from ..criteria import Criterion
-from ..limits import PhysicalLimits, critical_boundaries
-from ..robots import Robot
-from ..trajectories import Trajectory
-from .formulas import BOUNDED, DT, EDGES, KAPPA, KD, KP, MU, RCOND2, SCALARS
+from torqueopt_cli.core.config import FeedbackConfig, JointLimitsConfig
+from torqueopt_cli.core.criteria import Criterion
+from torqueopt_cli.core.limits import PhysicalLimits, critical_boundaries
+from torqueopt_cli.core.robots import Robot
+from torqueopt_cli.core.trajectories import Trajectory
+from torqueopt_cli.simulation.formulas import BOUNDED, DT, EDGES, KAPPA, KD, KP, MU, RCOND2, SCALARS
 
 #: A desired point farther than `Robot.reach` + this [m] is 'unreachable'.
 REACH_TOLERANCE = 1e-3

@@ -27,16 +27,16 @@ import warnings
 
 import numpy as np
 
-from ..exceptions import Status, StepFailure
-from ..limits import ROW_CHECK_RTOL, clash_message
-from ..methods import Method, StepProblem
-from ..methods.base import CompiledStep
-from ..robots import Robot
-from . import formulas
-from .formulas import NONFINITE_QDD, NONFINITE_STATE, OUTSIDE
-from .gate import Gate, nonfinite_failure
-from .records import Recorder, orientation_error
-from .setup import LoopData
+from torqueopt_cli.core.limits import ROW_CHECK_RTOL, clash_message
+from torqueopt_cli.core.robots import Robot
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods import Method, StepProblem
+from torqueopt_cli.methods.base import CompiledStep
+from torqueopt_cli.simulation import formulas
+from torqueopt_cli.simulation.formulas import NONFINITE_QDD, NONFINITE_STATE, OUTSIDE
+from torqueopt_cli.simulation.gate import Gate, nonfinite_failure
+from torqueopt_cli.simulation.records import Recorder, orientation_error
+from torqueopt_cli.simulation.setup import LoopData
 
 _clock = time.perf_counter_ns
 #: What a step's solve time measures (the summary's solve-time columns, `bench`'s

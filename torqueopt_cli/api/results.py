@@ -1,0 +1,265 @@
+"""Results for the Python API: one object for a run in memory and for a results folder.
+
+`Results` holds the summary and events as DataFrames, each run's time series (a mapping
+keyed by ``(scenario, method)``), the metadata and the resolved config. A run made by
+`api.run` in memory and the folder `torqueopt run` (or `api.run(out=…)`) writes give the
+same object: `load_results` reads a folder through the schema-checked readers of
+`results` (`read_summary`, `read_events`, `read_timeseries`), and an in-memory run's
+frames are typed as those readers type them.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from torqueopt_cli.api import args
+from torqueopt_cli.exceptions import ResultsError, failed_count, inaccurate_count
+from torqueopt_cli.store.paths import reading
+from torqueopt_cli.store.results import (
+    EVENT_COLUMNS,
+    EVENT_TEXT_COLUMNS,
+    INTEGER_COLUMNS,
+    SUMMARY_COLUMNS,
+    TEXT_COLUMNS,
+    read_events,
+    read_summary,
+    read_timeseries,
+    timeseries_file,
+    timeseries_header,
+)
+
+#: A joint-angle column of a time series (``q1_rad``): counts the robot's joints.
+_JOINT_COLUMN = re.compile(r"^q(\d+)_rad$")
+
+
+class FolderTimeseries(Mapping[tuple[str, str], pd.DataFrame]):
+    """The time series of a results folder, read (and checked) when looked up, not kept.
+
+    Keys are the ``(scenario, method)`` runs of the summary whose ``timeseries/`` file
+    exists (none for a run made with ``--no-timeseries``), in summary order.
+    """
+
+    def __init__(self, folder: Path, runs: list[tuple[str, str]]):
+        self._folder = folder / "timeseries"
+        self._files: dict[tuple[str, str], Path] = {}
+        for run in runs:
+            path = timeseries_file(self._folder, *run)  # .parquet or .csv
+            if path is not None:
+                self._files[run] = path
+
+    def __getitem__(self, run: tuple[str, str]) -> pd.DataFrame:
+        path = self._files[tuple(run)]
+        return read_timeseries(path, _joints(path))
+
+    def __iter__(self) -> Iterator[tuple[str, str]]:
+        return iter(self._files)
+
+    def __len__(self) -> int:
+        return len(self._files)
+
+    def __repr__(self) -> str:
+        return f"FolderTimeseries({str(self._folder)!r}: {len(self)} runs)"
+
+
+def _joints(path: Path) -> int:
+    """The number of joints of a time series, from its header (``q1_rad`` … ``qn_rad``).
+
+    Raises:
+        ResultsError: The file cannot be read or has no joint column.
+    """
+    joints = [int(m[1]) for c in timeseries_header(path) if (m := _JOINT_COLUMN.match(c))]
+    if not joints:
+        raise ResultsError(str(path), "missing column 'q1_rad' (not a torqueopt time series)")
+    return max(joints)
+
+
+@dataclass(frozen=True, eq=False)  # DataFrames have no single truth value
+class Results:
+    """The results of a config: a run in memory (`api.run`) or a folder (`load_results`).
+
+    Attributes:
+        summary: One row per scenario × method (the columns of ``summary.csv``; units in
+            the column names: ``_m``, ``_s``, ``_Nm`` …, see the README's Outputs).
+        events: Critical-area episodes (``events.csv``).
+        timeseries: Each run's time series by ``(scenario, method)`` (t, θ, θ̇, θ̈, τ,
+            errors, ξ±, solve time, method state; a folder's are read on lookup).
+        metadata: Versions, platform, git commit, config hash (``metadata.json``).
+        config: The resolved config (``config.toml``).
+        path: The results folder, or None for a run kept in memory.
+    """
+
+    summary: pd.DataFrame
+    events: pd.DataFrame
+    timeseries: Mapping[tuple[str, str], pd.DataFrame]
+    metadata: dict[str, Any] = field(default_factory=dict)
+    config: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def name(self) -> str:
+        """The config's name (from the metadata; the folder's name when it has none)."""
+        fallback = self.path.name if self.path is not None else "results"
+        return str(self.metadata.get("config_name", fallback))
+
+    @property
+    def source(self) -> str:
+        """How comparisons and errors name these results: the folder, or ``<name>``."""
+        return str(self.path) if self.path is not None else f"<{self.name}>"
+
+    @property
+    def ok(self) -> bool:
+        """Whether every run ended with status ``ok``."""
+        return bool((self.summary["status"] == "ok").all())
+
+    def compare(self, *others: Results | str | Path, **options: Any) -> str:
+        """`api.compare` of these results and `others` (same options)."""
+        from torqueopt_cli.api.runs import compare
+
+        return compare(self, *others, **options)
+
+    def plot(self, out: str | Path | None = None, **options: Any) -> list[Path]:
+        """`api.plot` of these results (same options): the files written."""
+        from torqueopt_cli.api.figures import plot
+
+        return plot(self, out, **options)
+
+    def __repr__(self) -> str:
+        where = str(self.path) if self.path is not None else "in memory"
+        status = self.summary["status"]
+        failed, inaccurate = failed_count(status), inaccurate_count(status)
+        extra = f", {inaccurate} inaccurate" if inaccurate else ""
+        return f"Results({self.name!r}: {len(self.summary)} runs, {failed} failed{extra}, {where})"
+
+
+def load_results(path: str | Path) -> Results:
+    """Read a results folder written by ``torqueopt run`` (or `api.run` with `out`).
+
+    Args:
+        path: The results folder.
+
+    Returns:
+        Its `Results`; time series are read when looked up.
+
+    Raises:
+        ResultsError: Not a results folder, or a malformed file (one line naming the
+            file and the column and row or field, as ``torqueopt compare`` says it).
+    """
+    folder = args.path(path, "path")
+    with reading(folder):
+        if not folder.is_dir():
+            raise ResultsError(str(folder), "not a folder (give a results folder)")
+        has_events = (folder / "events.csv").is_file()
+        has_config = (folder / "config.toml").is_file()
+    summary, meta = read_summary(folder)
+    events = read_events(folder / "events.csv") if has_events else typed_events(pd.DataFrame())
+    config = _read_config(folder / "config.toml") if has_config else {}
+    runs = list(zip(summary["scenario"], summary["method"], strict=True))
+    return Results(summary, events, FolderTimeseries(folder, runs), meta, config, folder)
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    """A results folder's ``config.toml``.
+
+    Raises:
+        ResultsError: Unreadable or not TOML.
+    """
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+
+
+def gather(results: tuple[Results | str | Path, ...]):
+    """(combined summary, metadata by source, configured colours and labels, summary by
+    source, setup by source: `reports.setup_of`) of inputs.
+
+    Raises:
+        ResultsError: A malformed results folder, or a run present twice.
+    """
+    from torqueopt_cli.report.method_looks import configured as configured_looks
+    from torqueopt_cli.report.method_looks import read_configured
+    from torqueopt_cli.report.reports import combine, read_config_toml, setup_of
+    from torqueopt_cli.store.results import expand_results
+
+    summaries, metas, setups = [], [], []
+    colours: dict[str, str] = {}
+    labels: dict[str, str] = {}
+    for item in results:
+        if isinstance(item, Results):
+            summaries.append((item.source, item.summary))
+            metas.append((item.source, item.metadata))
+            setups.append((item.source, setup_of(item.summary, item.metadata, item.config)))
+            more = configured_looks(item.config)
+        else:
+            paths = expand_results([args.path(item, "results")])
+            for path in paths:
+                frame, meta = read_summary(path)
+                summaries.append((str(path), frame))
+                metas.append((str(path), meta))
+                folder = path if path.is_dir() else path.parent
+                setups.append((str(path), setup_of(frame, meta, read_config_toml(folder))))
+            more = read_configured(paths)
+        colours, labels = {**more[0], **colours}, {**more[1], **labels}
+    return combine(summaries), metas, (colours, labels), summaries, setups
+
+
+def warn_mixed(metas, summaries, setups, stacklevel: int = 3) -> list[tuple[str, Any]]:
+    """A `UserWarning` for each thing the inputs mix (machines, versions, robots, dt,
+    integrators: the CLI's ``warning:`` lines); returns the machines by source."""
+    import warnings
+
+    from torqueopt_cli.report.reports import setup_warning, version_warning
+    from torqueopt_cli.store.provenance import machine_warning, of_metadata
+
+    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
+                                                                        strict=True)]  # fmt: skip
+    for warning in (machine_warning(machines), version_warning(metas), setup_warning(setups)):
+        if warning:
+            warnings.warn(warning, UserWarning, stacklevel=stacklevel)
+    return machines
+
+
+def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:
+    """A summary made in memory, typed as `results.read_summary` types the written one.
+
+    Text columns are strings ('' where missing), integer columns int64, the rest floats.
+    """
+    frame = frame.copy()
+    for col in SUMMARY_COLUMNS:
+        if col in TEXT_COLUMNS:
+            frame[col] = _text(frame[col])
+        elif col in INTEGER_COLUMNS and frame[col].notna().all():
+            frame[col] = frame[col].astype(np.int64)
+        else:
+            frame[col] = frame[col].astype(float)
+    return frame
+
+
+def typed_events(frame: pd.DataFrame) -> pd.DataFrame:
+    """Events made in memory (or none), typed as `results.read_events` types them."""
+    frame = frame.reindex(columns=list(EVENT_COLUMNS)).copy()
+    for col in EVENT_COLUMNS:
+        if col in EVENT_TEXT_COLUMNS:
+            frame[col] = _text(frame[col])
+        elif col == "joint" and frame[col].notna().all():
+            frame[col] = frame[col].astype(np.int64)
+        else:
+            frame[col] = frame[col].astype(float)
+    return frame
+
+
+def _text(column: pd.Series) -> pd.Series:
+    """A text column as plain ``str`` values ('' where missing; a `Status` as its value)."""
+    values = ["" if v is None or (isinstance(v, float) and np.isnan(v)) else str(v) for v in column]
+    # An empty column typed as read_csv(dtype=str) types it (a folder's empty events.csv).
+    return pd.Series(values, index=column.index, dtype=column.dtype if len(column) else str)

@@ -1,0 +1,104 @@
+"""`torqueopt list`: robots, methods (settings, defaults, origin) and QP backends."""
+
+from __future__ import annotations
+
+from rich.markup import escape
+from rich.table import Table
+
+from torqueopt_cli.cli.common import app, guarded, out
+from torqueopt_cli.cli.help import HelpCommand
+
+
+def _toml(value) -> str:
+    """A setting's default as a config would write it (None: not set)."""
+    if value is None:
+        return "unset"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return str(value)
+
+
+def settings_text(cls) -> str:
+    """A method's settings with their defaults, one per line (— when it has none)."""
+    fields = cls.Settings.model_fields
+    lines = [
+        f"{name} = {_toml(field.get_default(call_default_factory=True))}"
+        for name, field in fields.items()
+    ]
+    return "\n".join(lines) or "—"
+
+
+@app.command("list", cls=HelpCommand)
+@guarded
+def list_cmd() -> None:
+    """Show robots, methods (settings, defaults, origin) and QP backends."""
+    from torqueopt_cli.core.criteria import CRITERIA_TEXT
+    from torqueopt_cli.core.robots import BUILTIN_ROBOTS
+    from torqueopt_cli.methods import METHODS, PLUGIN_NOTES, method_origin
+    from torqueopt_cli.methods.qp import KNOWN_BACKENDS, default_api, installed_backends
+
+    table = Table(title="robots")
+    table.add_column("name")
+    table.add_column("description")
+    for name, desc in BUILTIN_ROBOTS.items():
+        table.add_row(name, desc)
+    table.add_row("<path>.urdf", "any URDF (set robot.tip_frame)")
+    out.print(table)
+    table = Table(title="methods", show_lines=True)
+    for col in ("name", "honours", "settings (defaults)", "from", "description"):
+        table.add_column(col)
+    kinds = {"bounds": "acceleration bounds (position, velocity, acceleration limits)",
+             "rows": "inequality rows (torque limits)"}  # fmt: skip
+    for name, cls in METHODS.items():
+        honoured = ", ".join(kinds[k] for k in sorted(cls.constraints) if k in kinds)
+        criterion = (
+            "criterion: solves the run's (every step's QP cost)"
+            if getattr(cls, "follows_criterion", False)
+            else "criterion: ignored (its own law)"
+        )
+        table.add_row(
+            escape(name),
+            f"{honoured or 'no constraints (limits ignored)'}; {criterion}",
+            escape(settings_text(cls)),  # "[1, 2]" is text, not markup
+            escape(method_origin(name)),
+            escape(cls.description),
+        )
+    out.print(table)
+    for note in PLUGIN_NOTES:  # plug-ins not registered, and why
+        out.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
+    table = Table(
+        title="criteria",
+        caption=escape(
+            "a scenario's [criterion]: the cost ½θ̈ᵀWθ̈ + cᵀθ̈ of every QP-type "
+            "method's step (docs/criteria.md)"
+        ),
+    )
+    for col in ("name", "criterion", "settings"):
+        table.add_column(col)
+    for name, (formula, settings) in CRITERIA_TEXT.items():
+        table.add_row(name, escape(formula), escape(settings))
+    out.print(table)
+    installed = set(installed_backends())
+    table = Table(
+        title="QP backends",
+        caption='api = "native" (the default): the backend\'s own API where torqueopt has '
+        'one, else qpsolvers; api = "qpsolvers": always qpsolvers',
+    )
+    for col in ("backend", "installed", "default API", "how to install"):
+        table.add_column(col)
+    for name, how in KNOWN_BACKENDS.items():
+        api = default_api(name)
+        if api == "native" and name == "quadprog":
+            api = "native (qpsolvers with solver_options)"
+        table.add_row(
+            name, "yes" if name in installed else "no", api, "" if name in installed else how
+        )
+    out.print(table)

@@ -1,0 +1,185 @@
+"""`torqueopt reproduce` (the paper's experiments and claims) and `torqueopt plot`."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from torqueopt_cli.cli.common import app, err, fail, guarded, out, progress_bar
+from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.figures.options import (
+    color_option,
+    figure_settings,
+    method_label_option,
+    style_option,
+)
+
+
+def print_claims(claims, console=out) -> None:
+    """The claims table: paper vs measured (Euler and rk4, dt and dt/2), reproduced or not."""
+    dt = claims["dt_s"].dropna()
+    dt2 = claims["dt2_s"].dropna()
+    d1 = f"{float(dt.iloc[0]) * 1e3:g} ms" if len(dt) else "dt"
+    d2 = f"{float(dt2.iloc[0]) * 1e3:g} ms" if len(dt2) else "dt/2"
+    method = claims["method"].iloc[0] if len(claims) else ""
+    table = Table(title=f"Zhang & Wang claims, measured with {method}", show_lines=True)
+    for col, kw in [
+        ("experiment", {}),
+        ("claim", {"overflow": "fold"}),
+        ("paper", {}),
+        (f"Euler, {d1}", {"overflow": "fold"}),
+        (f"Euler, {d2}", {"overflow": "fold"}),
+        (f"rk4, {d1}", {"overflow": "fold"}),
+        (f"rk4, {d2}", {"overflow": "fold"}),
+        ("reproduced (rk4)", {}),
+    ]:
+        table.add_column(col, **kw)
+    colours = {"yes": "green", "no": "red"}
+    for r in claims.to_dict("records"):
+        verdict = r["reproduced"]
+        shown = f"[{colours.get(verdict, 'yellow')}]{verdict}[/]"
+        if r["note"]:
+            shown += f"\n{r['note']}"
+        table.add_row(
+            r["experiment"], r["claim"], r["paper"], r["measured_dt"], r["measured_dt2"],
+            r["measured_rk4"], r["measured_rk4_dt2"], shown,
+        )  # fmt: skip
+    console.print(table)
+    n_yes = int((claims["reproduced"] == "yes").sum())
+    console.print(f"{n_yes} of {len(claims)} claims reproduced", markup=False, highlight=False)
+
+
+@app.command(cls=HelpCommand)
+@guarded
+def reproduce(
+    out_dir: Annotated[
+        Path, typer.Option("--out", "-o", metavar="DIR", help="Results directory.")
+    ] = Path("results/paper"),
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Replace OUT if it is a torqueopt results directory."),
+    ] = False,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="Only the paper's method (for tests and CI).")
+    ] = False,
+    experiment: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--experiment", "-e", metavar="NAME", help="Run only this experiment (repeatable)."
+        ),
+    ] = None,
+    configs: Annotated[
+        Path | None,
+        typer.Option(
+            "--configs",
+            metavar="DIR",
+            help="Directory of the experiment configs (default configs/paper).",
+        ),
+    ] = None,
+    no_figures: Annotated[
+        bool, typer.Option("--no-figures", help="Do not draw the figures.")
+    ] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--jobs", "-j", min=1, metavar="N", help="Worker processes (default: the CPU count)."
+        ),
+    ] = None,
+) -> None:
+    """Run Zhang & Wang's experiments and print the claims table (paper vs measured)."""
+    from torqueopt_cli.paper import reproduce as paper
+    from torqueopt_cli.store.outdir import check_target
+
+    config_dir = configs if configs is not None else paper.CONFIG_DIR
+    plans = paper.plan_experiments(config_dir, experiment, quick)  # everything checked first
+    check_target(out_dir, force)
+    total = paper.case_count(plans[0])
+    with progress_bar(quiet) as progress:
+        task = progress.add_task("reproduce", total=total, last="")
+
+        def tick(name, res):
+            progress.update(task, advance=1, last=name if res is None else f"{name} / {res.method}")
+
+        result = paper.reproduce(
+            out_dir,
+            force=force,
+            figures=not no_figures,
+            on_case=tick,
+            plans=plans,
+            config_dir=config_dir,
+            quick=quick,
+            jobs=jobs if jobs is not None else os.cpu_count() or 1,  # counted when run
+        )
+    print_claims(result.claims)
+    err.print(
+        f"results, claims.md and claims.csv written to {result.out}"
+        + (f" ({len(result.figures)} figure files)" if result.figures else ""),
+        markup=False,
+        highlight=False,
+    )
+
+
+@app.command(cls=HelpCommand)
+@guarded
+def plot(
+    results_dir: Annotated[
+        Path,
+        typer.Argument(
+            metavar="RESULTS_DIR",
+            help="Results directory, or a directory of them (results/paper).",
+        ),
+    ],
+    out_dir: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", "-o", metavar="DIR", help="Figure directory (default RESULTS_DIR/figures)."
+        ),
+    ] = None,
+    method: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--method", "-m", metavar="METHOD", help="Draw only this method (repeatable)."
+        ),
+    ] = None,
+    joint4_comparison: Annotated[
+        bool | None,
+        typer.Option(
+            "--joint4-comparison/--no-joint4-comparison",
+            help="Draw θ4 of runs of one task that differ in μ/η (paper Fig 9); "
+            "default: when RESULTS_DIR holds several results directories.",
+        ),
+    ] = None,
+    fmt: Annotated[
+        list[str] | None,
+        typer.Option("--format", metavar="[png|pdf]", help="png and/or pdf (default both)."),
+    ] = None,
+    kind: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--kind",
+            metavar="KIND",
+            help="Figure kind (repeatable): path, errors, joints, rates, torques, dual "
+            "(default all).",
+        ),
+    ] = None,
+    style: Annotated[str, style_option()] = "default",
+    color: Annotated[list[str] | None, color_option()] = None,
+    method_label: Annotated[list[str] | None, method_label_option()] = None,
+) -> None:
+    """Draw the paper's kinds of figures (PNG and PDF) from a results directory."""
+    from torqueopt_cli.figures.plots import FORMATS, plot_tree
+
+    formats = tuple(fmt) if fmt else FORMATS
+    bad = [f for f in formats if f not in FORMATS]
+    if bad:
+        fail(f"--format: unsupported format '{bad[0]}'; choose from {', '.join(FORMATS)}")
+    style, colours, labels = figure_settings(style, color, method_label)
+    written = plot_tree(results_dir, out_dir, method, joint4_comparison, formats, kinds=kind,
+                        style=style, colours=colours, labels=labels)  # fmt: skip
+    target = out_dir if out_dir is not None else results_dir / "figures"
+    out.print(f"{len(written)} figure files written to {target}", markup=False, highlight=False)
