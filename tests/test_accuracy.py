@@ -312,7 +312,7 @@ def test_only_the_four_profiles_are_judged():
 
 def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
-    (it ran the whole task; README: counted apart from failures)."""
+    (it ran the whole task; docs/statuses.md: counted apart from failures)."""
     from torqueopt_cli.report.reports import failure_note
 
     frame = pd.DataFrame(

@@ -102,7 +102,7 @@ def test_numbers_are_not_booleans_and_booleans_not_numbers(dt, booleans):
 
 
 def test_every_shipped_config_validates():
-    """The example configs and sweeps the README points to are valid as shipped."""
+    """The example configs and sweeps docs/configuration.md points to are valid as shipped."""
     from pathlib import Path
 
     from torqueopt_cli.core.config import load_config

@@ -368,17 +368,16 @@ def test_the_criteria_table_groups_agreeing_methods_and_shows_the_summarys_figur
     assert row[-1] == "hybrid"
 
 
-def test_the_readme_criteria_table_is_the_one_generated_from_the_committed_results(tmp_path):
+def test_the_docs_criteria_table_is_the_one_generated_from_the_committed_results(tmp_path):
     results = [ROOT / "results" / "criteria" / t for t in ("circle_10cm", "circle_20cm")]
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    shown = readme.split(criteria_table.MARKER)[1].strip("\n")
-    assert shown == criteria_table.table(results).strip("\n")
-    copy = tmp_path / "README.md"
-    copy.write_text(readme.replace(shown, "stale"), encoding="utf-8")
-    criteria_table.main([*map(str, results), "--readme", str(copy)])
-    assert copy.read_text(encoding="utf-8") == readme
     docs = (ROOT / "docs" / "criteria.md").read_text(encoding="utf-8")
-    assert docs.split(criteria_table.MARKER)[1].strip("\n") == shown
+    shown = docs.split(criteria_table.MARKER)[1].strip("\n")
+    assert shown == criteria_table.table(results).strip("\n")
+    copy = tmp_path / "criteria.md"
+    copy.write_text(docs.replace(shown, "stale"), encoding="utf-8")
+    criteria_table.main([*map(str, results), "--into", str(copy)])
+    assert copy.read_text(encoding="utf-8") == docs
+    assert criteria_table.MARKER not in (ROOT / "README.md").read_text(encoding="utf-8")
 
 
 def test_simulate_one_takes_a_criterion():

@@ -1,22 +1,34 @@
-"""The README's reference tables against the code's declarations: the commands table lists
-every command with exactly its options, and the bench table has the columns `bench` prints
-(the columns table: `test_simulation.test_readme_columns_table_is_the_declared_one`)."""
+"""The README and the docs against the code: the README's commands table lists every command
+with exactly its options, docs/performance.md's bench table has the columns `bench` prints,
+the docs' usage lines name exactly each command's options, the generated blocks (compare's
+output in the README and docs/paper.md, the qpbenchmark tables of docs/export.md) are the
+ones their generators give on the committed results, the README stays a front page
+(≤ 200 lines), and every relative link of the README and the docs resolves (the columns
+table: `test_simulation.test_results_doc_columns_table_is_the_declared_one`; the criteria
+table: `test_criteria`; the Python blocks: `test_api`)."""
 
 from __future__ import annotations
 
 import re
+import unicodedata
 from pathlib import Path
+from urllib.parse import unquote
 
 import pytest
 from typer.main import get_command
+from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
+from torqueopt_cli.docgen import qpbench
 from torqueopt_cli.runner.bench import TABLE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 GROUP = get_command(app)
 COMMANDS = sorted(GROUP.commands)  # type: ignore[attr-defined]
+#: The most lines the README may have: a front page, the rest in docs/.
+README_LINES = 200
 
 
 def cells(row: str) -> list[str]:
@@ -24,8 +36,8 @@ def cells(row: str) -> list[str]:
     return [c.strip() for c in re.split(r"(?<!\\)\|", row.strip())[1:-1]]
 
 
-def section(title: str) -> str:
-    return README.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
+def section(title: str, text: str = README) -> str:
+    return text.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
 
 
 def command_rows() -> dict[str, str]:
@@ -63,7 +75,8 @@ def test_a_commands_row_names_exactly_its_options(name):
 
 
 def test_the_bench_table_has_the_columns_bench_prints():
-    perf = section("Performance")
+    page = (ROOT / "docs" / "performance.md").read_text(encoding="utf-8")
+    perf = section("Cost per step: `torqueopt bench`", page)
     header = next(line for line in perf.splitlines() if line.startswith("| method |"))
     assert tuple(cells(header)) == TABLE_COLUMNS
 
@@ -90,3 +103,100 @@ def test_the_docs_usage_lines_name_exactly_the_options(page, name, usage):
     assert not missing, f"{page}: the usage of {name} lacks {missing}"
     known = {o for p in options for o in (*p.opts, *p.secondary_opts)}
     assert shown <= known, f"{page}: the usage of {name} names {sorted(shown - known)}"
+
+
+def test_the_readme_is_a_front_page():
+    lines = README.count("\n")
+    assert lines <= README_LINES, f"README.md has {lines} lines (at most {README_LINES})"
+
+
+def test_only_the_tested_pages_have_python_blocks():
+    """The pages whose Python blocks `test_api` runs are the only ones that have any."""
+    having = {p.relative_to(ROOT).as_posix() for p in PAGES
+              if re.search(r"^```python\n", p.read_text(encoding="utf-8"), re.M)}  # fmt: skip
+    assert having <= {"README.md", "docs/api.md", "docs/plugins.md"}, having
+
+
+def anchor(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces → -."""
+    text = re.sub(r"[`*_]", lambda m: "_" if m[0] == "_" else "", heading.strip().lower())
+    kept = "".join(c for c in text if c in " -_" or unicodedata.category(c)[0] in "LN")
+    return kept.replace(" ", "-")
+
+
+def anchors(page: Path) -> set[str]:
+    text = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.S | re.M)
+    return {anchor(h) for h in re.findall(r"^#{1,6} (.+)$", text, re.M)}
+
+
+def relative_links(page: Path) -> list[str]:
+    """The relative targets of a page's Markdown links and images (code left out)."""
+    text = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.S | re.M)
+    text = re.sub(r"`[^`\n]*`", "", text)
+    targets = re.findall(r"\]\(([^)\s]+)\)", text)
+    return [t for t in targets if not re.match(r"[a-z][a-z0-9+.-]*:", t)]
+
+
+def test_anchor_is_githubs():
+    assert anchor("HiGHS's starting point (an upstream defect)") == (
+        "highss-starting-point-an-upstream-defect"
+    )
+    assert anchor("Cost per step: `torqueopt bench`") == "cost-per-step-torqueopt-bench"
+    assert anchor("summary.csv") == "summarycsv"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[p.relative_to(ROOT).as_posix() for p in PAGES])
+def test_every_relative_link_resolves(page):
+    """Each relative link names an existing file or folder, and a #fragment into a
+    Markdown page one of its headings."""
+    broken = []
+    for target in relative_links(page):
+        path, _, fragment = unquote(target).partition("#")
+        file = (page.parent / path).resolve() if path else page
+        if not file.exists():
+            broken.append(target)
+        elif fragment and file.suffix == ".md" and fragment not in anchors(file):
+            broken.append(target)
+    assert not broken, f"{page.name}: {broken}"
+
+
+def generated(page: Path, marker: str) -> str:
+    """The text between the two `marker` lines of a page."""
+    parts = page.read_text(encoding="utf-8").split(f"{marker}\n")
+    assert len(parts) == 3, f"{page.name}: not one pair of {marker} lines"
+    return parts[1]
+
+
+@pytest.fixture(scope="module")
+def paper_comparison() -> str:
+    """`torqueopt compare results/paper --metrics torque_cost` on the committed results."""
+    args = ["compare", str(ROOT / "results" / "paper"), "--metrics", "torque_cost"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return result.stdout
+
+
+def test_the_readmes_example_is_compares_output(paper_comparison):
+    shown = generated(ROOT / "README.md", "<!-- compare-example -->").strip("\n")
+    assert shown.startswith("*Aggregates per method") and shown.count("\n| ") >= 12
+    assert shown in paper_comparison
+
+
+def test_the_paper_pages_comparison_is_compares_output(paper_comparison):
+    shown = generated(ROOT / "docs" / "paper.md", "<!-- compare-paper -->")
+    assert shown.strip("\n") == paper_comparison.strip("\n")
+
+
+def test_the_export_pages_tables_are_the_generated_ones(tmp_path):
+    """docs/export.md's qpbenchmark block is what `docgen.qpbench` makes of the committed
+    export, qpbenchmark results and paper results, and ``--into`` writes it there."""
+    pytest.importorskip("qpbenchmark")
+    page = ROOT / "docs" / "export.md"
+    inputs = [str(ROOT / "results" / p) for p in ("qpbench/steps", "qpbench/results.csv", "paper")]
+    block = qpbench.tables(*map(Path, inputs[:2]), [Path(inputs[2])])
+    shown = generated(page, qpbench.MARKER)
+    assert shown == block  # regenerate: the command quoted on docs/export.md
+    copy = tmp_path / "export.md"
+    copy.write_text(page.read_text(encoding="utf-8").replace(shown, "stale\n"), encoding="utf-8")
+    qpbench.main([*inputs, "--into", str(copy)])
+    assert copy.read_text(encoding="utf-8") == page.read_text(encoding="utf-8")

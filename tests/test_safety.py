@@ -278,7 +278,7 @@ def test_results_without_marker_are_still_read_but_not_replaced(tmp_path, config
 
 
 def test_committed_paper_results_carry_the_marker():
-    # `torqueopt reproduce --force` regenerates results/paper, as the README says.
+    # `torqueopt reproduce --force` regenerates results/paper, as docs/paper.md says.
     root = ROOT / "results" / "paper"
     assert read_marker(root)["kind"] == "reproduce"
     experiments = [p.parent for p in root.rglob("summary.csv")]

@@ -203,13 +203,14 @@ def test_a_method_solution_is_recorded_as_given():
     assert (rec.residual == 0.5).all()
 
 
-def test_readme_columns_table_is_the_declared_one():
+def test_results_doc_columns_table_is_the_declared_one():
     from pathlib import Path
 
     from torqueopt_cli.store.results import columns_markdown
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    assert columns_markdown() in readme  # regenerate with results.columns_markdown()
+    page = Path(__file__).resolve().parents[1] / "docs" / "results.md"
+    doc = page.read_text(encoding="utf-8")
+    assert columns_markdown() in doc  # regenerate: python -m torqueopt_cli.docgen.schema
 
 
 def test_step_problem_carries_its_state_and_no_rows():

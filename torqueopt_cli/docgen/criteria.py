@@ -1,14 +1,14 @@
-"""The README's criteria table, generated from results (never typed by hand).
+"""The criteria table of docs/criteria.md, generated from results (never typed by hand).
 
     python -m torqueopt_cli.docgen.criteria results/criteria/circle_10cm \\
-        results/criteria/circle_20cm [--readme README.md]
+        results/criteria/circle_20cm [--into docs/criteria.md]
 
 One row per task, criterion and group of methods whose figures agree (to the 4
 significant digits shown): torque cost, joint drift, peak joint speed, peak self-motion
 speed, the smallest joint-limit margin and the largest position error, with the status
 and the loop that ran.
 A method that does not follow criteria (its own law) shows as "own law" once per task
-when its figures are the same under every criterion. ``--readme`` replaces the table
+when its figures are the same under every criterion. ``--into`` replaces the table
 between the ``<!-- criteria-table -->`` markers of that file.
 """
 
@@ -23,6 +23,7 @@ from pathlib import Path
 import pandas as pd
 
 from torqueopt_cli.core.config import CriterionConfig
+from torqueopt_cli.methods import METHODS
 from torqueopt_cli.store.columns import SUMMARY
 
 #: The figures shown, as summary columns.
@@ -61,8 +62,6 @@ def _value(column: str, value) -> str:
 
 def rows_of(results: Path) -> list[dict]:
     """The table rows of one results directory (its summary and resolved config)."""
-    from torqueopt_cli.methods import METHODS
-
     config = tomllib.loads((results / "config.toml").read_text(encoding="utf-8"))
     summary = pd.read_csv(results / "summary.csv")
     task = config["name"].removeprefix("criteria_")
@@ -108,27 +107,27 @@ def table(results: list[Path]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def replace_in(readme: Path, text: str) -> None:
-    """Put `text` between the two `MARKER` lines of `readme`."""
-    body = readme.read_text(encoding="utf-8")
+def replace_in(page: Path, text: str) -> None:
+    """Put `text` between the two `MARKER` lines of `page`."""
+    body = page.read_text(encoding="utf-8")
     pattern = re.compile(f"({re.escape(MARKER)}\n)(?:.*?\n)?({re.escape(MARKER)})", re.S)
     if not pattern.search(body):
-        raise SystemExit(f"error: {readme}: no pair of {MARKER} lines to write between")
-    readme.write_text(pattern.sub(lambda m: m[1] + text.rstrip("\n") + "\n" + m[2], body),
+        raise SystemExit(f"error: {page}: no pair of {MARKER} lines to write between")
+    page.write_text(pattern.sub(lambda m: m[1] + text.rstrip("\n") + "\n" + m[2], body),
                       encoding="utf-8")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("results", nargs="+", type=Path, help="results directories")
-    parser.add_argument("--readme", type=Path, help="write the table into this file")
+    parser.add_argument("--into", type=Path, help="write the table into this file")
     args = parser.parse_args(argv)
     for path in args.results:
         if not (path / "summary.csv").is_file() or not (path / "config.toml").is_file():
             raise SystemExit(f"error: {path}: not a results directory (summary.csv, config.toml)")
     text = table(args.results)
-    if args.readme:
-        replace_in(args.readme, text)
+    if args.into:
+        replace_in(args.into, text)
     else:
         print(text, end="")
 

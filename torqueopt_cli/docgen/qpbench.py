@@ -1,7 +1,7 @@
-"""The README's qpbenchmark tables, generated from results (never typed by hand).
+"""The qpbenchmark tables of docs/export.md, generated from results (never typed by hand).
 
     python -m torqueopt_cli.docgen.qpbench EXPORT_DIR QPBENCHMARK_CSV RESULTS... \\
-        [--readme README.md]
+        [--into docs/export.md]
 
 EXPORT_DIR is a `torqueopt export-qps` folder, QPBENCHMARK_CSV what ``qpbenchmark
 EXPORT_DIR/torqueopt_steps.py run`` wrote for it, RESULTS torqueopt results of the same
@@ -10,15 +10,17 @@ success rates and shifted-geometric-mean times per solver and settings, computed
 qpbenchmark's own `Results` with the test set's tolerances (as its report does), and,
 per backend, its median time on the independent problems beside torqueopt's closed-loop
 figures (runs completed, median per-step solve time); each part says the machine it was
-measured on. ``--readme`` replaces the text between the ``<!-- qpbench-table -->``
+measured on. ``--into`` replaces the text between the ``<!-- qpbench-table -->``
 markers of that file.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import re
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +91,7 @@ def torqueopt_frame(paths: list[Path]) -> tuple[pd.DataFrame, list[str]]:
 
 
 def tables(export: Path, csv: Path, paths: list[Path]) -> str:
-    """The README block: qpbenchmark's tables, then the side-by-side one."""
+    """The docs block: qpbenchmark's tables, then the side-by-side one."""
     success, runtime, raw = qpbenchmark_frames(export, csv)
     meta = json.loads((Path(export) / "metadata.json").read_text(encoding="utf-8"))
     info = meta.get("export", {})
@@ -135,8 +137,6 @@ def qpbenchmark_machine(csv: Path, profiles) -> str:
     report qpbenchmark writes beside it (``*.md`` whose "Results checksum" is the CSV's
     SHA-256: its CPU line and its "## Solvers" table; the CSV records neither); when there
     is no such report, this machine's, said to be so."""
-    import hashlib
-
     csv = Path(csv)
     digest = hashlib.sha256(csv.read_bytes()).hexdigest() if csv.is_file() else None
     for report in sorted(csv.parent.glob("*.md")):
@@ -159,18 +159,16 @@ def qpbenchmark_machine(csv: Path, profiles) -> str:
 
 
 def _version() -> str:
-    from importlib.metadata import version
-
-    return version("qpbenchmark")
+    return metadata.version("qpbenchmark")
 
 
-def replace_block(readme: Path, block: str) -> None:
-    """Put `block` between the two `MARKER` lines of `readme`."""
-    text = readme.read_text(encoding="utf-8")
+def replace_block(page: Path, block: str) -> None:
+    """Put `block` between the two `MARKER` lines of `page`."""
+    text = page.read_text(encoding="utf-8")
     pattern = re.compile(f"{re.escape(MARKER)}\n.*?{re.escape(MARKER)}\n", re.S)
     if not pattern.search(text):
-        raise SystemExit(f"{readme}: no pair of {MARKER} lines")
-    readme.write_text(pattern.sub(lambda _: f"{MARKER}\n{block}{MARKER}\n", text), "utf-8")
+        raise SystemExit(f"{page}: no pair of {MARKER} lines")
+    page.write_text(pattern.sub(lambda _: f"{MARKER}\n{block}{MARKER}\n", text), "utf-8")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -178,14 +176,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("export", type=Path, help="a torqueopt export-qps folder")
     parser.add_argument("csv", type=Path, help="qpbenchmark's results CSV for it")
     parser.add_argument("results", type=Path, nargs="+", help="torqueopt results of the tasks")
-    parser.add_argument("--readme", type=Path, help="replace the block in this file")
+    parser.add_argument("--into", type=Path, help="replace the block in this file")
     args = parser.parse_args(argv)
     try:
         block = tables(args.export, args.csv, args.results)
     except TorqueoptError as exc:
         raise SystemExit(f"error: {exc}") from None
-    if args.readme:
-        replace_block(args.readme, block)
+    if args.into:
+        replace_block(args.into, block)
     else:
         print(block, end="")
 
