@@ -189,7 +189,7 @@ def test_reference_with_binding_torque_rows(puma):
 
 def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
     """qpbenchmark's own run on the exported set (one solver, default settings), then the
-    README's table from its results beside torqueopt's run of the same config."""
+    docs/export.md's table from its results beside torqueopt's run of the same config."""
     pytest.importorskip("qpbenchmark")
     from qpbenchmark.benchmark import load_test_set
     from qpbenchmark.results import Results
@@ -259,7 +259,7 @@ def test_an_export_of_no_problem_has_a_manifest_with_its_header(tmp_path):
 
 
 def test_the_qpbenchmark_line_names_the_runs_own_versions(tmp_path):
-    """The README's 'qpbenchmark measured on' line comes from qpbenchmark's report of that
+    """docs/export.md's 'qpbenchmark measured on' line comes from qpbenchmark's report of that
     results file (its checksum), beside it (the CSV records no versions), not from the
     machine that writes the table; another run's report is not taken for it."""
     import hashlib

@@ -87,7 +87,7 @@ class Results:
 
     Attributes:
         summary: One row per scenario × method (the columns of ``summary.csv``; units in
-            the column names: ``_m``, ``_s``, ``_Nm`` …, see the README's Outputs).
+            the column names: ``_m``, ``_s``, ``_Nm`` …, see docs/results.md).
         events: Critical-area episodes (``events.csv``).
         timeseries: Each run's time series by ``(scenario, method)`` (t, θ, θ̇, θ̈, τ,
             errors, ξ±, solve time, method state; a folder's are read on lookup).

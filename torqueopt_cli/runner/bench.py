@@ -20,7 +20,7 @@ from torqueopt_cli.core.plant import build_plant
 from torqueopt_cli.runner.plan import Plan, conditions_of, simulate_scenario
 
 PARTS = ("terms", "assembly", "solve", "integration")
-#: The columns of the table `torqueopt bench` prints (the README's bench table has them too).
+#: The columns of the table `torqueopt bench` prints (docs/performance.md's table has them too).
 TABLE_COLUMNS = ("method", "path", *PARTS, "full step", "floor", "step/floor", "real-time ×")
 
 

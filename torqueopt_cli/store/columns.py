@@ -4,7 +4,7 @@ A `Column` holds what is known of it — unit, meaning, short label, the unit an
 scale it is shown in, which way is better, how `--baseline` compares it, its
 kind, whether it may be negative or absent — and everything else derives from
 these declarations: the CSV schemas and their checks on reading (`results`), the
-README's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
+docs/results.md's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
 tables (`reports`) and the sweep report (`cli_sweep`, `sweep_store`).
 """
 
@@ -29,7 +29,7 @@ class Column:
 
     Attributes:
         unit: SI unit of the values as written ("" for none).
-        meaning: What it holds (one line; the README's table).
+        meaning: What it holds (one line; docs/results.md's table).
         label: Short header in tables (None: not a metric a table reports).
         better: ``"lower"`` or ``"higher"`` is better, or None (not ranked).
         relative: How `--baseline` compares a value with the baseline's: ``"ratio"``
@@ -357,7 +357,7 @@ def of_kind(columns: dict[str, Column], kind: str) -> tuple[str, ...]:
 
 
 def columns_markdown(columns: dict[str, Column] | None = None) -> str:
-    """The README's table of the summary columns (or of `columns`)."""
+    """docs/results.md's table of the summary columns (or of `columns`)."""
     rows = ["| column | unit | meaning |", "| --- | --- | --- |"]
     for name, c in (SUMMARY if columns is None else columns).items():
         shown = re.sub(r"'([^'\s]+)'", r"`\1`", c.meaning)  # 'compiled' → `compiled`

@@ -27,8 +27,9 @@ DH = np.array(
     ]
 )
 #: Per-joint torque limits τmax [N·m]: the PUMA 560 torque ranges of the torque-optimisation
-#: literature (Hollerbach & Suh's weighting; `null_space.torque_ranges` in the README), the
-#: default set of `[torque_limits]` for this robot. No velocity limits are given.
+#: literature (Hollerbach & Suh's weighting; `null_space.torque_ranges` in
+#: docs/configuration.md), the default set of `[torque_limits]` for this robot. No velocity
+#: limits are given.
 TORQUE_RANGES = np.array([97.6, 186.4, 89.4, 24.2, 20.1, 21.3])
 # i: mass [kg], centre of mass r in DH frame i [m], Ixx, Iyy, Izz about the CoM [kg·m²]
 INERTIAL = np.array(
