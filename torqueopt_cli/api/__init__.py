@@ -11,20 +11,12 @@ This package is the stable surface (docs/api.md); the names are importable from
     print(to.compare(results, fmt="latex"))
 """
 
-from torqueopt_cli.api.runs import (
-    Config,
-    Results,
-    Run,
-    compare,
-    compare_figure,
-    load_config,
-    load_results,
-    plot,
-    register_method,
-    run,
-    simulate_one,
-    unregister_method,
-)
+from torqueopt_cli.api.config import Config, load_config
+from torqueopt_cli.api.figures import compare_figure, plot
+from torqueopt_cli.api.results import Results, load_results
+from torqueopt_cli.api.runs import Run, run, simulate_one
+from torqueopt_cli.api.tables import compare
+from torqueopt_cli.methods import register_method, unregister_method
 
 __all__ = [
     "Config",

@@ -16,6 +16,10 @@ from pathlib import Path
 from typing import Any
 
 from torqueopt_cli.exceptions import CompareError, ConfigError, ResultsError
+from torqueopt_cli.figures.options import PLOT_FORMATS
+from torqueopt_cli.figures.palette import PaletteError, parse_pairs
+from torqueopt_cli.figures.plots import FORMATS
+from torqueopt_cli.store.results import check_timeseries_format
 
 
 def _kind(value: object) -> str:
@@ -88,8 +92,6 @@ def text(value: object, arg: str, error: type[Exception] = CompareError) -> str 
 
 def pairs(value: object, arg: str, option: str) -> dict[str, str]:
     """Colours or labels by method, checked as the CLI's ``--color``/``--method-label``."""
-    from torqueopt_cli.figures.palette import PaletteError, parse_pairs
-
     if value is None:
         return {}
     if not isinstance(value, Mapping) or not all(
@@ -104,8 +106,6 @@ def pairs(value: object, arg: str, option: str) -> dict[str, str]:
 
 def formats(value: object) -> tuple[str, ...]:
     """Figure file formats: ``png`` and/or ``pdf`` (one alone may be a str)."""
-    from torqueopt_cli.figures.plots import FORMATS
-
     given = names(value, "formats", ResultsError)
     for fmt in given or []:
         if fmt not in FORMATS:
@@ -116,7 +116,51 @@ def formats(value: object) -> tuple[str, ...]:
     return tuple(dict.fromkeys(given))
 
 
+def figure_kind(path: Path, arg: str) -> str:
+    """The file type of a figure file (``png``, ``pdf``, ``svg``: `options.PLOT_FORMATS`).
+
+    Raises:
+        CompareError: Another type, naming `arg` (``--plot``, ``path``) and the file.
+    """
+    kind = path.suffix.lower().lstrip(".")
+    if kind not in PLOT_FORMATS:
+        raise CompareError(f"{arg}: {path}: unsupported file type '{path.suffix}' (use "
+                           f"{', '.join('.' + f for f in PLOT_FORMATS)})")  # fmt: skip
+    return kind
+
+
+#: How errors name the time-series arguments: the API's, and ``torqueopt run``'s options.
+_TIMESERIES_NAMES = {
+    False: ("timeseries_format", "timeseries=False"),
+    True: ("--timeseries", "--no-timeseries"),
+}
+
+
+def timeseries_format(timeseries: bool | None, fmt: str | None, cli: bool = False) -> None:
+    """The time-series format (None: the config's) checked with the time-series choice: a
+    known format, and none given with time series off (`timeseries` False).
+
+    Args:
+        timeseries: Make each run's time series (None: each scenario's choice).
+        fmt: ``"parquet"``, ``"csv"`` or None.
+        cli: Name ``torqueopt run``'s options (``--timeseries``, ``--no-timeseries``) in
+            the errors, not the API's arguments.
+
+    Raises:
+        ResultsError: An unknown format.
+        ConfigError: A format with time series off.
+    """
+    if fmt is None:
+        return
+    where, off = _TIMESERIES_NAMES[cli]
+    check_timeseries_format(fmt, where)
+    if timeseries is False:
+        raise ConfigError(where, f"{off} writes no time series to give a format; give one "
+                          "of the two")  # fmt: skip
+
+
 __all__ = [
+    "figure_kind",
     "formats",
     "jobs",
     "max_memory",
@@ -126,4 +170,5 @@ __all__ = [
     "path",
     "table",
     "text",
+    "timeseries_format",
 ]

@@ -24,7 +24,9 @@ from typing import Any
 from torqueopt_cli.core.config import LoadedConfig, parse_config
 from torqueopt_cli.core.config import load_config as load_config_file
 from torqueopt_cli.exceptions import ConfigError, UnknownMethodError
-from torqueopt_cli.runner.plan import Plan, make_plan
+from torqueopt_cli.methods import METHODS
+from torqueopt_cli.runner.plan import Plan, make_plan, resolved_config
+from torqueopt_cli.sweep.spec import apply_param, resolve_grid
 
 #: The name of a config given as a dict, in error messages.
 DICT_SOURCE = "<dict>"
@@ -68,8 +70,6 @@ class Config:
         Raises:
             UnknownMethodError: Naming the method entry and what to do.
         """
-        from torqueopt_cli.methods import METHODS
-
         for i, spec in enumerate(self.plan.methods):
             name = spec.name or spec.label
             current = METHODS.get(name)
@@ -119,8 +119,6 @@ class Config:
     def resolved(self) -> dict[str, Any]:
         """The resolved config (scenario overrides merged, every method setting with its
         default, ``qp:*`` expanded), as written to ``config.toml``."""
-        from torqueopt_cli.runner.plan import resolved_config
-
         return resolved_config(self.plan)
 
     def override(self, changes: Mapping[str, Any] | None = None, /, **fields: Any) -> Config:
@@ -141,8 +139,6 @@ class Config:
                 as in a config file, e.g. ``<config> (overridden: simulation.dt):
                 simulation.dt: input should be greater than 0 (got -1.0)``).
         """
-        from torqueopt_cli.sweep.spec import apply_param, resolve_grid
-
         if changes is not None and not isinstance(changes, Mapping):
             raise ConfigError(f"{self.where}: override", "expected a dict of path → value",
                               type(changes).__name__)  # fmt: skip

@@ -8,12 +8,19 @@ from pathlib import Path
 from typing import Literal
 
 from torqueopt_cli.api import args
-from torqueopt_cli.api.results import Results, gather, warn_mixed
+from torqueopt_cli.api.held import ResultsData
+from torqueopt_cli.api.inputs import gather, warn_mixed
 from torqueopt_cli.exceptions import CompareError, ResultsError
+from torqueopt_cli.figures.options import figure_settings
+from torqueopt_cli.figures.plots import draw_runs, figures_of, make_runs, plot_results
+from torqueopt_cli.figures.style import look as make_look
+from torqueopt_cli.report.method_looks import configured, with_defaults
+from torqueopt_cli.report.reports import figure_bytes, scatter_figure, select_scenarios
+from torqueopt_cli.store.results import atomic_write_bytes
 
 
 def plot(
-    results: Results | str | Path,
+    results: ResultsData | str | Path,
     out: str | Path | None = None,
     *,
     kinds: list[str] | None = None,
@@ -45,10 +52,6 @@ def plot(
         ResultsError: No time series, an unknown kind, or no `out` for results in memory.
         PaletteError: Colours or labels of methods not drawn, one label for two methods.
     """
-    from torqueopt_cli.figures.options import figure_settings
-    from torqueopt_cli.figures.plots import draw_runs, figures_of, make_runs, plot_results
-    from torqueopt_cli.report.method_looks import configured
-
     figure_settings(style, None, None)  # an unknown style: the CLI's message
     kinds = args.names(kinds, "kinds", ResultsError)
     methods = args.names(methods, "methods", ResultsError)
@@ -56,8 +59,8 @@ def plot(
     colours = args.pairs(colours, "colours", "--color")
     labels = args.pairs(labels, "labels", "--method-label")
     out = None if out is None else args.path(out, "out")
-    if not isinstance(results, Results) or results.path is not None:
-        folder = results.path if isinstance(results, Results) else args.path(results, "results")
+    if not isinstance(results, ResultsData) or results.path is not None:
+        folder = results.path if isinstance(results, ResultsData) else args.path(results, "results")
         return plot_results(folder, out, methods, formats, kinds, style, colours, labels)
     if out is None:
         raise ResultsError("out", "results kept in memory need a folder to write figures to")
@@ -77,7 +80,7 @@ def plot(
 
 
 def compare_figure(
-    *results: Results | str | Path,
+    *results: ResultsData | str | Path,
     path: str | Path | None = None,
     scenarios: list[str] | None = None,
     style: Literal["default", "paper"] = "default",
@@ -104,12 +107,6 @@ def compare_figure(
         ResultsError: A malformed results folder, or `path` cannot be written.
         PaletteError: An unknown style, colours or labels of methods not in the results.
     """
-    from torqueopt_cli.figures.options import PLOT_FORMATS, figure_settings
-    from torqueopt_cli.figures.style import look as make_look
-    from torqueopt_cli.report.method_looks import with_defaults
-    from torqueopt_cli.report.reports import figure_bytes, scatter_figure, select_scenarios
-    from torqueopt_cli.store.results import atomic_write_bytes
-
     figure_settings(style, None, None)
     scenarios = args.names(scenarios, "scenarios")
     colours = args.pairs(colours, "colours", "--color")
@@ -117,10 +114,7 @@ def compare_figure(
     kind = None
     if path is not None:
         path = args.path(path, "path")
-        kind = path.suffix.lower().lstrip(".")
-        if kind not in PLOT_FORMATS:
-            raise CompareError(f"path: {path}: unsupported file type '{path.suffix}' (use "
-                               f"{', '.join('.' + f for f in PLOT_FORMATS)})")  # fmt: skip
+        kind = args.figure_kind(path, "path")
     if not results:
         raise CompareError("compare_figure: give at least one Results or results folder")
     frame, metas, configured, summaries, setups = gather(results)

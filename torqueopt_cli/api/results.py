@@ -13,15 +13,16 @@ from __future__ import annotations
 import re
 import tomllib
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from torqueopt_cli.api import args
-from torqueopt_cli.exceptions import ResultsError, failed_count, inaccurate_count
+from torqueopt_cli.api import args, figures, tables
+from torqueopt_cli.api.held import ResultsData
+from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.store.paths import reading
 from torqueopt_cli.store.results import (
     EVENT_COLUMNS,
@@ -81,8 +82,8 @@ def _joints(path: Path) -> int:
     return max(joints)
 
 
-@dataclass(frozen=True, eq=False)  # DataFrames have no single truth value
-class Results:
+@dataclass(frozen=True, eq=False, repr=False)  # ResultsData's fields and repr
+class Results(ResultsData):
     """The results of a config: a run in memory (`api.run`) or a folder (`load_results`).
 
     Attributes:
@@ -96,47 +97,13 @@ class Results:
         path: The results folder, or None for a run kept in memory.
     """
 
-    summary: pd.DataFrame
-    events: pd.DataFrame
-    timeseries: Mapping[tuple[str, str], pd.DataFrame]
-    metadata: dict[str, Any] = field(default_factory=dict)
-    config: dict[str, Any] = field(default_factory=dict)
-    path: Path | None = None
-
-    @property
-    def name(self) -> str:
-        """The config's name (from the metadata; the folder's name when it has none)."""
-        fallback = self.path.name if self.path is not None else "results"
-        return str(self.metadata.get("config_name", fallback))
-
-    @property
-    def source(self) -> str:
-        """How comparisons and errors name these results: the folder, or ``<name>``."""
-        return str(self.path) if self.path is not None else f"<{self.name}>"
-
-    @property
-    def ok(self) -> bool:
-        """Whether every run ended with status ``ok``."""
-        return bool((self.summary["status"] == "ok").all())
-
-    def compare(self, *others: Results | str | Path, **options: Any) -> str:
+    def compare(self, *others: ResultsData | str | Path, **options: Any) -> str:
         """`api.compare` of these results and `others` (same options)."""
-        from torqueopt_cli.api.runs import compare
-
-        return compare(self, *others, **options)
+        return tables.compare(self, *others, **options)
 
     def plot(self, out: str | Path | None = None, **options: Any) -> list[Path]:
         """`api.plot` of these results (same options): the files written."""
-        from torqueopt_cli.api.figures import plot
-
-        return plot(self, out, **options)
-
-    def __repr__(self) -> str:
-        where = str(self.path) if self.path is not None else "in memory"
-        status = self.summary["status"]
-        failed, inaccurate = failed_count(status), inaccurate_count(status)
-        extra = f", {inaccurate} inaccurate" if inaccurate else ""
-        return f"Results({self.name!r}: {len(self.summary)} runs, {failed} failed{extra}, {where})"
+        return figures.plot(self, out, **options)
 
 
 def load_results(path: str | Path) -> Results:
@@ -177,56 +144,6 @@ def _read_config(path: Path) -> dict[str, Any]:
         raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
-
-
-def gather(results: tuple[Results | str | Path, ...]):
-    """(combined summary, metadata by source, configured colours and labels, summary by
-    source, setup by source: `reports.setup_of`) of inputs.
-
-    Raises:
-        ResultsError: A malformed results folder, or a run present twice.
-    """
-    from torqueopt_cli.report.method_looks import configured as configured_looks
-    from torqueopt_cli.report.method_looks import read_configured
-    from torqueopt_cli.report.reports import combine, read_config_toml, setup_of
-    from torqueopt_cli.store.results import expand_results
-
-    summaries, metas, setups = [], [], []
-    colours: dict[str, str] = {}
-    labels: dict[str, str] = {}
-    for item in results:
-        if isinstance(item, Results):
-            summaries.append((item.source, item.summary))
-            metas.append((item.source, item.metadata))
-            setups.append((item.source, setup_of(item.summary, item.metadata, item.config)))
-            more = configured_looks(item.config)
-        else:
-            paths = expand_results([args.path(item, "results")])
-            for path in paths:
-                frame, meta = read_summary(path)
-                summaries.append((str(path), frame))
-                metas.append((str(path), meta))
-                folder = path if path.is_dir() else path.parent
-                setups.append((str(path), setup_of(frame, meta, read_config_toml(folder))))
-            more = read_configured(paths)
-        colours, labels = {**more[0], **colours}, {**more[1], **labels}
-    return combine(summaries), metas, (colours, labels), summaries, setups
-
-
-def warn_mixed(metas, summaries, setups, stacklevel: int = 3) -> list[tuple[str, Any]]:
-    """A `UserWarning` for each thing the inputs mix (machines, versions, robots, dt,
-    integrators: the CLI's ``warning:`` lines); returns the machines by source."""
-    import warnings
-
-    from torqueopt_cli.report.reports import setup_warning, version_warning
-    from torqueopt_cli.store.provenance import machine_warning, of_metadata
-
-    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
-                                                                        strict=True)]  # fmt: skip
-    for warning in (machine_warning(machines), version_warning(metas), setup_warning(setups)):
-        if warning:
-            warnings.warn(warning, UserWarning, stacklevel=stacklevel)
-    return machines
 
 
 def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:

@@ -1,14 +1,5 @@
-"""The Python API of torqueopt: configs, runs, results and comparisons in a few calls.
-
-This module is the stable surface (docs/api.md); the names are importable from
-``torqueopt_cli`` itself too (loaded on first use, so ``import torqueopt_cli`` stays cheap)::
-
-    import torqueopt_cli as to
-
-    config = to.load_config("configs/line_limits.toml").override({"simulation.dt": 5e-4})
-    results = to.run(config)                      # in memory; out=DIR writes a results folder
-    results.summary, results.events, results.timeseries["line", "dual_network"]
-    print(to.compare(results, fmt="latex"))
+"""Runs for the Python API: `run` (every scenario × method of a config, in memory or into
+a results folder) and `simulate_one` (one method on one trajectory, as a `Run`).
 
 Everything goes through the code ``torqueopt run`` and ``torqueopt compare`` use: the same
 validation and errors (`ConfigError`, `ResultsError`, `CompareError`, all
@@ -22,39 +13,27 @@ import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import pandas as pd
 
 from torqueopt_cli.api import args
 from torqueopt_cli.api.config import Config, load_config
-from torqueopt_cli.api.figures import compare_figure, plot
-from torqueopt_cli.api.results import (
-    Results,
-    gather,
-    load_results,
-    typed_events,
-    typed_summary,
-    warn_mixed,
+from torqueopt_cli.api.results import Results, load_results, typed_events, typed_summary
+from torqueopt_cli.exceptions import ConfigError
+from torqueopt_cli.runner.plan import (
+    auto_jobs,
+    case_timeseries,
+    check_kept_memory,
+    execute_plan,
+    resolved_config,
+    run_case,
 )
-from torqueopt_cli.exceptions import CompareError, ConfigError
-from torqueopt_cli.methods import register_method, unregister_method
 from torqueopt_cli.simulation import RunRecord
+from torqueopt_cli.store.outdir import check_target
+from torqueopt_cli.store.results import SUMMARY_COLUMNS
 
-__all__ = [
-    "Config",
-    "Results",
-    "Run",
-    "compare",
-    "compare_figure",
-    "load_config",
-    "load_results",
-    "plot",
-    "register_method",
-    "run",
-    "simulate_one",
-    "unregister_method",
-]
+__all__ = ["Run", "run", "simulate_one"]
 
 
 def run(
@@ -95,21 +74,13 @@ def run(
         ConfigError: An invalid config, or runs that would not fit in memory.
         ResultsError: `out` may not be written, or another process is writing it.
     """
-    from torqueopt_cli.runner.plan import auto_jobs, execute_plan, resolved_config
-    from torqueopt_cli.store.outdir import check_target
-    from torqueopt_cli.store.results import check_timeseries_format
-
     jobs, max_memory = args.jobs(jobs), args.max_memory(max_memory)
     if timeseries is not None and not isinstance(timeseries, bool):
         raise ConfigError("timeseries", "expected True, False or None", timeseries)
     if progress is not None and not callable(progress):
         raise ConfigError("progress", "expected a function of (scenario, method) or None",
                           type(progress).__name__)  # fmt: skip
-    if timeseries_format is not None:
-        check_timeseries_format(timeseries_format, "timeseries_format")
-        if timeseries is False:  # as the CLI's --timeseries with --no-timeseries
-            raise ConfigError("timeseries_format", "timeseries=False writes no time series "
-                              "to give a format; give one of the two")  # fmt: skip
+    args.timeseries_format(timeseries, timeseries_format)
     out = None if out is None else args.path(out, "out")
     config = load_config(config)
     plan = config.plan
@@ -222,8 +193,6 @@ def simulate_one(
         ConfigError: An invalid argument, one line naming it as
             ``simulate_one: trajectory.radius: input should be greater than 0 (got -1.0)``.
     """
-    from torqueopt_cli.runner.plan import case_timeseries, check_kept_memory, run_case
-
     where = "simulate_one"
     max_memory = args.max_memory(max_memory)
     trajectory = args.table(trajectory, f"{where}: trajectory") or {"kind": "line"}
@@ -277,15 +246,9 @@ def simulate_one(
     check_kept_memory(plan, True, max_memory, what="the run and its time series", drop="")
     with config.running():
         res = run_case(plan, scenario, spec)
-    summary = typed_summary(pd.DataFrame([res.row]).reindex(columns=_summary_columns())).iloc[0]
+    summary = typed_summary(pd.DataFrame([res.row]).reindex(columns=list(SUMMARY_COLUMNS))).iloc[0]
     events = typed_events(pd.DataFrame(res.events))
     return Run(summary, events, case_timeseries(plan, res, spec), res.record, config)
-
-
-def _summary_columns() -> list[str]:
-    from torqueopt_cli.store.results import SUMMARY_COLUMNS
-
-    return list(SUMMARY_COLUMNS)
 
 
 def _named_as_arguments(exc: ConfigError) -> ConfigError:
@@ -294,72 +257,3 @@ def _named_as_arguments(exc: ConfigError) -> ConfigError:
     for pattern, name in _ARGUMENT_NAMES:
         where = re.sub(pattern, name, where, count=1)
     return type(exc)(where, exc.reason, exc.value)
-
-
-def compare(
-    *results: Results | str | Path,
-    fmt: Literal["markdown", "latex", "csv"] = "markdown",
-    by: Literal["scenario", "method"] = "scenario",
-    metrics: list[str] | None = None,
-    scenarios: list[str] | None = None,
-    baseline: str | None = None,
-    caption: str | None = None,
-    label: str | None = None,
-    labels: dict[str, str] | None = None,
-    siunitx: bool = False,
-    tabular_only: bool = False,
-    tie_rtol: float = 0.01,
-) -> str:
-    """The tables of ``torqueopt compare`` from results objects and/or results folders.
-
-    Args:
-        *results: `Results` (in memory or loaded), or results folders (a folder of
-            results folders, such as ``results/paper``, stands for each of them).
-        fmt: ``markdown``, ``latex`` (booktabs) or ``csv`` (tidy, full precision).
-        by: ``scenario`` (rows = scenarios, one metric) or ``method`` (rows = methods,
-            columns = metrics, one scenario).
-        metrics: Summary columns to show (default as ``--metrics``, docs/compare.md).
-        scenarios: Only these scenarios (``--scenario``).
-        baseline: Add columns relative to this method (``--baseline``).
-        caption: LaTeX caption or Markdown title line.
-        label: LaTeX ``\\label`` key.
-        labels: Text shown for some methods (``--method-label``), over the configs'
-            ``display_label``.
-        siunitx: LaTeX: decimal-aligned siunitx ``S`` columns (``--siunitx``).
-        tabular_only: LaTeX: only the tabulars, for ``\\input`` (``--tabular-only``).
-        tie_rtol: Values within this relative tolerance of the best are bold too
-            (``--tie-rtol``).
-
-    Returns:
-        The text ``torqueopt compare`` prints. Results from different machines (CPU
-        model or core count), or that mix package versions or git commits, give a
-        `UserWarning` each (the CLI's ``warning:`` lines).
-
-    Raises:
-        CompareError: Nothing to compare, an unknown format, layout, metric, scenario
-            or baseline (messages name the CLI options: ``--metrics`` is `metrics` …).
-        ResultsError: A malformed results folder, or a run present twice.
-    """
-    from torqueopt_cli.report.method_looks import with_defaults
-    from torqueopt_cli.report.reports import report
-    from torqueopt_cli.store.provenance import report_lines
-
-    metrics, scenarios = args.names(metrics, "metrics"), args.names(scenarios, "scenarios")
-    for arg, value in (("baseline", baseline), ("caption", caption), ("label", label)):
-        args.text(value, arg)
-    tie_rtol = args.number(tie_rtol, "tie_rtol")
-    labels = args.pairs(labels, "labels", "--method-label")
-    if not results:
-        raise CompareError("compare: give at least one Results or results folder")
-    if fmt not in ("markdown", "latex", "csv"):
-        raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
-    if by not in ("scenario", "method"):
-        raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
-    frame, metas, configured, summaries, setups = gather(results)
-    machines = warn_mixed(metas, summaries, setups)
-    _, labels = with_defaults(frame["method"], configured, None, labels)
-    if fmt != "latex" and (siunitx or tabular_only):
-        raise CompareError("siunitx, tabular_only: only for fmt='latex'")
-    return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels,
-                  siunitx=siunitx, tabular_only=tabular_only, tie_rtol=tie_rtol,
-                  machines=report_lines(machines))  # fmt: skip

@@ -10,9 +10,7 @@ import typer
 
 from torqueopt_cli.cli.common import app, err, guarded
 from torqueopt_cli.cli.help import HelpCommand
-from torqueopt_cli.exceptions import CompareError
 from torqueopt_cli.figures.options import (
-    PLOT_FORMATS,
     color_option,
     figure_settings,
     method_label_option,
@@ -36,22 +34,6 @@ def _split(values: list[str] | None) -> list[str] | None:
     if not values:
         return None
     return [part.strip() for v in values for part in v.split(",") if part.strip()]
-
-
-def _read_files(results: Path) -> list[Path]:
-    """The files `compare` reads of one results directory (or summary file)."""
-    folder = results if results.is_dir() else results.parent
-    return [folder / "summary.csv", folder / "metadata.json", folder / "config.toml", results]
-
-
-def _setup(results: Path, frame, meta: dict) -> dict[str, list[str]]:
-    """Robot, control periods and integrators of one input (`reports.setup_of`); a missing
-    or unreadable config.toml only leaves the integrators out: it is not needed for the
-    tables."""
-    from torqueopt_cli.report.reports import read_config_toml, setup_of
-
-    folder = results if results.is_dir() else results.parent
-    return setup_of(frame, meta, read_config_toml(folder))
 
 
 @app.command(cls=HelpCommand)
@@ -151,86 +133,28 @@ def compare(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
-    from torqueopt_cli.report.method_looks import read_configured, with_defaults
-    from torqueopt_cli.report.reports import (
-        combine,
-        figure_bytes,
-        report,
-        scatter_figure,
-        select_scenarios,
-        setup_warning,
-        version_warning,
-    )
-    from torqueopt_cli.store.paths import check_output_file
-    from torqueopt_cli.store.provenance import machine_warning, of_metadata, report_lines
-    from torqueopt_cli.store.results import (
-        atomic_write_bytes,
-        atomic_write_text,
-        expand_results,
-        read_summary,
-    )
+    from torqueopt_cli.api import tables  # here, not at the top: CLI start-up time
 
     style, colours, labels = figure_settings(style, color, method_label)
-    if fmt is not Format.latex:
-        for flag, given in (("--siunitx", siunitx), ("--tabular-only", tabular_only)):
-            if given:
-                raise CompareError(f"{flag}: only for --format latex")
-    plot_format = None
-    if plot is not None:
-        plot_format = plot.suffix.lower().lstrip(".")
-        if plot_format not in PLOT_FORMATS:
-            raise CompareError(
-                f"--plot: {plot}: unsupported file type '{plot.suffix}' "
-                f"(use {', '.join('.' + f for f in PLOT_FORMATS)})"
-            )
-    paths = expand_results(results)
-    # Before reading anything (a bad path fails at once), never over a file it reads.
-    avoid = {f: "a file of the results being compared" for p in paths for f in _read_files(p)}
-    for target in (output, plot):
-        if target is not None:
-            check_output_file(target, avoid)
-    summaries, metas, setups = [], [], []
-    for path in paths:
-        frame, meta = read_summary(path)
-        summaries.append((str(path), frame))
-        metas.append((str(path), meta))
-        setups.append((str(path), _setup(path, frame, meta)))
-    frame = combine(summaries)
-    machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,
-                                                                        strict=True)]  # fmt: skip
-    # The configs' colours and display labels, under the command line's.
-    colours, labels = with_defaults(frame["method"], read_configured(paths), colours, labels)
-    for warning in (machine_warning(machines), version_warning(metas), setup_warning(setups)):
-        if warning:
-            err.print(f"warning: {warning}", markup=False, highlight=False, soft_wrap=True)
-    text = report(
-        frame,
+    tables.compare_files(
+        results,
         fmt=fmt.value,
         by=by.value,
         metrics=_split(metrics),
         scenarios=_split(scenario),
         baseline=baseline,
+        output=output,
         caption=caption,
         label=label,
         siunitx=siunitx,
         tabular_only=tabular_only,
         tie_rtol=tie_rtol,
+        plot=plot,
+        style=style,
+        colours=colours,
         labels=labels,
-        machines=report_lines(machines),
+        warn=lambda warning: err.print(
+            f"warning: {warning}", markup=False, highlight=False, soft_wrap=True
+        ),
+        echo=lambda text: typer.echo(text, nl=False),
     )
-    figure = None
-    if plot is not None:
-        from torqueopt_cli.figures.style import look as make_look
-
-        # Colours from every method of the inputs, as `plot` assigns them to the same results.
-        look = make_look(frame["method"], style, colours, labels)
-        shown = select_scenarios(frame, _split(scenario))
-        with look.style.context():
-            fig = scatter_figure(shown, look)
-            figure = figure_bytes(fig, plot_format or "png", look.style.dpi)
-    if output is not None:
-        atomic_write_text(output, text)
-    else:
-        typer.echo(text, nl=False)
-    if figure is not None:
-        atomic_write_bytes(plot, figure)  # type: ignore[arg-type]
