@@ -164,7 +164,7 @@ def test_the_longest_built_in_name_stays_whole_at_100_columns(tmp_path):
 
 
 def test_labels_fold_after_separators():
-    from torqueopt_cli.cli.common import fold_label
+    from torqueopt_cli.cli.summary import fold_label
 
     assert fold_label("simplified_dual_network", 21) == ["simplified_dual_", "network"]
     assert fold_label("qp:proxqp", 12) == ["qp:proxqp"]

@@ -8,8 +8,9 @@ from typing import Annotated
 
 import typer
 
-from torqueopt_cli.cli.common import app, err, guarded
+from torqueopt_cli.cli.common import app, guarded
 from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.cli.streams import err
 from torqueopt_cli.figures.options import (
     color_option,
     figure_settings,

@@ -7,8 +7,9 @@ from typing import Annotated
 
 import typer
 
-from torqueopt_cli.cli.common import app, err, guarded
+from torqueopt_cli.cli.common import app, guarded
 from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.cli.streams import err
 
 
 def _config_of(source: Path):

@@ -5,8 +5,9 @@ from __future__ import annotations
 from rich.markup import escape
 from rich.table import Table
 
-from torqueopt_cli.cli.common import app, guarded, out
+from torqueopt_cli.cli.common import app, guarded
 from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.cli.streams import out
 
 
 def _toml(value) -> str:

@@ -9,8 +9,9 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from torqueopt_cli.cli.common import app, err, fail, guarded, out, progress_bar
+from torqueopt_cli.cli.common import app, fail, guarded, progress_bar
 from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.cli.streams import err, out
 from torqueopt_cli.figures.options import (
     color_option,
     figure_settings,

@@ -22,8 +22,9 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from torqueopt_cli.cli.common import app, err, guarded, max_memory_option, out
+from torqueopt_cli.cli.common import app, guarded, max_memory_option
 from torqueopt_cli.cli.help import HelpCommand
+from torqueopt_cli.cli.streams import err, out
 from torqueopt_cli.exceptions import ConfigError, failed_count
 from torqueopt_cli.figures.options import (
     PLOT_FORMATS,
