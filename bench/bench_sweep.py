@@ -26,7 +26,7 @@ from pathlib import Path
 
 from torqueopt_cli.store.results import TIMING_COLUMNS
 from torqueopt_cli.sweep.execute import dask_client, execute, payload
-from torqueopt_cli.sweep.spec import plan_sweep
+from torqueopt_cli.sweep.plan import plan_sweep
 from torqueopt_cli.sweep.store import SweepStore
 
 

@@ -272,7 +272,7 @@ def _start_paused(tmp_path, args, target, when="after", nth=1, match="", timeout
     Args:
         args: Command-line arguments of `torqueopt`.
         tmp_path: Folder for the signal file.
-        target: ``module:attribute`` (e.g. ``torqueopt_cli.runner.plan:write_csv``) to pause at.
+        target: ``module:attribute`` (e.g. ``torqueopt_cli.runner.execute:write_csv``) to pause at.
         when: ``before`` or ``after`` the call.
         nth: Pause at the nth call (counting only calls whose arguments contain `match`).
         match: Substring of the call's arguments that makes a call count ('' counts all).

@@ -97,7 +97,8 @@ def test_parallel_run_gives_the_serial_results(small_config, tmp_path):
 
 def test_automatic_jobs_only_for_large_runs(small_config):
     from torqueopt_cli.core.config import load_config
-    from torqueopt_cli.runner.plan import PARALLEL_MIN_STEPS, auto_jobs, make_plan, total_steps
+    from torqueopt_cli.runner.execute import PARALLEL_MIN_STEPS, auto_jobs, total_steps
+    from torqueopt_cli.runner.plan import make_plan
 
     small = make_plan(load_config(small_config))
     assert total_steps(small) == 6 * 50 < PARALLEL_MIN_STEPS and auto_jobs(small) == 1

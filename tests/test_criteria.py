@@ -394,7 +394,7 @@ def test_simulate_one_takes_a_criterion():
 
 
 def test_a_sweep_grid_varies_the_criterion_and_its_cases_carry_it():
-    from torqueopt_cli.sweep.spec import plan_sweep
+    from torqueopt_cli.sweep.plan import plan_sweep
 
     raw = config(0.10, {"circle": {}}, [{"name": "qp:daqp"}, {"name": "pseudoinverse"}])
     raw["sweep"] = {"grid": {"criterion.name": ["paper", "repetitive"],

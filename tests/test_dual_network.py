@@ -648,7 +648,8 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
     from pathlib import Path
 
     from torqueopt_cli.core.config import parse_config
-    from torqueopt_cli.runner.plan import make_plan, run_plan
+    from torqueopt_cli.runner.execute import run_plan
+    from torqueopt_cli.runner.plan import make_plan
 
     path = Path(__file__).resolve().parent.parent / "configs" / "paper" / "line_limits.toml"
     raw = tomllib.loads(path.read_text())

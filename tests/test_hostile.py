@@ -129,7 +129,7 @@ def test_reproduce_with_edited_configs_says_it_is_not_the_papers_setup(tmp_path)
     # claims.md said "PUMA 560, T = 10 s" and "reproduced" for a 0.5 s run with μ = 200.
     import shutil
 
-    from torqueopt_cli.paper.reproduce import CONFIG_DIR
+    from torqueopt_cli.paper.experiments import CONFIG_DIR
 
     cfg = tmp_path / "cfg"
     shutil.copytree(CONFIG_DIR, cfg)

@@ -28,7 +28,8 @@ from torqueopt_cli.methods.base import (
     StepSolution,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.runner.plan import make_plan, run_plan
+from torqueopt_cli.runner.execute import run_plan
+from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.simulation import checked_solution
 
 runner = CliRunner()
@@ -580,12 +581,12 @@ def test_a_results_config_of_a_relative_urdf_reruns_from_the_results_folder(tmp_
 @pytest.fixture
 def no_simulation(monkeypatch):
     """Fail the test if anything is simulated (a refusal must come before any allocation)."""
-    from torqueopt_cli.runner import plan as runner_module
+    from torqueopt_cli.runner import case as case_module
 
     def refuse(*args, **kwargs):
         raise AssertionError("simulate was called")
 
-    monkeypatch.setattr(runner_module, "simulate", refuse)
+    monkeypatch.setattr(case_module, "simulate", refuse)
 
 
 LONG = """
@@ -650,21 +651,22 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_sim
 def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
     """-j N holds N runs' records at once: refused past the limit; the default -j fits it."""
     from torqueopt_cli.core.config import load_config
-    from torqueopt_cli.runner import plan as runner_module
+    from torqueopt_cli.runner import execute as execute_module
+    from torqueopt_cli.runner import memory as memory_module
 
     text = LONG.format(duration="", trajectory="60.0")
     path = _config(tmp_path, text + "[[methods]]\nname = 'null_space'\n")
     plan = make_plan(load_config(path))
-    sizes = [b for _, b in runner_module.case_bytes(plan, False)]
+    sizes = [b for _, b in memory_module.case_bytes(plan, False)]
     assert len(sizes) == 2 and sizes[0] == sizes[1]
     limit_gb = 1.5 * sizes[0] / 1e9  # one run fits, not two
     args = ["run", str(path), "-o", str(tmp_path / "o"), "--no-timeseries"]
     error = one_error_line(runner.invoke(app, [*args, "-j", "2", "--max-memory", str(limit_gb)]))
     assert "2 runs at once (--jobs 2) need ~" in error
     assert "run at most 1 at once (--jobs 1)" in error
-    monkeypatch.setattr(runner_module.os, "cpu_count", lambda: 8)
-    assert runner_module.auto_jobs(plan, False, limit_gb) == 1
-    assert runner_module.auto_jobs(plan, False, 2 * limit_gb) == 2
+    monkeypatch.setattr(execute_module.os, "cpu_count", lambda: 8)
+    assert execute_module.auto_jobs(plan, False, limit_gb) == 1
+    assert execute_module.auto_jobs(plan, False, 2 * limit_gb) == 2
     assert not (tmp_path / "o").exists()
 
 
@@ -687,7 +689,9 @@ def test_the_memory_estimate_bounds_a_real_run(tmp_path, method, settings, task,
 
     import pyarrow as pa
 
-    from torqueopt_cli.runner.plan import _finish_case, run_size, timeseries_format_of
+    from torqueopt_cli.runner.case import timeseries_format_of
+    from torqueopt_cli.runner.execute import _finish_case
+    from torqueopt_cli.runner.memory import run_size
 
     simulation = {"dt": 1e-3, "duration": 2.0, **settings}
     raw = {
@@ -749,7 +753,7 @@ HUGE_GRID = "".join(
 
 def test_a_huge_sweep_is_refused_before_it_is_planned(tmp_path, monkeypatch):
     """10⁶ grid points × 2 methods: one line with the count, nothing planned or drawn."""
-    from torqueopt_cli.sweep import spec as sweep_module
+    from torqueopt_cli.sweep import plan as sweep_module
 
     def refuse(*args, **kwargs):
         raise AssertionError("planned")
@@ -860,7 +864,7 @@ def test_relative_urdf_paths_on_a_grid_resolve_against_the_config(tmp_path, monk
 
 def test_a_urdf_changed_after_planning_is_an_error_row(tmp_path):
     from torqueopt_cli.sweep.execute import payload, run_payload
-    from torqueopt_cli.sweep.spec import load_sweep
+    from torqueopt_cli.sweep.plan import load_sweep
 
     urdf = tmp_path / "arm.urdf"
     urdf.write_text(_chain_urdf(4, "arm"))
@@ -914,14 +918,14 @@ def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
 
 def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
     """In a container or batch job limited below the RAM, half of that limit is the default."""
-    from torqueopt_cli.runner import plan as runner_module
+    from torqueopt_cli.runner import memory as memory_module
 
     v2, v1 = tmp_path / "memory.max", tmp_path / "memory.limit_in_bytes"
     v2.write_text("max\n")  # cgroup v2 without a limit
     v1.write_text("3000000000\n")
-    monkeypatch.setattr(runner_module, "CGROUP_LIMITS", (str(v2), str(v1), str(tmp_path / "no")))
-    assert runner_module.memory_limit() == (1.5e9, "the default: half of the 3 GB of memory")
-    assert runner_module.memory_limit(20.0) == (20e9, "--max-memory")
+    monkeypatch.setattr(memory_module, "CGROUP_LIMITS", (str(v2), str(v1), str(tmp_path / "no")))
+    assert memory_module.memory_limit() == (1.5e9, "the default: half of the 3 GB of memory")
+    assert memory_module.memory_limit(20.0) == (20e9, "--max-memory")
 
 
 def test_two_configs_of_one_name_are_refused_naming_both(tmp_path):

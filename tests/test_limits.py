@@ -14,8 +14,9 @@ from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
+from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.metrics import VIOLATION_RTOL, limit_usage
-from torqueopt_cli.runner.plan import make_plan, run_case
+from torqueopt_cli.runner.plan import make_plan
 
 # A fast line for the Panda from its ready pose: without limits the joints exceed the URDF's
 # θ̇max (the local torque optimum's self-motion grows), with them the QP keeps every θ̇ inside.

@@ -13,8 +13,9 @@ from typer.testing import CliRunner
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods import METHODS
+from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.optimality import conditions, inequalities
-from torqueopt_cli.runner.plan import make_plan, run_case
+from torqueopt_cli.runner.plan import make_plan
 
 APIS = ["native", "qpsolvers"]
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are

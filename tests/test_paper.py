@@ -19,11 +19,12 @@ from typer.testing import CliRunner
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.figures.plots import METHOD_COLOURS, method_colour
-from torqueopt_cli.paper import reproduce as paper
-from torqueopt_cli.runner.plan import run_case
+from torqueopt_cli.paper import claims as paper_claims
+from torqueopt_cli.paper import experiments as paper_experiments
+from torqueopt_cli.runner.case import run_case
 
 runner = CliRunner()
-CLAIM, CLAIM_NOTE = paper.claim_method()
+CLAIM, CLAIM_NOTE = paper_claims.claim_method()
 
 # Paper, Section V-B (line, Table I limits, μ = 20, η = 0.9).
 PAPER_ENTER_S, PAPER_REVERSE_S, PAPER_LEAVE_S = 7.37, 7.73, 8.13
@@ -33,7 +34,7 @@ THETA4_LOWER = -1.919  # Table I [rad]
 @pytest.fixture(scope="module")
 def line_limits():
     """The full line experiment with limits, claim method only, at dt = 1 ms (in memory)."""
-    plans, method, _ = paper.plan_experiments(experiments=["line_limits"], quick=True)
+    plans, method, _ = paper_experiments.plan_experiments(experiments=["line_limits"], quick=True)
     plan = plans[0].main
     assert [s.label for s in plan.methods] == [method]
     res = run_case(plan, "line_limits", plan.methods[0])
@@ -51,12 +52,12 @@ def test_line_limits_events_match_the_paper(line_limits, method):
     assert len(ev) == 1, ev
     e = ev[0]
     assert e["enter_s"] < e["reverse_s"] < e["leave_s"]
-    # Tolerance: paper.EVENT_TOLERANCE_S = 0.05 s. The paper's two decimals would mean
+    # Tolerance: paper_claims.EVENT_TOLERANCE_S = 0.05 s. The paper's two decimals would mean
     # ±0.005 s, but the event times shift by ≈0.016 s when dt is halved and by ≈0.03 s
     # between Euler at 1 ms and the converged solution (the paper does not state its
     # integrator), so ±0.005 s would test the numerics; 0.05 s still resolves the μ effect
     # (~0.5 s). Entry and reversal are within it (measured 7.369 s and 7.720 s).
-    tol = paper.EVENT_TOLERANCE_S
+    tol = paper_claims.EVENT_TOLERANCE_S
     assert abs(e["enter_s"] - PAPER_ENTER_S) <= tol
     assert abs(e["reverse_s"] - PAPER_REVERSE_S) <= tol
     # The exit is the one event outside the tolerance: measured 8.071 s vs the paper's
@@ -120,11 +121,11 @@ def _measurement(experiment, dt=1e-3, status="ok", events=None, **row):
             {"joint": 4, "side": "lower", "enter_s": 7.37, "reverse_s": 7.73, "leave_s": 8.13,
              "deepest_rad": -1.83, "margin_rad": 0.09},
         ]  # fmt: skip
-    return paper.Measurement(experiment, dt, base, events)
+    return paper_claims.Measurement(experiment, dt, base, events)
 
 
 def _runs(dt=1e-3):
-    runs = {e: _measurement(e, dt) for e in paper.EXPERIMENTS}
+    runs = {e: _measurement(e, dt) for e in paper_experiments.EXPERIMENTS}
     runs["line_no_limits"] = _measurement(
         "line_no_limits",
         dt,
@@ -142,17 +143,17 @@ def _runs(dt=1e-3):
 
 
 def test_claims_table_has_every_spec_row():
-    claims = paper.claims_frame(_runs(), _runs(5e-4), "dual_network")
-    assert list(claims.columns) == list(paper.CLAIM_COLUMNS)
+    claims = paper_claims.claims_frame(_runs(), _runs(5e-4), "dual_network")
+    assert list(claims.columns) == list(paper_claims.CLAIM_COLUMNS)
     for experiment, figures in CLAIM_ROWS.items():
         rows = claims[claims["experiment"] == experiment]
         assert sorted(rows["paper"]) == sorted(figures), experiment
     assert claims["claim_id"].is_unique
-    assert list(dict.fromkeys(claims["experiment"])) == list(paper.EXPERIMENTS)
+    assert list(dict.fromkeys(claims["experiment"])) == list(paper_experiments.EXPERIMENTS)
     # The synthetic runs state exactly what the paper states: every claim holds.
     assert (claims["reproduced"] == "yes").all(), claims[["claim_id", "measured_dt"]]
     assert (claims["dt2_s"] == 5e-4).all()
-    md = paper.claims_markdown(claims)
+    md = paper_claims.claims_markdown(claims)
     for figure in sum(CLAIM_ROWS.values(), []):
         assert figure in md
     assert "15 of 15 claims reproduced" in md
@@ -169,7 +170,7 @@ def test_claims_verdicts_not_reproduced_and_not_run():
              "deepest_rad": -1.83, "margin_rad": 0.09}]  # fmt: skip
     at_dt["line_limits"] = _measurement("line_limits", events=late)
     del at_half["line_mu2_eta08"]
-    claims = paper.claims_frame(at_dt, at_half, "dual_network").set_index("claim_id")
+    claims = paper_claims.claims_frame(at_dt, at_half, "dual_network").set_index("claim_id")
     assert claims.loc["circle10_position", "reproduced"] == "no"
     assert claims.loc["circle10_position", "note"] == "holds at dt/2 only"
     assert claims.loc["circle10_position", "measured_dt"] == "0.124 mm"
@@ -179,7 +180,7 @@ def test_claims_verdicts_not_reproduced_and_not_run():
     assert "Δ +0.060 s" in claims.loc["line_leave", "measured_dt"]
     assert claims.loc["line_enter", "reproduced"] == "yes"
     assert claims.loc["mu2_avoids", "reproduced"] == "not run"
-    none = paper.claims_frame({}, {}, "dual_network")
+    none = paper_claims.claims_frame({}, {}, "dual_network")
     assert set(none["reproduced"]) == {"not run"}
 
 
@@ -197,8 +198,8 @@ def short_configs(tmp_path):
     """The paper's configs with T cut to 0.2 s (the structure of a run, not its figures)."""
     d = tmp_path / "configs"
     d.mkdir()
-    for name in paper.EXPERIMENTS:
-        text = (paper.CONFIG_DIR / f"{name}.toml").read_text(encoding="utf-8")
+    for name in paper_experiments.EXPERIMENTS:
+        text = (paper_experiments.CONFIG_DIR / f"{name}.toml").read_text(encoding="utf-8")
         text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.2", text)
         assert k == 1
         (d / f"{name}.toml").write_text(text, encoding="utf-8")
@@ -213,8 +214,8 @@ def test_reproduce_quick_writes_the_layout(short_configs, tmp_path):
     assert result.exit_code == 0, result.output
     assert "claims reproduced" in result.stdout
     claims = pd.read_csv(out / "claims.csv", keep_default_na=False)
-    assert list(claims.columns) == list(paper.CLAIM_COLUMNS)
-    assert len(claims) == len(paper.CLAIMS)
+    assert list(claims.columns) == list(paper_claims.CLAIM_COLUMNS)
+    assert len(claims) == len(paper_claims.CLAIMS)
     ran = claims["experiment"].isin(["line_limits", "line_mu200"])
     assert set(claims.loc[~ran, "reproduced"]) == {"not run"}
     assert set(claims.loc[ran, "reproduced"]) <= {"yes", "no"}
@@ -226,9 +227,9 @@ def test_reproduce_quick_writes_the_layout(short_configs, tmp_path):
         summary = pd.read_csv(out / exp / "summary.csv")
         assert list(summary["method"]) == [CLAIM]
         assert (out / exp / "timeseries" / f"{exp}__{CLAIM.replace(':', '-')}.parquet").is_file()
-        half = pd.read_csv(out / exp / paper.HALF_DT_DIR / "summary.csv")
+        half = pd.read_csv(out / exp / paper_experiments.HALF_DT_DIR / "summary.csv")
         assert half["dt_s"].tolist() == [5e-4] and half["steps"].tolist() == [400]
-        assert not (out / exp / paper.HALF_DT_DIR / "timeseries").exists()
+        assert not (out / exp / paper_experiments.HALF_DT_DIR / "timeseries").exists()
     assert not (out / "figures").exists()
     # The experiments ran in parallel (--jobs defaults to the CPU count); serially the
     # claims are the same.
@@ -346,9 +347,9 @@ def test_method_colours_are_fixed_and_distinct():
 
 def test_configs_are_the_papers_settings():
     robot = load_robot("puma560")
-    plans, method, _ = paper.plan_experiments()
+    plans, method, _ = paper_experiments.plan_experiments()
     by_name = {p.name: p for p in plans}
-    assert list(by_name) == list(paper.EXPERIMENTS)
+    assert list(by_name) == list(paper_experiments.EXPERIMENTS)
     expect = {
         "circle_10cm": (True, 20.0, 0.9), "circle_20cm": (True, 20.0, 0.9),
         "line_no_limits": (False, 20.0, 0.9), "line_limits": (True, 20.0, 0.9),

@@ -15,7 +15,8 @@ from torqueopt_cli.core.config import PlantConfig, parse_config
 from torqueopt_cli.core.plant import build_plant, plant_model, rotor_of
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.runner.plan import make_plan, run_case
+from torqueopt_cli.runner.case import run_case
+from torqueopt_cli.runner.plan import make_plan
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
 LINE = {
@@ -268,7 +269,7 @@ def test_saturation_needs_torque_limits(tmp_path):
 
 
 def test_plant_settings_are_sweep_paths():
-    from torqueopt_cli.sweep.spec import plan_sweep
+    from torqueopt_cli.sweep.plan import plan_sweep
 
     data = _config(plant={"enabled": True}, methods=["pseudoinverse"])
     data["sweep"] = {"grid": {"plant.payload_mass": [0.0, 2.0], "feedback.kp": [0.0, 100.0]}}

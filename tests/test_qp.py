@@ -279,7 +279,7 @@ needs_highs = pytest.mark.skipif("qp:highs" not in QP_METHODS, reason="highspy n
 def _paper_line(duration, methods):
     """The paper's line with μ = 2, η = 0.8 for its first `duration` [s], in memory."""
     import torqueopt_cli as to
-    from torqueopt_cli.paper.reproduce import CONFIG_DIR
+    from torqueopt_cli.paper.experiments import CONFIG_DIR
 
     config = to.load_config(CONFIG_DIR / "line_mu2_eta08.toml").override(
         {"simulation.duration": duration, "methods": [{"name": m} for m in methods]}

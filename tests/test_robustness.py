@@ -21,7 +21,8 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.runner.plan import make_plan, run_plan
+from torqueopt_cli.runner.execute import run_plan
+from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.store.results import SUMMARY_COLUMNS
 
 runner = CliRunner()
@@ -281,16 +282,16 @@ def test_a_plug_ins_bad_multipliers_or_scribbles_cost_nothing_but_its_own_number
 
 
 def test_conditions_that_cannot_be_measured_are_that_rows_error(monkeypatch):
-    import torqueopt_cli.runner.plan as runner
+    import torqueopt_cli.runner.case as case_module
 
-    real = runner.run_conditions
+    real = case_module.run_conditions
 
     def fails_for_one(rec, *args, **kwargs):
         if rec.state is not None:  # the stateful plug-in's run only
             raise np.linalg.LinAlgError("Singular matrix")
         return real(rec, *args, **kwargs)
 
-    monkeypatch.setattr(runner, "run_conditions", fails_for_one)
+    monkeypatch.setattr(case_module, "run_conditions", fails_for_one)
     monkeypatch.setitem(methods.METHODS, "odd_multipliers", _OddMultipliers)
     monkeypatch.setattr(_OddMultipliers, "form", staticmethod(lambda k, n, m: None))
     plan = _plan(methods_list=[{"name": "odd_multipliers"}, {"name": "pseudoinverse"}])
@@ -322,9 +323,9 @@ def test_strict_exit_code(tmp_path):
 # Where the run is killed: while simulating (nothing written), after the first time series,
 # and with every file but the summary in place (the summary is written last).
 KILL_POINTS = {
-    "simulating": ("torqueopt_cli.runner.plan:simulate_scenario", "before", ""),
-    "timeseries": ("torqueopt_cli.runner.plan:write_timeseries", "after", "timeseries"),
-    "before-summary": ("torqueopt_cli.runner.plan:write_csv", "before", "summary.csv"),
+    "simulating": ("torqueopt_cli.runner.case:simulate_scenario", "before", ""),
+    "timeseries": ("torqueopt_cli.runner.execute:write_timeseries", "after", "timeseries"),
+    "before-summary": ("torqueopt_cli.runner.execute:write_csv", "before", "summary.csv"),
 }
 
 

@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.exceptions import ConfigError, ResultsError
-from torqueopt_cli.paper import reproduce as paper
+from torqueopt_cli.paper import experiments as paper
 from torqueopt_cli.runtime import interrupts
 from torqueopt_cli.store.outdir import (
     MARKER,
@@ -388,7 +388,7 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
     config.write_text(LONG)
     out = tmp_path / "res"
     args = ["run", str(config), "--out", str(out), "-q", "-j", "1"]
-    paused = ("torqueopt_cli.runner.plan:simulate_scenario", "before")
+    paused = ("torqueopt_cli.runner.case:simulate_scenario", "before")
     # A new OUT: the first writer is paused while simulating, holding the lock.
     first = start_paused(args, *paused)
     second = runner.invoke(app, args)
@@ -478,8 +478,8 @@ def _leftovers(folder: Path) -> list[str]:
 
 # Paused before the first case (stage and marker written), and after the first time series.
 RUN_PAUSES = {
-    "simulating": ("torqueopt_cli.runner.plan:simulate_scenario", "before", ""),
-    "timeseries": ("torqueopt_cli.runner.plan:write_timeseries", "after", "timeseries"),
+    "simulating": ("torqueopt_cli.runner.case:simulate_scenario", "before", ""),
+    "timeseries": ("torqueopt_cli.runner.execute:write_timeseries", "after", "timeseries"),
 }
 
 
@@ -510,7 +510,7 @@ def test_signal_keeps_the_results_it_would_replace(tmp_path, start_paused, name)
     args = ["run", config, "--out", out, "-q", "-j", "1"]
     assert runner.invoke(app, list(map(str, args))).exit_code == 0
     before = _tree(out)
-    proc = start_paused([*args, "--force"], "torqueopt_cli.runner.plan:simulate_scenario", "before",
+    proc = start_paused([*args, "--force"], "torqueopt_cli.runner.case:simulate_scenario", "before",
                         stderr=subprocess.PIPE)  # fmt: skip
     assert _stop(proc, signum).splitlines() == [f"{word}: {out} not replaced"]
     assert proc.returncode == code
@@ -518,7 +518,7 @@ def test_signal_keeps_the_results_it_would_replace(tmp_path, start_paused, name)
 
 
 PARALLEL = {  # (command, where the parent pauses once its workers are started)
-    "run": "torqueopt_cli.runner.plan:as_completed",
+    "run": "torqueopt_cli.runner.execute:as_completed",
     "reproduce": "torqueopt_cli.paper.reproduce:as_completed",
 }
 

@@ -17,15 +17,9 @@ from torqueopt_cli.core.config import JointLimitsConfig, parse_config
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.store.results import SUMMARY_COLUMNS, TIMING_COLUMNS, read_summary
-from torqueopt_cli.sweep.spec import (
-    CASE_ID_LENGTH,
-    load_sweep,
-    plan_sweep,
-    reach_bound,
-    task_bounds,
-    task_path,
-)
+from torqueopt_cli.sweep.plan import CASE_ID_LENGTH, load_sweep, plan_sweep
 from torqueopt_cli.sweep.store import report_frame
+from torqueopt_cli.sweep.tasks import reach_bound, task_bounds, task_path
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parent.parent

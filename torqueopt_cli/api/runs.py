@@ -95,7 +95,8 @@ def run(
         ConfigError: An invalid config, or runs that would not fit in memory.
         ResultsError: `out` may not be written, or another process is writing it.
     """
-    from torqueopt_cli.runner.plan import auto_jobs, execute_plan, resolved_config
+    from torqueopt_cli.runner.execute import auto_jobs, execute_plan
+    from torqueopt_cli.runner.plan import resolved_config
     from torqueopt_cli.store.outdir import check_target
     from torqueopt_cli.store.results import check_timeseries_format
 
@@ -222,7 +223,8 @@ def simulate_one(
         ConfigError: An invalid argument, one line naming it as
             ``simulate_one: trajectory.radius: input should be greater than 0 (got -1.0)``.
     """
-    from torqueopt_cli.runner.plan import case_timeseries, check_kept_memory, run_case
+    from torqueopt_cli.runner.case import case_timeseries, run_case
+    from torqueopt_cli.runner.memory import check_kept_memory
 
     where = "simulate_one"
     max_memory = args.max_memory(max_memory)

@@ -83,7 +83,7 @@ def guarded(func):
 
 
 def max_memory_option(what: str):
-    """The ``--max-memory GB`` option (`runner.memory_limit`)."""
+    """The ``--max-memory GB`` option (`runner.memory.memory_limit`)."""
     return typer.Option(
         "--max-memory",
         min=1e-3,
@@ -311,7 +311,9 @@ def run(
     """Run every scenario × method of each CONFIG and write the results."""
     from torqueopt_cli.cli.progress import RunProgress, end_report, shown
     from torqueopt_cli.core.config import load_config
-    from torqueopt_cli.runner.plan import auto_jobs, check_plan_memory, make_plan, run_plan
+    from torqueopt_cli.runner.execute import auto_jobs, run_plan
+    from torqueopt_cli.runner.memory import check_plan_memory
+    from torqueopt_cli.runner.plan import make_plan
     from torqueopt_cli.store.outdir import check_target
     from torqueopt_cli.store.results import check_timeseries_format
 
@@ -380,12 +382,13 @@ def validate(
 ) -> None:
     """Check CONFIG files without running them (a run too large for memory is an error)."""
     from torqueopt_cli.core.config import parse_config, read_toml
-    from torqueopt_cli.runner.plan import check_memory, check_plan_memory, make_plan
+    from torqueopt_cli.runner.memory import check_memory, check_plan_memory
+    from torqueopt_cli.runner.plan import make_plan
 
     for c in configs:
         raw = read_toml(c)
         if "sweep" in raw:
-            from torqueopt_cli.sweep.spec import plan_sweep
+            from torqueopt_cli.sweep.plan import plan_sweep
 
             sweep = plan_sweep(raw, str(c), Path(c))
             check_memory(sweep.case_bytes(False), str(c), 1, max_memory)
@@ -445,9 +448,10 @@ def bench(
     import pandas as pd
 
     from torqueopt_cli.core.config import load_config
-    from torqueopt_cli.paper.reproduce import CONFIG_DIR
+    from torqueopt_cli.paper.experiments import CONFIG_DIR
     from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
-    from torqueopt_cli.runner.plan import check_memory, make_plan, run_size
+    from torqueopt_cli.runner.memory import check_memory, run_size
+    from torqueopt_cli.runner.plan import make_plan
     from torqueopt_cli.store.paths import check_output_file
     from torqueopt_cli.store.provenance import current
     from torqueopt_cli.store.results import atomic_write_text

@@ -92,11 +92,12 @@ def reproduce(
     ] = None,
 ) -> None:
     """Run Zhang & Wang's experiments and print the claims table (paper vs measured)."""
+    from torqueopt_cli.paper import experiments
     from torqueopt_cli.paper import reproduce as paper
     from torqueopt_cli.store.outdir import check_target
 
-    config_dir = configs if configs is not None else paper.CONFIG_DIR
-    plans = paper.plan_experiments(config_dir, experiment, quick)  # everything checked first
+    config_dir = configs if configs is not None else experiments.CONFIG_DIR
+    plans = experiments.plan_experiments(config_dir, experiment, quick)  # everything checked first
     check_target(out_dir, force)
     total = paper.case_count(plans[0])
     with progress_bar(quiet) as progress:

@@ -151,10 +151,10 @@ def sweep(
     loses only the cases in flight; --resume runs the rest.
     """
     from torqueopt_cli.exceptions import ResultsError, SweepError
-    from torqueopt_cli.runner.plan import check_memory, memory_limit
+    from torqueopt_cli.runner.memory import check_memory, memory_limit
     from torqueopt_cli.store.outdir import writer_lock
     from torqueopt_cli.sweep.execute import execute, payload
-    from torqueopt_cli.sweep.spec import load_sweep
+    from torqueopt_cli.sweep.plan import load_sweep
     from torqueopt_cli.sweep.store import SweepStore, report_frame
 
     if scheduler and executor != Executor.dask:

@@ -17,7 +17,8 @@ import time
 import numpy as np
 
 from torqueopt_cli.core.plant import build_plant
-from torqueopt_cli.runner.plan import Plan, conditions_of, simulate_scenario
+from torqueopt_cli.runner.case import conditions_of, simulate_scenario
+from torqueopt_cli.runner.plan import Plan
 
 PARTS = ("terms", "assembly", "solve", "integration")
 #: The columns of the table `torqueopt bench` prints (the README's bench table has them too).

@@ -26,8 +26,10 @@ import qpsolvers
 import tomli_w
 
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.methods import StepProblem
+from torqueopt_cli.methods import StepProblem, get_method_class
 from torqueopt_cli.methods.qp import row_sides
+from torqueopt_cli.runner.build import MethodSpec
+from torqueopt_cli.runner.case import simulate_scenario
 from torqueopt_cli.simulation.gate import problem_copy
 from torqueopt_cli.store.paths import inside, safe_component
 from torqueopt_cli.store.results import atomic_write_bytes, atomic_write_text, metadata, write_csv
@@ -303,9 +305,6 @@ def pick_method(plan, label: str | None, where: str):
     if label is None:
         chosen = next((s for s in specs if (s.name or s.label).startswith("qp:")), None)
         if chosen is None:
-            from torqueopt_cli.methods import get_method_class
-            from torqueopt_cli.runner.build import MethodSpec
-
             cls = get_method_class("qp:proxqp")
             return MethodSpec("qp:proxqp", cls, cls.Settings(), "qp:proxqp")
     else:
@@ -328,7 +327,7 @@ def export_plan(plan, every: int, label: str | None = None,
     """Rerun each scenario of `plan` along one QP method and collect its step QPs.
 
     Args:
-        plan: A `runner.Plan`.
+        plan: A `runner.plan.Plan`.
         every: Keep steps 0, K, 2K, … (K = `every` ≥ 1).
         label: The method's row label (default: see `pick_method`).
         on_problem: Called with each `Exported` as it is made (progress).
@@ -338,8 +337,6 @@ def export_plan(plan, every: int, label: str | None = None,
         steps run, steps exported, message: the run's failure and any step left out for
         want of a reference solution).
     """
-    from torqueopt_cli.runner.plan import simulate_scenario
-
     spec = pick_method(plan, label, plan.loaded.where)
     exported, runs = [], []
     for sc in plan.loaded.scenarios:

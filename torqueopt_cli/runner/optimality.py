@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
+from torqueopt_cli.methods.accuracy import TOLERANCES, eps_options
 from torqueopt_cli.simulation.size import CONDITIONS_CHUNK
 
 #: A constraint with slack ≤ ACTIVE_RTOL·(1 + |h|) may get a multiplier (others get z = 0);
@@ -171,8 +172,6 @@ def conditions(
 def _reference_solver():
     """solve(W, c, J, rdd, G, h) → x* at high accuracy: daqp if installed, else proxqp."""
     import qpsolvers
-
-    from torqueopt_cli.methods.accuracy import eps_options
 
     backend = "daqp" if "daqp" in qpsolvers.available_solvers else "proxqp"
     options = eps_options(backend, 1e-12 if backend == "daqp" else 1e-10)
@@ -453,8 +452,6 @@ def run_conditions(rec, physical, criterion, multipliers=None) -> StepConditions
 def judged(summary: dict[str, float], profile: str | None) -> str | None:
     """Why a run is `inaccurate` under its profile ('max primal residual 3e-04 > 1e-06'…),
     or None when its steps meet the profile's tolerances (or it has no profile)."""
-    from torqueopt_cli.methods.accuracy import TOLERANCES
-
     if profile not in TOLERANCES:  # none, or a plug-in's own setting of that name
         return None
     tol = TOLERANCES[profile]

@@ -29,10 +29,11 @@ from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.core.robots import Robot, file_sha256, load_robot
 from torqueopt_cli.exceptions import Status, SweepError, TorqueoptError
 from torqueopt_cli.runner.build import build_methods, initial_state
-from torqueopt_cli.runner.plan import Plan, run_case, state_names
+from torqueopt_cli.runner.case import run_case, state_names
+from torqueopt_cli.runner.plan import Plan
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
 from torqueopt_cli.store.results import SUMMARY_COLUMNS, timeseries_bytes, timeseries_frame
-from torqueopt_cli.sweep.spec import Case
+from torqueopt_cli.sweep.plan import Case
 
 EXECUTORS = ("local", "dask")
 

@@ -58,7 +58,7 @@ from torqueopt_cli.store.results import (
     read_summary,
     write_csv,
 )
-from torqueopt_cli.sweep.spec import Case, SweepPlan
+from torqueopt_cli.sweep.plan import Case, SweepPlan
 
 
 class SweepStore:

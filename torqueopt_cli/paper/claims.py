@@ -1,0 +1,502 @@
+"""The claims of the paper's Section V and their verdicts: each claim, the paper's figure,
+the measured figure per step size and integrator, and the claims table (CSV, Markdown).
+
+When is a claim reproduced
+==========================
+
+The paper simulates a continuous-time system (robot and network) and does
+not state its integrator or step. Its claims are about that system, so the
+verdict is taken on a **converged** simulation of it: the claim method with
+the rk4 integrator at dt and at dt/2, and a claim is reproduced when it
+holds at both. The configs' own runs (explicit Euler at dt = 1 ms, every
+method) and their dt/2 rerun are shown beside it, with their own verdict in
+the note: where Euler's figure halves with dt it is the integrator's error,
+not the scheme's, and the table makes that visible instead of hiding it.
+A run that stops early (infeasible step, divergence, …) reproduces none of
+its experiment's claims: every claim is about the whole 10 s task.
+
+* Bounds ("max position error < 0.09 mm"): the measured maximum is strictly
+  below the paper's bound.
+* Event times ("θ4 enters its critical area at 7.37 s"):
+  ``|measured − paper| ≤ EVENT_TOLERANCE_S = 0.05 s``. The paper prints two
+  decimals, so a strict reading would be ±0.005 s, but that is finer than
+  what its unstated numerics determine: the same events move by ≈ 0.016 s
+  when dt is halved, and by ≈ 0.03 s between explicit Euler at 1 ms and the
+  converged (rk4, or Richardson-extrapolated) solution. A tolerance below
+  that spread would test the paper's unknown integrator, not the scheme.
+  0.05 s is 0.5 % of the 10 s task and ~7 % of the 0.76 s episode, still
+  ten times finer than the effect the μ claims are about (μ = 200 leaves the
+  critical area ~0.5 s earlier than μ = 20). The signed difference is always
+  printed, so a reader can apply a stricter reading.
+* Qualitative claims (limits respected, θ4 beyond θ4⁻, μ = 200 leaves
+  sooner): checked exactly on the measured numbers shown.
+
+The tolerance was fixed from the numerical sensitivity above, never from the
+distance to the paper's figures; the simulation is never tuned to hit them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import pandas as pd
+
+from torqueopt_cli import methods
+from torqueopt_cli.exceptions import ConfigError
+from torqueopt_cli.report.reports import format_sig
+from torqueopt_cli.store.results import git_commit
+
+#: The paper's scheme, whose figures the claims are about.
+CLAIM_METHOD = "dual_network"
+#: Used for the claims when the dual network is not installed (it solves the same QP exactly).
+FALLBACK_METHOD = "qp:proxqp"
+#: Tolerance on event times for "reproduced", in [s] (see the module docstring).
+EVENT_TOLERANCE_S = 0.05
+
+
+#: The joint the line experiments are about, 1-based.
+JOINT = 4
+
+CLAIM_COLUMNS: dict[str, tuple[str, str]] = {
+    "experiment": ("", "experiment (config name in configs/paper)"),
+    "claim_id": ("", "stable identifier of the claim"),
+    "claim": ("", "what the paper reports (Section V)"),
+    "paper": ("", "the paper's figure"),
+    "measured_dt": ("", "measured figure at the configs' control period dt"),
+    "measured_dt2": ("", "measured figure at dt/2"),
+    "measured_rk4": ("", "measured figure with rk4 at dt (the converged simulation)"),
+    "measured_rk4_dt2": ("", "measured figure with rk4 at dt/2"),
+    "reproduced": ("", "yes: holds with rk4 at dt and dt/2 (Euler's verdict in the note); no"),
+    "note": ("", "why a verdict differs between the two step sizes, or which method measured"),
+    "value_dt": ("SI", "the measured number at dt (m, m/s², rad or s)"),
+    "value_dt2": ("SI", "the measured number at dt/2"),
+    "value_rk4": ("SI", "the measured number with rk4 at dt"),
+    "value_rk4_dt2": ("SI", "the measured number with rk4 at dt/2"),
+    "method": ("", "method the claim was measured with"),
+    "dt_s": ("s", "control period of the main run"),
+    "dt2_s": ("s", "control period of the rerun"),
+}
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """The claim method's results for one experiment at one step size.
+
+    Attributes:
+        experiment: Experiment name.
+        dt: Control period in [s].
+        row: The method's summary row (`results.SUMMARY_COLUMNS`).
+        events: Its critical-area events (`results.EVENT_COLUMNS`), as dicts.
+    """
+
+    experiment: str
+    dt: float
+    row: dict[str, Any]
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        """True when the run completed the whole task."""
+        return self.row.get("status") == "ok"
+
+    def joint_events(self, joint: int = JOINT, side: str = "lower") -> list[dict[str, Any]]:
+        """Episodes of one joint's critical area, in time order."""
+        evs = [e for e in self.events if int(e["joint"]) == joint and e["side"] == side]
+        return sorted(evs, key=lambda e: float(e["enter_s"]))
+
+
+def measurement_from_frames(
+    experiment: str, summary: pd.DataFrame, events: pd.DataFrame, method: str
+) -> Measurement:
+    """Pick one method's summary row and events out of a run's frames.
+
+    Raises:
+        ConfigError: The method is not among the run's rows.
+    """
+    rows = summary[summary["method"] == method]
+    if rows.empty:
+        raise ConfigError(f"{experiment}: methods", f"the claims need method '{method}'")
+    row = rows.iloc[0].to_dict()
+    evs = events[events["method"] == method].to_dict("records")
+    return Measurement(experiment, float(row["dt_s"]), row, evs)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """One claim evaluated on one step size.
+
+    Attributes:
+        text: The measured figure as shown in the table.
+        value: The measured number in SI units (NaN when there is none).
+        ok: Whether the claim holds; None when the experiment was not run.
+    """
+
+    text: str
+    value: float
+    ok: bool | None
+
+
+NOT_RUN = Verdict("not run", float("nan"), None)
+Evaluator = Callable[[Mapping[str, Measurement], str], Verdict]
+
+
+def _stopped(meas: Measurement) -> str:
+    t = meas.row.get("failure_time_s")
+    when = f" at {float(t):.2f} s" if t is not None and math.isfinite(float(t)) else ""
+    return f"run stopped{when} ({meas.row.get('status')})"
+
+
+def _guard(func: Callable[[Measurement, Mapping[str, Measurement]], Verdict]) -> Evaluator:
+    """Wrap an evaluator: experiment missing → not run; failed run → never reproduced."""
+
+    def evaluate(runs: Mapping[str, Measurement], experiment: str) -> Verdict:
+        meas = runs.get(experiment)
+        if meas is None:
+            return NOT_RUN
+        v = func(meas, runs)
+        if not meas.ok:
+            return Verdict(
+                f"{v.text}; {_stopped(meas)}", v.value, False if v.ok is not None else None
+            )
+        return v
+
+    return evaluate
+
+
+def _below(metric: str, bound: float, scale: float, unit: str) -> Evaluator:
+    """Claim "max … < bound" on a summary column (bound in SI units)."""
+
+    def f(meas: Measurement, _runs) -> Verdict:
+        value = float(meas.row[metric])
+        return Verdict(f"{value * scale:.3g} {unit}", value, bool(value < bound))
+
+    return _guard(f)
+
+
+def _within_limits() -> Evaluator:
+    """Claim "no joint exceeds its Table I limits"."""
+
+    def f(meas: Measurement, _runs) -> Verdict:
+        viol = float(meas.row["limit_violation_rad"])
+        margin = float(meas.row["min_limit_margin_rad"])
+        if viol > 0:
+            return Verdict(f"limit exceeded by {viol:.3g} rad", viol, False)
+        return Verdict(f"none exceeded (min margin {margin:.3g} rad)", viol, True)
+
+    return _guard(f)
+
+
+def _event_time(key: str, paper_s: float, what: str) -> Evaluator:
+    """Claim "θ4's <what> happens at paper_s" on the first joint-4 lower episode."""
+
+    def f(meas: Measurement, _runs) -> Verdict:
+        evs = meas.joint_events()
+        if not evs:
+            return Verdict(f"θ{JOINT} never enters its critical area", float("nan"), False)
+        value = float(evs[0][key])
+        if not math.isfinite(value):
+            return Verdict(f"no {what} in the episode", value, False)
+        delta = value - paper_s
+        ok = abs(delta) <= EVENT_TOLERANCE_S
+        return Verdict(f"{value:.3f} s (Δ {delta:+.3f} s)", value, bool(ok))
+
+    return _guard(f)
+
+
+def _beyond_limit() -> Evaluator:
+    """Claim "θ4 goes beyond θ4⁻" (limits ignored)."""
+
+    def f(meas: Measurement, _runs) -> Verdict:
+        evs = meas.joint_events()
+        if not evs:
+            return Verdict(f"θ{JOINT} stays outside its critical area", float("nan"), False)
+        deepest = min(float(e["deepest_rad"]) for e in evs)
+        margin = min(float(e["margin_rad"]) for e in evs)
+        past = f"{-margin:.3g} rad past θ{JOINT}⁻" if margin < 0 else f"{margin:.3g} rad short"
+        return Verdict(f"min θ{JOINT} = {deepest:.3f} rad ({past})", deepest, bool(margin < 0))
+
+    return _guard(f)
+
+
+def _leaves_sooner(reference: str) -> Evaluator:
+    """Claim "leaves the critical area sooner than in `reference`"."""
+
+    def f(meas: Measurement, runs: Mapping[str, Measurement]) -> Verdict:
+        ref = runs.get(reference)
+        if ref is None:
+            return Verdict(f"{reference} not run", float("nan"), None)
+        mine, theirs = meas.joint_events(), ref.joint_events()
+        if not mine or not theirs:
+            return Verdict(f"θ{JOINT} has no critical-area episode", float("nan"), False)
+        a, b = float(mine[0]["leave_s"]), float(theirs[0]["leave_s"])
+        if not math.isfinite(a):
+            return Verdict("never leaves", a, False)
+        text = f"leaves at {a:.3f} s vs {b:.3f} s ({reference})"
+        ok = math.isfinite(b) and a < b and ref.ok
+        return Verdict(text, a, bool(ok))
+
+    return _guard(f)
+
+
+def _avoids_limit() -> Evaluator:
+    """Claim "θ4 avoids its limit" (and no other joint exceeds its own)."""
+
+    def f(meas: Measurement, _runs) -> Verdict:
+        viol = float(meas.row["limit_violation_rad"])
+        evs = meas.joint_events()
+        if evs:
+            deepest = min(float(e["deepest_rad"]) for e in evs)
+            margin = min(float(e["margin_rad"]) for e in evs)
+            text = f"min θ{JOINT} = {deepest:.3f} rad ({margin:.3g} rad from θ{JOINT}⁻)"
+        else:
+            deepest, margin = float("nan"), float("inf")
+            text = f"θ{JOINT} never enters its critical area"
+        if viol > 0:
+            text += f"; a limit is exceeded by {viol:.3g} rad"
+        else:
+            text += "; no limit exceeded"
+        return Verdict(text, deepest, bool(viol <= 0 and margin > 0))
+
+    return _guard(f)
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper's Section V (a row of the claims table).
+
+    Attributes:
+        experiment: Experiment the claim is measured on.
+        key: Stable identifier.
+        claim: What the paper reports.
+        paper: The paper's figure, as printed.
+        evaluate: Measured figure and verdict from the runs of one step size.
+    """
+
+    experiment: str
+    key: str
+    claim: str
+    paper: str
+    evaluate: Evaluator
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim("circle_10cm", "circle10_position", "max position error", "< 0.09 mm",
+          _below("max_position_error_m", 0.09e-3, 1e3, "mm")),
+    Claim("circle_10cm", "circle10_acceleration", "max acceleration error", "< 0.021 mm/s²",
+          _below("max_acceleration_error_m_s2", 0.021e-3, 1e3, "mm/s²")),
+    Claim("circle_10cm", "circle10_limits", "θ stays within the Table I limits",
+          "no limit exceeded", _within_limits()),
+    Claim("circle_20cm", "circle20_position", "max position error", "< 0.13 mm",
+          _below("max_position_error_m", 0.13e-3, 1e3, "mm")),
+    Claim("line_no_limits", "line_free_position", "max position error", "< 0.13 mm",
+          _below("max_position_error_m", 0.13e-3, 1e3, "mm")),
+    Claim("line_no_limits", "line_free_acceleration", "max acceleration error", "< 0.013 mm/s²",
+          _below("max_acceleration_error_m_s2", 0.013e-3, 1e3, "mm/s²")),
+    Claim("line_no_limits", "line_free_beyond", "θ4 goes beyond θ4⁻ = −1.919 rad (inapplicable)",
+          "min θ4 < −1.919 rad", _beyond_limit()),
+    Claim("line_limits", "line_enter", "θ4 enters its critical area [−1.919, −1.727] rad",
+          "7.37 s", _event_time("enter_s", 7.37, "entry")),
+    Claim("line_limits", "line_reverse", "θ̇4 changes sign inside the critical area",
+          "7.73 s", _event_time("reverse_s", 7.73, "velocity reversal")),
+    Claim("line_limits", "line_leave", "θ4 leaves the critical area",
+          "8.13 s", _event_time("leave_s", 8.13, "exit")),
+    Claim("line_limits", "line_position", "max position error", "< 0.127 mm",
+          _below("max_position_error_m", 0.127e-3, 1e3, "mm")),
+    Claim("line_limits", "line_acceleration", "max acceleration error", "< 0.124 mm/s²",
+          _below("max_acceleration_error_m_s2", 0.124e-3, 1e3, "mm/s²")),
+    Claim("line_limits", "line_limits", "no joint limit exceeded", "no limit exceeded",
+          _within_limits()),
+    Claim("line_mu200", "mu200_sooner", "μ = 200: θ4 leaves the critical area sooner than μ = 20",
+          "sooner than μ = 20", _leaves_sooner("line_limits")),
+    Claim("line_mu2_eta08", "mu2_avoids",
+          "μ = 2, η = 0.8: θ4 avoids its limit with the wider critical area [−1.919, −1.535] rad",
+          "limit avoided", _avoids_limit()),
+)  # fmt: skip
+
+
+def _pair_verdict(v1: Verdict, v2: Verdict) -> tuple[str, str]:
+    if v1.ok is None or v2.ok is None:
+        return "not run", ""
+    if v1.ok and v2.ok:
+        return "yes", ""
+    if v1.ok:
+        return "no", "holds at dt only"
+    if v2.ok:
+        return "no", "holds at dt/2 only"
+    return "no", ""
+
+
+def claims_frame(
+    at_dt: Mapping[str, Measurement],
+    at_half: Mapping[str, Measurement],
+    method: str,
+    note: str = "",
+    at_rk4: Mapping[str, Measurement] | None = None,
+    at_rk4_half: Mapping[str, Measurement] | None = None,
+) -> pd.DataFrame:
+    """The claims table (`CLAIM_COLUMNS`) from the measurements.
+
+    Args:
+        at_dt: Claim-method measurements at the configs' dt (Euler), by experiment.
+        at_half: The same at dt/2.
+        method: The method the measurements come from.
+        note: Added to every row's note (e.g. that a fallback method was used).
+        at_rk4: Measurements with rk4 at dt; with `at_rk4_half`, the verdict is
+            taken on them (the converged simulation) and Euler's goes in the note.
+        at_rk4_half: Measurements with rk4 at dt/2.
+    """
+    rows = []
+    converged = at_rk4 is not None and at_rk4_half is not None
+    for c in CLAIMS:
+        v1 = c.evaluate(at_dt, c.experiment)
+        v2 = c.evaluate(at_half, c.experiment)
+        euler, euler_why = _pair_verdict(v1, v2)
+        if converged:
+            r1 = c.evaluate(at_rk4, c.experiment)
+            r2 = c.evaluate(at_rk4_half, c.experiment)
+            verdict, why = _pair_verdict(r1, r2)
+            why = "rk4 " + why if why else ""
+            if euler != "not run":
+                shown = (
+                    "holds" if euler == "yes" else f"fails ({euler_why})" if euler_why else "fails"
+                )
+                why = "; ".join(x for x in (why, f"Euler: {shown}") if x)
+        else:
+            r1 = r2 = Verdict("—", float("nan"), None)
+            verdict, why = euler, euler_why
+        why = "; ".join(x for x in (why, note) if x)
+        m1, m2 = at_dt.get(c.experiment), at_half.get(c.experiment)
+        rows.append(
+            {
+                "experiment": c.experiment,
+                "claim_id": c.key,
+                "claim": c.claim,
+                "paper": c.paper,
+                "measured_dt": v1.text,
+                "measured_dt2": v2.text,
+                "measured_rk4": r1.text,
+                "measured_rk4_dt2": r2.text,
+                "reproduced": verdict,
+                "note": why,
+                "value_dt": v1.value,
+                "value_dt2": v2.value,
+                "value_rk4": r1.value,
+                "value_rk4_dt2": r2.value,
+                "method": method,
+                "dt_s": m1.dt if m1 else float("nan"),
+                "dt2_s": m2.dt if m2 else float("nan"),
+            }
+        )
+    return pd.DataFrame(rows, columns=list(CLAIM_COLUMNS))
+
+
+def _dt_label(dt: float) -> str:
+    if not math.isfinite(dt):
+        return "—"
+    return f"{dt * 1e3:g} ms"
+
+
+def claims_markdown(
+    claims: pd.DataFrame,
+    summaries: Mapping[str, pd.DataFrame] | None = None,
+    header: bool = True,
+    setup: tuple[str, list[str]] | None = None,
+) -> str:
+    """The claims table (and, given the summaries, every method's figures) as Markdown.
+
+    Args:
+        setup: `setup_of` the experiments (default: the paper's, as shipped).
+    """
+    ran, changed = setup or ("PUMA 560, T = 10 s", [])
+    dt = claims["dt_s"].dropna()
+    dt2 = claims["dt2_s"].dropna()
+    d1 = _dt_label(float(dt.iloc[0])) if len(dt) else "dt"
+    d2 = _dt_label(float(dt2.iloc[0])) if len(dt2) else "dt/2"
+    method = claims["method"].iloc[0] if len(claims) else CLAIM_METHOD
+    lines = []
+    if header:
+        lines += [
+            "# Zhang & Wang, dual neural network: reproduction of Section V",
+            "",
+            f"Generated by `torqueopt reproduce` on "
+            f"{datetime.now(UTC).isoformat(timespec='seconds')} (commit {git_commit()}).",
+            f"Claims measured with `{method}`; {ran}. The configs run every "
+            f"method with explicit Euler at dt = {d1}; the claim method is rerun at dt/2 and "
+            "with rk4 at dt and dt/2.",
+            f"**Reproduced** = the claim holds in the converged simulation (rk4 at both {d1} and "
+            f"{d2}); Euler's verdict is in parentheses. Event times within "
+            f"±{EVENT_TOLERANCE_S:g} s of the paper's (see `torqueopt_cli/paper/claims.py`).",
+            "",
+        ]
+        if changed:
+            lines += [
+                f"**Not the paper's setup:** the configs of {', '.join(changed)} differ from "
+                "the shipped `configs/paper` ones; their verdicts compare those runs with the "
+                "paper's figures and do not reproduce the paper.",
+                "",
+            ]
+    lines += [
+        f"| experiment | claim | paper | Euler, {d1} | Euler, {d2} | rk4, {d1} | rk4, {d2} "
+        "| reproduced |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in claims.to_dict("records"):
+        verdict = r["reproduced"]
+        if r["note"]:
+            verdict = f"{verdict} ({r['note']})"
+        cells = [r["experiment"], r["claim"], r["paper"], r["measured_dt"], r["measured_dt2"],
+                 r["measured_rk4"], r["measured_rk4_dt2"], verdict]  # fmt: skip
+        lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
+    n_yes = int((claims["reproduced"] == "yes").sum())
+    lines += ["", f"{n_yes} of {len(claims)} claims reproduced.", ""]
+    if summaries:
+        lines += [
+            f"## Every method on the same tasks (dt = {d1})",
+            "",
+            "| experiment | method | status | max pos. err. [mm] | max acc. err. [mm/s²] "
+            "| limit viol. [rad] | ∫½τᵀH⁻¹τ dt [J·s] | peak τ [N·m] | solve median [µs] |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for exp, frame in summaries.items():
+            for r in frame.to_dict("records"):
+                status = r["status"]
+                if status != "ok":
+                    status = f"{status} at {float(r['failure_time_s']):.2f} s"
+                cells = [
+                    exp,
+                    r["method"],
+                    status,
+                    format_sig(r["max_position_error_m"], 1e3),
+                    format_sig(r["max_acceleration_error_m_s2"], 1e3),
+                    format_sig(r["limit_violation_rad"]),
+                    format_sig(r["torque_cost"]),
+                    format_sig(r["peak_torque_Nm"]),
+                    format_sig(r["solve_time_median_us"]),
+                ]
+                lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def claim_method() -> tuple[str, str]:
+    """The method to measure the claims with, and a note when it is the fallback."""
+    if CLAIM_METHOD in methods.METHODS:
+        return CLAIM_METHOD, ""
+    return FALLBACK_METHOD, f"{CLAIM_METHOD} not installed: measured with {FALLBACK_METHOD}"
+
+
+__all__ = [
+    "CLAIMS",
+    "CLAIM_COLUMNS",
+    "CLAIM_METHOD",
+    "EVENT_TOLERANCE_S",
+    "Claim",
+    "Measurement",
+    "Verdict",
+    "claims_frame",
+    "claims_markdown",
+]
