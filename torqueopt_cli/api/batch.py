@@ -17,16 +17,11 @@ import pandas as pd
 from torqueopt_cli.api import args
 from torqueopt_cli.core.config import load_config, parse_config, read_toml
 from torqueopt_cli.exceptions import ResultsError
-from torqueopt_cli.runner.plan import (
-    Plan,
-    auto_jobs,
-    check_memory,
-    check_plan_memory,
-    make_plan,
-    run_plan,
-)
+from torqueopt_cli.runner.execute import auto_jobs, run_plan
+from torqueopt_cli.runner.memory import check_memory, check_plan_memory
+from torqueopt_cli.runner.plan import Plan, make_plan
 from torqueopt_cli.store.outdir import check_target
-from torqueopt_cli.sweep.spec import plan_sweep
+from torqueopt_cli.sweep.plan import plan_sweep
 
 
 @dataclass(frozen=True)

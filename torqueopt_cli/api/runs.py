@@ -21,14 +21,10 @@ from torqueopt_cli.api import args
 from torqueopt_cli.api.config import Config, load_config
 from torqueopt_cli.api.results import Results, load_results, typed_events, typed_summary
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.runner.plan import (
-    auto_jobs,
-    case_timeseries,
-    check_kept_memory,
-    execute_plan,
-    resolved_config,
-    run_case,
-)
+from torqueopt_cli.runner.case import case_timeseries, run_case
+from torqueopt_cli.runner.execute import auto_jobs, execute_plan
+from torqueopt_cli.runner.memory import check_kept_memory
+from torqueopt_cli.runner.plan import resolved_config
 from torqueopt_cli.simulation import RunRecord
 from torqueopt_cli.store.outdir import check_target
 from torqueopt_cli.store.results import SUMMARY_COLUMNS

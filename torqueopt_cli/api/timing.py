@@ -15,7 +15,8 @@ from torqueopt_cli.core.config import load_config
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.paper.reproduce import CONFIG_DIR
 from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
-from torqueopt_cli.runner.plan import check_memory, make_plan, run_size
+from torqueopt_cli.runner.memory import check_memory, run_size
+from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.store.paths import check_output_file
 from torqueopt_cli.store.provenance import current
 from torqueopt_cli.store.results import atomic_write_text
