@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.robots import load_robot
-from torqueopt_cli.figures.plots import METHOD_COLOURS, method_colour
+from torqueopt_cli.figures.curves import METHOD_COLOURS, method_colour
 from torqueopt_cli.paper import reproduce as paper
 from torqueopt_cli.runner.plan import run_case
 

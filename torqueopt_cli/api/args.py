@@ -104,7 +104,7 @@ def pairs(value: object, arg: str, option: str) -> dict[str, str]:
 
 def formats(value: object) -> tuple[str, ...]:
     """Figure file formats: ``png`` and/or ``pdf`` (one alone may be a str)."""
-    from torqueopt_cli.figures.plots import FORMATS
+    from torqueopt_cli.figures.layout import FORMATS
 
     given = names(value, "formats", ResultsError)
     for fmt in given or []:

@@ -46,7 +46,9 @@ def plot(
         PaletteError: Colours or labels of methods not drawn, one label for two methods.
     """
     from torqueopt_cli.figures.options import figure_settings
-    from torqueopt_cli.figures.plots import draw_runs, figures_of, make_runs, plot_results
+    from torqueopt_cli.figures.plots import draw_runs, plot_results
+    from torqueopt_cli.figures.runs import make_runs
+    from torqueopt_cli.figures.scenario import figures_of
     from torqueopt_cli.report.method_looks import configured
 
     figure_settings(style, None, None)  # an unknown style: the CLI's message

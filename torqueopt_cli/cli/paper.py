@@ -172,7 +172,8 @@ def plot(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Draw the paper's kinds of figures (PNG and PDF) from a results directory."""
-    from torqueopt_cli.figures.plots import FORMATS, plot_tree
+    from torqueopt_cli.figures.layout import FORMATS
+    from torqueopt_cli.figures.plots import plot_tree
 
     formats = tuple(fmt) if fmt else FORMATS
     bad = [f for f in formats if f not in FORMATS]

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import typer
 
+from torqueopt_cli.figures.palette import PaletteError, parse_pairs
+
 #: Styles offered on the command line (`figstyle.STYLES`; kept here to import nothing heavy).
 STYLE_NAMES = ("default", "paper")
 #: File types of a ``--plot FILE`` (`compare`, `sweep-report`).
@@ -23,8 +25,6 @@ def figure_settings(
         PaletteError: An unknown style, or a malformed ``METHOD=VALUE`` (one line naming
             the option).
     """
-    from torqueopt_cli.figures.palette import PaletteError, parse_pairs
-
     if style not in STYLE_NAMES:
         choices = ", ".join(STYLE_NAMES)
         raise PaletteError(f"--style: unknown style '{style}'; choose from {choices}")

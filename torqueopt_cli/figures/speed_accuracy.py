@@ -11,6 +11,7 @@ import math
 
 import pandas as pd
 
+from torqueopt_cli.figures.style import look as make_look
 from torqueopt_cli.methods.accuracy import PROFILES
 
 #: The table's columns: summary column → header.
@@ -87,8 +88,6 @@ def figure(frame: pd.DataFrame, look=None):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
-
-    from torqueopt_cli.figures.style import look as make_look
 
     sub = rows(frame)
     methods = list(dict.fromkeys(sub["base"]))

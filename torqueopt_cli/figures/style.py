@@ -14,7 +14,7 @@ import contextlib
 from dataclasses import dataclass
 from importlib import resources
 
-from torqueopt_cli.figures.palette import Palette, palette
+from torqueopt_cli.figures.palette import Palette, PaletteError, palette
 
 #: Figure widths [in] of a one- and two-column journal layout.
 ONE_COLUMN_IN = 3.5
@@ -100,8 +100,6 @@ def look(
     Raises:
         PaletteError: A style that does not exist, or bad colours or labels.
     """
-    from torqueopt_cli.figures.palette import PaletteError
-
     if style not in STYLES:
         raise PaletteError(f"--style: unknown style '{style}'; choose from {', '.join(STYLES)}")
     return Look(STYLES[style], palette(methods, colours, labels))

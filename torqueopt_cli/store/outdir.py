@@ -90,7 +90,7 @@ def tree_files(directory: Path) -> list[str]:
 
 
 #: The stems' endings of the figures ``torqueopt plot`` writes (``<scenario>_<kind>``, and
-#: the joint-4 comparison), in PNG and PDF (`plots.FIGURES`, `plots.FORMATS`).
+#: the joint-4 comparison), in PNG and PDF (`scenario.FIGURES`, `layout.FORMATS`).
 _FIGURE = (
     r"(?:[^/]+_(?:path|errors|joints|joint_rates|torques|dual)|joint4_comparison)\.(?:png|pdf)"
 )
