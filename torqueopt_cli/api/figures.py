@@ -12,7 +12,8 @@ from torqueopt_cli.api.held import ResultsData
 from torqueopt_cli.api.inputs import gather, warn_mixed
 from torqueopt_cli.exceptions import CompareError, ResultsError
 from torqueopt_cli.figures.options import figure_settings
-from torqueopt_cli.figures.plots import draw_runs, figures_of, make_runs, plot_results
+from torqueopt_cli.figures.plots import draw_runs, figures_of, plot_results
+from torqueopt_cli.figures.runs import make_runs
 from torqueopt_cli.figures.style import look as make_look
 from torqueopt_cli.report.method_looks import configured, with_defaults
 from torqueopt_cli.report.reports import figure_bytes, scatter_figure, select_scenarios
