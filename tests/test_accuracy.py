@@ -209,7 +209,8 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert fig.read_bytes()[:4] == b"\x89PNG"
     # compare's aggregates (shown from two scenarios on; computed for any): inaccurate
     # runs counted apart, not as successes; shifted geometric means of the residuals.
-    from torqueopt_cli.report.reports import aggregate_table, aggregates
+    from torqueopt_cli.report.aggregates import aggregates
+    from torqueopt_cli.report.tables import aggregate_table
 
     agg = aggregates(summary.reset_index()).table.set_index("method")
     assert agg.loc["loose", "inaccurate"] == 1 and agg.loc["qp:daqp", "inaccurate"] == 0
@@ -313,7 +314,7 @@ def test_only_the_four_profiles_are_judged():
 def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
     (it ran the whole task; README: counted apart from failures)."""
-    from torqueopt_cli.report.reports import failure_note
+    from torqueopt_cli.report.status import failure_note
 
     frame = pd.DataFrame(
         [

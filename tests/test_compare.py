@@ -17,7 +17,13 @@ from conftest import one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.report import reports
+from torqueopt_cli.figures.scatter import scatter_figure
+from torqueopt_cli.report.aggregates import shifted_geometric_mean
+from torqueopt_cli.report.latex import latex_escape
+from torqueopt_cli.report.markdown import markdown_escape
+from torqueopt_cli.report.metrics import METRICS, display_unit
+from torqueopt_cli.report.numbers import format_number
+from torqueopt_cli.report.tidy import AGGREGATE_SCENARIO
 from torqueopt_cli.store.results import SUMMARY_COLUMNS, TEXT_COLUMNS
 
 # Three scenarios × four methods, 20 steps each (≈ 2 s). In `tight`, joint-limit bounds
@@ -117,7 +123,7 @@ def sgm(values, shift):
 
 
 def hand_aggregates(summary):
-    """Aggregates computed here from the summary, independently of `reports`."""
+    """Aggregates computed here from the summary, independently of `report`."""
     out = {}
     for method in METHODS:
         rows = summary[summary.method == method]
@@ -254,7 +260,7 @@ def test_csv_round_trips_full_precision(results, summary, tmp_path):
     assert [p.name for p in target.parent.iterdir()] == ["tidy.csv"]  # no temporary left
     tidy = pd.read_csv(target)
     assert list(tidy.columns) == ["scenario", "method", "metric", "value", "unit", "status"]
-    runs = tidy[tidy.scenario != reports.AGGREGATE_SCENARIO]
+    runs = tidy[tidy.scenario != AGGREGATE_SCENARIO]
     assert len(runs) == len(summary) * len(NUMERIC)
     for r in summary.itertuples():
         mine = runs[(runs.scenario == r.scenario) & (runs.method == r.method)]
@@ -428,7 +434,7 @@ def test_plot(results, tmp_path):
     assert res.exit_code == 0, res.output
     assert target.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "t.md").read_text(encoding="utf-8").startswith("*max pos. err.")
-    fig = reports.scatter_figure(pd.read_csv(results / "summary.csv"))
+    fig = scatter_figure(pd.read_csv(results / "summary.csv"))
     ax = fig.axes[0]
     assert ax.get_xscale() == ax.get_yscale() == "log"
     assert "[µs]" in ax.get_xlabel() and "[mm]" in ax.get_ylabel()
@@ -540,37 +546,35 @@ def test_mixed_versions_warn_once(results, tmp_path):
     ],
 )
 def test_format_number(value, markdown, latex):
-    assert reports.format_number(value, "markdown") == markdown
-    assert reports.format_number(value, "latex") == latex
+    assert format_number(value, "markdown") == markdown
+    assert format_number(value, "latex") == latex
 
 
 def test_units_scaled_once_from_summary_columns():
-    assert reports.display_unit("max_position_error_m") == ("mm", 1e3)
-    assert reports.display_unit("max_acceleration_error_m_s2") == ("mm/s²", 1e3)
-    assert reports.display_unit("solve_time_median_us") == ("µs", 1.0)
-    assert reports.display_unit("torque_cost") == ("J·s", 1.0)
-    assert {m for m, s in reports.METRICS.items() if s.better == "higher"} == {
-        "min_limit_margin_rad"
-    }
+    assert display_unit("max_position_error_m") == ("mm", 1e3)
+    assert display_unit("max_acceleration_error_m_s2") == ("mm/s²", 1e3)
+    assert display_unit("solve_time_median_us") == ("µs", 1.0)
+    assert display_unit("torque_cost") == ("J·s", 1.0)
+    assert {m for m, s in METRICS.items() if s.better == "higher"} == {"min_limit_margin_rad"}
     numeric = set(NUMERIC)
-    assert set(reports.METRICS) == numeric
+    assert set(METRICS) == numeric
 
 
 def test_latex_escape():
-    assert reports.latex_escape("a_b%c&d#e$f{g}h~i^j\\k") == (
+    assert latex_escape("a_b%c&d#e$f{g}h~i^j\\k") == (
         r"a\_b\%c\&d\#e\$f\{g\}h\textasciitilde{}i\textasciicircum{}j\textbackslash{}k"
     )
-    assert reports.latex_escape("µs mm/s²") == r"\textmu{}s mm/s\textsuperscript{2}"
+    assert latex_escape("µs mm/s²") == r"\textmu{}s mm/s\textsuperscript{2}"
     # OT1 prints | < > as — ¡ ¿; a newline would end a % comment, a blank line a paragraph.
-    assert reports.latex_escape("a|b<c>d") == r"a\textbar{}b\textless{}c\textgreater{}d"
-    assert reports.latex_escape("a\n\nb\tc\u2028d") == "a  b c d"
-    assert reports.markdown_escape("a\nb|c") == r"a b\|c"
+    assert latex_escape("a|b<c>d") == r"a\textbar{}b\textless{}c\textgreater{}d"
+    assert latex_escape("a\n\nb\tc\u2028d") == "a  b c d"
+    assert markdown_escape("a\nb|c") == r"a b\|c"
 
 
 def test_shifted_geometric_mean():
-    assert reports.shifted_geometric_mean(np.array([5.0, 5.0]), 10.0) == pytest.approx(5.0)
+    assert shifted_geometric_mean(np.array([5.0, 5.0]), 10.0) == pytest.approx(5.0)
     x = np.array([1.0, 100.0])
-    assert reports.shifted_geometric_mean(x, 10.0) == pytest.approx(math.sqrt(11 * 110) - 10)
+    assert shifted_geometric_mean(x, 10.0) == pytest.approx(math.sqrt(11 * 110) - 10)
 
 
 def test_a_tree_of_results_directories(results, tmp_path):

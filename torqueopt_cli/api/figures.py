@@ -105,9 +105,10 @@ def compare_figure(
         PaletteError: An unknown style, colours or labels of methods not in the results.
     """
     from torqueopt_cli.figures.options import PLOT_FORMATS, figure_settings
+    from torqueopt_cli.figures.scatter import figure_bytes, scatter_figure
     from torqueopt_cli.figures.style import look as make_look
     from torqueopt_cli.report.method_looks import with_defaults
-    from torqueopt_cli.report.reports import figure_bytes, scatter_figure, select_scenarios
+    from torqueopt_cli.report.selection import select_scenarios
     from torqueopt_cli.store.results import atomic_write_bytes
 
     figure_settings(style, None, None)

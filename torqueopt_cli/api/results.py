@@ -181,14 +181,14 @@ def _read_config(path: Path) -> dict[str, Any]:
 
 def gather(results: tuple[Results | str | Path, ...]):
     """(combined summary, metadata by source, configured colours and labels, summary by
-    source, setup by source: `reports.setup_of`) of inputs.
+    source, setup by source: `gather.setup_of`) of inputs.
 
     Raises:
         ResultsError: A malformed results folder, or a run present twice.
     """
+    from torqueopt_cli.report.gather import combine, read_config_toml, setup_of
     from torqueopt_cli.report.method_looks import configured as configured_looks
     from torqueopt_cli.report.method_looks import read_configured
-    from torqueopt_cli.report.reports import combine, read_config_toml, setup_of
     from torqueopt_cli.store.results import expand_results
 
     summaries, metas, setups = [], [], []
@@ -218,7 +218,7 @@ def warn_mixed(metas, summaries, setups, stacklevel: int = 3) -> list[tuple[str,
     integrators: the CLI's ``warning:`` lines); returns the machines by source."""
     import warnings
 
-    from torqueopt_cli.report.reports import setup_warning, version_warning
+    from torqueopt_cli.report.gather import setup_warning, version_warning
     from torqueopt_cli.store.provenance import machine_warning, of_metadata
 
     machines = [(src, of_metadata(meta, f)) for (src, meta), (_, f) in zip(metas, summaries,

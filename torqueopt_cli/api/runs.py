@@ -340,8 +340,8 @@ def compare(
             or baseline (messages name the CLI options: ``--metrics`` is `metrics` …).
         ResultsError: A malformed results folder, or a run present twice.
     """
+    from torqueopt_cli.report.compare import report
     from torqueopt_cli.report.method_looks import with_defaults
-    from torqueopt_cli.report.reports import report
     from torqueopt_cli.store.provenance import report_lines
 
     metrics, scenarios = args.names(metrics, "metrics"), args.names(scenarios, "scenarios")

@@ -40,8 +40,9 @@ def speed_accuracy(
     """Per method and accuracy profile: median solve time beside the max primal and dual
     residuals, duality gap and cost error (docs/accuracy.md); rows without a profile (the
     closed forms) are left out."""
+    from torqueopt_cli.figures.scatter import figure_bytes
     from torqueopt_cli.figures.speed_accuracy import figure, table
-    from torqueopt_cli.report.reports import combine, figure_bytes
+    from torqueopt_cli.report.gather import combine
     from torqueopt_cli.store.paths import check_output_file
     from torqueopt_cli.store.results import (
         atomic_write_bytes,

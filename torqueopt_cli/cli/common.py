@@ -25,7 +25,7 @@ from rich.table import Table
 
 from torqueopt_cli.cli.help import HelpCommand, HelpGroup
 from torqueopt_cli.exceptions import ConfigError, TorqueoptError
-from torqueopt_cli.report.reports import format_sig
+from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.runtime import interrupts
 
 app = typer.Typer(

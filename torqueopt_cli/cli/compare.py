@@ -45,10 +45,10 @@ def _read_files(results: Path) -> list[Path]:
 
 
 def _setup(results: Path, frame, meta: dict) -> dict[str, list[str]]:
-    """Robot, control periods and integrators of one input (`reports.setup_of`); a missing
+    """Robot, control periods and integrators of one input (`gather.setup_of`); a missing
     or unreadable config.toml only leaves the integrators out: it is not needed for the
     tables."""
-    from torqueopt_cli.report.reports import read_config_toml, setup_of
+    from torqueopt_cli.report.gather import read_config_toml, setup_of
 
     folder = results if results.is_dir() else results.parent
     return setup_of(frame, meta, read_config_toml(folder))
@@ -151,16 +151,11 @@ def compare(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
+    from torqueopt_cli.figures.scatter import figure_bytes, scatter_figure
+    from torqueopt_cli.report.compare import report
+    from torqueopt_cli.report.gather import combine, setup_warning, version_warning
     from torqueopt_cli.report.method_looks import read_configured, with_defaults
-    from torqueopt_cli.report.reports import (
-        combine,
-        figure_bytes,
-        report,
-        scatter_figure,
-        select_scenarios,
-        setup_warning,
-        version_warning,
-    )
+    from torqueopt_cli.report.selection import select_scenarios
     from torqueopt_cli.store.paths import check_output_file
     from torqueopt_cli.store.provenance import machine_warning, of_metadata, report_lines
     from torqueopt_cli.store.results import (

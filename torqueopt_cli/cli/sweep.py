@@ -32,7 +32,7 @@ from torqueopt_cli.figures.options import (
     method_label_option,
     style_option,
 )
-from torqueopt_cli.report.reports import format_sig
+from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.runtime import interrupts
 from torqueopt_cli.store.columns import REPORT
 from torqueopt_cli.store.results import atomic_write_bytes
@@ -356,9 +356,9 @@ def _plot_format(plot: Path | None) -> str | None:
 def _sweep_plot(results: Path, summary, keys: list[str], kind: str | None, style: str,
                 colours: dict[str, str], labels: dict[str, str]) -> bytes:  # fmt: skip
     """The sweep figure as bytes, in the configs' colours under the options' (`method_looks`)."""
+    from torqueopt_cli.figures.scatter import figure_bytes
     from torqueopt_cli.figures.style import look as make_look
     from torqueopt_cli.report.method_looks import read_configured, with_defaults
-    from torqueopt_cli.report.reports import figure_bytes
     from torqueopt_cli.sweep.figure import sweep_figure
 
     methods = list(dict.fromkeys(summary["method"]))

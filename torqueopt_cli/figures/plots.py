@@ -51,10 +51,10 @@ from torqueopt_cli.core.config import JointLimitsConfig  # noqa: E402
 from torqueopt_cli.core.limits import critical_boundaries  # noqa: E402
 from torqueopt_cli.exceptions import ResultsError, TorqueoptError  # noqa: E402
 from torqueopt_cli.figures.palette import BUILTIN_COLOURS, palette  # noqa: E402
+from torqueopt_cli.figures.scatter import plain_text  # noqa: E402
 from torqueopt_cli.figures.style import Look  # noqa: E402
 from torqueopt_cli.figures.style import look as make_look  # noqa: E402
 from torqueopt_cli.report.method_looks import read_configured, with_defaults  # noqa: E402
-from torqueopt_cli.report.reports import plain_text  # noqa: E402
 from torqueopt_cli.store.paths import inside, make_dir, reading, safe_component  # noqa: E402
 from torqueopt_cli.store.results import (  # noqa: E402
     atomic_write_bytes,

@@ -58,7 +58,7 @@ import pandas as pd
 
 from torqueopt_cli.core.config import LoadedConfig, load_config, parse_config
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.report.reports import format_sig
+from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.runner.plan import CaseResult, Plan, make_plan, run_plan
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
 from torqueopt_cli.store.outdir import MARKER, staging_dir, tree_files, write_marker

@@ -14,6 +14,9 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from torqueopt_cli.core.config import colour_ok
+from torqueopt_cli.core.oneline import control_character
+
 
 def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
     """(colours, display labels) by row label of a resolved config's ``[[methods]]``.
@@ -27,9 +30,6 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
         cannot draw (a hand-edited ``config.toml``: `config.check_colour` checked it when
         the config was loaded) is skipped.
     """
-    from torqueopt_cli.core.config import colour_ok
-    from torqueopt_cli.core.oneline import control_character
-
     colours: dict[str, str] = {}
     labels: dict[str, str] = {}
     methods = config.get("methods", [])

@@ -5,7 +5,7 @@ scale it is shown in, which way is better, how `--baseline` compares it, its
 kind, whether it may be negative or absent — and everything else derives from
 these declarations: the CSV schemas and their checks on reading (`results`), the
 README's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
-tables (`reports`) and the sweep report (`cli_sweep`, `sweep_store`).
+tables (`report.tables`) and the sweep report (`cli_sweep`, `sweep_store`).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from torqueopt_cli.report.reports import log_ticks, plain_text
+from torqueopt_cli.figures.scatter import log_ticks, plain_text
 from torqueopt_cli.sweep.store import report_frame
 
 #: Screen size [in] of the figure (the print style sets its own width).
