@@ -179,7 +179,6 @@ def test_only_the_face_and_the_exceptions_at_the_top():
     assert top | {PACKAGE} == TOP_LEVEL
 
 
-@_PENDING
 def test_imports_run_down_the_layers():
     wrong = []
     for imp in IMPORTS:

@@ -102,6 +102,10 @@ class CompareError(TorqueoptError):
     """A comparison request does not fit the results (unknown metric, method, scenario…)."""
 
 
+class PaletteError(TorqueoptError):
+    """A malformed ``--color`` or ``--method-label`` value (the message names the option)."""
+
+
 class SweepError(TorqueoptError):
     """A sweep could not be carried out (lost workers, unreachable scheduler, …)."""
 

@@ -88,7 +88,8 @@ def text(value: object, arg: str, error: type[Exception] = CompareError) -> str 
 
 def pairs(value: object, arg: str, option: str) -> dict[str, str]:
     """Colours or labels by method, checked as the CLI's ``--color``/``--method-label``."""
-    from torqueopt_cli.figures.palette import PaletteError, parse_pairs
+    from torqueopt_cli.exceptions import PaletteError
+    from torqueopt_cli.figures.palette import parse_pairs
 
     if value is None:
         return {}

@@ -23,7 +23,8 @@ def figure_settings(
         PaletteError: An unknown style, or a malformed ``METHOD=VALUE`` (one line naming
             the option).
     """
-    from torqueopt_cli.figures.palette import PaletteError, parse_pairs
+    from torqueopt_cli.exceptions import PaletteError
+    from torqueopt_cli.figures.palette import parse_pairs
 
     if style not in STYLE_NAMES:
         choices = ", ".join(STYLE_NAMES)

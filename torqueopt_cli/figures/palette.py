@@ -13,7 +13,6 @@ any method's colour and label (`--color METHOD=COLOUR`, `--method-label METHOD=T
 from __future__ import annotations
 
 import colorsys
-import difflib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -21,7 +20,8 @@ import numpy as np
 from matplotlib.colors import is_color_like, to_hex, to_rgb
 
 from torqueopt_cli.core.oneline import control_character
-from torqueopt_cli.exceptions import TorqueoptError
+from torqueopt_cli.exceptions import PaletteError
+from torqueopt_cli.report.method_looks import check_looks
 
 #: Fixed colour of each built-in method (every figure, every command).
 BUILTIN_COLOURS: dict[str, str] = {
@@ -46,10 +46,6 @@ EXTRA = (
 )  # fmt: skip
 #: Smallest CIELAB distance (CIE76 ΔE) between a method's colour and any other in use.
 MIN_DELTA_E = 20.0
-
-
-class PaletteError(TorqueoptError):
-    """A malformed ``--color`` or ``--method-label`` value (the message names the option)."""
 
 
 def _lab(colour: str) -> np.ndarray:
@@ -128,23 +124,7 @@ def palette(
     """
     methods = list(dict.fromkeys(methods))
     colours, labels = dict(colours or {}), dict(labels or {})
-    for option, given in (("--color", colours), ("--method-label", labels)):
-        for name in given:
-            if name not in methods:
-                close = difflib.get_close_matches(name, methods, n=1)
-                hint = f"did you mean '{close[0]}'? " if close else ""
-                raise PaletteError(
-                    f"{option}: no method '{name}' in the results; {hint}"
-                    f"choose from: {', '.join(methods)}"
-                )
-    shown: dict[str, str] = {}
-    for m in methods:
-        text = labels.get(m, m)
-        if text in shown:
-            raise PaletteError(
-                f"--method-label: '{text}' would label both '{shown[text]}' and '{m}'"
-            )
-        shown[text] = m
+    check_looks(methods, colours, labels)
     assigned = {m: to_hex(c) for m, c in colours.items()}
     for m in methods:
         if m not in assigned and m in BUILTIN_COLOURS:
@@ -188,7 +168,6 @@ __all__ = [
     "EXTRA",
     "MIN_DELTA_E",
     "Palette",
-    "PaletteError",
     "delta_e",
     "palette",
     "parse_pairs",

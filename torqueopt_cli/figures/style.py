@@ -100,7 +100,7 @@ def look(
     Raises:
         PaletteError: A style that does not exist, or bad colours or labels.
     """
-    from torqueopt_cli.figures.palette import PaletteError
+    from torqueopt_cli.exceptions import PaletteError
 
     if style not in STYLES:
         raise PaletteError(f"--style: unknown style '{style}'; choose from {', '.join(STYLES)}")

@@ -14,6 +14,7 @@ from torqueopt_cli.exceptions import CompareError
 from torqueopt_cli.report.aggregates import aggregates
 from torqueopt_cli.report.latex import latex_escape, render_latex
 from torqueopt_cli.report.markdown import markdown_escape, render_markdown
+from torqueopt_cli.report.method_looks import check_looks
 from torqueopt_cli.report.metrics import (
     DEFAULT_METHOD_METRICS,
     DEFAULT_SCENARIO_METRIC,
@@ -90,9 +91,7 @@ def report(
             "(it is in summary.csv, and in the Markdown and LaTeX tables)"
         )
     if labels and fmt != "csv":
-        from torqueopt_cli.figures.palette import palette
-
-        palette(frame["method"], labels=labels)  # checks: known methods, distinct labels
+        check_looks(frame["method"], labels=labels)  # checks: known methods, distinct labels
         frame = frame.assign(method=frame["method"].map(lambda m: labels.get(m, m)))
         baseline = labels.get(baseline, baseline) if baseline else baseline
     selected = list(dict.fromkeys(frame["scenario"]))

@@ -9,6 +9,7 @@ draw is left out (a config may colour more methods than one figure shows).
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 from torqueopt_cli.core.config import colour_ok
 from torqueopt_cli.core.oneline import control_character
+from torqueopt_cli.exceptions import PaletteError
 
 
 def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
@@ -45,6 +47,43 @@ def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str
         if isinstance(label, str) and label and not control_character(label):  # as validated
             labels.setdefault(row, label)
     return colours, labels
+
+
+def check_looks(
+    methods: Iterable[str],
+    colours: Mapping[str, str] | None = None,
+    labels: Mapping[str, str] | None = None,
+) -> None:
+    """Check the colours and labels given for `methods` (`palette.palette`, `compare`'s tables).
+
+    Args:
+        methods: Method row labels shown together.
+        colours: User colours by method (``--color``).
+        labels: User labels by method (``--method-label``).
+
+    Raises:
+        PaletteError: A colour or label names a method not in `methods`, or two
+            methods would get the same label.
+    """
+    methods = list(dict.fromkeys(methods))
+    colours, labels = dict(colours or {}), dict(labels or {})
+    for option, given in (("--color", colours), ("--method-label", labels)):
+        for name in given:
+            if name not in methods:
+                close = difflib.get_close_matches(name, methods, n=1)
+                hint = f"did you mean '{close[0]}'? " if close else ""
+                raise PaletteError(
+                    f"{option}: no method '{name}' in the results; {hint}"
+                    f"choose from: {', '.join(methods)}"
+                )
+    shown: dict[str, str] = {}
+    for m in methods:
+        text = labels.get(m, m)
+        if text in shown:
+            raise PaletteError(
+                f"--method-label: '{text}' would label both '{shown[text]}' and '{m}'"
+            )
+        shown[text] = m
 
 
 def read_configured(folders: Iterable[Path]) -> tuple[dict[str, str], dict[str, str]]:
@@ -89,4 +128,4 @@ def with_defaults(
     return colours_out, labels_out
 
 
-__all__ = ["configured", "read_configured", "with_defaults"]
+__all__ = ["check_looks", "configured", "read_configured", "with_defaults"]
