@@ -10,7 +10,7 @@ import tomli_w
 from conftest import QP_METHODS, one_error_line, step_problems, tiny
 from typer.testing import CliRunner
 
-from torqueopt_cli.cli import app
+from torqueopt_cli.cli.common import app
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import PROFILES, TOLERANCES, eps_options
 from torqueopt_cli.methods.qp import DEFAULT_OPTIONS, ROW_OPTIONS, QPSettings
@@ -209,7 +209,8 @@ def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
     assert fig.read_bytes()[:4] == b"\x89PNG"
     # compare's aggregates (shown from two scenarios on; computed for any): inaccurate
     # runs counted apart, not as successes; shifted geometric means of the residuals.
-    from torqueopt_cli.report.reports import aggregate_table, aggregates
+    from torqueopt_cli.report.aggregates import aggregates
+    from torqueopt_cli.report.tables import aggregate_table
 
     agg = aggregates(summary.reset_index()).table.set_index("method")
     assert agg.loc["loose", "inaccurate"] == 1 and agg.loc["qp:daqp", "inaccurate"] == 0
@@ -239,7 +240,7 @@ def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
     # The metadata and the API's results object count them apart too.
     import json
 
-    from torqueopt_cli.api import load_results
+    from torqueopt_cli.api.results import load_results
 
     meta = json.loads((tmp_path / "out" / "metadata.json").read_text())
     assert (meta["cases"], meta["failed"], meta["inaccurate"]) == (2, 0, 1)
@@ -313,7 +314,7 @@ def test_only_the_four_profiles_are_judged():
 def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
     (it ran the whole task; docs/statuses.md: counted apart from failures)."""
-    from torqueopt_cli.report.reports import failure_note
+    from torqueopt_cli.report.status import failure_note
 
     frame = pd.DataFrame(
         [

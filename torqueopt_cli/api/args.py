@@ -15,10 +15,10 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from torqueopt_cli.exceptions import CompareError, ConfigError, ResultsError
+from torqueopt_cli.exceptions import CompareError, ConfigError, PaletteError, ResultsError
+from torqueopt_cli.figures.layout import FORMATS
 from torqueopt_cli.figures.options import PLOT_FORMATS
-from torqueopt_cli.figures.palette import PaletteError, parse_pairs
-from torqueopt_cli.figures.plots import FORMATS
+from torqueopt_cli.figures.palette import parse_pairs
 from torqueopt_cli.store.results import check_timeseries_format
 
 

@@ -15,15 +15,15 @@ from typing import Any
 
 from torqueopt_cli.api import args
 from torqueopt_cli.api.held import ResultsData
-from torqueopt_cli.report.method_looks import configured as configured_looks
-from torqueopt_cli.report.method_looks import read_configured
-from torqueopt_cli.report.reports import (
+from torqueopt_cli.report.gather import (
     combine,
     read_config_toml,
     setup_of,
     setup_warning,
     version_warning,
 )
+from torqueopt_cli.report.method_looks import configured as configured_looks
+from torqueopt_cli.report.method_looks import read_configured
 from torqueopt_cli.store.paths import check_output_file
 from torqueopt_cli.store.provenance import machine_warning, of_metadata
 from torqueopt_cli.store.results import expand_results, read_summary

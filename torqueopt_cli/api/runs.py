@@ -25,7 +25,7 @@ from torqueopt_cli.runner.case import case_timeseries, run_case
 from torqueopt_cli.runner.execute import auto_jobs, execute_plan
 from torqueopt_cli.runner.memory import check_kept_memory
 from torqueopt_cli.runner.plan import resolved_config
-from torqueopt_cli.simulation import RunRecord
+from torqueopt_cli.simulation.records import RunRecord
 from torqueopt_cli.store.outdir import check_target
 from torqueopt_cli.store.results import SUMMARY_COLUMNS
 

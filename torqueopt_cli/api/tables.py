@@ -11,9 +11,11 @@ from torqueopt_cli.api import args
 from torqueopt_cli.api.held import ResultsData
 from torqueopt_cli.api.inputs import check_outputs, gather, mixed_warnings, warn_mixed
 from torqueopt_cli.exceptions import CompareError
+from torqueopt_cli.figures.scatter import figure_bytes, scatter_figure
 from torqueopt_cli.figures.style import look as make_look
+from torqueopt_cli.report.compare import report
 from torqueopt_cli.report.method_looks import with_defaults
-from torqueopt_cli.report.reports import figure_bytes, report, scatter_figure, select_scenarios
+from torqueopt_cli.report.selection import select_scenarios
 from torqueopt_cli.store.provenance import report_lines
 from torqueopt_cli.store.results import atomic_write_bytes, atomic_write_text, expand_results
 

@@ -13,7 +13,7 @@ import pandas as pd
 
 from torqueopt_cli.core.config import load_config
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.paper.reproduce import CONFIG_DIR
+from torqueopt_cli.paper.experiments import CONFIG_DIR
 from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
 from torqueopt_cli.runner.memory import check_memory, run_size
 from torqueopt_cli.runner.plan import make_plan

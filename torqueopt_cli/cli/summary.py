@@ -14,7 +14,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from torqueopt_cli.cli.streams import out
-from torqueopt_cli.report.reports import format_sig
+from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.store.columns import RUN_TABLE, SUMMARY
 
 

@@ -26,8 +26,8 @@ from torqueopt_cli.figures.layout import (
     _save,
 )
 from torqueopt_cli.figures.runs import Run
+from torqueopt_cli.figures.scatter import plain_text
 from torqueopt_cli.figures.style import Look
-from torqueopt_cli.report.reports import plain_text
 
 
 def plot_joint_comparison(

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import typer
 
-from torqueopt_cli.figures.palette import PaletteError, parse_pairs
+from torqueopt_cli.exceptions import PaletteError
+from torqueopt_cli.figures.palette import parse_pairs
 
 #: Styles offered on the command line (`figstyle.STYLES`; kept here to import nothing heavy).
 STYLE_NAMES = ("default", "paper")

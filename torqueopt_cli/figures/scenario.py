@@ -46,8 +46,8 @@ from torqueopt_cli.figures.layout import (
     _title,
 )
 from torqueopt_cli.figures.runs import Run
+from torqueopt_cli.figures.scatter import plain_text
 from torqueopt_cli.figures.style import Look
-from torqueopt_cli.report.reports import plain_text
 
 AXES = ("x", "y", "z")
 

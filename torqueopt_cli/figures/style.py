@@ -14,7 +14,8 @@ import contextlib
 from dataclasses import dataclass
 from importlib import resources
 
-from torqueopt_cli.figures.palette import Palette, PaletteError, palette
+from torqueopt_cli.exceptions import PaletteError
+from torqueopt_cli.figures.palette import Palette, palette
 
 #: Figure widths [in] of a one- and two-column journal layout.
 ONE_COLUMN_IN = 3.5
