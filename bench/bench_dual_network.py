@@ -20,11 +20,10 @@ import numpy as np
 
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.methods.base import StepProblem
-from torqueopt_cli.methods.dual_network import (
+from torqueopt_cli.methods.dual_network import DualNetworkSettings, DualNeuralNetwork
+from torqueopt_cli.methods.dual_network_discrete import (
     DiscreteDualNetwork,
     DiscreteDualNetworkSettings,
-    DualNetworkSettings,
-    DualNeuralNetwork,
 )
 
 

@@ -30,7 +30,8 @@ METHODS[InertiaWeightedPseudoinverse.name] = InertiaWeightedPseudoinverse
 METHODS[NullSpace.name] = NullSpace
 
 try:
-    from torqueopt_cli.methods.dual_network import DISCRETE_METHODS, DualNeuralNetwork  # noqa: E402
+    from torqueopt_cli.methods.dual_network import DualNeuralNetwork  # noqa: E402
+    from torqueopt_cli.methods.dual_network_discrete import DISCRETE_METHODS  # noqa: E402
 
     METHODS[DualNeuralNetwork.name] = DualNeuralNetwork
     for _cls in DISCRETE_METHODS:

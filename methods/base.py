@@ -131,6 +131,11 @@ def _no_sync(*_args) -> None:
     """A stateless method has nothing to move between itself and its kernel's arrays."""
 
 
+#: Ids of the built-in kernels of `torqueopt_cli.methods.compiled.method_step`
+#: (`CompiledStep.kernel`): here, without numba, for the methods to name their kernel.
+PSEUDOINVERSE, NULL_SPACE, DUAL_NETWORK, LVI_PDNN, SIMPLIFIED_DUAL_NETWORK = 0, 1, 2, 3, 4
+
+
 @dataclass
 class CompiledStep:
     """A method's step as a numba-compiled kernel, for the simulation's compiled loop.

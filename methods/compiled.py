@@ -38,14 +38,19 @@ from torqueopt_cli.methods import (
     lvi_pdnn_kernel,
     simplified_dual_network_kernel,
 )
+from torqueopt_cli.methods.base import (  # the kernel ids of `method_step`
+    DUAL_NETWORK,
+    LVI_PDNN,
+    NULL_SPACE,
+    PSEUDOINVERSE,
+    SIMPLIFIED_DUAL_NETWORK,
+)
 from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
 from torqueopt_cli.runtime import kernel_cache
 
 kernel_cache.prepare()  # before the first kernel: its cache folder, found by its sources
 
 OK, FALLBACK = 0, 1
-#: Kernel ids of `method_step` (`CompiledStep.kernel`).
-PSEUDOINVERSE, NULL_SPACE, DUAL_NETWORK, LVI_PDNN, SIMPLIFIED_DUAL_NETWORK = 0, 1, 2, 3, 4
 
 _jit = numba.njit(cache=True, nogil=True)
 

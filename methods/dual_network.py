@@ -10,8 +10,9 @@ whose equilibria are the KKT points of the step's QP (9). `DualNeuralNetwork` si
 continuous-time system exactly, piece by piece (the right-hand side is piecewise linear:
 each piece in closed form through an eigendecomposition, switching times located with a
 rigorous enclosure, a backward error of relative ``tol`` on P and no time-discretisation
-error); `DiscreteDualNetwork` is the explicit Euler iteration of the same flow run to
-convergence at each step (a different, discrete-time method).
+error); `dual_network_discrete.DiscreteDualNetwork` is the explicit Euler iteration of the
+same flow run to convergence at each step (a different, discrete-time method). What the
+networks share is in `network_common`.
 
 The model, the units of u and y, the state and time conventions, the integration scheme
 with its error statement, and the failures (``no_equilibrium`` of the flow; ``error`` or
@@ -22,54 +23,33 @@ from __future__ import annotations
 
 import math
 import time
-from typing import ClassVar
 
 import numpy as np
 from pydantic import Field
 from scipy.linalg import lapack
 
-from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
+from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import dual_network_kernel as formulas
 from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
-from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.base import DUAL_NETWORK, CompiledStep, Method, StepProblem, StepSolution
 from torqueopt_cli.methods.dual_network_kernel import FREE as _FREE
 from torqueopt_cli.methods.dual_network_kernel import HIGH as _HIGH
 from torqueopt_cli.methods.dual_network_kernel import LOW as _LOW
+from torqueopt_cli.methods.network_common import (
+    _compiled_kernels,
+    _prepare,
+    _quad_root,
+    _rows,
+    _StepData,
+    initial_state,
+    row_count,
+    sized_state,
+)
 
 _INF = math.inf
 
 
 # --------------------------------------------------------------------------- settings
-
-
-def sized_state(u: np.ndarray, size: int) -> np.ndarray:
-    """u with `size` entries: itself, or its first entries followed by zeros.
-
-    The state is m + n + p long for a problem with p general rows: the neurons of rows
-    that appear start at 0 (as u0's do), those of rows that disappear are dropped.
-    """
-    if u.size == size:
-        return u
-    out = np.zeros(size)
-    keep = min(size, u.size)
-    out[:keep] = u[:keep]
-    return out
-
-
-def initial_state(u0: list[float] | None, size: int, where: str, what: str = "m+n") -> np.ndarray:
-    """The network's initial state u(0): the configured `u0`, or zeros.
-
-    Args:
-        what: How `size` is named in the error (e.g. "m+n").
-
-    Raises:
-        ConfigError: `u0` is not `size` = m + n finite values.
-    """
-    if u0 is None:
-        return np.zeros(size)
-    if len(u0) != size or not all(math.isfinite(x) for x in u0):
-        raise ConfigError(where, f"needs {what} = {size} finite values", list(u0))
-    return np.array(u0, dtype=float)
 
 
 class DualNetworkSettings(NetworkAccuracySettings):
@@ -111,141 +91,10 @@ class DualNetworkSettings(NetworkAccuracySettings):
     )
 
 
-class DiscreteDualNetworkSettings(NetworkAccuracySettings):
-    tol_kind: ClassVar[str] = "discrete"
-    step_factor: float = Field(
-        1.8, gt=0, lt=2, description="Euler step h = step_factor / max(1, λ_max(A)), in τ units."
-    )
-    tol: float = Field(
-        1e-12,
-        gt=0,
-        lt=1e-2,
-        allow_inf_nan=False,
-        description="Stop when ‖P(y − u) − y‖∞ ≤ tol·step scale (dimensionless).",
-    )
-    max_iter: int = Field(500000, ge=1, description="Iterations per step before failing.")
-    warm_start: bool = Field(
-        True, description="Start each step from the previous step's converged u (else from u0)."
-    )
-    u0: list[float] | None = Field(
-        None, description="Initial state, m+n values (general rows' neurons: 0); default zeros."
-    )
-
-
 # --------------------------------------------------------------------------- step data
 
 
-def _formulas(compiled: bool):
-    """The dual network's formulas: compiled (`compiled.network`) or as Python."""
-    if compiled:
-        try:
-            from torqueopt_cli.methods.compiled import network
-        except ImportError:  # pragma: no cover - numba is a dependency
-            return formulas
-        return network
-    return formulas
-
-
-class _StepData:
-    """Everything about one problem that the flow needs (computed once per call).
-
-    X = H⁻¹[J_Eᵀ | b], A, q, the box lo/hi with the kind of each component (arrays, for
-    the formulas), and list copies and the switching rows of A − I for `_Piece`.
-    """
-
-    __slots__ = (
-        "A", "AmI_sw", "N", "X", "hi", "hi_l", "kind", "lo", "lo_l", "q", "q_l", "rfin", "sw",
-        "trA",
-    )  # fmt: skip
-
-
-def _rows(problem: StepProblem, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The general rows R (p, n) and their bounds (p,) as the formulas take them.
-
-    None (no rows): empty (0, n) and (0,) arrays; a missing side of the bounds is ±∞.
-
-    Raises:
-        StepFailure: ``error`` when the rows or their bounds have the wrong shape.
-    """
-    if not problem.has_rows:
-        return np.empty((0, n)), np.empty(0), np.empty(0)
-    R = np.ascontiguousarray(problem.rows, dtype=float)
-    p = R.shape[0]
-    lo, hi = problem.rows_lower, problem.rows_upper
-    rlo = np.full(p, -_INF) if lo is None else np.ascontiguousarray(lo, dtype=float)
-    rhi = np.full(p, _INF) if hi is None else np.ascontiguousarray(hi, dtype=float)
-    if R.shape != (p, n) or rlo.shape != (p,) or rhi.shape != (p,):
-        raise StepFailure(
-            Status.ERROR,
-            f"general rows of shape {R.shape} with bounds {rlo.shape}, {rhi.shape}: need "
-            f"({p}, {n}), ({p},), ({p},)",
-        )
-    return R, rlo, rhi
-
-
-def row_count(problem: StepProblem) -> int:
-    """p, the number of general rows of the problem (0: none)."""
-    return problem.rows.shape[0] if problem.has_rows else 0
-
-
-def _prepare(problem: StepProblem, f=formulas) -> _StepData:
-    """The problem's data (`network_matrices`, `box`), its failures as `StepFailure`.
-
-    Args:
-        problem: The step's problem.
-        f: Where the formulas come from (`_formulas`).
-    """
-    J = np.ascontiguousarray(problem.jacobian, dtype=float)
-    m, n = J.shape
-    R, rlo, rhi = _rows(problem, n)
-    N = m + n + R.shape[0]
-    d = _StepData()
-    d.N = N
-    rhs = np.empty((n, N + 1))
-    # The criterion's cost ½θ̈ᵀWθ̈ + cᵀθ̈ (W = H, c = b: the paper's): the formulas of
-    # `dual_network_kernel` hold with W in place of H and c in place of b.
-    f.stacked_rhs(J, R, np.ascontiguousarray(problem.c, dtype=float), rhs)
-    _, X, info = lapack.dposv(problem.W, rhs)  # `cholesky_solve`'s factorisation
-    if info != 0:
-        raise StepFailure(Status.SINGULAR, "the cost matrix W is not positive definite")
-    d.X, d.A, d.q = np.ascontiguousarray(X), np.empty((N, N)), np.empty(N)
-    code, d.trA = f.network_matrices(J, R, d.X, d.A, d.q)
-    if code != formulas.OK:
-        raise StepFailure(Status.ERROR, "problem data are not finite")
-    rdd = np.ascontiguousarray(problem.rdd, dtype=float)
-    if not math.isfinite(sum(rdd.tolist())):
-        raise StepFailure(Status.ERROR, "required task acceleration is not finite")
-    lower = np.full(n, -_INF) if problem.lower is None else problem.lower
-    upper = np.full(n, _INF) if problem.upper is None else problem.upper
-    d.lo, d.hi, d.kind = np.empty(N), np.empty(N), np.empty(N, dtype=np.int64)
-    bad, d.rfin = f.box(
-        rdd, np.ascontiguousarray(lower, dtype=float), np.ascontiguousarray(upper, dtype=float),
-        True, rlo, rhi, d.lo, d.hi, d.kind,
-    )  # fmt: skip
-    if bad >= 0:
-        if math.isnan(d.lo[bad]) or math.isnan(d.hi[bad]):
-            raise StepFailure(Status.ERROR, f"bounds of component {bad} are NaN")
-        raise StepFailure(Status.NO_EQUILIBRIUM, f"empty box: r⁻ > r⁺ in component {bad}")
-    sw = np.flatnonzero(d.kind == formulas.KIND_SWITCH)
-    d.sw = sw.tolist()
-    d.AmI_sw = d.A[sw] - np.eye(N)[sw] if d.sw else None
-    d.lo_l, d.hi_l, d.q_l = d.lo.tolist(), d.hi.tolist(), d.q.tolist()
-    return d
-
-
 _phi, _psi = formulas.phi, formulas.psi
-
-
-def _quad_root(m: float, r: float, Z: float) -> float:
-    """Largest L with max(0, r·L + Z·L²/2) ≤ m (m ≥ 0): the positive root of Z/2·L² + rL = m."""
-    if m == _INF:
-        return _INF
-    if m <= 0.0:
-        return 0.0
-    if Z <= 0.0:
-        return m / r if r > 0.0 else _INF
-    disc = math.sqrt(r * r + 2.0 * Z * m)
-    return 2.0 * m / (r + disc) if r > 0.0 else (disc - r) / Z
 
 
 # --------------------------------------------------------------------------- one linear piece
@@ -774,7 +623,7 @@ class DualNeuralNetwork(Method):
             istate[1:] = mode
 
     #: The network's kernel id in `compiled` (`CompiledStep.kernel`).
-    _kernel_id = "DUAL_NETWORK"
+    _kernel_id = DUAL_NETWORK
 
     def compiled_step(self) -> CompiledStep | None:
         """The settled step for the simulation's compiled loop (state = u, istate = [has, mode])."""
@@ -808,8 +657,7 @@ class DualNeuralNetwork(Method):
             self.compiled_steps += steps
             self.path_counts["settled"] += steps  # a compiled step is one settled piece
 
-        kernel = getattr(self._kernels, self._kernel_id)
-        return CompiledStep(kernel, self._params, state, istate, load, store, rows=p > 0)
+        return CompiledStep(self._kernel_id, self._params, state, istate, load, store, rows=p > 0)
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
         """`solve` on the compiled kernel of the loop, or None when it needs the Python path."""
@@ -840,114 +688,7 @@ class DualNeuralNetwork(Method):
         return self._finish(u, pattern[1:], qdd, residual, pieces, commit, start)
 
 
-def _compiled_kernels():
-    """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
-    try:
-        from torqueopt_cli.methods import compiled
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return compiled
-
-
-# --------------------------------------------------------------------------- discrete variant
-
-
-class DiscreteDualNetwork(Method):
-    """Euler iteration of (12), run to convergence at every control step."""
-
-    name = "dual_network_discrete"
-    Settings = DiscreteDualNetworkSettings
-    stateful = True
-    constraints = frozenset({"bounds", "rows"})
-    follows_criterion = True
-    description = "discrete-time dual network: Euler iteration of (12) to convergence"
-
-    def __init__(self, settings: DiscreteDualNetworkSettings | None = None):
-        super().__init__(settings if settings is not None else DiscreteDualNetworkSettings())
-        self._u: np.ndarray | None = None
-        self._u0: np.ndarray | None = None
-
-    def state_size(self, n: int, m: int) -> int:
-        return n + m
-
-    @classmethod
-    def state_multipliers(cls, state: np.ndarray, n: int, m: int):
-        """y = −u_task, z_box = −u_joint: the network's equilibrium has Wθ̈ + c = Jᵀu_task +
-        u_joint, u_joint ≥ 0 at a lower bound and ≤ 0 at an upper (docs/dual_network.md)."""
-        if state is None or state.shape[1] != m + n:
-            return None
-        return -state[:, :m], -state[:, m : m + n]
-
-    def reset(self, n: int, m: int) -> None:
-        self._u0 = initial_state(self.settings.u0, n + m, f"methods.{self.name}.u0")
-        self._u = self._u0.copy()
-
-    def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
-        start = time.perf_counter_ns()
-        st = self.settings
-        k = problem.n + problem.m
-        if self._u is None or self._u0.size != k:
-            self.reset(problem.n, problem.m)
-        d = _prepare(problem, _formulas(True))
-        A, q, lo, hi = d.A, d.q, d.lo, d.hi
-        lam_max = float(lapack.dsyevd(A, compute_v=0)[0][-1])
-        h = st.step_factor / max(1.0, lam_max)
-        # one neuron per component (m + n + p): new row neurons start at 0 (`sized_state`)
-        u = sized_state(self._u if st.warm_start else self._u0, d.N).copy()
-        scale = 1.0 + max(float(np.abs(q).max()), d.rfin, float(np.abs(u).max()))
-        tol = st.tol * scale
-        blow = 1e12 * scale
-        y = np.empty_like(u)
-        w = np.empty_like(u)
-        it = 0
-        res = _INF
-        check = 8
-        while True:
-            np.dot(A, u, out=y)
-            y -= q
-            np.subtract(y, u, out=w)
-            np.maximum(w, lo, out=w)
-            np.minimum(w, hi, out=w)
-            w -= y  # w = P(y − u) − y
-            if it % check == 0:
-                res = float(np.abs(w).max())
-                if res <= tol:
-                    break
-                if not res < _INF or not float(np.abs(u).max()) < blow:
-                    raise StepFailure(
-                        Status.DIVERGED, f"discrete dual network diverged after {it} iterations"
-                    )
-            if it >= st.max_iter:
-                # Not settling is no proof of inconsistent constraints (it converges
-                # linearly): an LP tells, as for a QP backend stopped at its limit.
-                from torqueopt_cli.methods.qp import lp_failure
-
-                raise lp_failure(
-                    f"discrete dual network not converged after {it} iterations "
-                    f"(residual {res:.3e} > {tol:.3e})",
-                    problem,
-                )
-            w *= h
-            u += w
-            it += 1
-        if commit:
-            self._u = u
-        qdd = d.X[:, : d.N] @ u - d.X[:, d.N]
-        return StepSolution(
-            qdd=qdd,
-            solve_time_ns=time.perf_counter_ns() - start,
-            iterations=it,
-            residual=res,
-            state=u[:k].copy(),
-        )
-
-
-DISCRETE_METHODS: list[type[Method]] = [DiscreteDualNetwork]
-
 __all__ = [
-    "DISCRETE_METHODS",
-    "DiscreteDualNetwork",
-    "DiscreteDualNetworkSettings",
     "DualNetworkSettings",
     "DualNeuralNetwork",
 ]

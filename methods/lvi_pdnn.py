@@ -31,11 +31,17 @@ from pydantic import Field
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import dual_network_kernel as formulas
 from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
-from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.base import LVI_PDNN, CompiledStep, Method, StepProblem, StepSolution
 from torqueopt_cli.methods.criterion import criterion
-from torqueopt_cli.methods.dual_network import _quad_root, _rows, initial_state, sized_state
 from torqueopt_cli.methods.dual_network_kernel import EQ, FREE, HIGH, KIND_SWITCH, LOW
 from torqueopt_cli.methods.lvi_pdnn_kernel import OK as _KERNEL_OK
+from torqueopt_cli.methods.network_common import (
+    _compiled_kernels,
+    _quad_root,
+    _rows,
+    initial_state,
+    sized_state,
+)
 
 _INF = math.inf
 
@@ -248,15 +254,6 @@ class _Piece:
         return np.maximum(v - self.hi_thr, self.lo_thr - v)
 
 
-def _compiled_kernels():
-    """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
-    try:
-        from torqueopt_cli.methods import compiled
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return None
-    return compiled
-
-
 class LviPdnn(Method):
     """LVI-based primal–dual neural network, continuous time, exact piecewise integration."""
 
@@ -332,7 +329,7 @@ class LviPdnn(Method):
                 self.compiled_steps += steps
                 self.path_counts["settled"] += steps
 
-        return CompiledStep(self._kernels.LVI_PDNN, self._params, state, istate, load, store)
+        return CompiledStep(LVI_PDNN, self._params, state, istate, load, store)
 
     def _compiled_solve(self, problem: StepProblem, u: np.ndarray, mode, T: float):
         """(u(T), pattern, pieces, residual) from the compiled settled step, or None."""

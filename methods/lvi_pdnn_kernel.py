@@ -322,7 +322,7 @@ def settled_step(W, q, J, A, b, rdd, lower, upper, bounded, varpi, u, hint, has_
 
 
 def quad_root(m, r, Z):
-    """Largest L with max(0, r·L + Z·L²/2) ≤ m (m ≥ 0) (`dual_network._quad_root`)."""
+    """Largest L with max(0, r·L + Z·L²/2) ≤ m (m ≥ 0) (`network_common._quad_root`)."""
     if m == math.inf:
         return math.inf
     if m <= 0.0:

@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
-from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.base import NULL_SPACE, CompiledStep, Method, StepProblem, StepSolution
 from torqueopt_cli.methods.closed_form import (
     RCOND_SINGULAR,
     EqualityQP,
@@ -70,10 +70,6 @@ class NullSpace(Method):
 
     def compiled_step(self) -> CompiledStep | None:
         if self.settings.formula != "closed_form" or self.settings.null_space_damping:
-            return None
-        try:
-            from torqueopt_cli.methods.compiled import NULL_SPACE
-        except ImportError:  # pragma: no cover - numba is a dependency
             return None
         w = np.ones(self._n) if self._w is None else self._w  # W = I: exact ones
         return CompiledStep(NULL_SPACE, w.copy())

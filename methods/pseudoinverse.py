@@ -16,7 +16,13 @@ import time
 
 import numpy as np
 
-from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.base import (
+    PSEUDOINVERSE,
+    CompiledStep,
+    Method,
+    StepProblem,
+    StepSolution,
+)
 from torqueopt_cli.methods.closed_form import EqualityQP, NullSpaceDampingSettings, damp_null_space
 
 
@@ -31,10 +37,6 @@ class InertiaWeightedPseudoinverse(Method):
 
     def compiled_step(self) -> CompiledStep | None:
         if self.settings.null_space_damping:  # the kernel is the undamped law
-            return None
-        try:
-            from torqueopt_cli.methods.compiled import PSEUDOINVERSE
-        except ImportError:  # pragma: no cover - numba is a dependency
             return None
         return CompiledStep(PSEUDOINVERSE, np.zeros(0))
 

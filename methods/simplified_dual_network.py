@@ -26,11 +26,12 @@ from scipy.linalg import lapack
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import dual_network_kernel as formulas
 from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
-from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.base import SIMPLIFIED_DUAL_NETWORK, StepProblem
 from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
 from torqueopt_cli.methods.criterion import criterion
-from torqueopt_cli.methods.dual_network import DualNeuralNetwork, _rows, _StepData
+from torqueopt_cli.methods.dual_network import DualNeuralNetwork
 from torqueopt_cli.methods.dual_network_kernel import KIND_SWITCH
+from torqueopt_cli.methods.network_common import _rows, _StepData
 
 _INF = math.inf
 
@@ -174,7 +175,7 @@ class SimplifiedDualNetwork(DualNeuralNetwork):
 
     #: The settled step (`simplified_dual_network_kernel`) for the compiled loop, with or
     #: without rows (`DualNeuralNetwork.compiled_step`, `compiled_rows_step`).
-    _kernel_id = "SIMPLIFIED_DUAL_NETWORK"
+    _kernel_id = SIMPLIFIED_DUAL_NETWORK
 
     def _compiled_step(self, problem: StepProblem, dt: float, commit: bool, start: int):
         """`solve` on the compiled settled step, or None when it needs the Python path."""

@@ -115,7 +115,7 @@ def _solve_reference(p: StepProblem) -> np.ndarray | None:
         # keeps it from stopping with θ̈ a little inside an active bound.
         from proxsuite import proxqp
 
-        from torqueopt_cli.methods.qp import row_bounds
+        from torqueopt_cli.methods.qp.rows import row_bounds
 
         box = {} if p.lower is None else {"l_box": p.lower, "u_box": p.upper}
         res = proxqp.dense.solve(

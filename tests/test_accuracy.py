@@ -141,7 +141,7 @@ def test_profiles_map_to_qpbenchmarks_options(name):
 
 
 def test_network_tol_follows_the_profile_unless_given():
-    from torqueopt_cli.methods.dual_network import DiscreteDualNetworkSettings
+    from torqueopt_cli.methods.dual_network_discrete import DiscreteDualNetworkSettings
 
     Settings = METHODS["dual_network"].Settings
     assert Settings().tol == Settings(accuracy="default").tol == 1e-12

@@ -84,7 +84,8 @@ def test_failures_are_the_python_paths(method):
 
 def test_singular_kkt_goes_to_the_python_path():
     """A singular KKT matrix is not solved by the kernel: the Python path raises 'singular'."""
-    from torqueopt_cli.methods.compiled import PSEUDOINVERSE, method_step
+    from torqueopt_cli.methods.base import PSEUDOINVERSE
+    from torqueopt_cli.methods.compiled import method_step
 
     H, b = np.eye(6), np.ones(6)
     qdd = np.zeros(6)

@@ -32,11 +32,10 @@ from torqueopt_cli.core.limits import acceleration_bounds
 from torqueopt_cli.docgen import criteria as criteria_table
 from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
 from torqueopt_cli.methods import METHODS, StepProblem
-from torqueopt_cli.methods.dual_network import (
+from torqueopt_cli.methods.dual_network import DualNetworkSettings, DualNeuralNetwork
+from torqueopt_cli.methods.dual_network_discrete import (
     DiscreteDualNetwork,
     DiscreteDualNetworkSettings,
-    DualNetworkSettings,
-    DualNeuralNetwork,
 )
 
 #: Agreement with proxqp (as test_qp's: interior-point and ADMM backends stop at their

@@ -14,12 +14,11 @@ from scipy.optimize import linprog
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import StepProblem
-from torqueopt_cli.methods.dual_network import (
+from torqueopt_cli.methods.dual_network import DualNetworkSettings, DualNeuralNetwork
+from torqueopt_cli.methods.dual_network_discrete import (
     DISCRETE_METHODS,
     DiscreteDualNetwork,
     DiscreteDualNetworkSettings,
-    DualNetworkSettings,
-    DualNeuralNetwork,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 

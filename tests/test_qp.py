@@ -331,7 +331,7 @@ def test_highs_completes_the_paper_line_and_its_cold_start_as_its_version_does(m
     θ̈ as daqp's within AGREEMENT. Started cold at every step (as before the hot start), a
     highspy before 1.16.1 stops with 'Solve error' on a feasible step (at 0.845 s; its
     starting point, docs/paper.md); 1.16.1 completes it cold, as close to daqp."""
-    from torqueopt_cli.methods import qp
+    from torqueopt_cli.methods.qp import highs_
 
     res = _paper_line(1.2, ["qp:highs", "qp:daqp"])
     rows = res.summary.set_index("method")
@@ -342,7 +342,7 @@ def test_highs_completes_the_paper_line_and_its_cold_start_as_its_version_does(m
     # AGREEMENT over these 1.2 s (measured 2.7e-6 rad/s²).
     np.testing.assert_allclose(highs, daqp, atol=AGREEMENT["qp:highs"], rtol=0)
 
-    monkeypatch.setattr(qp, "highs_hot_start", lambda *args, **kw: None)
+    monkeypatch.setattr(highs_, "highs_hot_start", lambda *args, **kw: None)
     cold_res = _paper_line(1.2, ["qp:highs"])
     cold = cold_res.summary.iloc[0]
     from packaging.version import Version
@@ -381,7 +381,7 @@ def test_highs_hot_starts_agree_with_daqp_and_proxqp(puma, with_rows):
 def test_hot_start_correction_matches_lstsq(puma):
     """The hot start's correction: the Gram solve gives lstsq's least-norm answer where E
     has full row rank; a tall E (more active rows than free joints) goes to lstsq."""
-    from torqueopt_cli.methods.qp import _least_norm
+    from torqueopt_cli.methods.qp.highs_ import _least_norm
 
     rng = np.random.default_rng(3)
     for p in step_problems(puma, 4, bounded=False, seed=8):
@@ -396,7 +396,7 @@ def test_hot_start_correction_matches_lstsq(puma):
 
 @needs_highs
 def test_highs_hot_start_is_feasible_and_on_the_active_set(puma):
-    from torqueopt_cli.methods.qp import HOT_START_TOL, highs_hot_start
+    from torqueopt_cli.methods.qp.highs_ import HOT_START_TOL, highs_hot_start
 
     p, x = _torque_set(puma, True, False)[0]
     q = _nearby_steps([p], count=1)[1]
@@ -504,7 +504,7 @@ def test_an_undecided_lp_never_confirms_infeasible(puma, monkeypatch, api):
     import scipy.optimize
 
     from torqueopt_cli.methods import qp
-    from torqueopt_cli.methods.dual_network import DiscreteDualNetwork
+    from torqueopt_cli.methods.dual_network_discrete import DiscreteDualNetwork
 
     p = step_problems(puma, 1, bounded=True)[0]
     p.lower, p.upper = np.zeros(6), np.zeros(6)  # infeasible

@@ -5,7 +5,7 @@ Each control step of a run hands its method one QP in θ̈ (`methods.StepProblem
     min ½θ̈ᵀWθ̈ + cᵀθ̈   s.t.  Jθ̈ = r̈_d,   ξ⁻ ≤ θ̈ ≤ ξ⁺,   l ≤ Aθ̈ ≤ u,
 
 which in qpsolvers' form is P = W, q = c, A = J, b = r̈_d, lb = ξ⁻, ub = ξ⁺ and the
-finite sides of the rows as Gθ̈ ≤ h (`methods.qp.row_sides`). `export` reruns a
+finite sides of the rows as Gθ̈ ≤ h (`methods.qp.rows.row_sides`). `export` reruns a
 config's scenarios along one QP method (the states, and so the problems, are those of
 its closed loop), keeps every K-th step's problem and writes it with `Problem.save`,
 beside a reference solution (`reference_solution`) and a qpbenchmark test-set module
@@ -27,7 +27,7 @@ import tomli_w
 
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods import StepProblem
-from torqueopt_cli.methods.qp import row_sides
+from torqueopt_cli.methods.qp.rows import row_sides
 from torqueopt_cli.simulation.gate import problem_copy
 from torqueopt_cli.store.paths import inside, safe_component
 from torqueopt_cli.store.results import atomic_write_bytes, atomic_write_text, metadata, write_csv

@@ -1,0 +1,80 @@
+"""qp:clarabel's native path: Clarabel set up once (presolve off), updated in place."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_sides, rows_from_sides
+from torqueopt_cli.methods.qp.sparse import _SparseNative
+
+
+class _ClarabelNative(_SparseNative):
+    """Clarabel set up once (presolve off, so data updates are allowed), updated in place.
+
+    The general rows enter as their finite sides Gθ̈ ≤ h (`row_sides`, D = G): with the
+    box's rows, one nonnegative cone s = h − Gθ̈ ≥ 0 after the task's zero cone. k is the
+    number of finite sides. The box enters by its finite sides too (a continuous joint's
+    ±∞ would make the cone's data infinite: clarabel then stops "DualInfeasible").
+    """
+
+    identity_blocks = (1.0, -1.0)  # ξ⁻ ≤ θ̈ ≤ ξ⁺ as θ̈ ≤ ξ⁺ and −θ̈ ≤ −ξ⁻
+
+    def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        return np.isfinite(p.upper), np.isfinite(p.lower)
+
+    def _rows(self, p: StepProblem) -> tuple:
+        return row_sides(p)
+
+    def _rhs(self, p: StepProblem, sides, rows) -> np.ndarray:
+        parts = [p.rdd] + ([] if rows is None else [rows[1]])
+        if sides:
+            parts += [p.upper[sides[0]], -p.lower[sides[1]]]
+        return np.asarray(parts[0], dtype=float) if len(parts) == 1 else np.concatenate(parts)
+
+    def _setup(self, p: StepProblem, sides, rows) -> None:
+        import clarabel
+
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False
+        for key, value in self.options.items():
+            setattr(settings, key, value)
+        cones = [clarabel.ZeroConeT(self.m)]
+        inequalities = (0 if rows is None else rows[0].shape[0]) + sum(
+            int(side.sum()) for side in sides
+        )
+        if inequalities:
+            cones.append(clarabel.NonnegativeConeT(inequalities))
+        self.solver = clarabel.DefaultSolver(
+            self.P, p.c, self.A, self._rhs(p, sides, rows), cones, settings
+        )
+
+    def _update(self, p: StepProblem, a_values: np.ndarray, sides, rows) -> None:
+        self.solver.update(P=self._p_values(p), q=p.c, A=a_values, b=self._rhs(p, sides, rows))
+
+    def _run(self):
+        sol = self.solver.solve()
+        status = str(sol.status)
+        if status != "Solved":
+            self.solver = None
+            kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
+            raise StepFailure(kind, f"clarabel: {status}")
+        return np.array(sol.x), int(sol.iterations), sol.z
+
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
+        # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,
+        # the sides' and the box's (θ̈ ≤ ξ⁺, −θ̈ ≤ −ξ⁻) are + at an upper side; a free
+        # side has none.
+        m = self.m
+        duals = np.asarray(duals)
+        z_rows = rows_from_sides(p, duals[m : m + k]) if p.has_rows else None
+        z_box = None
+        if p.lower is not None:
+            upper, lower = sides
+            box = duals[m + k :]
+            z_box = np.zeros(self.n)
+            z_box[upper] = box[: int(upper.sum())]
+            z_box[lower] -= box[int(upper.sum()) :]
+        return kkt_multipliers(p, duals[:m], z_box, z_rows)

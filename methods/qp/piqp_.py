@@ -1,0 +1,76 @@
+"""qp:piqp's native path: piqp's dense solver set up once and updated in place."""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from torqueopt_cli.exceptions import Status, StepFailure
+from torqueopt_cli.methods.base import StepProblem, StepSolution
+from torqueopt_cli.methods.qp.rows import all_finite, kkt_multipliers, row_bounds
+
+
+class _PiqpNative:
+    """piqp's dense solver set up once and updated in place (its warm start).
+
+    The general rows are its two-sided inequalities h_l ≤ Gx ≤ h_u (±∞ for a free side);
+    the solver is made again when the box or the number of rows changes.
+    """
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import piqp
+
+        self._piqp = piqp
+        self.n, self.m, self.options = n, m, options
+        self.solver, self.key = None, None
+
+    @staticmethod
+    def _rows(p: StepProblem):
+        """(G, h_l, h_u) in piqp's form (None ×3 without rows)."""
+        if not p.has_rows:
+            return None, None, None
+        lower, upper = row_bounds(p)
+        G = np.asfortranarray(p.rows, dtype=float)
+        if all_finite(lower, upper):  # no free row (the torque rows): as they come
+            return G, lower, upper
+        free = np.isneginf(lower) & np.isposinf(upper)
+        if free.any():  # piqp prints a warning for a row free on both sides: make it 0 ≤ 1
+            G, lower, upper = G.copy(order="F"), lower.copy(), upper.copy()
+            G[free], lower[free], upper[free] = 0.0, -1.0, 1.0
+        return G, lower, upper
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        piqp = self._piqp
+        box = p.lower is not None
+        H = np.asfortranarray(p.W)
+        J = np.asfortranarray(p.jacobian)
+        bounds = (p.lower, p.upper) if box else (None, None)
+        rows = self._rows(p)
+        key = (box, 0 if rows[0] is None else rows[0].shape[0])
+        start = time.perf_counter_ns()
+        if self.solver is None or key != self.key:
+            self.solver = piqp.DenseSolver()
+            for name, value in self.options.items():
+                setattr(self.solver.settings, name, value)
+            self.solver.setup(H, p.c, J, p.rdd, *rows, *bounds)
+            self.key = key
+        else:
+            self.solver.update(H, p.c, J, p.rdd, *rows, *bounds)
+        status = self.solver.solve()
+        elapsed = time.perf_counter_ns() - start
+        if status != piqp.PIQP_SOLVED:
+            self.solver = None  # the next step starts from a fresh setup
+            kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
+            raise StepFailure(kind, f"piqp: {status.name}")
+        res = self.solver.result
+        mult = partial(_piqp_multipliers, p, res, box, rows[0] is not None)
+        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter), multipliers=mult)
+
+
+def _piqp_multipliers(p: StepProblem, res, box: bool, rows: bool) -> np.ndarray:
+    """piqp's y and its lower/upper z of the box and the rows as multipliers."""
+    z_box = res.z_bu - res.z_bl if box else None
+    return kkt_multipliers(p, res.y, z_box, res.z_u - res.z_l if rows else None)

@@ -1,0 +1,92 @@
+"""The sparse backends' shared path (osqp, clarabel): CSC patterns set up once, values
+updated in place.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from torqueopt_cli.methods.base import StepProblem, StepSolution
+
+
+class _SparseNative:
+    """Base of the sparse backends: fixed CSC patterns set up once, data updated in place.
+
+    P is H's upper triangle; the constraint rows are [J; D; I] (or [J; D; I; −I] for a
+    one-sided cone form), D the general rows in the backend's form (dense, k rows, none
+    without rows), so only the values change from step to step; a change of the box, of
+    its sides that enter (`_box_sides`) or of k makes the solver again.
+    """
+
+    #: Rows stacked under J and D in the constraint matrix, each scaling the identity.
+    identity_blocks: tuple[float, ...] = (1.0,)
+
+    def __init__(self, n: int, m: int, options: dict[str, Any]):
+        import scipy.sparse as sp
+
+        self.n, self.m, self.options = n, m, options
+        rows, cols = np.triu_indices(n)
+        order = np.lexsort((rows, cols))  # CSC order: by column, then row
+        self.p_rows, self.p_cols = rows[order], cols[order]
+        self.P = sp.csc_matrix(np.triu(np.ones((n, n))))
+        self.solver, self.key = None, None
+        self._sp = sp
+
+    def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        """Which joints' rows each identity block has (all: the backend takes ±∞ sides)."""
+        every = np.ones(self.n, dtype=bool)
+        return tuple(every for _ in self.identity_blocks)
+
+    def _constraints(self, k: int, sides: tuple[np.ndarray, ...]):
+        """The constraint matrix's CSC pattern, its dense values (J and D left to fill) and
+        the mask that reads its CSC data off them (column by column, rows in order)."""
+        n, m = self.n, self.m
+        blocks = [np.ones((m + k, n))]  # ones: a dense pattern (csc drops zeros)
+        # sides: one mask per identity block, or none without a box
+        blocks += [
+            s * np.eye(n)[mask] for s, mask in zip(self.identity_blocks, sides, strict=False)
+        ]
+        dense = np.vstack(blocks)
+        return self._sp.csc_matrix(dense), dense, (dense != 0.0).T
+
+    def _p_values(self, p: StepProblem) -> np.ndarray:
+        return p.W[self.p_rows, self.p_cols]
+
+    def _rows(self, p: StepProblem) -> tuple | None:
+        """The step's rows in the backend's form, D first (None without rows)."""
+        return None
+
+    def solve(self, p: StepProblem) -> StepSolution:
+        box = p.lower is not None
+        rows = self._rows(p) if p.has_rows else None
+        k = 0 if rows is None else rows[0].shape[0]
+        m = self.m
+        start = time.perf_counter_ns()
+        sides = self._box_sides(p) if box else ()
+        key = (k, tuple(side.tobytes() for side in sides), box)
+        fresh = self.solver is None or key != self.key
+        if fresh:
+            self.A, self.dense, self.pattern = self._constraints(k, sides)
+        self.dense[:m] = p.jacobian
+        if k:
+            self.dense[m : m + k] = rows[0]
+        a_values = self.dense.T[self.pattern]
+        if fresh:
+            self.A.data[:] = a_values
+            self.P.data[:] = self._p_values(p)
+            self._setup(p, sides, rows)
+            self.key = key
+        else:
+            self._update(p, a_values, sides, rows)
+        x, iterations, duals = self._run()
+        elapsed = time.perf_counter_ns() - start
+        mult = partial(self._kkt, p, duals, k, sides)
+        return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)
+
+    def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
+        """`StepSolution.multipliers` from the backend's duals of the rows [J; D; box]."""
+        raise NotImplementedError
