@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from torqueopt_cli.store.results import TIMING_COLUMNS
+from torqueopt_cli.store.schema import TIMING_COLUMNS
 from torqueopt_cli.sweep.execute import dask_client, execute, payload
 from torqueopt_cli.sweep.spec import plan_sweep
 from torqueopt_cli.sweep.store import SweepStore

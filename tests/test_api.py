@@ -33,7 +33,7 @@ from torqueopt_cli.exceptions import (
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.plan import run_size
-from torqueopt_cli.store.results import TIMING_COLUMNS
+from torqueopt_cli.store.schema import TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
 cli = CliRunner()

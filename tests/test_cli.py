@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.store.results import EVENT_COLUMNS, SUMMARY_COLUMNS, TIMING_COLUMNS
+from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS, TIMING_COLUMNS
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[1]

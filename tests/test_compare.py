@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.report import reports
-from torqueopt_cli.store.results import SUMMARY_COLUMNS, TEXT_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TEXT_COLUMNS
 
 # Three scenarios × four methods, 20 steps each (≈ 2 s). In `tight`, joint-limit bounds
 # μ = 1e6, η = 0.01 make the QP infeasible at the third step for both QP backends, while

@@ -131,7 +131,7 @@ def _old_timeseries_name(scenario: str, method: str) -> str:
 def test_plot_writes_only_inside_its_figures_folder(results, tmp_path):
     """Crafted scenario and method values (``../../x``, an absolute path, ``a/b``, ``..``)
     in summary.csv: every figure is written inside RESULTS/figures under a safe name."""
-    from torqueopt_cli.store.results import timeseries_name
+    from torqueopt_cli.store.timeseries import timeseries_name
 
     res = copy_of(results, tmp_path / "deep" / "er", "res")
     source = res / "timeseries" / "line__pseudoinverse.csv"
@@ -197,7 +197,7 @@ def test_sweep_case_files_stay_in_their_folders(tmp_path):
 
 def test_names_with_dollars_are_drawn_as_text(results, tmp_path):
     """Matplotlib would parse ``$…$`` in a name as mathtext and fail on bad TeX."""
-    from torqueopt_cli.store.results import timeseries_name
+    from torqueopt_cli.store.timeseries import timeseries_name
 
     res = copy_of(results, tmp_path)
     edit_summary(res, 0, "method", "a$\\frac{$b")
@@ -216,7 +216,7 @@ def test_names_with_dollars_are_drawn_as_text(results, tmp_path):
 
 def test_atomic_write_errors_name_the_path_and_the_reason(tmp_path):
     from torqueopt_cli.exceptions import ResultsError
-    from torqueopt_cli.store.results import atomic_write_text
+    from torqueopt_cli.store.atomic import atomic_write_text
 
     (tmp_path / "file.txt").write_text("x")
     with pytest.raises(ResultsError, match="file.txt is not a folder"):
@@ -233,7 +233,7 @@ def test_a_named_pipe_or_device_is_written_in_place_not_replaced(tmp_path):
     replaced the device node by a regular file (as root, /dev/null itself)."""
     import threading
 
-    from torqueopt_cli.store.results import atomic_write_text
+    from torqueopt_cli.store.atomic import atomic_write_text
 
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
@@ -254,7 +254,7 @@ def test_a_named_pipe_or_device_is_written_in_place_not_replaced(tmp_path):
 @needs_non_root
 def test_atomic_write_into_a_read_only_folder(tmp_path):
     from torqueopt_cli.exceptions import ResultsError
-    from torqueopt_cli.store.results import atomic_write_text
+    from torqueopt_cli.store.atomic import atomic_write_text
 
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -352,7 +352,7 @@ def test_errors_cross_process_boundaries():
 def test_odd_scenario_names_round_trip(tmp_path):
     """Scenarios named null, NA, None, nan, 007, 1e3 come back verbatim from the files:
     in read_summary, compare (Markdown and CSV), events and plot's file names."""
-    from torqueopt_cli.store.results import read_summary
+    from torqueopt_cli.store.readers import read_summary
 
     text = 'name = "odd"\n[simulation]\ndt = 0.05\nduration = 0.2\n'
     for name in ODD_NAMES:
@@ -377,7 +377,8 @@ def test_odd_scenario_names_round_trip(tmp_path):
     frame = pd.read_csv(tmp_path / "tidy.csv", dtype=str, keep_default_na=False)
     assert set(ODD_NAMES) <= set(frame["scenario"]) and set(frame["method"]) >= {"NaN"}
     # Events: the same names in a crafted events file come back as text too.
-    from torqueopt_cli.store.results import EVENT_COLUMNS, read_events
+    from torqueopt_cli.store.readers import read_events
+    from torqueopt_cli.store.schema import EVENT_COLUMNS
 
     events = pd.DataFrame([{c: "1" for c in EVENT_COLUMNS} | {"scenario": n, "method": "nan",
                            "side": "lower"} for n in ODD_NAMES])  # fmt: skip
@@ -395,7 +396,7 @@ def test_odd_scenario_names_round_trip(tmp_path):
 
 
 def test_sweep_text_columns_come_back_as_written(results, tmp_path):
-    from torqueopt_cli.store.results import read_summary
+    from torqueopt_cli.store.readers import read_summary
 
     res = copy_of(results, tmp_path)
     frame = pd.read_csv(res / "summary.csv", dtype=str, keep_default_na=False)

@@ -225,7 +225,7 @@ def test_saturation_time_on_a_case_built_to_saturate():
 
 
 def test_timeseries_has_commanded_and_applied_torque():
-    from torqueopt_cli.store.results import timeseries_frame
+    from torqueopt_cli.store.timeseries import timeseries_frame
 
     res = _runs(_config(plant={"enabled": True}, methods=["pseudoinverse"]))["pseudoinverse"]
     names = [f"j{i}" for i in range(6)]
@@ -281,7 +281,7 @@ def test_cli_run_writes_the_plant_columns_and_compare_reads_them(tmp_path):
     import pandas as pd
     import tomli_w
 
-    from torqueopt_cli.store.results import read_timeseries
+    from torqueopt_cli.store.timeseries import read_timeseries
 
     data = _config(plant={"enabled": True, "saturation": True}, methods=["pseudoinverse"],
                    torque_limits={"max": [97.6, 20.0, 89.4, 24.2, 20.1, 21.3]})  # fmt: skip

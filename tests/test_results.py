@@ -12,8 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torqueopt_cli.exceptions import ResultsError
-from torqueopt_cli.store import results
-from torqueopt_cli.store.results import atomic_write_text, expand_results, read_summary, write_csv
+from torqueopt_cli.store import atomic, schema
+from torqueopt_cli.store.atomic import atomic_write_text, write_csv
+from torqueopt_cli.store.folder import expand_results
+from torqueopt_cli.store.readers import read_summary
 
 floats = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True, width=64)
 
@@ -39,7 +41,7 @@ def test_numeric_fast_path_writes_what_pandas_writes(tmp_path):
                           "k": np.arange(5, dtype=np.int64)})  # fmt: skip
     frame.loc[2, "x"] = np.nan
     write_csv(tmp_path / "fast.csv", frame)
-    slow = frame.to_csv(index=False, float_format=results._repr_float)
+    slow = frame.to_csv(index=False, float_format=atomic._repr_float)
     assert (tmp_path / "fast.csv").read_text() == slow
 
 
@@ -83,6 +85,6 @@ def test_read_summary_refuses_what_is_not_a_summary(tmp_path):
 def test_committed_reference_results_read_back():
     for path in expand_results(["results/paper"]):
         frame, meta = read_summary(path)
-        assert len(frame) and meta["schema_version"] in results.READABLE_SCHEMA_VERSIONS
+        assert len(frame) and meta["schema_version"] in schema.READABLE_SCHEMA_VERSIONS
         assert set(frame["status"]) <= {"ok", "infeasible", "singular", "unreachable",
                                         "no_equilibrium", "diverged", "error"}  # fmt: skip

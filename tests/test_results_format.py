@@ -21,10 +21,12 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.docgen import schema as schema_doc
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.methods import METHODS, get_method_class
-from torqueopt_cli.store import columns, results
-from torqueopt_cli.store.results import (
-    TIMING_COLUMNS,
-    read_summary,
+from torqueopt_cli.store import columns, provenance, schema
+from torqueopt_cli.store.folder import expand_results
+from torqueopt_cli.store.readers import read_summary
+from torqueopt_cli.store.schema import TIMING_COLUMNS
+from torqueopt_cli.store.timeseries import (
+    TIMESERIES_FORMATS,
     read_timeseries,
     timeseries_columns,
     write_timeseries,
@@ -85,7 +87,7 @@ floats = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True, wi
 
 @settings(max_examples=60, deadline=None)
 @given(values=st.lists(st.lists(floats, min_size=2, max_size=2), min_size=1, max_size=12),
-       fmt=st.sampled_from(results.TIMESERIES_FORMATS))  # fmt: skip
+       fmt=st.sampled_from(TIMESERIES_FORMATS))  # fmt: skip
 def test_time_series_round_trip_bit_for_bit(tmp_path_factory, values, fmt):
     """Every float64 (NaN, ±0, ±inf, subnormals) and int64 comes back exactly, either format."""
     cols = timeseries_columns(1)
@@ -156,7 +158,7 @@ def test_schema_versions_read(run_dir, tmp_path, version):
     res = tmp_path / "res"
     shutil.copytree(run_dir, res)
     meta = json.loads((res / "metadata.json").read_text())
-    assert meta["schema_version"] == results.SCHEMA_VERSION == 2
+    assert meta["schema_version"] == schema.SCHEMA_VERSION == 2
     if version is None:  # results written before the field existed
         del meta["schema_version"]
     else:
@@ -168,9 +170,9 @@ def test_schema_versions_read(run_dir, tmp_path, version):
 
 def test_committed_results_are_read(tmp_path):
     """The committed results/paper (schema 1, CSV time series written by the previous main)."""
-    for folder in results.expand_results([ROOT / "results" / "paper"]):
+    for folder in expand_results([ROOT / "results" / "paper"]):
         loaded = load_results(folder)
-        assert loaded.metadata.get("schema_version", 1) in results.READABLE_SCHEMA_VERSIONS
+        assert loaded.metadata.get("schema_version", 1) in schema.READABLE_SCHEMA_VERSIONS
         assert len(loaded.summary)
 
 
@@ -220,23 +222,23 @@ def test_metadata_lists_the_distributions_that_matter(run_dir, monkeypatch):
                  "qpsolvers", "rich"):  # fmt: skip
         assert name in packages, name
     for backend in qpsolvers.available_solvers:
-        assert results.BACKEND_DISTRIBUTIONS.get(backend, backend) in packages, backend
+        assert provenance.BACKEND_DISTRIBUTIONS.get(backend, backend) in packages, backend
     assert "pytest" not in packages and "ruff" not in packages  # test tools do not count
     assert "python-dateutil" in packages  # a requirement of a requirement (pandas)
 
     class FakeEntryPoint:  # a plug-in's distribution: here, one that is installed
-        dist = results.importlib_metadata.distribution("hypothesis")
+        dist = provenance.importlib_metadata.distribution("hypothesis")
 
     def entry_points(group):
-        return [FakeEntryPoint()] if group == results.PLUGIN_GROUP else []
+        return [FakeEntryPoint()] if group == provenance.PLUGIN_GROUP else []
 
-    monkeypatch.setattr(results.importlib_metadata, "entry_points", entry_points)
-    results.package_versions.cache_clear()
+    monkeypatch.setattr(provenance.importlib_metadata, "entry_points", entry_points)
+    provenance.package_versions.cache_clear()
     try:
-        assert "hypothesis" in results.package_versions()
+        assert "hypothesis" in provenance.package_versions()
     finally:
         monkeypatch.undo()
-        results.package_versions.cache_clear()
+        provenance.package_versions.cache_clear()
 
 
 def test_resolved_settings_are_a_fixed_point_for_every_method():

@@ -22,7 +22,7 @@ from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.plan import make_plan, run_plan
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 runner = CliRunner()
 

@@ -206,10 +206,10 @@ def test_a_method_solution_is_recorded_as_given():
 def test_readme_columns_table_is_the_declared_one():
     from pathlib import Path
 
-    from torqueopt_cli.store.results import columns_markdown
+    from torqueopt_cli.store.columns import columns_markdown
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
-    assert columns_markdown() in readme  # regenerate with results.columns_markdown()
+    assert columns_markdown() in readme  # regenerate with columns.columns_markdown()
 
 
 def test_step_problem_carries_its_state_and_no_rows():

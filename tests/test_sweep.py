@@ -16,7 +16,8 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import JointLimitsConfig, parse_config
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.store.results import SUMMARY_COLUMNS, TIMING_COLUMNS, read_summary
+from torqueopt_cli.store.readers import read_summary
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TIMING_COLUMNS
 from torqueopt_cli.sweep.spec import (
     CASE_ID_LENGTH,
     load_sweep,

@@ -108,7 +108,7 @@ def compare_figure(
     from torqueopt_cli.figures.style import look as make_look
     from torqueopt_cli.report.method_looks import with_defaults
     from torqueopt_cli.report.reports import figure_bytes, scatter_figure, select_scenarios
-    from torqueopt_cli.store.results import atomic_write_bytes
+    from torqueopt_cli.store.atomic import atomic_write_bytes
 
     figure_settings(style, None, None)
     scenarios = args.names(scenarios, "scenarios")

@@ -4,14 +4,13 @@
 keyed by ``(scenario, method)``), the metadata and the resolved config. A run made by
 `api.run` in memory and the folder `torqueopt run` (or `api.run(out=…)`) writes give the
 same object: `load_results` reads a folder through the schema-checked readers of
-`results` (`read_summary`, `read_events`, `read_timeseries`), and an in-memory run's
-frames are typed as those readers type them.
+`store` (`read_summary`, `read_events`, `read_timeseries`, `read_results_config`), and an
+in-memory run's frames are typed as those readers type them.
 """
 
 from __future__ import annotations
 
 import re
-import tomllib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,19 +21,17 @@ import pandas as pd
 
 from torqueopt_cli.api import args
 from torqueopt_cli.exceptions import ResultsError, failed_count, inaccurate_count
+from torqueopt_cli.store.folder import read_results_config
 from torqueopt_cli.store.paths import reading
-from torqueopt_cli.store.results import (
+from torqueopt_cli.store.readers import read_events, read_summary
+from torqueopt_cli.store.schema import (
     EVENT_COLUMNS,
     EVENT_TEXT_COLUMNS,
     INTEGER_COLUMNS,
     SUMMARY_COLUMNS,
     TEXT_COLUMNS,
-    read_events,
-    read_summary,
-    read_timeseries,
-    timeseries_file,
-    timeseries_header,
 )
+from torqueopt_cli.store.timeseries import read_timeseries, timeseries_file, timeseries_header
 
 #: A joint-angle column of a time series (``q1_rad``): counts the robot's joints.
 _JOINT_COLUMN = re.compile(r"^q(\d+)_rad$")
@@ -160,23 +157,9 @@ def load_results(path: str | Path) -> Results:
         has_config = (folder / "config.toml").is_file()
     summary, meta = read_summary(folder)
     events = read_events(folder / "events.csv") if has_events else typed_events(pd.DataFrame())
-    config = _read_config(folder / "config.toml") if has_config else {}
+    config = read_results_config(folder) if has_config else {}
     runs = list(zip(summary["scenario"], summary["method"], strict=True))
     return Results(summary, events, FolderTimeseries(folder, runs), meta, config, folder)
-
-
-def _read_config(path: Path) -> dict[str, Any]:
-    """A results folder's ``config.toml``.
-
-    Raises:
-        ResultsError: Unreadable or not TOML.
-    """
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
 
 
 def gather(results: tuple[Results | str | Path, ...]):
@@ -189,7 +172,7 @@ def gather(results: tuple[Results | str | Path, ...]):
     from torqueopt_cli.report.method_looks import configured as configured_looks
     from torqueopt_cli.report.method_looks import read_configured
     from torqueopt_cli.report.reports import combine, read_config_toml, setup_of
-    from torqueopt_cli.store.results import expand_results
+    from torqueopt_cli.store.folder import expand_results
 
     summaries, metas, setups = [], [], []
     colours: dict[str, str] = {}
@@ -230,7 +213,7 @@ def warn_mixed(metas, summaries, setups, stacklevel: int = 3) -> list[tuple[str,
 
 
 def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:
-    """A summary made in memory, typed as `results.read_summary` types the written one.
+    """A summary made in memory, typed as `readers.read_summary` types the written one.
 
     Text columns are strings ('' where missing), integer columns int64, the rest floats.
     """
@@ -246,7 +229,7 @@ def typed_summary(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def typed_events(frame: pd.DataFrame) -> pd.DataFrame:
-    """Events made in memory (or none), typed as `results.read_events` types them."""
+    """Events made in memory (or none), typed as `readers.read_events` types them."""
     frame = frame.reindex(columns=list(EVENT_COLUMNS)).copy()
     for col in EVENT_COLUMNS:
         if col in EVENT_TEXT_COLUMNS:

@@ -97,7 +97,7 @@ def run(
     """
     from torqueopt_cli.runner.plan import auto_jobs, execute_plan, resolved_config
     from torqueopt_cli.store.outdir import check_target
-    from torqueopt_cli.store.results import check_timeseries_format
+    from torqueopt_cli.store.timeseries import check_timeseries_format
 
     jobs, max_memory = args.jobs(jobs), args.max_memory(max_memory)
     if timeseries is not None and not isinstance(timeseries, bool):
@@ -283,7 +283,7 @@ def simulate_one(
 
 
 def _summary_columns() -> list[str]:
-    from torqueopt_cli.store.results import SUMMARY_COLUMNS
+    from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
     return list(SUMMARY_COLUMNS)
 

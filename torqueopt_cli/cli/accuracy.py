@@ -42,13 +42,10 @@ def speed_accuracy(
     closed forms) are left out."""
     from torqueopt_cli.figures.speed_accuracy import figure, table
     from torqueopt_cli.report.reports import combine, figure_bytes
-    from torqueopt_cli.store.paths import check_output_file
-    from torqueopt_cli.store.results import (
-        atomic_write_bytes,
-        atomic_write_text,
-        expand_results,
-        read_summary,
-    )
+    from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text
+    from torqueopt_cli.store.folder import expand_results
+    from torqueopt_cli.store.outdir import check_output_file
+    from torqueopt_cli.store.readers import read_summary
 
     if plot is not None and plot.suffix.lower().lstrip(".") not in _PLOT_FORMATS:
         raise CompareError(

@@ -313,7 +313,7 @@ def run(
     from torqueopt_cli.core.config import load_config
     from torqueopt_cli.runner.plan import auto_jobs, check_plan_memory, make_plan, run_plan
     from torqueopt_cli.store.outdir import check_target
-    from torqueopt_cli.store.results import check_timeseries_format
+    from torqueopt_cli.store.timeseries import check_timeseries_format
 
     started = time.perf_counter()
     if timeseries_format is not None:
@@ -448,9 +448,9 @@ def bench(
     from torqueopt_cli.paper.reproduce import CONFIG_DIR
     from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
     from torqueopt_cli.runner.plan import check_memory, make_plan, run_size
-    from torqueopt_cli.store.paths import check_output_file
+    from torqueopt_cli.store.atomic import atomic_write_text
+    from torqueopt_cli.store.outdir import check_output_file
     from torqueopt_cli.store.provenance import current
-    from torqueopt_cli.store.results import atomic_write_text
 
     path = config or CONFIG_DIR / "line_limits.toml"
     # Before the benchmark runs (a bad path fails at once): never over the config being

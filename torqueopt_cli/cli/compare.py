@@ -161,14 +161,11 @@ def compare(
         setup_warning,
         version_warning,
     )
-    from torqueopt_cli.store.paths import check_output_file
+    from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text
+    from torqueopt_cli.store.folder import expand_results
+    from torqueopt_cli.store.outdir import check_output_file
     from torqueopt_cli.store.provenance import machine_warning, of_metadata, report_lines
-    from torqueopt_cli.store.results import (
-        atomic_write_bytes,
-        atomic_write_text,
-        expand_results,
-        read_summary,
-    )
+    from torqueopt_cli.store.readers import read_summary
 
     style, colours, labels = figure_settings(style, color, method_label)
     if fmt is not Format.latex:

@@ -34,8 +34,8 @@ from torqueopt_cli.figures.options import (
 )
 from torqueopt_cli.report.reports import format_sig
 from torqueopt_cli.runtime import interrupts
+from torqueopt_cli.store.atomic import atomic_write_bytes
 from torqueopt_cli.store.columns import REPORT
-from torqueopt_cli.store.results import atomic_write_bytes
 
 
 class Executor(StrEnum):
@@ -305,9 +305,10 @@ def sweep_report(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
-    from torqueopt_cli.store.paths import check_output_file
+    from torqueopt_cli.store.atomic import atomic_write_text
+    from torqueopt_cli.store.outdir import check_output_file
     from torqueopt_cli.store.provenance import of_metadata
-    from torqueopt_cli.store.results import atomic_write_text, read_metadata
+    from torqueopt_cli.store.readers import read_metadata
     from torqueopt_cli.sweep.store import check_by, read_sweep_summary, report_frame
 
     style, colours, labels = figure_settings(style, color, method_label)

@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import tomllib
 from pathlib import Path
 
 import pandas as pd
 
 from torqueopt_cli.core.config import CriterionConfig
 from torqueopt_cli.store.columns import SUMMARY
+from torqueopt_cli.store.folder import read_results_config
 
 #: The figures shown, as summary columns.
 FIGURES = (
@@ -63,7 +63,7 @@ def rows_of(results: Path) -> list[dict]:
     """The table rows of one results directory (its summary and resolved config)."""
     from torqueopt_cli.methods import METHODS
 
-    config = tomllib.loads((results / "config.toml").read_text(encoding="utf-8"))
+    config = read_results_config(results)
     summary = pd.read_csv(results / "summary.csv")
     task = config["name"].removeprefix("criteria_")
     criteria = {s["name"]: s.get("criterion", {}) for s in config["scenarios"]}

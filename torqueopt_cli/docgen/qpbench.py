@@ -70,7 +70,8 @@ def qpbenchmark_frames(export: Path, csv: Path):
 def torqueopt_frame(paths: list[Path]) -> tuple[pd.DataFrame, list[str]]:
     """Per QP backend in torqueopt's results: runs completed and the median over its ok
     runs of the per-step median solve time [µs]; and the machine lines of the inputs."""
-    from torqueopt_cli.store.results import expand_results, read_summary
+    from torqueopt_cli.store.folder import expand_results
+    from torqueopt_cli.store.readers import read_summary
 
     frames, machines = [], []
     for path in expand_results(paths):

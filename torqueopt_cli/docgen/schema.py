@@ -12,18 +12,14 @@ import sys
 from pathlib import Path
 
 from torqueopt_cli.store import columns
-from torqueopt_cli.store.results import (
-    METADATA_FIELDS,
-    READABLE_SCHEMA_VERSIONS,
-    SCHEMA_VERSION,
-    TIMESERIES_FORMATS,
-)
+from torqueopt_cli.store.schema import METADATA_FIELDS, READABLE_SCHEMA_VERSIONS, SCHEMA_VERSION
+from torqueopt_cli.store.timeseries import TIMESERIES_FORMATS
 
 _JSON_NAMES = {int: "integer", str: "string", dict: "object", type(None): "null"}
 
 
 def metadata_markdown() -> str:
-    """The table of ``metadata.json``'s fields (`results.METADATA_FIELDS`)."""
+    """The table of ``metadata.json``'s fields (`schema.METADATA_FIELDS`)."""
     rows = ["| field | JSON type | meaning |", "| --- | --- | --- |"]
     for name, (types, meaning) in METADATA_FIELDS.items():
         shown = " or ".join(_JSON_NAMES[t] for t in types)

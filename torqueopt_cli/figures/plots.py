@@ -33,7 +33,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,13 +54,11 @@ from torqueopt_cli.figures.style import Look  # noqa: E402
 from torqueopt_cli.figures.style import look as make_look  # noqa: E402
 from torqueopt_cli.report.method_looks import read_configured, with_defaults  # noqa: E402
 from torqueopt_cli.report.reports import plain_text  # noqa: E402
+from torqueopt_cli.store.atomic import atomic_write_bytes  # noqa: E402
+from torqueopt_cli.store.folder import read_results_config  # noqa: E402
 from torqueopt_cli.store.paths import inside, make_dir, reading, safe_component  # noqa: E402
-from torqueopt_cli.store.results import (  # noqa: E402
-    atomic_write_bytes,
-    read_summary,
-    read_timeseries,
-    timeseries_file,
-)
+from torqueopt_cli.store.readers import read_summary  # noqa: E402
+from torqueopt_cli.store.timeseries import read_timeseries, timeseries_file  # noqa: E402
 
 #: Fixed colour of each built-in method, the same in every figure (`palette`).
 METHOD_COLOURS = BUILTIN_COLOURS
@@ -113,7 +110,7 @@ class Run:
         results_dir: The results directory it comes from.
         scenario: Scenario name.
         method: Method row label.
-        frame: The time series (`results.timeseries_frame` columns).
+        frame: The time series (`timeseries.timeseries_frame` columns).
         lower: Joint lower limits θ⁻ in [rad].
         upper: Joint upper limits θ⁺ in [rad].
         limits: The scenario's joint-limit settings (μ, η, enabled).
@@ -164,16 +161,7 @@ def _read_config(results_dir: Path) -> dict:
         ResultsError: Missing, unreadable, or a robot or scenarios entry of the wrong type.
     """
     path = results_dir / "config.toml"
-    with reading(path):
-        found = path.is_file()
-    if not found:
-        raise ResultsError(str(path), "no config.toml here (not a torqueopt results directory)")
-    try:
-        cfg = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+    cfg = read_results_config(results_dir)
     for key in ("robot", "joint_limits"):
         if not isinstance(cfg.get(key, {}), dict):
             raise ResultsError(str(path), f"'{key}' must be a table")

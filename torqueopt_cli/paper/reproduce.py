@@ -61,8 +61,9 @@ from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.report.reports import format_sig
 from torqueopt_cli.runner.plan import CaseResult, Plan, make_plan, run_plan
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
+from torqueopt_cli.store.atomic import atomic_write_text, write_csv
 from torqueopt_cli.store.outdir import MARKER, staging_dir, tree_files, write_marker
-from torqueopt_cli.store.results import atomic_write_text, git_commit, write_csv
+from torqueopt_cli.store.provenance import git_commit
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
 #: An installed wheel has its own copy (``torqueopt_cli/paper_configs``); a checkout has
@@ -126,8 +127,8 @@ class Measurement:
     Attributes:
         experiment: Experiment name.
         dt: Control period in [s].
-        row: The method's summary row (`results.SUMMARY_COLUMNS`).
-        events: Its critical-area events (`results.EVENT_COLUMNS`), as dicts.
+        row: The method's summary row (`schema.SUMMARY_COLUMNS`).
+        events: Its critical-area events (`schema.EVENT_COLUMNS`), as dicts.
     """
 
     experiment: str

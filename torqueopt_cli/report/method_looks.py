@@ -9,10 +9,12 @@ draw is left out (a config may colour more methods than one figure shows).
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
+
+from torqueopt_cli.exceptions import ResultsError
+from torqueopt_cli.store.folder import read_results_config
 
 
 def configured(config: Mapping[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
@@ -59,8 +61,8 @@ def read_configured(folders: Iterable[Path]) -> tuple[dict[str, str], dict[str, 
         folder = Path(folder)
         folder = folder if folder.is_dir() else folder.parent
         try:
-            config = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+            config = read_results_config(folder)
+        except ResultsError:  # colours and labels are not needed to read results
             continue
         more_colours, more_labels = configured(config)
         colours = {**more_colours, **colours}

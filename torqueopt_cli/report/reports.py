@@ -1,11 +1,11 @@
 """Comparison reports: summary frames in, Markdown, LaTeX or tidy CSV tables out.
 
 Everything here is a pure function of the summary frame(s) read by
-`results.read_summary`; the command line glue lives in `cli_compare`.
+`readers.read_summary`; the command line glue lives in `cli_compare`.
 
 Conventions (stated once, used by every format):
 
-* Metric units come from `results.SUMMARY_COLUMNS`; tables show them scaled by
+* Metric units come from `schema.SUMMARY_COLUMNS`; tables show them scaled by
   `DISPLAY_UNITS` (m → mm, m/s² → mm/s²; µs, N·m, J·s, rad kept) with
   `SIGNIFICANT` significant figures. The tidy CSV keeps SI units and full
   precision.
@@ -33,7 +33,8 @@ import pandas as pd
 from torqueopt_cli.core.oneline import control_character, one_line
 from torqueopt_cli.exceptions import CompareError, ResultsError
 from torqueopt_cli.store import columns
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.folder import read_results_config
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 Better = columns.Better
 Relative = columns.Relative
@@ -190,11 +191,9 @@ SETUP_FIELDS = {"robot": "robots", "dt_s": "control periods dt", "integrator": "
 
 def read_config_toml(folder: Path) -> dict:
     """A results folder's config.toml as a dict ({} when missing or unreadable)."""
-    import tomllib
-
     try:
-        return tomllib.loads((Path(folder) / "config.toml").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return read_results_config(folder)
+    except ResultsError:  # only the integrators come from it: a comparison leaves them out
         return {}
 
 

@@ -29,8 +29,9 @@ from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods import StepProblem
 from torqueopt_cli.methods.qp import row_sides
 from torqueopt_cli.simulation.gate import problem_copy
+from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text, write_csv
 from torqueopt_cli.store.paths import inside, safe_component
-from torqueopt_cli.store.results import atomic_write_bytes, atomic_write_text, metadata, write_csv
+from torqueopt_cli.store.provenance import metadata
 
 #: File name of the test-set module; qpbenchmark loads the class `TorqueoptSteps` from it
 #: (its loader turns the module name into the class name: ``name.title()`` without ``_``).
@@ -428,7 +429,7 @@ def write_export(stage: Path, exported: list[Exported], runs: list[dict], config
 
 
 def export_metadata(digest: str, every: int, method: str, count: int) -> dict:
-    """``metadata.json`` of an export (`results.metadata` and what was exported)."""
+    """``metadata.json`` of an export (`provenance.metadata` and what was exported)."""
     return metadata(digest, {"export": {"every": every, "method": method, "problems": count}})
 
 

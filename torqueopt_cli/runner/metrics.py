@@ -134,7 +134,7 @@ def summarize(
     warmup: int = 10,
     physical: PhysicalLimits | None = None,
 ) -> dict[str, float | int | str]:
-    """The metrics of one run (the columns of `results.SUMMARY_COLUMNS` after the keys).
+    """The metrics of one run (the columns of `schema.SUMMARY_COLUMNS` after the keys).
 
     Args:
         rec: Per-step records.

@@ -43,16 +43,14 @@ from torqueopt_cli.runner.optimality import (
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
 from torqueopt_cli.simulation import RunRecord, RunSize, failed_record, simulate
 from torqueopt_cli.simulation.size import multiplier_count
+from torqueopt_cli.store.atomic import atomic_write_text, write_csv
 from torqueopt_cli.store.outdir import staging_dir
-from torqueopt_cli.store.results import (
+from torqueopt_cli.store.provenance import metadata
+from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS
+from torqueopt_cli.store.timeseries import (
     DEFAULT_TIMESERIES_FORMAT,
-    EVENT_COLUMNS,
-    SUMMARY_COLUMNS,
-    atomic_write_text,
-    metadata,
     timeseries_frame,
     timeseries_name,
-    write_csv,
     write_timeseries,
 )
 
@@ -761,7 +759,7 @@ def resolved_config(plan: Plan) -> dict:
 
 
 def run_metadata(plan: Plan, inputs: dict[str, str], summary: pd.DataFrame) -> dict:
-    """``metadata.json`` of a run of `plan` (`results.metadata` and the run's own fields)."""
+    """``metadata.json`` of a run of `plan` (`provenance.metadata` and the run's own fields)."""
     return metadata(
         plan.loaded.digest(),
         {

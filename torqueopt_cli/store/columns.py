@@ -3,7 +3,7 @@
 A `Column` holds what is known of it — unit, meaning, short label, the unit and
 scale it is shown in, which way is better, how `--baseline` compares it, its
 kind, whether it may be negative or absent — and everything else derives from
-these declarations: the CSV schemas and their checks on reading (`results`), the
+these declarations: the CSV schemas and their checks on reading (`schema`, `readers`), the
 README's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
 tables (`reports`) and the sweep report (`cli_sweep`, `sweep_store`).
 """
@@ -269,7 +269,7 @@ EVENTS: dict[str, Column] = {
 #: step from t = 0: the columns by pattern, ``<i>`` a joint (1 … n), ``<a>`` a task axis
 #: (x, y, z; with a pose task also rx, ry, rz, whose values are in rad). Every column a run
 #: writes matches one pattern (tests/test_results.py checks them against
-#: `results.timeseries_frame`); the optional ones only some runs have.
+#: `timeseries.timeseries_frame`); the optional ones only some runs have.
 TIMESERIES: dict[str, Column] = {
     "t_s": Column("s", "simulated time of the step"),
     "q<i>_rad": Column("rad", "joint angle θᵢ", signed=True),

@@ -6,7 +6,9 @@ directory and each experiment's; ``sweep``) holds a marker file,
 written before anything else. ``--force`` replaces (a sweep: deletes) only a
 directory that has the marker, or an empty one; it never touches a file, a
 symbolic link, any other directory, the working directory, a parent of it or
-the home directory, and says why in one line.
+the home directory, and says why in one line. Nor is a file the user names (``compare -o``,
+``--csv``, ``--plot``) written inside one: `check_output_file` refuses it, before any
+work, as it refuses an unwritable place (`results_folder_of` finds the directory).
 
 A writer holds an exclusive, non-blocking `fcntl.flock` on
 ``<parent>/.<name>.lock`` from its check of the target to its final rename,
@@ -42,7 +44,8 @@ from typing import Any
 
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.runtime import interrupts
-from torqueopt_cli.store.results import atomic_write_text
+from torqueopt_cli.store.atomic import atomic_write_text
+from torqueopt_cli.store.paths import _first_existing
 
 #: The marker file of a results directory written by torqueopt.
 MARKER = ".torqueopt-results"
@@ -137,6 +140,49 @@ def read_marker(directory: Path) -> dict[str, Any] | None:
 
 
 # --------------------------------------------------------------------------- checks
+
+
+def results_folder_of(path: str | Path) -> Path | None:
+    """The torqueopt results folder (`MARKER` in it) that holds `path`, or None."""
+    here = Path(os.path.abspath(path))
+    for folder in (here, *here.parents) if here.name == MARKER else here.parents:
+        try:
+            if (folder / MARKER).is_file():
+                return folder
+        except OSError:
+            continue
+    return None
+
+
+def check_output_file(path: str | Path, avoid: dict[Path, str] | None = None) -> Path:
+    """Check, before any work, that a file can be written at a user-given `path`.
+
+    Args:
+        path: Where the user asked for a file (``compare -o``, ``--plot``, ``--csv``…).
+        avoid: Files the command reads or writes otherwise, each with what it is (e.g.
+            ``"the config being benchmarked"``): `path` may be none of them.
+
+    Raises:
+        ResultsError: `path` is a folder, one of `avoid`, inside a torqueopt results
+            folder, a part of it is a file, or its nearest existing folder is not writable.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ResultsError(str(path), "is a folder; give a file name")
+    for other, what in (avoid or {}).items():
+        if path.resolve() == Path(other).resolve():
+            raise ResultsError(str(path), f"is {what}; choose another")
+    results = results_folder_of(path)
+    if results is not None:  # its time series, events, marker, cases: never a table over them
+        raise ResultsError(
+            str(path), f"is inside the torqueopt results folder {results}; write it elsewhere"
+        )
+    existing = _first_existing(path.parent)
+    if not existing.is_dir():
+        raise ResultsError(str(path), f"cannot write: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ResultsError(str(path), f"cannot write: {existing}: Permission denied")
+    return path
 
 
 def _forbidden(out: Path) -> str | None:

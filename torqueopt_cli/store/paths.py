@@ -124,50 +124,5 @@ def make_dir(folder: str | Path) -> Path:
     return folder
 
 
-def results_folder_of(path: str | Path) -> Path | None:
-    """The torqueopt results folder (`outdir.MARKER` in it) that holds `path`, or None."""
-    from torqueopt_cli.store.outdir import MARKER
-
-    here = Path(os.path.abspath(path))
-    for folder in (here, *here.parents) if here.name == MARKER else here.parents:
-        try:
-            if (folder / MARKER).is_file():
-                return folder
-        except OSError:
-            continue
-    return None
-
-
-def check_output_file(path: str | Path, avoid: dict[Path, str] | None = None) -> Path:
-    """Check, before any work, that a file can be written at a user-given `path`.
-
-    Args:
-        path: Where the user asked for a file (``compare -o``, ``--plot``, ``--csv``…).
-        avoid: Files the command reads or writes otherwise, each with what it is (e.g.
-            ``"the config being benchmarked"``): `path` may be none of them.
-
-    Raises:
-        ResultsError: `path` is a folder, one of `avoid`, inside a torqueopt results
-            folder, a part of it is a file, or its nearest existing folder is not writable.
-    """
-    path = Path(path)
-    if path.is_dir():
-        raise ResultsError(str(path), "is a folder; give a file name")
-    for other, what in (avoid or {}).items():
-        if path.resolve() == Path(other).resolve():
-            raise ResultsError(str(path), f"is {what}; choose another")
-    results = results_folder_of(path)
-    if results is not None:  # its time series, events, marker, cases: never a table over them
-        raise ResultsError(
-            str(path), f"is inside the torqueopt results folder {results}; write it elsewhere"
-        )
-    existing = _first_existing(path.parent)
-    if not existing.is_dir():
-        raise ResultsError(str(path), f"cannot write: {existing} is not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise ResultsError(str(path), f"cannot write: {existing}: Permission denied")
-    return path
-
-
-__all__ = ["HASH_DIGITS", "MAX_COMPONENT", "check_output_file", "inside", "make_dir",
-           "reading", "results_folder_of", "safe_component"]  # fmt: skip
+__all__ = ["HASH_DIGITS", "MAX_COMPONENT", "inside", "make_dir", "reading",
+           "safe_component"]  # fmt: skip

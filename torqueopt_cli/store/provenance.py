@@ -1,4 +1,8 @@
-"""The machine and solver versions behind a set of figures, as every report states them.
+"""Where results come from: the commit, the installed versions, the machine.
+
+`metadata` is what travels with every result (``metadata.json``): schema version, time,
+config hash, git commit (`git_commit`), Python, platform, CPU, and the versions of the
+distributions the results depend on (`package_versions`).
 
 As qpbenchmark's reports do, a table of times says where it was measured: the CPU
 (model and logical cores), the QP solvers' versions and the accuracy profile the rows
@@ -9,16 +13,25 @@ say "unknown CPU"), and `machine_warning` names what differs between inputs.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import platform
+import re
 import subprocess
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import metadata as importlib_metadata
+from pathlib import Path
 from typing import Any
 
+from torqueopt_cli.runtime.proxsuite import proxsuite_build
+from torqueopt_cli.store.schema import SCHEMA_VERSION
+
 #: Distributions whose versions a report lists as "solvers" (qpsolvers and its backends'
-#: distributions as `results.package_versions` names them).
+#: distributions as `package_versions` names them).
 SOLVER_DISTRIBUTIONS = (
     "qpsolvers", "proxsuite", "clarabel", "daqp", "osqp", "quadprog", "piqp", "highspy",
     "cvxopt", "ecos", "gurobipy", "mosek", "qpalm", "qpoases", "scs", "sip", "kvxopt",
@@ -51,6 +64,140 @@ def cpu_model() -> str:
         except (OSError, subprocess.SubprocessError):
             pass
     return platform.processor() or "unknown CPU"
+
+
+@functools.cache
+def git_commit(start: Path | None = None) -> str:
+    """The git commit of the source tree (with ``-dirty``), or ``unknown``.
+
+    Read once per process, so every file of one command names the same commit
+    even if the tree changes while it runs.
+    """
+    where = start or Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=40"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+#: Extras of torqueopt whose requirements are tools, not part of what computes results.
+_TOOL_EXTRAS = frozenset({"test"})
+#: Distributions of qpsolvers backends whose name is not the backend's.
+BACKEND_DISTRIBUTIONS = {"proxqp": "proxsuite", "highs": "highspy", "gurobi": "gurobipy",
+                         "hpipm": "hpipm_python"}  # fmt: skip
+#: The entry-point group of method plug-ins (`methods.registry`).
+PLUGIN_GROUP = "torqueopt.methods"
+
+
+def _canonical(name: str) -> str:
+    """A distribution name in its normalised form (PEP 503: ``tomli_w`` → ``tomli-w``)."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _requirements(dist: str, extras: frozenset[str] | None = None) -> list[str]:
+    """Names of the requirements of installed distribution `dist` that apply here.
+
+    Args:
+        dist: The distribution.
+        extras: Extras whose requirements count too (None: every extra but `_TOOL_EXTRAS`;
+            pass an empty set for none).
+    """
+    from packaging.requirements import InvalidRequirement, Requirement
+
+    try:
+        lines = importlib_metadata.requires(dist) or []
+    except importlib_metadata.PackageNotFoundError:
+        return []
+    envs = [{"extra": e} for e in ["", *(_extras_of(dist) if extras is None else extras)]]
+    names = []
+    for line in lines:
+        try:
+            req = Requirement(line)
+        except InvalidRequirement:
+            continue
+        if req.marker is None or any(req.marker.evaluate(env) for env in envs):
+            names.append(req.name)
+    return names
+
+
+def _extras_of(dist: str) -> list[str]:
+    """The extras `dist` declares, less `_TOOL_EXTRAS`."""
+    try:
+        meta = importlib_metadata.metadata(dist)
+    except importlib_metadata.PackageNotFoundError:
+        return []
+    return [e for e in (meta.get_all("Provides-Extra") or []) if e not in _TOOL_EXTRAS]
+
+
+def _plugin_distributions() -> list[str]:
+    """Distributions that provide a `PLUGIN_GROUP` entry point (method plug-ins)."""
+    names = []
+    for ep in importlib_metadata.entry_points(group=PLUGIN_GROUP):
+        dist = getattr(ep, "dist", None)
+        if dist is not None and dist.metadata["Name"]:
+            names.append(dist.metadata["Name"])
+    return names
+
+
+def _backend_distributions() -> list[str]:
+    """Distributions of every installed qpsolvers backend."""
+    try:
+        import qpsolvers
+    except ImportError:  # pragma: no cover - a core dependency
+        return []
+    return [BACKEND_DISTRIBUTIONS.get(b, b) for b in sorted(qpsolvers.available_solvers)]
+
+
+@functools.cache
+def package_versions() -> dict[str, str]:
+    """Versions of the installed distributions the results depend on, by normalised name.
+
+    Read once per process (~0.4 s of metadata parsing; what is installed does not change
+    while a command runs).
+
+    torqueopt; its requirements (those of its extras too, but the test tools') and theirs,
+    one level down; every installed qpsolvers backend; numba and example-robot-data; every
+    distribution providing a method plug-in (`PLUGIN_GROUP` entry point). torqueopt first,
+    then sorted by name; what is not installed is left out.
+    """
+    names = ["torqueopt", *_requirements("torqueopt")]
+    for name in list(names[1:]):
+        names += _requirements(name, frozenset())  # one level down, no extras
+    names += [*_backend_distributions(), "numba", "example-robot-data", *_plugin_distributions()]
+    found: dict[str, str] = {}
+    for name in names:
+        key = _canonical(name)
+        if key in found:
+            continue
+        with contextlib.suppress(importlib_metadata.PackageNotFoundError):
+            found[key] = importlib_metadata.version(name)
+    first = {k: found.pop(k) for k in ["torqueopt"] if k in found}
+    return {**first, **dict(sorted(found.items()))}
+
+
+def metadata(config_digest: str, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What travels with every result: versions, platform, commit, time, config hash."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "config_sha256": config_digest,
+        "git_commit": git_commit(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "cpu_model": cpu_model(),
+        "packages": dict(package_versions()),
+        **({"proxsuite_build": build} if (build := proxsuite_build()) else {}),
+        **(extra or {}),
+    }
 
 
 @dataclass(frozen=True)
@@ -95,8 +242,6 @@ def _solvers(packages: Mapping[str, Any]) -> dict[str, str]:
 
 def current(profiles: Iterable[str] = ()) -> Machine:
     """This process's machine and installed solver versions."""
-    from torqueopt_cli.store.results import package_versions
-
     return Machine(cpu_model(), os.cpu_count(), platform.machine(),
                    _solvers(package_versions()), tuple(profiles) or (DEFAULT_PROFILE,))  # fmt: skip
 

@@ -31,7 +31,8 @@ from torqueopt_cli.exceptions import Status, SweepError, TorqueoptError
 from torqueopt_cli.runner.build import build_methods, initial_state
 from torqueopt_cli.runner.plan import Plan, run_case, state_names
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
-from torqueopt_cli.store.results import SUMMARY_COLUMNS, timeseries_bytes, timeseries_frame
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
+from torqueopt_cli.store.timeseries import timeseries_bytes, timeseries_frame
 from torqueopt_cli.sweep.spec import Case
 
 EXECUTORS = ("local", "dask")
@@ -125,7 +126,7 @@ def run_payload(job: dict[str, Any]) -> dict[str, Any]:
         if job.get("timeseries"):
             names = state_names(spec, robot.n, robot.m)
             frame = timeseries_frame(res.record, robot.joint_names, names)
-            text = timeseries_bytes(frame)  # Parquet (`results.TIMESERIES_FORMATS`)
+            text = timeseries_bytes(frame)  # Parquet (`timeseries.TIMESERIES_FORMATS`)
         row, events = res.row, res.events
     except TorqueoptError as exc:  # a changed or missing input file: said as it is
         row, events, text = _error_row(config, exc, internal=False), [], None

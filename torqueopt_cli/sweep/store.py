@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import difflib
 import json
-import math
 import os
 import re
 import tomllib
@@ -33,6 +32,8 @@ import tomli_w
 
 from torqueopt_cli.exceptions import ConfigError, ResultsError, failed_count, inaccurate_count
 from torqueopt_cli.store import columns
+from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text, write_csv
+from torqueopt_cli.store.checks import row_problem
 from torqueopt_cli.store.outdir import (
     MARKER,
     check_target,
@@ -42,21 +43,14 @@ from torqueopt_cli.store.outdir import (
     write_marker,
 )
 from torqueopt_cli.store.paths import inside, reading, safe_component
-from torqueopt_cli.store.results import (
-    COMPLETED_REQUIRED,
+from torqueopt_cli.store.provenance import metadata
+from torqueopt_cli.store.readers import read_json_object, read_summary
+from torqueopt_cli.store.schema import (
     EVENT_COLUMNS,
-    LOOPS,
-    NON_NEGATIVE_COLUMNS,
     OPTIONAL_COLUMNS,
-    STATUSES,
     SUMMARY_COLUMNS,
+    SUMMARY_RULES,
     TEXT_COLUMNS,
-    atomic_write_bytes,
-    atomic_write_text,
-    metadata,
-    read_json_object,
-    read_summary,
-    write_csv,
 )
 from torqueopt_cli.sweep.spec import Case, SweepPlan
 
@@ -228,7 +222,7 @@ class SweepStore:
 #: What a sweep writes in OUT (besides its marker and hidden temporaries).
 SWEEP_FILES = ("config.toml", "summary.csv", "events.csv", "metadata.json")
 SWEEP_DIRS = {"cases": (".json",), "timeseries": (".parquet", ".csv")}  # CSV: older sweeps
-#: A temporary of `results.atomic_write_bytes` (``.<name>.<16 hex>.tmp``).
+#: A temporary of `atomic.atomic_write_bytes` (``.<name>.<16 hex>.tmp``).
 _TEMPORARY = re.compile(r"\..+\.[0-9a-f]{16}\.tmp")
 
 
@@ -345,25 +339,11 @@ def _case_problem(data: dict[str, Any], case_id: str) -> str | None:
                 return f"field 'row.{col}' must be a string"
         elif isinstance(value, bool) or not isinstance(value, int | float | type(None)):
             return f"field 'row.{col}' must be a number or null"
-    # The values summary.csv is held to when read (`read_summary`): a case file edited by
-    # hand was gathered into a summary that compare then refused.
-    status = row["status"]
-    if status not in STATUSES:
-        return f"field 'row.status': unknown value {status!r}"
-    for col in NON_NEGATIVE_COLUMNS:
-        value = row.get(col)
-        if value is not None and value < 0:
-            return f"field 'row.{col}' cannot be negative ({value!r})"
-    dt = row["dt_s"]
-    if dt is not None and not (math.isfinite(dt) and dt > 0):
-        return f"field 'row.dt_s' should be a finite time step above 0 ({dt!r})"
-    if row.get("loop", "") not in ("", *LOOPS):
-        return f"field 'row.loop': unknown value {row['loop']!r}"
-    if status in ("ok", "inaccurate"):
-        for col in COMPLETED_REQUIRED:
-            value = row[col]
-            if value is None or (isinstance(value, float) and math.isnan(value)):
-                return f"field 'row.{col}' missing on a run that ended {status}"
+    # The values summary.csv is held to when read (`schema.SUMMARY_RULES`): a case file
+    # edited by hand was gathered into a summary that compare then refused.
+    problem = row_problem(row, SUMMARY_RULES)
+    if problem is not None:
+        return problem
     events = data.get("events")
     if not isinstance(events, list) or not all(isinstance(e, dict) for e in events):
         return "field 'events' missing or not an array of objects"
