@@ -24,7 +24,7 @@ from torqueopt_cli.report.markdown import markdown_escape
 from torqueopt_cli.report.metrics import METRICS, display_unit
 from torqueopt_cli.report.numbers import format_number
 from torqueopt_cli.report.tidy import AGGREGATE_SCENARIO
-from torqueopt_cli.store.results import SUMMARY_COLUMNS, TEXT_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TEXT_COLUMNS
 
 # Three scenarios × four methods, 20 steps each (≈ 2 s). In `tight`, joint-limit bounds
 # μ = 1e6, η = 0.01 make the QP infeasible at the third step for both QP backends, while

@@ -206,7 +206,7 @@ def test_a_method_solution_is_recorded_as_given():
 def test_results_doc_columns_table_is_the_declared_one():
     from pathlib import Path
 
-    from torqueopt_cli.store.results import columns_markdown
+    from torqueopt_cli.store.columns import columns_markdown
 
     page = Path(__file__).resolve().parents[1] / "docs" / "results.md"
     doc = page.read_text(encoding="utf-8")

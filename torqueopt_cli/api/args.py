@@ -19,7 +19,7 @@ from torqueopt_cli.exceptions import CompareError, ConfigError, PaletteError, Re
 from torqueopt_cli.figures.layout import FORMATS
 from torqueopt_cli.figures.options import PLOT_FORMATS
 from torqueopt_cli.figures.palette import parse_pairs
-from torqueopt_cli.store.results import check_timeseries_format
+from torqueopt_cli.store.timeseries import check_timeseries_format
 
 
 def _kind(value: object) -> str:

@@ -19,7 +19,7 @@ from torqueopt_cli.figures.scenario import figures_of
 from torqueopt_cli.figures.style import look as make_look
 from torqueopt_cli.report.method_looks import configured, with_defaults
 from torqueopt_cli.report.selection import select_scenarios
-from torqueopt_cli.store.results import atomic_write_bytes
+from torqueopt_cli.store.atomic import atomic_write_bytes
 
 
 def plot(

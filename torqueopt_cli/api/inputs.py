@@ -24,9 +24,10 @@ from torqueopt_cli.report.gather import (
 )
 from torqueopt_cli.report.method_looks import configured as configured_looks
 from torqueopt_cli.report.method_looks import read_configured
-from torqueopt_cli.store.paths import check_output_file
+from torqueopt_cli.store.folder import expand_results
+from torqueopt_cli.store.outdir import check_output_file
 from torqueopt_cli.store.provenance import machine_warning, of_metadata
-from torqueopt_cli.store.results import expand_results, read_summary
+from torqueopt_cli.store.readers import read_summary
 
 
 def gather(results: tuple[ResultsData | str | Path, ...]):

@@ -27,7 +27,7 @@ from torqueopt_cli.runner.memory import check_kept_memory
 from torqueopt_cli.runner.plan import resolved_config
 from torqueopt_cli.simulation.records import RunRecord
 from torqueopt_cli.store.outdir import check_target
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 __all__ = ["Run", "run", "simulate_one"]
 

@@ -16,8 +16,9 @@ from torqueopt_cli.figures.style import look as make_look
 from torqueopt_cli.report.compare import report
 from torqueopt_cli.report.method_looks import with_defaults
 from torqueopt_cli.report.selection import select_scenarios
+from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text
+from torqueopt_cli.store.folder import expand_results
 from torqueopt_cli.store.provenance import report_lines
-from torqueopt_cli.store.results import atomic_write_bytes, atomic_write_text, expand_results
 
 
 def compare(

@@ -17,9 +17,9 @@ from torqueopt_cli.paper.experiments import CONFIG_DIR
 from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan
 from torqueopt_cli.runner.memory import check_memory, run_size
 from torqueopt_cli.runner.plan import make_plan
-from torqueopt_cli.store.paths import check_output_file
+from torqueopt_cli.store.atomic import atomic_write_text
+from torqueopt_cli.store.outdir import check_output_file
 from torqueopt_cli.store.provenance import current
-from torqueopt_cli.store.results import atomic_write_text
 
 
 @dataclass(frozen=True)

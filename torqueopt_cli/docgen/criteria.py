@@ -17,14 +17,15 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import tomllib
 from pathlib import Path
 
 import pandas as pd
 
 from torqueopt_cli.core.config import CriterionConfig
+from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.store.columns import SUMMARY
+from torqueopt_cli.store.folder import read_results_config
 
 #: The figures shown, as summary columns.
 FIGURES = (
@@ -62,7 +63,7 @@ def _value(column: str, value) -> str:
 
 def rows_of(results: Path) -> list[dict]:
     """The table rows of one results directory (its summary and resolved config)."""
-    config = tomllib.loads((results / "config.toml").read_text(encoding="utf-8"))
+    config = read_results_config(results)
     summary = pd.read_csv(results / "summary.csv")
     task = config["name"].removeprefix("criteria_")
     criteria = {s["name"]: s.get("criterion", {}) for s in config["scenarios"]}
@@ -125,7 +126,10 @@ def main(argv: list[str] | None = None) -> None:
     for path in args.results:
         if not (path / "summary.csv").is_file() or not (path / "config.toml").is_file():
             raise SystemExit(f"error: {path}: not a results directory (summary.csv, config.toml)")
-    text = table(args.results)
+    try:
+        text = table(args.results)
+    except ResultsError as exc:  # an unreadable config.toml: one line, not a traceback
+        raise SystemExit(f"error: {exc}") from None
     if args.into:
         replace_in(args.into, text)
     else:

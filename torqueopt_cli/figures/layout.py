@@ -28,8 +28,8 @@ from torqueopt_cli.figures.curves import BAND_COLOUR, LIMIT_COLOUR, method_style
 from torqueopt_cli.figures.runs import Run  # noqa: E402
 from torqueopt_cli.figures.scatter import plain_text  # noqa: E402
 from torqueopt_cli.figures.style import Look  # noqa: E402
+from torqueopt_cli.store.atomic import atomic_write_bytes  # noqa: E402
 from torqueopt_cli.store.paths import inside, make_dir, safe_component  # noqa: E402
-from torqueopt_cli.store.results import atomic_write_bytes  # noqa: E402
 
 FORMATS = ("png", "pdf")
 #: Joint-angle views extend at most this fraction of the joint's range beyond its limits.

@@ -9,7 +9,6 @@ results kept in memory (`api.Results`) give theirs to `make_runs`.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +21,10 @@ from torqueopt_cli.core.config import JointLimitsConfig
 from torqueopt_cli.core.limits import critical_boundaries
 from torqueopt_cli.core.robots import BUILTIN_ROBOTS, load_robot
 from torqueopt_cli.exceptions import ResultsError, TorqueoptError
+from torqueopt_cli.store.folder import read_results_config
 from torqueopt_cli.store.paths import reading
-from torqueopt_cli.store.results import read_summary, read_timeseries, timeseries_file
+from torqueopt_cli.store.readers import read_summary
+from torqueopt_cli.store.timeseries import read_timeseries, timeseries_file
 
 
 @dataclass
@@ -85,16 +86,7 @@ def _read_config(results_dir: Path) -> dict:
         ResultsError: Missing, unreadable, or a robot or scenarios entry of the wrong type.
     """
     path = results_dir / "config.toml"
-    with reading(path):
-        found = path.is_file()
-    if not found:
-        raise ResultsError(str(path), "no config.toml here (not a torqueopt results directory)")
-    try:
-        cfg = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ResultsError(str(path), f"cannot read config.toml: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ResultsError(str(path), f"unreadable config.toml ({exc})") from None
+    cfg = read_results_config(results_dir)
     for key in ("robot", "joint_limits"):
         if not isinstance(cfg.get(key, {}), dict):
             raise ResultsError(str(path), f"'{key}' must be a table")

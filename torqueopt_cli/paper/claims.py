@@ -48,7 +48,7 @@ import pandas as pd
 from torqueopt_cli import methods
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.report.numbers import format_sig
-from torqueopt_cli.store.results import git_commit
+from torqueopt_cli.store.provenance import git_commit
 
 #: The paper's scheme, whose figures the claims are about.
 CLAIM_METHOD = "dual_network"

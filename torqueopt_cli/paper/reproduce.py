@@ -43,8 +43,8 @@ from torqueopt_cli.runner.case import CaseResult
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import Plan
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
+from torqueopt_cli.store.atomic import atomic_write_text, write_csv
 from torqueopt_cli.store.outdir import MARKER, staging_dir, tree_files, write_marker
-from torqueopt_cli.store.results import atomic_write_text, write_csv
 
 #: Methods drawn in the reproduction's figures (the QP backends all give the same solution).
 FIGURE_METHODS: tuple[str, ...] = (CLAIM_METHOD, "pseudoinverse", "null_space", "qp:proxqp")

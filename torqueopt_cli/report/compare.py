@@ -25,7 +25,7 @@ from torqueopt_cli.report.metrics import (
 from torqueopt_cli.report.selection import check_baseline, check_metrics, select_scenarios
 from torqueopt_cli.report.tables import aggregate_table, method_table, scenario_table
 from torqueopt_cli.report.tidy import render_csv, tidy_frame
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 
 def report(

@@ -5,13 +5,13 @@ integrators.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from torqueopt_cli.exceptions import ResultsError
+from torqueopt_cli.store.folder import read_results_config
 
 
 def combine(summaries: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
@@ -96,8 +96,8 @@ SETUP_FIELDS = {"robot": "robots", "dt_s": "control periods dt", "integrator": "
 def read_config_toml(folder: Path) -> dict:
     """A results folder's config.toml as a dict ({} when missing or unreadable)."""
     try:
-        return tomllib.loads((Path(folder) / "config.toml").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return read_results_config(folder)
+    except ResultsError:  # only the integrators come from it: the tables do without
         return {}
 
 

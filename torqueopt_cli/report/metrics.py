@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from torqueopt_cli.store import columns
 from torqueopt_cli.store.columns import DISPLAY_UNITS, Better, Relative
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ import pandas as pd
 from torqueopt_cli.report.aggregates import RESIDUALS, Aggregates
 from torqueopt_cli.report.metrics import METRICS
 from torqueopt_cli.report.ranking import _relative
-from torqueopt_cli.store.results import SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import SUMMARY_COLUMNS
 
 #: Scenario name of the aggregate rows in the tidy CSV (cannot be a scenario name).
 AGGREGATE_SCENARIO = "*"

@@ -24,7 +24,7 @@ from torqueopt_cli.runner.optimality import (
 )
 from torqueopt_cli.runner.plan import Plan
 from torqueopt_cli.simulation import RunRecord, failed_record, simulate
-from torqueopt_cli.store.results import DEFAULT_TIMESERIES_FORMAT, timeseries_frame
+from torqueopt_cli.store.timeseries import DEFAULT_TIMESERIES_FORMAT, timeseries_frame
 
 
 @dataclass

@@ -28,16 +28,11 @@ from torqueopt_cli.runner.memory import (
 )
 from torqueopt_cli.runner.plan import Plan, make_plan, resolved_config
 from torqueopt_cli.runtime.interrupts import stop_pool, worker_init, workers_starting
+from torqueopt_cli.store.atomic import atomic_write_text, write_csv
 from torqueopt_cli.store.outdir import staging_dir
-from torqueopt_cli.store.results import (
-    EVENT_COLUMNS,
-    SUMMARY_COLUMNS,
-    atomic_write_text,
-    metadata,
-    timeseries_name,
-    write_csv,
-    write_timeseries,
-)
+from torqueopt_cli.store.provenance import metadata
+from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS
+from torqueopt_cli.store.timeseries import timeseries_name, write_timeseries
 
 
 def summary_frame(results: list[CaseResult]) -> pd.DataFrame:

@@ -22,7 +22,7 @@ from torqueopt_cli.runner.build import (
     check_limit_reference,
     initial_state,
 )
-from torqueopt_cli.store.results import timeseries_name
+from torqueopt_cli.store.timeseries import timeseries_name
 
 
 @dataclass
