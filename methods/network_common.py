@@ -154,8 +154,8 @@ def _compiled_kernels():
     """`torqueopt_cli.methods.compiled` (the numba kernels), or None without numba."""
     try:
         # Imported on first use, not at the top: numba and its cache folder are set up only
-        # for a run that compiles (``import torqueopt_cli.api`` imports no numba and sets no
-        # NUMBA_CACHE_DIR: tests/test_packaging.py).
+        # for a run that compiles, not at every command's start-up (``import
+        # torqueopt_cli.api`` imports no numba, sets no NUMBA_CACHE_DIR: test_packaging.py).
         from torqueopt_cli.methods import compiled
     except ImportError:  # pragma: no cover - numba is a dependency
         return None

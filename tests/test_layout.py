@@ -42,10 +42,13 @@ TOP_LEVEL = {"torqueopt_cli", "torqueopt_cli.exceptions"}
 
 MAX_LINES = 800
 
-#: Where a function-level import of the package's own modules is allowed: the CLI's
-#: commands, which import the API when they run so that ``torqueopt --help`` starts fast.
-#: Each says so in a comment on its line or the line above.
-LAZY_ALLOWED = re.compile(r"^torqueopt_cli\.cli(\.|$)")
+#: Where a function-level import of the package's own modules is allowed, for start-up time
+#: alone: in the CLI's commands, which import the API when they run (``torqueopt --help``
+#: starts fast), and of the numba kernels' modules, which import numba and set up its cache
+#: folder only for a run that compiles (``import torqueopt_cli.api`` imports no numba).
+#: Each says so in a comment naming start-up, on its line or the three above.
+LAZY_SOURCES = re.compile(r"^torqueopt_cli\.cli(\.|$)")
+KERNEL_MODULES = {"torqueopt_cli.simulation.kernels", "torqueopt_cli.methods.compiled"}
 LAZY_COMMENT = re.compile(r"start-up", re.IGNORECASE)
 
 
@@ -90,7 +93,7 @@ def _owner(name: str) -> str | None:
 class Import:
     def __init__(self, source: str, target: str, line: int, lazy: bool, text: list[str]):
         self.source, self.target, self.line, self.lazy = source, target, line, lazy
-        near = text[max(0, line - 2) : line]
+        near = text[max(0, line - 4) : line]
         self.commented = any(LAZY_COMMENT.search(t) for t in near)
 
     def __repr__(self) -> str:
@@ -192,7 +195,6 @@ def test_imports_run_down_the_layers():
     assert wrong == []
 
 
-@_PENDING
 def test_no_import_circles():
     edges = defaultdict(set)
     for imp in IMPORTS:
@@ -203,10 +205,11 @@ def test_no_import_circles():
 @_PENDING
 def test_own_imports_at_the_top_of_files():
     lazy = [imp for imp in IMPORTS if imp.lazy]
-    misplaced = [imp for imp in lazy if not LAZY_ALLOWED.match(imp.source)]
-    unexplained = [imp for imp in lazy if LAZY_ALLOWED.match(imp.source) and not imp.commented]
+    allowed = [i for i in lazy if LAZY_SOURCES.match(i.source) or i.target in KERNEL_MODULES]
+    misplaced = [imp for imp in lazy if imp not in allowed]
+    unexplained = [imp for imp in allowed if not imp.commented]
     assert misplaced == [], "import at the top of the file"
-    assert unexplained == [], "say why (CLI start-up) in a comment on the line or above"
+    assert unexplained == [], "say why (start-up) in a comment on the line or above"
 
 
 _OVER = {m for m, p in MODULES.items() if p.read_text(encoding="utf-8").count("\n") > MAX_LINES}

@@ -28,7 +28,9 @@ import pandas as pd
 
 from torqueopt_cli.exceptions import TorqueoptError
 from torqueopt_cli.runner.export_qps import TEST_SET_MODULE
+from torqueopt_cli.store.folder import expand_results
 from torqueopt_cli.store.provenance import current, of_metadata, report_lines
+from torqueopt_cli.store.readers import read_summary
 
 MARKER = "<!-- qpbench-table -->"
 SETTINGS = ("default", "low_accuracy", "mid_accuracy", "high_accuracy")
@@ -72,9 +74,6 @@ def qpbenchmark_frames(export: Path, csv: Path):
 def torqueopt_frame(paths: list[Path]) -> tuple[pd.DataFrame, list[str]]:
     """Per QP backend in torqueopt's results: runs completed and the median over its ok
     runs of the per-step median solve time [µs]; and the machine lines of the inputs."""
-    from torqueopt_cli.store.folder import expand_results
-    from torqueopt_cli.store.readers import read_summary
-
     frames, machines = [], []
     for path in expand_results(paths):
         frame, meta = read_summary(path)

@@ -32,6 +32,7 @@ from torqueopt_cli.core.robots import Robot
 from torqueopt_cli.core.trajectories import Trajectory
 from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
 from torqueopt_cli.methods import Method
+from torqueopt_cli.simulation import formulas
 from torqueopt_cli.simulation.gate import kernel_is_its_own
 from torqueopt_cli.simulation.plant_step import CompiledPlantStepper, PlantStepper
 from torqueopt_cli.simulation.records import Recorder, RunRecord, failed_record
@@ -185,13 +186,13 @@ def _formulas(use_compiled: bool):
     numba and it imports, else the same functions as Python (`formulas`)."""
     if use_compiled:
         try:
+            # Here, not at the top: numba is imported (and its cache set up) only when a
+            # run compiles, not at the start-up of every command or `import torqueopt_cli.api`.
             from torqueopt_cli.simulation import kernels
 
             return kernels
         except ImportError:  # numba missing or broken: the Python path alone
             pass
-    from torqueopt_cli.simulation import formulas
-
     return formulas
 
 
@@ -222,7 +223,7 @@ def _plant_stepper(robot, method, data: LoopData, rec: Recorder, profile, who, p
     if compiled is None or not isinstance(compiled.kernel, int | np.integer):
         return None
     try:
-        from torqueopt_cli.simulation import kernels
+        from torqueopt_cli.simulation import kernels  # numba only when compiling: start-up
     except ImportError as exc:  # numba missing or broken: the Python path alone
         compiled_loop_off(exc)
         return None
@@ -257,7 +258,7 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
     if compiled is None and not data.euler:
         return None
     try:
-        from torqueopt_cli.simulation import kernels
+        from torqueopt_cli.simulation import kernels  # numba only when compiling: start-up
     except ImportError as exc:  # numba missing or broken: the Python path alone
         compiled_loop_off(exc)
         return None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: Bytes per time-series value while it is written, by format (`results.timeseries_bytes`).
+#: Bytes per time-series value while it is written, by format (`store.timeseries.timeseries_bytes`).
 #: CSV: the frame's float (8 B), the value as a Python float in the writer's column lists
 #: (32 B) and its text (up to 24 characters, ~18 on average) in the CSV text and its copies;
 #: measured 65–70 B. Parquet: the frame's float and the compressed file in Arrow's memory pool
@@ -92,7 +92,7 @@ class RunSize:
         return CONDITIONS_CHUNK * (5 * n * n + 16 * n + n * m + (n + m) ** 2 + 14 * n)
 
     def timeseries_columns(self) -> int:
-        """Columns of the run's time series (`results.timeseries_frame`)."""
+        """Columns of the run's time series (`store.timeseries.timeseries_frame`)."""
         limits = 2 * self.n if self.limits else 0
         plant = self.n if self.plant else 0  # the applied torques
         return 1 + 4 * self.n + 3 * self.m + limits + 3 + self.state + plant

@@ -27,15 +27,19 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
+from torqueopt_cli.methods.qp import BACKENDS
 from torqueopt_cli.runtime.proxsuite import proxsuite_build
 from torqueopt_cli.store.schema import SCHEMA_VERSION
 
-#: Distributions whose versions a report lists as "solvers" (qpsolvers and its backends'
-#: distributions as `package_versions` names them).
+#: Distributions whose versions a report lists as "solvers": qpsolvers, then the backends'
+#: distributions (`methods.qp.BACKENDS`, the one list of them): those torqueopt calls
+#: natively, the others with an install hint alphabetically, then the rest.
 SOLVER_DISTRIBUTIONS = (
-    "qpsolvers", "proxsuite", "clarabel", "daqp", "osqp", "quadprog", "piqp", "highspy",
-    "cvxopt", "ecos", "gurobipy", "mosek", "qpalm", "qpoases", "scs", "sip", "kvxopt",
-)  # fmt: skip
+    "qpsolvers",
+    *(b.distribution for b in BACKENDS if b.native is not None),
+    *sorted(b.distribution for b in BACKENDS if b.native is None and b.install is not None),
+    *(b.distribution for b in BACKENDS if b.native is None and b.install is None),
+)
 #: The accuracy profile reported when results do not record one.
 DEFAULT_PROFILE = "default"
 
@@ -90,8 +94,7 @@ def git_commit(start: Path | None = None) -> str:
 #: Extras of torqueopt whose requirements are tools, not part of what computes results.
 _TOOL_EXTRAS = frozenset({"test"})
 #: Distributions of qpsolvers backends whose name is not the backend's.
-BACKEND_DISTRIBUTIONS = {"proxqp": "proxsuite", "highs": "highspy", "gurobi": "gurobipy",
-                         "hpipm": "hpipm_python"}  # fmt: skip
+BACKEND_DISTRIBUTIONS = {b.name: b.distribution for b in BACKENDS if b.distribution != b.name}
 #: The entry-point group of method plug-ins (`methods.registry`).
 PLUGIN_GROUP = "torqueopt.methods"
 
