@@ -1,4 +1,5 @@
-"""`torqueopt speed-accuracy`: the speed–accuracy table and figure from results."""
+"""`torqueopt speed-accuracy`: the speed–accuracy table and figure from results (the work
+is `api.speed_accuracy`'s)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,6 @@ import typer
 
 from torqueopt_cli.cli.common import app, guarded
 from torqueopt_cli.cli.help import HelpCommand
-from torqueopt_cli.exceptions import CompareError
-
-_PLOT_FORMATS = ("png", "pdf", "svg")
 
 
 @app.command("speed-accuracy", cls=HelpCommand)
@@ -40,39 +38,8 @@ def speed_accuracy(
     """Per method and accuracy profile: median solve time beside the max primal and dual
     residuals, duality gap and cost error (docs/accuracy.md); rows without a profile (the
     closed forms) are left out."""
-    from torqueopt_cli.figures.scatter import figure_bytes
-    from torqueopt_cli.figures.speed_accuracy import figure, table
-    from torqueopt_cli.report.gather import combine
-    from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text
-    from torqueopt_cli.store.folder import expand_results
-    from torqueopt_cli.store.outdir import check_output_file
-    from torqueopt_cli.store.readers import read_summary
+    from torqueopt_cli.api import speed_accuracy  # here, not at the top: CLI start-up time
 
-    if plot is not None and plot.suffix.lower().lstrip(".") not in _PLOT_FORMATS:
-        raise CompareError(
-            f"--plot: {plot}: unsupported file type '{plot.suffix}' "
-            f"(use {', '.join('.' + f for f in _PLOT_FORMATS)})"
-        )
-    paths = expand_results(results)
-    avoid = {}
-    for p in paths:
-        folder = p if p.is_dir() else p.parent
-        for f in (folder / "summary.csv", folder / "metadata.json", folder / "config.toml", p):
-            avoid[f] = "a file of the results being read"
-    for target in (output, plot):
-        if target is not None:
-            check_output_file(target, avoid)
-    frame = combine([(str(p), read_summary(p)[0]) for p in paths])
-    if "accuracy" not in frame or not (frame["accuracy"].fillna("").astype(str) != "").any():
-        raise CompareError(
-            "no run with an accuracy profile in the results (written by an earlier version, "
-            "or only closed forms)"
-        )
-    text = table(frame)
-    if output is not None:
-        atomic_write_text(output, text)
-    else:
-        typer.echo(text, nl=False)
-    if plot is not None:
-        fig = figure(frame)
-        atomic_write_bytes(plot, figure_bytes(fig, plot.suffix.lower().lstrip("."), 150))
+    speed_accuracy.speed_accuracy_files(
+        results, output, plot, echo=lambda text: typer.echo(text, nl=False)
+    )

@@ -1,4 +1,5 @@
-"""`torqueopt list`: robots, methods (settings, defaults, origin) and QP backends."""
+"""`torqueopt list`: robots, methods (settings, defaults, origin) and QP backends (gathered
+by `api.catalogue`; the tables are here)."""
 
 from __future__ import annotations
 
@@ -27,13 +28,9 @@ def _toml(value) -> str:
     return str(value)
 
 
-def settings_text(cls) -> str:
+def settings_text(settings: dict) -> str:
     """A method's settings with their defaults, one per line (— when it has none)."""
-    fields = cls.Settings.model_fields
-    lines = [
-        f"{name} = {_toml(field.get_default(call_default_factory=True))}"
-        for name, field in fields.items()
-    ]
+    lines = [f"{name} = {_toml(default)}" for name, default in settings.items()]
     return "\n".join(lines) or "—"
 
 
@@ -41,15 +38,13 @@ def settings_text(cls) -> str:
 @guarded
 def list_cmd() -> None:
     """Show robots, methods (settings, defaults, origin) and QP backends."""
-    from torqueopt_cli.core.criteria import CRITERIA_TEXT
-    from torqueopt_cli.core.robots import BUILTIN_ROBOTS
-    from torqueopt_cli.methods import METHODS, PLUGIN_NOTES, method_origin
-    from torqueopt_cli.methods.qp import KNOWN_BACKENDS, default_api, installed_backends
+    from torqueopt_cli.api import catalogue  # here, not at the top: CLI start-up time
 
+    found = catalogue.catalogue()
     table = Table(title="robots")
     table.add_column("name")
     table.add_column("description")
-    for name, desc in BUILTIN_ROBOTS.items():
+    for name, desc in found.robots.items():
         table.add_row(name, desc)
     table.add_row("<path>.urdf", "any URDF (set robot.tip_frame)")
     out.print(table)
@@ -58,22 +53,22 @@ def list_cmd() -> None:
         table.add_column(col)
     kinds = {"bounds": "acceleration bounds (position, velocity, acceleration limits)",
              "rows": "inequality rows (torque limits)"}  # fmt: skip
-    for name, cls in METHODS.items():
-        honoured = ", ".join(kinds[k] for k in sorted(cls.constraints) if k in kinds)
+    for method in found.methods:
+        honoured = ", ".join(kinds[k] for k in method.constraints if k in kinds)
         criterion = (
             "criterion: solves the run's (every step's QP cost)"
-            if getattr(cls, "follows_criterion", False)
+            if method.follows_criterion
             else "criterion: ignored (its own law)"
         )
         table.add_row(
-            escape(name),
+            escape(method.name),
             f"{honoured or 'no constraints (limits ignored)'}; {criterion}",
-            escape(settings_text(cls)),  # "[1, 2]" is text, not markup
-            escape(method_origin(name)),
-            escape(cls.description),
+            escape(settings_text(method.settings)),  # "[1, 2]" is text, not markup
+            escape(method.origin),
+            escape(method.description),
         )
     out.print(table)
-    for note in PLUGIN_NOTES:  # plug-ins not registered, and why
+    for note in found.notes:  # plug-ins not registered, and why
         out.print(f"note: {note}", markup=False, highlight=False, soft_wrap=True)
     table = Table(
         title="criteria",
@@ -84,10 +79,9 @@ def list_cmd() -> None:
     )
     for col in ("name", "criterion", "settings"):
         table.add_column(col)
-    for name, (formula, settings) in CRITERIA_TEXT.items():
+    for name, (formula, settings) in found.criteria.items():
         table.add_row(name, escape(formula), escape(settings))
     out.print(table)
-    installed = set(installed_backends())
     table = Table(
         title="QP backends",
         caption='api = "native" (the default): the backend\'s own API where torqueopt has '
@@ -95,11 +89,12 @@ def list_cmd() -> None:
     )
     for col in ("backend", "installed", "default API", "how to install"):
         table.add_column(col)
-    for name, how in KNOWN_BACKENDS.items():
-        api = default_api(name)
-        if api == "native" and name == "quadprog":
+    for backend in found.backends:
+        api = backend.api
+        if api == "native" and backend.name == "quadprog":
             api = "native (qpsolvers with solver_options)"
+        installed = backend.installed
         table.add_row(
-            name, "yes" if name in installed else "no", api, "" if name in installed else how
+            backend.name, "yes" if installed else "no", api, "" if installed else backend.install
         )
     out.print(table)

@@ -1,8 +1,8 @@
-"""`torqueopt reproduce` (the paper's experiments and claims) and `torqueopt plot`."""
+"""`torqueopt reproduce` (the paper's experiments and claims) and `torqueopt plot` (the work
+is `api.reproduction`'s and `api.drawing`'s; the progress bar and the claims table are here)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -93,30 +93,19 @@ def reproduce(
     ] = None,
 ) -> None:
     """Run Zhang & Wang's experiments and print the claims table (paper vs measured)."""
-    from torqueopt_cli.paper import experiments
-    from torqueopt_cli.paper import reproduce as paper
-    from torqueopt_cli.store.outdir import check_target
+    from torqueopt_cli.api import reproduction  # here, not at the top: CLI start-up time
 
-    config_dir = configs if configs is not None else experiments.CONFIG_DIR
-    plans = experiments.plan_experiments(config_dir, experiment, quick)  # everything checked first
-    check_target(out_dir, force)
-    total = paper.case_count(plans[0])
+    planned = reproduction.plan_reproduction(
+        out_dir, force=force, quick=quick, experiments=experiment, configs=configs
+    )
+    total = planned.total
     with progress_bar(quiet) as progress:
         task = progress.add_task("reproduce", total=total, last="")
 
         def tick(name, res):
             progress.update(task, advance=1, last=name if res is None else f"{name} / {res.method}")
 
-        result = paper.reproduce(
-            out_dir,
-            force=force,
-            figures=not no_figures,
-            on_case=tick,
-            plans=plans,
-            config_dir=config_dir,
-            quick=quick,
-            jobs=jobs if jobs is not None else os.cpu_count() or 1,  # counted when run
-        )
+        result = planned.run(figures=not no_figures, on_case=tick, jobs=jobs)
     print_claims(result.claims)
     err.print(
         f"results, claims.md and claims.csv written to {result.out}"
@@ -174,15 +163,14 @@ def plot(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Draw the paper's kinds of figures (PNG and PDF) from a results directory."""
-    from torqueopt_cli.figures.layout import FORMATS
-    from torqueopt_cli.figures.plots import plot_tree
+    from torqueopt_cli.api import drawing  # here, not at the top: CLI start-up time
 
-    formats = tuple(fmt) if fmt else FORMATS
-    bad = [f for f in formats if f not in FORMATS]
+    formats = tuple(fmt) if fmt else drawing.FORMATS
+    bad = [f for f in formats if f not in drawing.FORMATS]
     if bad:
-        fail(f"--format: unsupported format '{bad[0]}'; choose from {', '.join(FORMATS)}")
+        fail(f"--format: unsupported format '{bad[0]}'; choose from {', '.join(drawing.FORMATS)}")
     style, colours, labels = figure_settings(style, color, method_label)
-    written = plot_tree(results_dir, out_dir, method, joint4_comparison, formats, kinds=kind,
-                        style=style, colours=colours, labels=labels)  # fmt: skip
-    target = out_dir if out_dir is not None else results_dir / "figures"
-    out.print(f"{len(written)} figure files written to {target}", markup=False, highlight=False)
+    drawn = drawing.plot_folder(results_dir, out_dir, method, joint4_comparison, formats, kind,
+                                style, colours, labels)  # fmt: skip
+    out.print(f"{len(drawn.files)} figure files written to {drawn.folder}", markup=False,
+              highlight=False)  # fmt: skip

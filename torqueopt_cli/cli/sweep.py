@@ -1,8 +1,8 @@
-"""`torqueopt sweep` and `torqueopt sweep-report`: parameter grids and random tasks."""
+"""`torqueopt sweep` and `torqueopt sweep-report`: parameter grids and random tasks (the work
+is `api.sweeps`'s; the progress bar and the tables are here)."""
 
 from __future__ import annotations
 
-import os
 import shlex
 import time
 from enum import StrEnum
@@ -25,9 +25,8 @@ from rich.table import Table
 from torqueopt_cli.cli.common import app, guarded, max_memory_option
 from torqueopt_cli.cli.help import HelpCommand
 from torqueopt_cli.cli.streams import err, out
-from torqueopt_cli.exceptions import ConfigError, failed_count
+from torqueopt_cli.exceptions import SweepError
 from torqueopt_cli.figures.options import (
-    PLOT_FORMATS,
     color_option,
     figure_settings,
     method_label_option,
@@ -35,7 +34,6 @@ from torqueopt_cli.figures.options import (
 )
 from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.runtime import interrupts
-from torqueopt_cli.store.atomic import atomic_write_bytes
 from torqueopt_cli.store.columns import REPORT
 
 
@@ -151,40 +149,23 @@ def sweep(
     Each finished case is saved at once in OUT/cases/, so an interrupted sweep
     loses only the cases in flight; --resume runs the rest.
     """
-    from torqueopt_cli.exceptions import ResultsError, SweepError
-    from torqueopt_cli.runner.memory import check_memory, memory_limit
-    from torqueopt_cli.store.outdir import writer_lock
-    from torqueopt_cli.sweep.execute import execute, payload
-    from torqueopt_cli.sweep.plan import load_sweep
-    from torqueopt_cli.sweep.store import SweepStore, report_frame
+    from torqueopt_cli.api import sweeps  # here, not at the top: CLI start-up time
 
-    if scheduler and executor != Executor.dask:
-        raise SweepError("--scheduler needs --executor dask")
-    if scheduler and jobs is not None:
-        raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
-    plan = load_sweep(config, planning_progress(quiet))
-    sizes = plan.case_bytes(timeseries)
-    if jobs is None:  # the CPU count, fewer if that many cases at once would not fit
-        workers = os.cpu_count() or 1
-        ranked = sorted((b for _, b in sizes), reverse=True)
-        limit, _ = memory_limit(max_memory)
-        while workers > 1 and sum(ranked[:workers]) > limit:
-            workers -= 1
-    else:
-        workers = jobs
-    # With --scheduler each case runs on a worker of the cluster (its memory is not ours).
-    check_memory(sizes, str(config), 1 if scheduler else workers, max_memory,
-                 drop="leave out --timeseries" if timeseries else "")  # fmt: skip
-    target = out_dir if out_dir is not None else Path("results") / f"{plan.name}-sweep"
-    if resume and force:
-        raise ResultsError(str(target), "--resume and --force exclude each other")
-    with writer_lock(target):  # from the check of OUT to its summary: one writer at a time
-        store = SweepStore.prepare(target, resume=resume, force=force, name=plan.name)
-        store.write_description(plan)
-        done = store.done()
-        pending = [c for c in plan.cases if c.case_id not in done]
-        reused = len(plan.cases) - len(pending)
-        by_id = {c.case_id: c for c in pending}
+    planned = sweeps.plan_sweep_run(
+        config,
+        out_dir,
+        jobs=jobs,
+        executor=executor.value,
+        scheduler=scheduler,
+        resume=resume,
+        force=force,
+        timeseries=timeseries,
+        max_memory=max_memory,
+        on_planning=planning_progress(quiet),
+    )
+    plan, target = planned.plan, planned.target
+    with planned.opened() as run:  # from the check of OUT to its summary: one writer at a time
+        pending, reused = run.pending, run.reused
         if not quiet:
             note = f", {reused} already done" if reused else ""
             dup = f", {plan.duplicates} duplicate cases run once" if plan.duplicates else ""
@@ -193,13 +174,12 @@ def sweep(
                 markup=False,
                 highlight=False,
             )
-            stale = store.stale(plan)
+            stale = run.stale()
             if stale:
                 err.print(
-                    f"note: {stale} case files in {store.cases_dir} are not in this sweep",
+                    f"note: {stale} case files in {run.store.cases_dir} are not in this sweep",
                     markup=False,
                 )
-        counts = {"done": 0, "failed": 0}
         progress = Progress(
             TextColumn("[bold]{task.description}"),
             BarColumn(),
@@ -214,33 +194,16 @@ def sweep(
             transient=True,
         )
 
-        def on_result(result: dict) -> None:
-            store.write_case(by_id[result["case_id"]], result)
-            counts["done"] += 1
-            counts["failed"] += failed_count([result["row"]["status"]])
-            progress.update(
-                task,
-                advance=1,
-                failed=counts["failed"],
-                remaining=len(pending) - counts["done"],
-            )
+        def on_case(done: int, failed: int) -> None:
+            progress.update(task, advance=1, failed=failed, remaining=len(pending) - done)
 
         task = progress.add_task(plan.name, total=len(pending), failed=0, remaining=len(pending))
-        start = time.perf_counter()
         try:
-            execute(
-                [payload(c, timeseries) for c in pending],
-                on_result,
-                executor=executor.value,
-                workers=workers,
-                scheduler=scheduler,
-                on_start=progress.start,  # its refresh thread only once the workers exist
-            )
+            run.execute(on_case, on_start=progress.start)  # its refresh thread: once started
         except (KeyboardInterrupt, SweepError):
             progress.stop()
-            on_disk = store.done()  # what --resume will find (a case may stop mid-count)
             saved = (
-                f"{sum(c.case_id in on_disk for c in plan.cases)} of {len(plan.cases)} cases "
+                f"{run.saved()} of {len(plan.cases)} cases "
                 f"saved in {target}; run the same command with --resume to finish"
             )
             if interrupts.received() is not None:
@@ -250,23 +213,9 @@ def sweep(
             raise
         finally:
             progress.stop()
-        wall = time.perf_counter() - start
-        summary, events = store.gather(plan)
-        store.finish(
-            plan,
-            summary,
-            events,
-            {
-                "executor": executor.value,
-                "jobs": None if scheduler else workers,
-                "scheduler": scheduler,
-                "cases_run": len(pending),
-                "cases_reused": reused,
-                "wall_time_s": wall,
-            },
-        )
+        run.finish()
         if not quiet:
-            print_report(report_frame(summary), [])
+            print_report(run.report(), [])
             err.print(f"results written to {target}", markup=False, highlight=False)
             quoted = shlex.quote(str(target))
             err.print(f"next: torqueopt sweep-report {quoted} --plot FILE  (its figure)\n"
@@ -306,66 +255,11 @@ def sweep_report(
     method_label: Annotated[list[str] | None, method_label_option()] = None,
 ) -> None:
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
-    from torqueopt_cli.store.atomic import atomic_write_text
-    from torqueopt_cli.store.outdir import check_output_file
-    from torqueopt_cli.store.provenance import of_metadata
-    from torqueopt_cli.store.readers import read_metadata
-    from torqueopt_cli.sweep.store import check_by, read_sweep_summary, report_frame
+    from torqueopt_cli.api import sweeps  # here, not at the top: CLI start-up time
 
     style, colours, labels = figure_settings(style, color, method_label)
-    plot_format = _plot_format(plot)
-    folder = results if results.is_dir() else results.parent
-    avoid = {folder / f: "a file of the sweep's results" for f in SWEEP_FILES}
-    for target in (csv, plot):
-        if target is not None:
-            check_output_file(target, avoid)
-    summary = read_sweep_summary(results)
-    keys = check_by(summary, [p.strip() for b in by or [] for p in b.split(",") if p.strip()])
-    frame = report_frame(summary, keys)
-    figure = None
-    if plot is not None:  # drawn before anything is written: a bad --color writes nothing
-        figure = _sweep_plot(results, summary, keys, plot_format, style, colours, labels)
-    print_report(frame, keys)
-    meta_path = (results if results.is_dir() else results.parent) / "metadata.json"
-    meta = read_metadata(meta_path) if meta_path.is_file() else {}
-    out.print(f"measured on {of_metadata(meta, summary).line()}", markup=False,
-              highlight=False, soft_wrap=True)  # fmt: skip
-    if csv is not None:
-        atomic_write_text(csv, frame.to_csv(index=False, float_format="%.17g"))
-    if figure is not None:
-        atomic_write_bytes(plot, figure)  # type: ignore[arg-type]
-
-
-#: The files of a sweep's results folder that its report must not overwrite.
-SWEEP_FILES = ("summary.csv", "events.csv", "config.toml", "metadata.json")
-
-
-def _plot_format(plot: Path | None) -> str | None:
-    """The file type of ``--plot`` (None without it).
-
-    Raises:
-        ConfigError: A type matplotlib is not asked to write here.
-    """
-    if plot is None:
-        return None
-    kind = plot.suffix.lower().lstrip(".")
-    if kind not in PLOT_FORMATS:
-        kinds = ", ".join("." + f for f in PLOT_FORMATS)
-        raise ConfigError(f"--plot: {plot}", f"unsupported file type '{plot.suffix}' (use {kinds})")
-    return kind
-
-
-def _sweep_plot(results: Path, summary, keys: list[str], kind: str | None, style: str,
-                colours: dict[str, str], labels: dict[str, str]) -> bytes:  # fmt: skip
-    """The sweep figure as bytes, in the configs' colours under the options' (`method_looks`)."""
-    from torqueopt_cli.figures.scatter import figure_bytes
-    from torqueopt_cli.figures.style import look as make_look
-    from torqueopt_cli.report.method_looks import read_configured, with_defaults
-    from torqueopt_cli.sweep.figure import sweep_figure
-
-    methods = list(dict.fromkeys(summary["method"]))
-    colours, labels = with_defaults(methods, read_configured([results]), colours, labels)
-    look = make_look(methods, style, colours, labels)
-    with look.style.context():
-        fig = sweep_figure(summary, keys[0] if keys else None, look)
-        return figure_bytes(fig, kind or "png", look.style.dpi)
+    report = sweeps.sweep_report(results, by, csv, plot, style, colours, labels)
+    print_report(report.frame, report.keys)
+    out.print(f"measured on {report.measured_on()}", markup=False, highlight=False,
+              soft_wrap=True)  # fmt: skip
+    report.write()
