@@ -15,10 +15,6 @@ from pathlib import Path
 
 import pytest
 
-#: The checks the restructuring (issue #24) has not yet met: strict, so each is dropped
-#: from here the moment its check passes.
-_PENDING = pytest.mark.xfail(strict=True, reason="issue #24: not met yet")
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "torqueopt_cli"
 
@@ -202,7 +198,6 @@ def test_no_import_circles():
     assert _cycles(edges) == []
 
 
-@_PENDING
 def test_own_imports_at_the_top_of_files():
     lazy = [imp for imp in IMPORTS if imp.lazy]
     allowed = [i for i in lazy if LAZY_SOURCES.match(i.source) or i.target in KERNEL_MODULES]
@@ -212,12 +207,7 @@ def test_own_imports_at_the_top_of_files():
     assert unexplained == [], "say why (start-up) in a comment on the line or above"
 
 
-_OVER = {m for m, p in MODULES.items() if p.read_text(encoding="utf-8").count("\n") > MAX_LINES}
-
-
-@pytest.mark.parametrize(
-    "module", [pytest.param(m, marks=_PENDING) if m in _OVER else m for m in sorted(MODULES)]
-)
+@pytest.mark.parametrize("module", sorted(MODULES))
 def test_no_file_over_the_limit(module):
     lines = MODULES[module].read_text(encoding="utf-8").count("\n")
     assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines"

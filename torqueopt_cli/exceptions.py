@@ -48,16 +48,18 @@ def inaccurate_count(statuses) -> int:
 
 
 class TorqueoptError(Exception):
-    """Base class of every error raised on purpose by torqueopt."""
+    """Base class of every error raised on purpose by torqueopt.
 
-
-class ConfigError(TorqueoptError):
-    """A configuration value is invalid.
+    Every one is built the same way, ``Error(where, reason, value=None)``, carries those
+    fields, and reads ``"<where>: <reason>"`` (`` (got <value>)`` when a value is given;
+    the reason alone when `where` is empty), so that the CLI prints one line and a worker's
+    error crosses a process boundary whole.
 
     Attributes:
-        where: Where the value comes from (file, field path, line when known).
-        value: The offending value (repr), or None.
-        reason: What is wrong and what is allowed.
+        where: What the error is about: a config field, a file, an option, an argument, or
+            for a `StepFailure` the run's status ("" when the reason says it all).
+        reason: What is wrong and, where it helps, what is allowed.
+        value: The offending value, or None.
     """
 
     def __init__(self, where: str, reason: str, value: object = None):
@@ -65,11 +67,15 @@ class ConfigError(TorqueoptError):
         self.reason = reason
         self.value = value
         shown = f" (got {value!r})" if value is not None else ""
-        super().__init__(f"{where}: {reason}{shown}")
+        super().__init__(f"{where}: {reason}{shown}" if where else f"{reason}{shown}")
 
     def __reduce__(self):
         # Rebuilt from its fields when it crosses a process boundary (a worker's error).
         return (type(self), (self.where, self.reason, self.value))
+
+
+class ConfigError(TorqueoptError):
+    """A configuration value is invalid (`where`: the file, field path, line when known)."""
 
 
 class RobotError(ConfigError):
@@ -86,16 +92,12 @@ class RegistrationError(ConfigError):
 
 
 class ResultsError(TorqueoptError):
-    """A results directory or file is missing, malformed or would be overwritten."""
+    """A results directory or file is missing, malformed or would be overwritten
+    (`where`, also `path`: the file or folder)."""
 
-    def __init__(self, path: str, reason: str):
-        self.path = path
-        self.reason = reason
-        super().__init__(f"{path}: {reason}")
-
-    def __reduce__(self):
-        # Rebuilt from its fields when it crosses a process boundary (a worker's error).
-        return (type(self), (self.path, self.reason))
+    @property
+    def path(self) -> str:
+        return self.where
 
 
 class CompareError(TorqueoptError):
@@ -103,7 +105,7 @@ class CompareError(TorqueoptError):
 
 
 class PaletteError(TorqueoptError):
-    """A malformed ``--color`` or ``--method-label`` value (the message names the option)."""
+    """A malformed ``--color`` or ``--method-label`` value (`where`: the option)."""
 
 
 class SweepError(TorqueoptError):
@@ -113,17 +115,19 @@ class SweepError(TorqueoptError):
 class StepFailure(TorqueoptError):
     """A control step could not be computed; ends only the run it happens in.
 
-    Attributes:
-        status: Why the step failed (a `Status` other than ``ok``).
-        message: Human-readable detail.
+    ``StepFailure(status, reason)``: `where` is the run's status, a `Status` other than
+    ``ok`` (also `status`); `reason` the human-readable detail (also `message`).
     """
 
-    def __init__(self, status: Status | str, message: str):
+    def __init__(self, status: Status | str, reason: str, value: object = None):
         if Status(status) is Status.OK:  # a failure cannot say the run went well
-            status, message = Status.ERROR, f"StepFailure raised with status 'ok': {message}"
-        self.status = Status(status)
-        self.message = message
-        super().__init__(f"{status}: {message}")
+            status, reason = Status.ERROR, f"StepFailure raised with status 'ok': {reason}"
+        super().__init__(Status(status), reason, value)
 
-    def __reduce__(self):
-        return (type(self), (self.status, self.message))
+    @property
+    def status(self) -> Status:
+        return self.where
+
+    @property
+    def message(self) -> str:
+        return self.reason

@@ -46,7 +46,7 @@ def names(value: object, arg: str, error: type[Exception] = CompareError) -> lis
         if all(isinstance(v, str) for v in items):
             return items
     reason = f"expected a name or a list of names, got {_kind(value)}"
-    raise error(f"{arg}: {reason}") if issubclass(error, CompareError) else error(arg, reason)
+    raise error(arg, reason)
 
 
 def path(value: object, arg: str) -> Path:
@@ -79,7 +79,7 @@ def number(value: object, arg: str, error: type[Exception] = CompareError) -> fl
     """A finite real number."""
     ok = isinstance(value, int | float) and not isinstance(value, bool)
     if not ok or not math.isfinite(value):
-        raise error(f"{arg}: expected a finite number, got {value!r}")
+        raise error(arg, f"expected a finite number, got {value!r}")
     return float(value)
 
 
@@ -87,7 +87,7 @@ def text(value: object, arg: str, error: type[Exception] = CompareError) -> str 
     """A string, or None."""
     if value is None or isinstance(value, str):
         return value
-    raise error(f"{arg}: expected a string, got {_kind(value)}")
+    raise error(arg, f"expected a string, got {_kind(value)}")
 
 
 def pairs(value: object, arg: str, option: str) -> dict[str, str]:
@@ -97,11 +97,11 @@ def pairs(value: object, arg: str, option: str) -> dict[str, str]:
     if not isinstance(value, Mapping) or not all(
         isinstance(k, str) and isinstance(v, str) for k, v in value.items()
     ):
-        raise PaletteError(f"{arg}: expected a dict of method name → str, got {_kind(value)}")
+        raise PaletteError(arg, f"expected a dict of method name → str, got {_kind(value)}")
     try:
         return parse_pairs([f"{k}={v}" for k, v in value.items()], option)
     except PaletteError as exc:
-        raise PaletteError(str(exc).replace(option, arg, 1)) from None
+        raise PaletteError(exc.where.replace(option, arg, 1), exc.reason) from None
 
 
 def formats(value: object) -> tuple[str, ...]:
@@ -124,7 +124,7 @@ def figure_kind(path: Path, arg: str) -> str:
     """
     kind = path.suffix.lower().lstrip(".")
     if kind not in PLOT_FORMATS:
-        raise CompareError(f"{arg}: {path}: unsupported file type '{path.suffix}' (use "
+        raise CompareError(arg, f"{path}: unsupported file type '{path.suffix}' (use "
                            f"{', '.join('.' + f for f in PLOT_FORMATS)})")  # fmt: skip
     return kind
 

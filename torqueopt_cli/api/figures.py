@@ -119,7 +119,7 @@ def compare_figure(
         path = args.path(path, "path")
         kind = args.figure_kind(path, "path")
     if not results:
-        raise CompareError("compare_figure: give at least one Results or results folder")
+        raise CompareError("compare_figure", "give at least one Results or results folder")
     frame, metas, configured, summaries, setups = gather(results)
     warn_mixed(metas, summaries, setups)
     colours, labels = with_defaults(frame["method"], configured, colours, labels)

@@ -45,8 +45,9 @@ def speed_accuracy_files(
     frame = combine([(str(p), read_summary(p)[0]) for p in paths])
     if "accuracy" not in frame or not (frame["accuracy"].fillna("").astype(str) != "").any():
         raise CompareError(
+            "",
             "no run with an accuracy profile in the results (written by an earlier version, "
-            "or only closed forms)"
+            "or only closed forms)",
         )
     text = table(frame)
     if output is not None:

@@ -207,9 +207,11 @@ def plan_sweep_run(
         ResultsError: ``--resume`` with ``--force``.
     """
     if scheduler and executor != "dask":
-        raise SweepError("--scheduler needs --executor dask")
+        raise SweepError("", "--scheduler needs --executor dask")
     if scheduler and jobs is not None:
-        raise SweepError("--jobs has no effect with --scheduler (the cluster's workers run cases)")
+        raise SweepError(
+            "", "--jobs has no effect with --scheduler (the cluster's workers run cases)"
+        )
     plan = load_sweep(config, on_planning)
     sizes = plan.case_bytes(timeseries)
     if jobs is None:  # the CPU count, fewer if that many cases at once would not fit

@@ -71,16 +71,16 @@ def compare(
     tie_rtol = args.number(tie_rtol, "tie_rtol")
     labels = args.pairs(labels, "labels", "--method-label")
     if not results:
-        raise CompareError("compare: give at least one Results or results folder")
+        raise CompareError("compare", "give at least one Results or results folder")
     if fmt not in ("markdown", "latex", "csv"):
-        raise CompareError(f"fmt: unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
+        raise CompareError("fmt", f"unknown format {fmt!r} (use 'markdown', 'latex' or 'csv')")
     if by not in ("scenario", "method"):
-        raise CompareError(f"by: unknown layout {by!r} (use 'scenario' or 'method')")
+        raise CompareError("by", f"unknown layout {by!r} (use 'scenario' or 'method')")
     frame, metas, configured, summaries, setups = gather(results)
     machines = warn_mixed(metas, summaries, setups)
     _, labels = with_defaults(frame["method"], configured, None, labels)
     if fmt != "latex" and (siunitx or tabular_only):
-        raise CompareError("siunitx, tabular_only: only for fmt='latex'")
+        raise CompareError("siunitx, tabular_only", "only for fmt='latex'")
     return report(frame, fmt, by, metrics, scenarios, baseline, caption, label, labels=labels,
                   siunitx=siunitx, tabular_only=tabular_only, tie_rtol=tie_rtol,
                   machines=report_lines(machines))  # fmt: skip
@@ -131,7 +131,7 @@ def compare_files(
     if fmt != "latex":
         for flag, given in (("--siunitx", siunitx), ("--tabular-only", tabular_only)):
             if given:
-                raise CompareError(f"{flag}: only for --format latex")
+                raise CompareError(flag, "only for --format latex")
     plot_format = None if plot is None else args.figure_kind(plot, "--plot")
     paths = expand_results(results)
     # Before reading anything (a bad path fails at once), never over a file it reads.

@@ -28,7 +28,7 @@ def figure_settings(
     """
     if style not in STYLE_NAMES:
         choices = ", ".join(STYLE_NAMES)
-        raise PaletteError(f"--style: unknown style '{style}'; choose from {choices}")
+        raise PaletteError("--style", f"unknown style '{style}'; choose from {choices}")
     return style, parse_pairs(color, "--color"), parse_pairs(method_label, "--method-label")
 
 

@@ -151,13 +151,14 @@ def parse_pairs(values: Iterable[str] | None, option: str) -> dict[str, str]:
         method, sep, value = raw.partition("=")
         method, value = method.strip(), value.strip()
         if not sep or not method or not value:
-            raise PaletteError(f"{option}: expected METHOD=VALUE, got {raw!r}")
+            raise PaletteError(option, f"expected METHOD=VALUE, got {raw!r}")
         if option == "--method-label" and (found := control_character(value)):
-            raise PaletteError(f"{option}: the text for {method} must be one line, without "
+            raise PaletteError(option, f"the text for {method} must be one line, without "
                                f"control characters (holds {found})")  # fmt: skip
         if option == "--color" and not is_color_like(value):
             raise PaletteError(
-                f"{option}: {value!r} (for {method}) is not a colour; use e.g. #1b9e77 or tab:blue"
+                option,
+                f"{value!r} (for {method}) is not a colour; use e.g. #1b9e77 or tab:blue",
             )
         out[method] = value
     return out

@@ -102,7 +102,7 @@ def look(
         PaletteError: A style that does not exist, or bad colours or labels.
     """
     if style not in STYLES:
-        raise PaletteError(f"--style: unknown style '{style}'; choose from {', '.join(STYLES)}")
+        raise PaletteError("--style", f"unknown style '{style}'; choose from {', '.join(STYLES)}")
     return Look(STYLES[style], palette(methods, colours, labels))
 
 

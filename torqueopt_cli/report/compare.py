@@ -76,10 +76,10 @@ def report(
         PaletteError: Labels of methods not in the results, or one label for two methods.
     """
     if caption is not None and (found := control_character(caption)):
-        raise CompareError(f"--caption: must be one line of text, without control characters "
+        raise CompareError("--caption", "must be one line of text, without control characters "
                            f"(holds {found})")  # fmt: skip
     if not (tie_rtol >= 0 and math.isfinite(tie_rtol)):
-        raise CompareError(f"--tie-rtol: must be a finite number ≥ 0, got {tie_rtol:g}")
+        raise CompareError("--tie-rtol", f"must be a finite number ≥ 0, got {tie_rtol:g}")
     frame = select_scenarios(frame, scenarios)
     check_baseline(frame, baseline)
     if metrics:
@@ -87,8 +87,9 @@ def report(
     if fmt == "csv" and metrics and any(m in TEXT_METRICS for m in metrics):
         text = next(m for m in metrics if m in TEXT_METRICS)
         raise CompareError(
-            f"--metrics: '{text}' is a text column; the tidy CSV holds numbers "
-            "(it is in summary.csv, and in the Markdown and LaTeX tables)"
+            "--metrics",
+            f"'{text}' is a text column; the tidy CSV holds numbers "
+            "(it is in summary.csv, and in the Markdown and LaTeX tables)",
         )
     if labels and fmt != "csv":
         check_looks(frame["method"], labels=labels)  # checks: known methods, distinct labels
@@ -104,15 +105,17 @@ def report(
     if by == "scenario":
         if metrics and len(metrics) > 1:
             raise CompareError(
+                "",
                 f"--by scenario shows one metric, got {len(metrics)} "
-                "(give one --metrics, or use --by method for several)"
+                "(give one --metrics, or use --by method for several)",
             )
         main = scenario_table(frame, (metrics or [DEFAULT_SCENARIO_METRIC])[0], baseline, tie_rtol)
     else:
         if len(selected) != 1:
             raise CompareError(
+                "",
                 f"--by method shows one scenario; the selection has {len(selected)} "
-                f"({', '.join(selected)}): choose one with --scenario"
+                f"({', '.join(selected)}): choose one with --scenario",
             )
         main = method_table(
             frame, selected[0], metrics or list(DEFAULT_METHOD_METRICS), baseline, tie_rtol

@@ -196,10 +196,10 @@ def render_latex(
             label with `tabular_only`.
     """
     if label is not None and not _LABEL_RE.match(label):
-        raise CompareError(f"--label: {label!r} may only use letters, digits and :._-/+")
+        raise CompareError("--label", f"{label!r} may only use letters, digits and :._-/+")
     if tabular_only and (caption is not None or label is not None):
         which = "--caption" if caption is not None else "--label"
-        raise CompareError(f"{which}: a tabular-only table has none (the document's float does)")
+        raise CompareError(which, "a tabular-only table has none (the document's float does)")
     needs = "booktabs" + (", siunitx" if siunitx else "")
     head = [f"% torqueopt compare; needs \\usepackage{{{needs}}}"]
     if siunitx:

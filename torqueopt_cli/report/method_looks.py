@@ -73,15 +73,15 @@ def check_looks(
                 close = difflib.get_close_matches(name, methods, n=1)
                 hint = f"did you mean '{close[0]}'? " if close else ""
                 raise PaletteError(
-                    f"{option}: no method '{name}' in the results; {hint}"
-                    f"choose from: {', '.join(methods)}"
+                    option,
+                    f"no method '{name}' in the results; {hint}choose from: {', '.join(methods)}",
                 )
     shown: dict[str, str] = {}
     for m in methods:
         text = labels.get(m, m)
         if text in shown:
             raise PaletteError(
-                f"--method-label: '{text}' would label both '{shown[text]}' and '{m}'"
+                "--method-label", f"'{text}' would label both '{shown[text]}' and '{m}'"
             )
         shown[text] = m
 

@@ -30,7 +30,7 @@ def select_scenarios(frame: pd.DataFrame, scenarios: list[str] | None) -> pd.Dat
     for name in scenarios:
         if name not in available:
             raise CompareError(
-                f"--scenario: no scenario '{name}' in the results; " + _suggest(name, available)
+                "--scenario", f"no scenario '{name}' in the results; " + _suggest(name, available)
             )
     return frame[frame["scenario"].isin(scenarios)].reset_index(drop=True)
 
@@ -44,8 +44,9 @@ def check_metrics(metrics: list[str]) -> list[str]:
     for name in metrics:
         if name not in METRICS and name not in TEXT_METRICS:
             raise CompareError(
-                f"--metrics: '{name}' is not a numeric summary column or "
-                f"{', '.join(TEXT_METRICS)}; " + _suggest(name, [*METRICS, *TEXT_METRICS])
+                "--metrics",
+                f"'{name}' is not a numeric summary column or "
+                f"{', '.join(TEXT_METRICS)}; " + _suggest(name, [*METRICS, *TEXT_METRICS]),
             )
     return list(dict.fromkeys(metrics))
 
@@ -55,5 +56,5 @@ def check_baseline(frame: pd.DataFrame, baseline: str | None) -> None:
     methods = list(dict.fromkeys(frame["method"]))
     if baseline is not None and baseline not in methods:
         raise CompareError(
-            f"--baseline: no method '{baseline}' in the results; " + _suggest(baseline, methods)
+            "--baseline", f"no method '{baseline}' in the results; " + _suggest(baseline, methods)
         )

@@ -115,7 +115,9 @@ def run_payload(job: dict[str, Any]) -> dict[str, Any]:
     try:
         for path, sha in (job.get("inputs") or {}).items():  # the files the case id hashes
             if file_sha256(path) != sha:
-                raise SweepError(f"{path} changed after the sweep was planned; run the sweep again")
+                raise SweepError(
+                    "", f"{path} changed after the sweep was planned; run the sweep again"
+                )
         loaded = parse_config(config, f"case {case_id}")
         robot = cached_robot(config["robot"], job.get("inputs"))
         methods = build_methods(loaded)
@@ -202,8 +204,9 @@ def _run_local(
     except BrokenProcessPool:
         stop_pool(pool)
         raise SweepError(
+            "",
             "a worker process died (killed or out of memory); finished cases are saved, "
-            "run again with --resume"
+            "run again with --resume",
         ) from None
     except BaseException:
         stop_pool(pool)
@@ -228,13 +231,13 @@ def dask_client(jobs: int, scheduler: str | None = None):
         from dask.distributed import Client, LocalCluster
     except ImportError:
         raise SweepError(
-            "--executor dask needs dask.distributed: pip install 'dask[distributed]'"
+            "--executor dask needs dask.distributed", "pip install 'dask[distributed]'"
         ) from None
     if scheduler:
         try:
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError) as exc:
-            raise SweepError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+            raise SweepError(f"--scheduler {scheduler}", f"cannot connect ({exc})") from None
     with _sigint_ignored():
         cluster = LocalCluster(
             n_workers=jobs,
@@ -265,7 +268,8 @@ def _run_dask(
     except Exception as exc:  # KilledWorker, lost scheduler, …
         client.cancel(futures)
         raise SweepError(
-            f"dask: {type(exc).__name__}: {exc}; finished cases are saved, run again with --resume"
+            "dask",
+            f"{type(exc).__name__}: {exc}; finished cases are saved, run again with --resume",
         ) from None
 
 
@@ -307,7 +311,7 @@ def execute(
             _run_local(jobs, min(workers, len(jobs)), on_result, start)
         return
     if executor != "dask":
-        raise SweepError(f"unknown executor {executor!r} (use {' or '.join(EXECUTORS)})")
+        raise SweepError("", f"unknown executor {executor!r} (use {' or '.join(EXECUTORS)})")
     if client is not None:
         _run_dask(jobs, client, on_result, start)
         return
