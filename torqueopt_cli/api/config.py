@@ -2,7 +2,7 @@
 
 A `Config` is immutable: `Config.override` returns a new one. Every config, loaded or
 overridden, goes through the CLI's own checks (`config.parse_config`, then
-`runner.make_plan`: robot, methods, initial states), so a bad value raises the
+`runner.plan.make_plan`: robot, methods, initial states), so a bad value raises the
 `ConfigError` that ``torqueopt run`` would print, naming the field.
 
 Override paths are those of a sweep grid (`sweep.resolve_grid`, docs/sweep.md):
@@ -36,7 +36,7 @@ class Config:
     """A validated benchmark config: `load_config` makes one, `override` derives others.
 
     Attributes:
-        plan: The runnable plan (`runner.Plan`: robot, method specs, initial states).
+        plan: The runnable plan (`runner.plan.Plan`: robot, method specs, initial states).
     """
 
     def __init__(self, loaded: LoadedConfig, source: str, overridden: tuple[str, ...] = ()):

@@ -32,7 +32,7 @@ from torqueopt_cli.store.readers import read_summary
 
 def gather(results: tuple[ResultsData | str | Path, ...]):
     """(combined summary, metadata by source, configured colours and labels, summary by
-    source, setup by source: `reports.setup_of`) of inputs.
+    source, setup by source: `report.gather.setup_of`) of inputs.
 
     Raises:
         ResultsError: A malformed results folder, or a run present twice.

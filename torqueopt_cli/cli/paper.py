@@ -12,12 +12,7 @@ from rich.table import Table
 from torqueopt_cli.cli.common import app, fail, guarded, progress_bar
 from torqueopt_cli.cli.help import HelpCommand
 from torqueopt_cli.cli.streams import err, out
-from torqueopt_cli.figures.options import (
-    color_option,
-    figure_settings,
-    method_label_option,
-    style_option,
-)
+from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 
 
 def print_claims(claims, console=out) -> None:
@@ -164,6 +159,7 @@ def plot(
 ) -> None:
     """Draw the paper's kinds of figures (PNG and PDF) from a results directory."""
     from torqueopt_cli.api import drawing  # here, not at the top: CLI start-up time
+    from torqueopt_cli.figures.options import figure_settings  # (start-up)
 
     formats = tuple(fmt) if fmt else drawing.FORMATS
     bad = [f for f in formats if f not in drawing.FORMATS]

@@ -78,7 +78,7 @@ PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False, strict=True)]
 STRICT = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-#: Most control steps of one run (the memory a run may take is checked too: `runner.check_memory`).
+#: Most control steps of one run (the memory a run may take is checked too: `runner.memory`).
 MAX_STEPS = 50_000_000
 
 

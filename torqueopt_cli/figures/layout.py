@@ -5,7 +5,7 @@ limit lines and critical-area bands, the legend under the figure, the tool's tit
 layout, and the PNG and PDF files (drawn with matplotlib's Agg backend, each file written
 atomically).
 
-Every figure takes a `figstyle.Look`: the screen style (tool titles, 100 dpi) or
+Every figure takes a `figures.style.Look`: the screen style (tool titles, 100 dpi) or
 the print style ``paper`` (3.5 or 7.2 in wide, ≥ 8 pt text, no tool titles,
 300 dpi PNG and vector PDF, two methods' pairs of panels per row).
 """

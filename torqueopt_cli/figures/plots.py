@@ -9,7 +9,7 @@ joint comparison (`comparison`, Fig 9) of runs of one task that differ only in t
 joint-limit settings.
 
 The runs are read by `runs`, drawn by `scenario` and `comparison` with `curves` and
-`layout`; every figure takes a `figstyle.Look` (`style`).
+`layout`; every figure takes a `figures.style.Look` (`style`).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def plot_results(
         methods: Method labels to draw, in drawing order (default all).
         formats: File formats (``png``, ``pdf``).
         kinds: Figure kinds (keys of `FIGURES`; default all).
-        style: A key of `figstyle.STYLES` (``default`` or ``paper``).
+        style: A key of `figures.style.STYLES` (``default`` or ``paper``).
         colours: Colour of some methods (see `palette.palette`); over the ``color`` of
             the results' config.toml (`method_looks`).
         labels: Legend text of some methods; over the config's ``display_label``.
@@ -122,7 +122,7 @@ def plot_tree(
         formats: File formats.
         joint: Joint of the comparison, 1-based.
         kinds: Per-scenario figure kinds (keys of `FIGURES`; default all, none: ``[]``).
-        style: A key of `figstyle.STYLES` (``default`` or ``paper``).
+        style: A key of `figures.style.STYLES` (``default`` or ``paper``).
         colours: Colour of some methods (see `palette.palette`; over the ``color`` of the
             results' config.toml, `method_looks`; the others get theirs from the set of
             methods of the whole tree, the same in every figure).

@@ -68,7 +68,7 @@ def scatter_figure(frame: pd.DataFrame, look=None):
 
     Args:
         frame: Combined summary frame.
-        look: A `figstyle.Look` (default: the screen style, the methods' own colours).
+        look: A `figures.style.Look` (default: the screen style, the methods' own colours).
             The print style draws it one column wide (3.5 in), legends above and below.
 
     Returns:

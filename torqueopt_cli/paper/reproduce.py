@@ -150,7 +150,7 @@ def reproduce(
         quick: Only the claim method (dt and dt/2).
         experiments: Subset of `EXPERIMENTS`; the other claims show "not run".
         config_dir: Directory of the experiment configs.
-        figures: Draw the figures (`plots.plot_tree`).
+        figures: Draw the figures (`figures.plots.plot_tree`).
         on_case: Progress callback, called with the experiment name and each case
             (with None for the case when experiments run in worker processes).
         plans: Result of `plan_experiments` when the caller already made it.

@@ -1,7 +1,7 @@
 """Comparison reports: summary frames in, Markdown, LaTeX or tidy CSV tables out.
 
 Everything here is a pure function of the summary frame(s) read by
-`results.read_summary`; the command line glue lives in `cli.compare`. The modules, from
+`store.readers.read_summary`; the command line glue lives in `cli.compare`. The modules, from
 the inputs to the text: `gather` (combine the inputs, warn when they mix set-ups),
 `selection` (check what is asked for), `metrics` (what is reported and how), `numbers`
 and `status` (how values and runs are written), `aggregates`, `ranking` (best values,

@@ -66,7 +66,7 @@ def report(
         tabular_only: LaTeX: only the tabulars, for ``\\input`` (`render_latex`).
         tie_rtol: Relative tolerance of ties with the best value (all bold).
         labels: Names shown for methods in Markdown and LaTeX (CSV keeps the row labels).
-        machines: Where the figures were measured (`machine.report_lines`): a closing
+        machines: Where the figures were measured (`store.provenance.report_lines`): a closing
             line in Markdown, ``%`` comment lines in LaTeX (not in the tidy CSV, whose
             every line is data).
 

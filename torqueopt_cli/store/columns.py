@@ -5,7 +5,7 @@ scale it is shown in, which way is better, how `--baseline` compares it, its
 kind, whether it may be negative or absent — and everything else derives from
 these declarations: the CSV schemas and their checks on reading (`results`), the
 docs/results.md's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
-tables (`reports`) and the sweep report (`cli_sweep`, `sweep_store`).
+tables (`report`) and the sweep report (`cli.sweep`, `sweep.store`).
 """
 
 from __future__ import annotations
@@ -319,7 +319,7 @@ def timeseries_column(name: str) -> str:
     return next((k for k, rx in TIMESERIES_PATTERNS.items() if rx.match(name)), "<state>")
 
 
-#: A sweep's per-method report (`sweep_store.report_frame`).
+#: A sweep's per-method report (`sweep.store.report_frame`).
 REPORT: dict[str, Column] = {
     "runs": Column("", "cases", "runs", kind="int"),
     "ok": Column("", "cases with status ok", "ok", kind="int"),

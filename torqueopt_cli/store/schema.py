@@ -31,7 +31,7 @@ TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
 TEXT_COLUMNS = columns.of_kind(columns.SUMMARY, "text")
 #: Columns that results written by earlier versions may lack.
 OPTIONAL_COLUMNS = tuple(name for name, c in columns.SUMMARY.items() if c.optional)
-#: Values of the summary's ``status`` column (the README's "Statuses").
+#: Values of the summary's ``status`` column (docs/statuses.md).
 STATUSES = tuple(s.value for s in Status)
 #: Values of the summary's ``loop`` column.
 LOOPS = ("compiled", "hybrid", "python")

@@ -48,9 +48,9 @@ def sweep_figure(summary: pd.DataFrame, by: str | None, look):
     """The sweep's success rates and errors per method.
 
     Args:
-        summary: A sweep's summary (`sweep_store.read_sweep_summary`).
+        summary: A sweep's summary (`sweep.store.read_sweep_summary`).
         by: A column to draw the methods against (a grid path, ``task_kind``, …), or None.
-        look: A `figstyle.Look` of the summary's methods.
+        look: A `figures.style.Look` of the summary's methods.
 
     Returns:
         A `matplotlib.figure.Figure` (Agg canvas; no pyplot state involved).
