@@ -9,9 +9,9 @@ from typing import Annotated
 import typer
 
 from torqueopt_cli.cli.common import app, guarded
+from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 from torqueopt_cli.cli.help import HelpCommand
 from torqueopt_cli.cli.streams import err
-from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 
 
 class Format(StrEnum):
@@ -131,6 +131,7 @@ def compare(
     """Compare methods across one or more RESULTS: tables, aggregates and a plot."""
     from torqueopt_cli.api import tables  # here, not at the top: CLI start-up time
     from torqueopt_cli.figures.options import figure_settings  # (start-up)
+
     style, colours, labels = figure_settings(style, color, method_label)
     tables.compare_files(
         results,

@@ -10,9 +10,9 @@ import typer
 from rich.table import Table
 
 from torqueopt_cli.cli.common import app, fail, guarded, progress_bar
+from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 from torqueopt_cli.cli.help import HelpCommand
 from torqueopt_cli.cli.streams import err, out
-from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 
 
 def print_claims(claims, console=out) -> None:

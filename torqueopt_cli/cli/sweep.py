@@ -23,10 +23,10 @@ from rich.progress import (
 from rich.table import Table
 
 from torqueopt_cli.cli.common import app, guarded, max_memory_option
+from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 from torqueopt_cli.cli.help import HelpCommand
 from torqueopt_cli.cli.streams import err, out
 from torqueopt_cli.exceptions import SweepError
-from torqueopt_cli.cli.figure_options import color_option, method_label_option, style_option
 from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.runtime import interrupts
 from torqueopt_cli.store.columns import REPORT
@@ -252,6 +252,7 @@ def sweep_report(
     """Per method: success rate, max position error and solve-time distribution of a sweep."""
     from torqueopt_cli.api import sweeps  # here, not at the top: CLI start-up time
     from torqueopt_cli.figures.options import figure_settings  # (start-up)
+
     style, colours, labels = figure_settings(style, color, method_label)
     report = sweeps.sweep_report(results, by, csv, plot, style, colours, labels)
     print_report(report.frame, report.keys)

@@ -35,7 +35,9 @@ def failure_note(frame: pd.DataFrame) -> str | None:
             continue
         message = r.get("message")
         detail = f": {message}" if isinstance(message, str) and message.strip() else ""
-        if str(r["status"]) == "inaccurate":  # ran through: not a failure (docs/statuses.md, Status)
+        if (
+            str(r["status"]) == "inaccurate"
+        ):  # ran through: not a failure (docs/statuses.md, Status)
             inaccurate.append(f"{r['scenario']} × {r['method']}{detail}")
         else:
             failed.append(f"{r['scenario']} × {r['method']}, {status_text(r)}{detail}")

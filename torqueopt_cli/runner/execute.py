@@ -296,7 +296,7 @@ def execute_plan(
 
 
 def run_metadata(plan: Plan, inputs: dict[str, str], summary: pd.DataFrame) -> dict:
-    """``metadata.json`` of a run of `plan` (`store.provenance.metadata` and the run's own fields)."""
+    """``metadata.json`` of a run of `plan`: `store.provenance.metadata` and its own fields."""
     return metadata(
         plan.loaded.digest(),
         {
