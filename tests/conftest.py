@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import qpsolvers
 
+from torqueopt_cli import methods as registry
 from torqueopt_cli.core.config import JointLimitsConfig
 from torqueopt_cli.core.limits import acceleration_bounds
 from torqueopt_cli.core.robots import load_robot
@@ -318,3 +319,17 @@ def start_paused(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture
+def clean_registry():
+    """The method registry restored in place after each test (registrations are global)."""
+    saved = (dict(registry.METHODS), dict(registry.RUNTIME_METHODS), list(registry.PLUGIN_NOTES),
+             dict(registry.PLUGIN_SOURCES), dict(registry.PLUGIN_ORIGINS))  # fmt: skip
+    yield
+    for live, old in zip(
+        (registry.METHODS, registry.RUNTIME_METHODS, registry.PLUGIN_NOTES,
+         registry.PLUGIN_SOURCES, registry.PLUGIN_ORIGINS), saved, strict=True,
+    ):  # fmt: skip
+        live.clear()
+        live.extend(old) if isinstance(live, list) else live.update(old)

@@ -1,0 +1,441 @@
+"""Tests of simulation/gate.py."""
+
+from __future__ import annotations
+
+import copy
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import step_problems, tiny
+from typer.testing import CliRunner
+
+from torqueopt_cli import methods
+from torqueopt_cli.cli import app
+from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.exceptions import StepFailure
+from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
+from torqueopt_cli.runner.execute import run_plan
+from torqueopt_cli.runner.plan import make_plan
+from torqueopt_cli.simulation import checked_solution
+
+# ---------------------------------------------------------------- from test_inputs.py
+
+runner = CliRunner()
+
+
+TINY = """
+[simulation]
+dt = 0.05
+duration = 0.1
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.05, duration = 0.1 }
+"""
+
+
+def _text_config(tmp_path, text, name="cfg.toml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _returns(kind: str, problem, commit: bool):
+    """What a broken `solve` returns for the step, by kind."""
+    n = problem.n
+    good = np.zeros(n)
+    if kind == "short":
+        return StepSolution(np.zeros(n - 3))
+    if kind == "matrix":
+        return StepSolution(np.zeros((n, 1)))
+    if kind == "nan":
+        return StepSolution(np.full(n, np.nan) if problem.t > 0.05 else good)
+    if kind == "inf_in_stage":  # rk4: only the uncommitted stages are broken
+        return StepSolution(good if commit else np.full(n, np.inf))
+    if kind == "complex":
+        return StepSolution(np.zeros(n, dtype=complex))
+    if kind == "strings":
+        return StepSolution(["0"] * n)
+    if kind == "none":
+        return StepSolution(None)
+    if kind == "tuple":
+        return (good, 0)
+    if kind == "dict":
+        return {"qdd": good}
+    if kind == "ragged":
+        return StepSolution([0.0, [1.0, 2.0]])
+    if kind == "negative_iterations":
+        return StepSolution(good, iterations=-1)
+    if kind == "text_residual":
+        return StepSolution(good, residual="small")
+    if kind == "long_state":
+        return StepSolution(good, state=np.zeros(50))
+    if kind == "raises_in_stage":
+        if not commit:
+            raise ZeroDivisionError("stage bug")
+        return StepSolution(good)
+    raise AssertionError(kind)
+
+
+def _broken(kind: str, kernel: bool = False, k_state: int = 0):
+    """A plug-in method whose `solve` returns a broken value; `kernel`: one that always falls
+    back to `solve` (a kernel id the compiled loop does not know)."""
+
+    class Broken(Method):
+        name = "broken"
+
+        def state_size(self, n, m):
+            return k_state
+
+        def compiled_step(self):
+            return CompiledStep(99, np.zeros(0)) if kernel else None
+
+        def solve(self, problem, commit=True):
+            return _returns(kind, problem, commit)
+
+    return Broken
+
+
+BROKEN = [
+    ("short", "solve returned θ̈ of shape (3,), expected (6,)"),
+    ("matrix", "solve returned θ̈ of shape (6, 1), expected (6,)"),
+    ("nan", "solve returned non-finite θ̈ (nan for joint 1) from finite problem data"),
+    ("complex", "θ̈ of dtype complex128"),
+    ("strings", "θ̈ of dtype <U1"),
+    ("none", "solve returned θ̈ of dtype object (NoneType)"),
+    ("tuple", "solve returned tuple"),
+    ("dict", "not a StepSolution"),
+    ("ragged", "solve returned θ̈ list"),
+    ("negative_iterations", "iterations int -1, not a non-negative integer"),
+    ("text_residual", "residual str 'small'"),
+]
+
+
+LOOPS = {
+    "python": ({"compiled": False}, False),
+    "hybrid": ({}, False),
+    "compiled fallback": ({}, True),
+    "rk4": ({"integrator": "rk4"}, False),
+}
+
+
+def _two_rows(monkeypatch, cls, simulation=None, extra_methods=()):
+    """A run of the plug-in 'broken' beside the pseudoinverse (the summary)."""
+    monkeypatch.setitem(methods.METHODS, "broken", cls)
+    raw = {
+        "robot": {"name": "puma560"},
+        "simulation": {"dt": 0.02, "duration": 0.2, **(simulation or {})},
+        "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.05,
+                                                      "duration": 0.2}}],
+        "methods": [{"name": "broken"}, {"name": "pseudoinverse"}, *extra_methods],
+    }  # fmt: skip
+    summary, _ = run_plan(make_plan(parse_config(raw, "cfg")), None)
+    return summary.set_index("method")
+
+
+@pytest.mark.parametrize("loop", list(LOOPS))
+@pytest.mark.parametrize(("kind", "expected"), BROKEN, ids=[b[0] for b in BROKEN])
+def test_a_broken_return_costs_its_row_only(monkeypatch, loop, kind, expected):
+    from torqueopt_cli.simulation import steppers
+
+    monkeypatch.setattr(steppers, "COMPILED_OFF", set())  # would warn again
+    settings, kernel = LOOPS[loop]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "compiled loop unavailable" for a broken solve
+        summary = _two_rows(monkeypatch, _broken(kind, kernel), settings)
+    row = summary.loc["broken"]
+    assert row["status"] == "error", row["message"]
+    assert row["message"].startswith("method 'broken': ") and expected in row["message"]
+    assert summary.loc["pseudoinverse", "status"] == "ok"
+    if kind == "nan" and loop != "rk4":  # the steps before are kept (rk4: stage 4 is at 0.06)
+        assert row["steps"] == 2 and row["failure_time_s"] == pytest.approx(0.06)
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [
+        ("inf_in_stage", "solve returned non-finite θ̈ (inf for joint 1)"),
+        ("raises_in_stage", "method 'broken' raised ZeroDivisionError: stage bug"),
+    ],
+)
+def test_a_broken_rk4_stage_costs_its_row_only(monkeypatch, kind, expected):
+    """Stages 2–4 (commit=False) go through the same checks; an exception there too."""
+    summary = _two_rows(monkeypatch, _broken(kind), {"integrator": "rk4"})
+    assert summary.loc["broken", "status"] == "error"
+    assert expected in summary.loc["broken", "message"]
+    assert summary.loc["pseudoinverse", "status"] == "ok"
+
+
+def test_a_state_longer_than_its_state_size_is_an_error(monkeypatch):
+    summary = _two_rows(monkeypatch, _broken("long_state", k_state=4))
+    assert summary.loc["broken", "status"] == "error"
+    assert "state of shape (50,), expected at most (4,)" in summary.loc["broken", "message"]
+
+
+def test_accepted_returns_are_converted(puma):
+    """Lists, integers and float32 are real numbers of the right length: accepted as float64."""
+    problem = StepProblem(np.eye(6), np.zeros(6), np.eye(3, 6), np.zeros(3))
+    for qdd in ([0] * 6, np.zeros(6, dtype=np.float32), np.arange(6), np.zeros(12)[::2]):
+        out, ns, it, res, state = checked_solution(
+            StepSolution(qdd, solve_time_ns=np.int64(5), iterations=2.0, residual=np.float32(1)),
+            problem, 6, 0, "method 'm'",
+        )  # fmt: skip
+        assert out.dtype == np.float64 and out.shape == (6,) and out.flags.c_contiguous
+        assert (it, res, state) == (2, 1.0, None)  # its own time is not used: the loop's is
+
+
+def test_nonfinite_from_nonfinite_data_is_divergence():
+    """θ̈ = NaN from problem data that already overflowed: the state diverged, not the method."""
+    problem = StepProblem(np.eye(6), np.full(6, np.inf), np.eye(3, 6), np.zeros(3))
+    with pytest.raises(StepFailure) as info:
+        checked_solution(StepSolution(np.full(6, np.nan)), problem, 6, 0, "method 'm'")
+    assert info.value.status == "diverged"
+
+
+@pytest.mark.parametrize("where", ["init", "reset", "state_size"])
+def test_a_plugin_that_fails_to_set_up_costs_its_row_only(monkeypatch, where):
+    class Fragile(InertiaWeightedPseudoinverse):
+        name = "broken"
+
+        def __init__(self, settings=None):
+            if where == "init" and settings is not None:
+                raise RuntimeError("init bug")
+            super().__init__(settings or self.Settings())
+
+        def reset(self, n, m):
+            super().reset(n, m)
+            if where == "reset" and not hasattr(self, "_planned"):
+                raise RuntimeError("reset bug")
+
+        def state_size(self, n, m):
+            return "many" if where == "state_size" else 0
+
+    original = make_plan
+
+    def plan_then_arm(loaded):  # make_plan's own reset passes; the run's fails
+        Fragile._planned = True
+        plan = original(loaded)
+        del Fragile._planned
+        return plan
+
+    monkeypatch.setattr(sys.modules[__name__], "make_plan", plan_then_arm)
+    summary = _two_rows(monkeypatch, Fragile)
+    row = summary.loc["broken"]
+    assert row["status"] == "error" and row["message"].startswith("method 'broken'")
+    assert {"init": "init bug", "reset": "reset bug", "state_size": "'many'"}[where] in (
+        row["message"]
+    )
+    assert row["steps"] == 0 and summary.loc["pseudoinverse", "status"] == "ok"
+
+
+def test_broken_plugin_through_the_cli(tmp_path, monkeypatch):
+    """`torqueopt run`: the other rows complete, the broken one says which method and why."""
+    from torqueopt_cli.simulation import steppers
+
+    monkeypatch.setattr(steppers, "COMPILED_OFF", set())
+    monkeypatch.setitem(methods.METHODS, "broken", _broken("short"))
+    path = _text_config(
+        tmp_path, TINY + "[[methods]]\nname = 'broken'\n[[methods]]\nname = 'null_space'\n"
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = runner.invoke(app, ["run", str(path), "-o", str(tmp_path / "res"), "-q"])
+    assert result.exit_code == 0, result.output
+    summary = pd.read_csv(tmp_path / "res" / "summary.csv").set_index("method")
+    assert summary.loc["null_space", "status"] == "ok"
+    assert summary.loc["broken", "status"] == "error"
+    assert summary.loc["broken", "message"] == (
+        "method 'broken': solve returned θ̈ of shape (3,), expected (6,)"
+    )
+
+
+def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch):
+    """A plug-in derived from the pseudoinverse: its own solve runs (and is checked), not the
+    inherited kernel that would report the parent's numbers as the plug-in's."""
+    from torqueopt_cli.simulation import kernel_is_its_own
+
+    class Derived(InertiaWeightedPseudoinverse):
+        name = "broken"
+
+        def solve(self, problem, commit=True):
+            sol = super().solve(problem, commit)
+            return StepSolution(sol.qdd * np.nan if problem.t > 0.05 else sol.qdd)
+
+    assert not kernel_is_its_own(Derived())
+    for name in ("pseudoinverse", "null_space", "dual_network"):  # the built-in kernels
+        assert kernel_is_its_own(methods.METHODS[name]())
+    summary = _two_rows(monkeypatch, Derived)
+    assert summary.loc["broken", "status"] == "error"
+    assert summary.loc["broken", "loop"] == "hybrid"
+    assert summary.loc["pseudoinverse", "loop"] == "compiled"
+
+
+# ---------------------------------------------------------------- from test_limits.py
+
+
+def _plan(data):
+    return make_plan(parse_config(data, "cfg.toml"))
+
+
+class _RowsReference(Method):
+    """proxqp through qpsolvers with the rows as G, h; keeps every problem it saw."""
+
+    name = "rows_reference"
+    constraints = frozenset({"bounds", "rows"})
+
+    def reset(self, n, m):
+        self.seen = []
+
+    def solve(self, problem, commit=True):
+        import qpsolvers
+
+        from torqueopt_cli.exceptions import Status, StepFailure
+
+        p = problem
+        self.seen.append((p.inertia.copy(), p.bias.copy(), p.rows.copy(), p.rows_lower.copy(),
+                          p.rows_upper.copy()))  # fmt: skip
+        G = np.vstack([p.rows, -p.rows])
+        h = np.concatenate([p.rows_upper, -p.rows_lower])
+        x = qpsolvers.solve_qp(p.inertia, p.bias, G, h, p.jacobian, p.rdd, p.lower, p.upper,
+                               solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
+        if x is None:
+            raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
+        return StepSolution(np.ascontiguousarray(x))
+
+
+def _line_run(method, torque_max, duration=0.3, compiled=True):
+    from torqueopt_cli.runner.build import build_trajectory
+    from torqueopt_cli.simulation import simulate
+
+    data = tiny(torque_limits={"enabled": True, "max": list(torque_max)},
+                simulation={"dt": 1e-3, "duration": duration})  # fmt: skip
+    plan = _plan(data)
+    sc = plan.loaded.scenarios[0]
+    q0, qd0 = plan.initial[sc.name]
+    rec = simulate(plan.robot, build_trajectory(sc, plan.robot.tip_position(q0)), method, dt=1e-3,
+                   duration=duration, q0=q0, qd0=qd0, limits=sc.joint_limits,
+                   feedback=sc.feedback, physical=plan.limits_of(sc),
+                   use_compiled=compiled)  # fmt: skip
+    return rec, plan
+
+
+def test_torque_limits_below_gravity_are_infeasible_naming_the_family():
+    tmax = np.full(6, 1e-3)
+    rec, _ = _line_run(_RowsReference(), tmax)
+    assert rec.status == "infeasible" and rec.failure_time == 0.0
+    assert "the task and the torque limits alone already admit no θ̈" in rec.message
+
+
+def test_a_plug_in_that_changes_its_problem_changes_only_its_own_copy():
+    """A plug-in gets a copy of its problem (`gate.problem_copy`): rows it shortens (the
+    gate's compiled row check reads without bounds checks) and arrays it overwrites never
+    reach the problem the loop records and checks its θ̈ against."""
+    from torqueopt_cli.methods import Method, StepProblem, StepSolution
+    from torqueopt_cli.simulation import kernels
+    from torqueopt_cli.simulation.gate import Gate
+
+    class Scribbles(Method):
+        name = "scribbles"
+        constraints = frozenset({"bounds", "rows"})
+
+        def solve(self, problem, commit=True):
+            problem.rows_lower = problem.rows_lower[:2]
+            problem.jacobian[:] = 0.0
+            problem.inertia[0, 0] = -1.0
+            problem.upper *= 0.0
+            return StepSolution(np.zeros(problem.n), 0, 1, 0.0, None)
+
+    n = 6
+    p = StepProblem(np.eye(n), np.zeros(n), np.ones((3, n)), np.zeros(3), -np.ones(n),
+                    np.ones(n), 0.0, 1e-3, np.zeros(n), np.zeros(n))  # fmt: skip
+    p.rows, p.rows_lower, p.rows_upper = np.eye(n), -np.ones(n), np.ones(n)
+    gate = Gate(Scribbles(Scribbles.Settings()), n, 0, "method 'scribbles'", kernels)
+    qdd = gate(p, True)[0]
+    np.testing.assert_array_equal(qdd, np.zeros(n))
+    assert p.rows_lower.shape == (n,) and (p.jacobian == 1.0).all()
+    assert p.inertia[0, 0] == 1.0 and (p.upper == 1.0).all()
+
+
+# ---------------------------------------------------------------- from test_multipliers.py
+
+
+def test_the_gate_converts_multipliers_after_the_solve_clock(puma):
+    """A method may hand its multipliers as a function: the loop calls it after stamping
+    the solve's end, so converting a backend's duals is not timed as its solve."""
+    import time
+
+    from torqueopt_cli.methods.qp import make_variant
+    from torqueopt_cli.simulation.gate import Gate
+
+    called = {}
+
+    class Late(make_variant("daqp")):
+        name = "late_multipliers"
+
+        def solve(self, problem, commit=True):
+            sol = super().solve(problem, commit)
+            values = sol.multiplier_values()
+
+            def late():
+                called["t"] = time.perf_counter_ns()
+                return values
+
+            sol.multipliers = late
+            return sol
+
+    method = Late(Late.Settings())
+    method.reset(6, 3)
+    (p,) = step_problems(puma, 1, bounded=True, seed=4, tight=True)
+    gate = Gate(method, 6, 0, "method 'late'", None, 9)
+    gate(p, True)
+    assert called["t"] >= gate.t_solved
+    assert gate.multipliers is not None and gate.multipliers.shape == (9,)
+
+
+# ---------------------------------------------------------------- from test_robustness.py
+
+VALID = tiny(
+    robot={"name": "puma560"},
+    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
+    feedback={"kp": 0.0, "kd": 0.0},
+)
+
+
+def _valid_plan(extra_scenarios=None, methods_list=None, **top):
+    data = copy.deepcopy(VALID)
+    data["simulation"] = {"dt": 0.01, "duration": 1.0}
+    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
+    data["scenarios"] += extra_scenarios or []
+    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
+    data.update(top)
+    return make_plan(parse_config(data, "test"))
+
+
+def _complete(row):
+    assert row["status"] == "ok", row
+    assert row["steps"] == 100 and np.isfinite(row["max_position_error_m"])
+
+
+class _Exploding(Method):
+    name = "exploding"
+    description = "test plug-in that raises after 0.3 s"
+
+    def solve(self, problem, commit=True):
+        if problem.t > 0.3:
+            raise RuntimeError("plug-in bug")
+        return StepSolution(np.zeros(problem.n))
+
+
+def test_unexpected_exception_is_an_error_row(monkeypatch):
+    monkeypatch.setitem(methods.METHODS, "exploding", _Exploding)
+    plan = _valid_plan(methods_list=[{"name": "exploding"}, {"name": "pseudoinverse"}])
+    summary, _ = run_plan(plan, None)
+    row = summary[summary["method"] == "exploding"].iloc[0]
+    assert row["status"] == "error" and "plug-in bug" in row["message"]
+    assert row["failure_time_s"] == pytest.approx(0.31)
+    assert row["steps"] == 30  # the steps before the failure are kept and measured
+    _complete(summary[summary["method"] == "pseudoinverse"].iloc[0])
