@@ -1,4 +1,5 @@
-"""The Python API (`torqueopt_cli.api`): its docs run, and it is the CLI's code and errors."""
+"""The Python API (`torqueopt_cli.api`: runs, config, batch, timing, testset, tables, inputs,
+held, args, results, figures, sweeps and the package face): the CLI's code and errors."""
 
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ from torqueopt_cli.runner.memory import run_size
 from torqueopt_cli.store.outdir import read_marker
 from torqueopt_cli.store.schema import TIMING_COLUMNS
 
+pytestmark = pytest.mark.usefixtures("clean_registry")
+
 ROOT = Path(__file__).resolve().parents[2]
 cli = CliRunner()
 
@@ -45,9 +48,6 @@ def write_config(path: Path, data: dict) -> Path:
 
 def without_timing(frame: pd.DataFrame) -> pd.DataFrame:
     return frame.drop(columns=[c for c in (*TIMING_COLUMNS, "solve_time_ns") if c in frame])
-
-
-# --------------------------------------------------------------------------- the docs run
 
 
 # --------------------------------------------------------------------------- configs
@@ -506,11 +506,6 @@ def test_overriding_a_row_of_qp_star_by_its_label_says_how():
     )
 
 
-pytestmark = pytest.mark.usefixtures("clean_registry")
-
-
-# ---------------------------------------------------------------- from test_criteria.py
-
 CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
 
 
@@ -525,8 +520,6 @@ def test_simulate_one_takes_a_criterion():
     with pytest.raises(ConfigError, match="criterion.name: input should be .paper."):
         to.simulate_one(**args, criterion="speed")
 
-
-# ---------------------------------------------------------------- from test_hostile.py
 
 runner = CliRunner()
 
@@ -549,8 +542,6 @@ def test_bench_refuses_a_run_that_is_all_warm_up(tmp_path):
     assert result.exit_code == 0, result.output
     assert "pseudoinverse" in result.stdout and " — " not in result.stdout.split("medians")[1]
 
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 TINY = """
 [simulation]
@@ -630,9 +621,6 @@ def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
     assert not (out / "cases").exists() or not any((out / "cases").iterdir())
 
 
-# ---------------------------------------------------------------- from test_plant.py
-
-
 def test_simulate_one_takes_a_plant():
     import torqueopt_cli as to
 
@@ -641,9 +629,6 @@ def test_simulate_one_takes_a_plant():
     assert "tau_applied1_Nm" in run.timeseries.columns
     with pytest.raises(ConfigError, match="plant.mass_scale"):
         to.simulate_one(duration=0.05, plant={"mass_scale": -1.0})
-
-
-# ---------------------------------------------------------------- from test_safety.py
 
 
 def _tiny_config(tmp_path, filename="tiny.toml", **changes):

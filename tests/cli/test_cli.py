@@ -1,4 +1,5 @@
-"""The CLI through typer.testing.CliRunner: run, validate, list, bad configs."""
+"""The command line's contract (`cli/`: common, streams, run, bench, main): exit codes, one
+``error:`` line and no traceback, the streams and their encodings, the console entry point."""
 
 from __future__ import annotations
 
@@ -215,9 +216,6 @@ def test_reader_gone_exits_141_silently(args):
     assert done.stderr == ""
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
-
 def _write(tmp_path, data, filename="c.toml"):
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
@@ -233,8 +231,6 @@ def test_paths_are_printed_as_written_not_as_markup(tmp_path):
     assert f"results written to {out}" in result.stderr
     assert out.is_dir()
 
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 VALID = tiny(
     robot={"name": "puma560"},

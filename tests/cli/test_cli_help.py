@@ -1,4 +1,5 @@
-"""The command line's own text: --help of every command, usage lines, flags, --version."""
+"""The command line's own text (`cli/help.py`): --help of every command, usage lines, flags,
+--version."""
 
 from __future__ import annotations
 

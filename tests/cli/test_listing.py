@@ -1,4 +1,5 @@
-"""Tests of cli/listing.py."""
+"""`torqueopt list` (`cli/listing.py`, gathered by `api/catalogue.py`): methods, criteria and
+QP backends as the command shows them."""
 
 from __future__ import annotations
 
@@ -6,8 +7,6 @@ from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import CRITERIA
-
-# ---------------------------------------------------------------- from test_cli.py
 
 runner = CliRunner()
 
@@ -37,9 +36,6 @@ def test_list_shows_each_methods_settings_with_defaults_and_origin():
     for setting in ("c = 1e-06", "warm_start = false", 'formula = "closed_form"', 'api = "native"'):
         assert setting in text, setting
     assert "built-in" in text
-
-
-# ---------------------------------------------------------------- from test_criteria.py
 
 
 def test_list_says_which_methods_follow_the_criterion():

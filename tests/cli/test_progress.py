@@ -1,4 +1,5 @@
-"""What `torqueopt run` prints: the summary at 100 columns, the end report, the progress."""
+"""What `torqueopt run` prints as it goes (`cli/progress.py`): the progress, the end report,
+``-q``."""
 
 from __future__ import annotations
 
@@ -112,9 +113,6 @@ def test_a_long_run_gets_a_bar_of_its_steps(tmp_path, monkeypatch):
     bar = progress.progress.tasks[1]
     assert bar.total == 101 and 0 < bar.completed < bar.total  # the last run's steps
     assert "null_space" in bar.fields["last"]
-
-
-# ---------------------------------------------------------------- from test_accuracy.py
 
 
 def _write(tmp_path, data):

@@ -1,4 +1,4 @@
-"""Tests of cli/summary.py."""
+"""The tables `torqueopt run` prints (`cli/summary.py`)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import read_toml
-
-# ---------------------------------------------------------------- from test_run_output.py
 
 runner = CliRunner()
 

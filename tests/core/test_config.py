@@ -1,4 +1,5 @@
-"""Config parsing: defaults and per-scenario overrides, names, digests, one-line errors."""
+"""Config parsing (`core/config.py`): defaults and per-scenario overrides, names, digests, caps,
+one-line errors."""
 
 from __future__ import annotations
 
@@ -120,8 +121,6 @@ def test_every_shipped_config_validates():
         assert plan.methods and plan.loaded.scenarios, path
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
 runner = CliRunner()
 
 
@@ -156,8 +155,6 @@ def test_a_file_stem_name_has_the_charset_of_name(tmp_path, stem):
     )
     assert "set `name`" in line
 
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 TINY = """
 [simulation]
@@ -241,8 +238,6 @@ def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation
     assert "is inf control steps, above the cap" in error
 
 
-# ---------------------------------------------------------------- from test_method_looks.py
-
 LOOKS_BASE = """
 name = "looks"
 [simulation]
@@ -277,9 +272,6 @@ def test_bad_colours_and_labels_are_one_line_naming_the_field(tmp_path, entry, f
         LOOKS_BASE + f'[[methods]]\nname = "pseudoinverse"\n{entry}\n', encoding="utf-8"
     )
     one_error_line(invoke("validate", path), "bad.toml", *fragments)
-
-
-# ---------------------------------------------------------------- from test_safety.py
 
 
 def _tiny_config(tmp_path, filename="tiny.toml", **changes):

@@ -1,4 +1,5 @@
-"""Velocity, acceleration and torque limits: config, bounds in the loop, metrics, failures."""
+"""Velocity, acceleration and torque limits (`core/limits.py`): config, the bounds a run
+records, which methods keep them."""
 
 from __future__ import annotations
 
@@ -123,9 +124,6 @@ def test_every_constrained_method_keeps_the_torque_rows_and_stops_where_they_can
     assert qp["torque_ratio"] <= 1 + 1e-6 and qp["torque_violation_Nm"] == 0
     assert net["torque_ratio"] <= 1.01  # a network lags its constraints a little
     assert pinv["status"] == "ok" and pinv["torque_ratio"] > 1.2
-
-
-# ---------------------------------------------------------------- from test_methods.py
 
 
 def test_simulation_bounds_are_the_formula_of_the_spec(puma):

@@ -1,4 +1,5 @@
-"""The torque-level plant: same model = direct integration, mismatch, noise, saturation."""
+"""The torque-level plant (`core/plant.py`): same model = direct integration, mismatch, noise,
+saturation."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The robot models against independent identities."""
+"""The robot models (`core/robots/`) against independent identities; their limits and joint
+counts."""
 
 from __future__ import annotations
 
@@ -156,8 +157,6 @@ def test_a_urdf_that_is_not_xml_is_one_message_with_the_reason(tmp_path, capfd):
     assert capfd.readouterr().err == ""
 
 
-# ---------------------------------------------------------------- from test_inputs.py
-
 runner = CliRunner()
 
 
@@ -235,9 +234,6 @@ def test_a_robot_with_enough_joints_runs(tmp_path):
     path = _text_config(tmp_path, ROBOT_TOML.format(urdf="arm.urdf", task="position"))
     result = runner.invoke(app, ["validate", str(path)])
     assert result.exit_code == 0, result.output
-
-
-# ---------------------------------------------------------------- from test_limits.py
 
 
 def test_robot_limits_are_the_defaults():

@@ -1,4 +1,5 @@
-"""Trajectories: analytic derivatives against finite differences, paper geometry."""
+"""Trajectories (`core/trajectories/`): analytic derivatives against finite differences, paper
+geometry, degenerate inputs."""
 
 from __future__ import annotations
 
@@ -50,9 +51,6 @@ def test_paper_geometry():
     normal = np.array([0.0, -np.sin(np.pi / 6), np.cos(np.pi / 6)])  # x axis tilted by α
     np.testing.assert_allclose((p - centre) @ normal, 0.0, atol=1e-14)
     np.testing.assert_allclose(p[-1], R0, atol=1e-14)  # closes the loop
-
-
-# ---------------------------------------------------------------- from test_hostile.py
 
 
 def test_a_huge_direction_is_still_a_direction():

@@ -1,4 +1,4 @@
-"""Tests of docgen/."""
+"""The documentation generators (`docgen/`: schema, criteria, qpbench)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,6 @@ import pandas as pd
 
 import torqueopt_cli as to
 from torqueopt_cli.docgen import criteria as criteria_table
-
-# ---------------------------------------------------------------- from test_criteria.py
 
 CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
 
@@ -48,9 +46,6 @@ def test_the_criteria_table_groups_agreeing_methods_and_shows_the_summarys_figur
     drift = float(row[heads.index("joint drift [rad]")])
     assert drift == float(f"{summary.loc[('rep', 'qp:daqp'), 'joint_drift_rad']:.4g}")
     assert row[-1] == "hybrid"
-
-
-# ---------------------------------------------------------------- from test_export.py
 
 
 def test_the_qpbenchmark_line_names_the_runs_own_versions(tmp_path):

@@ -1,4 +1,5 @@
-"""Tests of the Python blocks of README.md, docs/api.md, docs/plugins.md run."""
+"""The Python blocks of README.md, docs/api.md and docs/plugins.md run, and the plug-in
+tutorial's package registers and runs."""
 
 from __future__ import annotations
 
@@ -20,8 +21,6 @@ from torqueopt_cli.cli import app
 
 pytestmark = pytest.mark.usefixtures("clean_registry")
 
-
-# ---------------------------------------------------------------- from test_api.py
 
 ROOT = Path(__file__).resolve().parents[2]
 

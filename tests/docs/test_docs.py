@@ -4,8 +4,8 @@ the docs' usage lines name exactly each command's options, the generated blocks 
 output in the README and docs/paper.md, the qpbenchmark tables of docs/export.md) are the
 ones their generators give on the committed results, the README stays a front page
 (≤ 200 lines), and every relative link of the README and the docs resolves (the columns
-table: `test_simulation.test_results_doc_columns_table_is_the_declared_one`; the criteria
-table: `test_criteria`; the Python blocks: `test_api`)."""
+table, the criteria table and the documented schema are checked here too; the Python blocks
+are run by `test_doc_examples`)."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_the_readme_is_a_front_page():
 
 
 def test_only_the_tested_pages_have_python_blocks():
-    """The pages whose Python blocks `test_api` runs are the only ones that have any."""
+    """The pages whose Python blocks `test_doc_examples` runs are the only ones that have any."""
     having = {p.relative_to(ROOT).as_posix() for p in PAGES
               if re.search(r"^```python\n", p.read_text(encoding="utf-8"), re.M)}  # fmt: skip
     assert having <= {"README.md", "docs/api.md", "docs/plugins.md"}, having
@@ -204,9 +204,6 @@ def test_the_export_pages_tables_are_the_generated_ones(tmp_path):
     assert copy.read_text(encoding="utf-8") == page.read_text(encoding="utf-8")
 
 
-# ---------------------------------------------------------------- from test_criteria.py
-
-
 def test_the_docs_criteria_table_is_the_one_generated_from_the_committed_results(tmp_path):
     results = [ROOT / "results" / "criteria" / t for t in ("circle_10cm", "circle_20cm")]
     docs = (ROOT / "docs" / "criteria.md").read_text(encoding="utf-8")
@@ -219,18 +216,12 @@ def test_the_docs_criteria_table_is_the_one_generated_from_the_committed_results
     assert criteria_table.MARKER not in (ROOT / "README.md").read_text(encoding="utf-8")
 
 
-# ---------------------------------------------------------------- from test_results_format.py
-
-
 def test_the_documented_schema_is_the_declared_one():
     text = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
     assert schema_doc.check(text) == [], (
         "run: python -m torqueopt_cli.docgen.schema docs/results.md"
     )
     assert schema_doc.rewrite(text) == text
-
-
-# ---------------------------------------------------------------- from test_simulation.py
 
 
 def test_results_doc_columns_table_is_the_declared_one():

@@ -1,9 +1,10 @@
-"""The package's layout: sub-packages by role, one import direction, small files.
+"""The package's layout: sub-packages by role, one import direction, small files; and the
+tests laid out like the packages (tests/<package>/test_<module>.py, unique basenames).
 
 The import graph is built from the sources (the repository's ``torqueopt_cli/`` and its
 ``methods/``, installed as ``torqueopt_cli.methods``), every import counted, those made
 inside functions too. Run this file alone to see the graph's figures
-(``pytest tests/test_layout.py -s``).
+(``pytest tests/docs/test_layout.py -s``).
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def _rank(package: str) -> int:
     for i, line in enumerate(LAYERS):
         if package in line:
             return i
-    raise AssertionError(f"{package!r} is in no layer of tests/test_layout.py")
+    raise AssertionError(f"{package!r} is in no layer of tests/docs/test_layout.py")
 
 
 def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
@@ -187,7 +188,7 @@ def test_imports_run_down_the_layers():
         if dst is None:
             wrong.append(f"{imp}: the package's face, which imports everything")
         elif src != dst and (_rank(dst) < _rank(src) or _rank(dst) == _rank(src)):
-            wrong.append(f"{imp}: {src} may not import {dst} (tests/test_layout.py LAYERS)")
+            wrong.append(f"{imp}: {src} may not import {dst} (tests/docs/test_layout.py LAYERS)")
     assert wrong == []
 
 
@@ -213,8 +214,33 @@ def test_no_file_over_the_limit(module):
     assert lines <= MAX_LINES, f"{MODULES[module].relative_to(ROOT)}: {lines} lines"
 
 
+#: The tests' folders: one per role package of LAYERS (the exceptions' tests in runtime/, the
+#: same bottom layer), and docs/ for the README, the docs, this layout and the packaging.
+TEST_FOLDERS = {p for layer in LAYERS for p in layer if p != "exceptions"} | {"docs"}
+
+
+def test_tests_are_laid_out_like_the_packages():
+    # Default (prepend) import mode and no __init__.py: a test module's name is its basename,
+    # and `from conftest import` finds tests/conftest.py, so basenames must be unique and a
+    # conftest.py below tests/ would replace it in sys.modules.
+    tests = ROOT / "tests"
+    files = sorted(tests.rglob("test_*.py"))
+    names = defaultdict(list)
+    for path in files:
+        names[path.name].append(str(path.relative_to(tests)))
+    assert {n: p for n, p in names.items() if len(p) > 1} == {}, "one basename, one file"
+    assert sorted(tests.rglob("__init__.py")) == []
+    assert [p for p in tests.rglob("conftest.py") if p.parent != tests] == []
+    misplaced = [
+        str(p.relative_to(tests))
+        for p in files
+        if p.parent.parent != tests or p.parent.name not in TEST_FOLDERS
+    ]
+    assert misplaced == [], f"every test file in one of {sorted(TEST_FOLDERS)}"
+
+
 def figures() -> str:
-    """The graph's figures, for a closing note: ``python tests/test_layout.py``."""
+    """The graph's figures, for a closing note: ``python tests/docs/test_layout.py``."""
     edges = defaultdict(set)
     for imp in IMPORTS:
         edges[imp.source].add(imp.target)

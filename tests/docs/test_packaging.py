@@ -1,4 +1,4 @@
-"""Tests of the wheel and the import names."""
+"""Packaging: the wheel holds one top-level package, no generic import name."""
 
 from __future__ import annotations
 
@@ -9,8 +9,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-
-# ---------------------------------------------------------------- from test_packaging.py
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,11 +1,9 @@
-"""Tests of figures/palette.py."""
+"""The method colours (`figures/palette.py`): fixed, distinct, far apart."""
 
 from __future__ import annotations
 
 from torqueopt_cli.figures.curves import METHOD_COLOURS, method_colour
 from torqueopt_cli.figures.palette import BUILTIN_COLOURS, MIN_DELTA_E, delta_e, palette
-
-# ---------------------------------------------------------------- from test_method_looks.py
 
 
 def test_built_in_colours_are_far_apart():
@@ -19,16 +17,10 @@ def test_built_in_colours_are_far_apart():
     assert not close
 
 
-# ---------------------------------------------------------------- from test_paper.py
-
-
 def test_method_colours_are_fixed_and_distinct():
     assert method_colour("dual_network") == METHOD_COLOURS["dual_network"]
     assert len(set(METHOD_COLOURS.values())) == len(METHOD_COLOURS)
     assert method_colour("some_plugin") == method_colour("some_plugin")  # stable, not hash()
-
-
-# ---------------------------------------------------------------- from test_print.py
 
 
 def test_plugins_get_free_colours_never_near_a_builtin():

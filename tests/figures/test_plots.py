@@ -1,4 +1,5 @@
-"""Tests of figures/ plots, runs, curves, scenario, comparison."""
+"""`torqueopt plot` (`figures/`: plots, runs, curves, scenario, comparison; `api/drawing.py`):
+the files it writes, where, and its one-line errors."""
 
 from __future__ import annotations
 
@@ -13,8 +14,6 @@ from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.paper import claims as paper_claims
-
-# ---------------------------------------------------------------- from test_paper.py
 
 runner = CliRunner()
 
@@ -110,8 +109,6 @@ def test_plot_of_a_method_not_in_the_results_names_those_that_are(tmp_path):
     assert "no method nope in its summary; choose from: " in err and "qp:proxqp" in err
     assert "--no-timeseries" not in err and "\n" not in err
 
-
-# ---------------------------------------------------------------- from test_paths.py
 
 PATHS_SMALL = """
 name = "small"

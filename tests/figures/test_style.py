@@ -1,5 +1,5 @@
-"""Figures and tables for print: one colour per method everywhere, ``--style paper``,
-siunitx and tabular-only LaTeX, ties, and the warning when inputs mix set-ups."""
+"""Figures for print (`figures/style.py`, `options.py`): one colour per method everywhere,
+``--style paper``."""
 
 from __future__ import annotations
 
@@ -202,12 +202,3 @@ def test_paper_style_scatter_is_one_column_with_its_note_inside(print_results, t
     assert "not shown" in note.get_text() and "infeasible" in note.get_text()
     box, page = note.get_window_extent(), fig.bbox
     assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1
-
-
-# --------------------------------------------------------------------------- LaTeX
-
-
-# --------------------------------------------------------------------------- ties
-
-
-# --------------------------------------------------------------------------- inputs

@@ -1,4 +1,4 @@
-"""Tests of methods/accuracy.py."""
+"""The accuracy profiles (`methods/accuracy.py`): their solver options and tolerances."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import PROFILES, TOLERANCES, eps_options
 from torqueopt_cli.methods.qp import DEFAULT_OPTIONS, ROW_OPTIONS, QPSettings
-
-# ---------------------------------------------------------------- from test_accuracy.py
 
 runner = CliRunner()
 

@@ -1,4 +1,5 @@
-"""Every method against the KKT conditions of (9) and against each other."""
+"""The method registry and the simple methods (`methods/__init__.py`, `base.py`,
+`pseudoinverse`, `null_space`, `compiled`): against the KKT conditions of (9) and each other."""
 
 from __future__ import annotations
 
@@ -108,9 +109,6 @@ def test_third_party_methods_register_through_entry_points(monkeypatch):
         registry.METHODS.pop("external_pinv", None)
 
 
-# ---------------------------------------------------------------- from test_compiled_loop.py
-
-
 def test_singular_kkt_goes_to_the_python_path():
     """A singular KKT matrix is not solved by the kernel: the Python path raises 'singular'."""
     from torqueopt_cli.methods.base import PSEUDOINVERSE
@@ -124,9 +122,6 @@ def test_singular_kkt_goes_to_the_python_path():
     assert ok[0] == 0 and np.allclose(qdd[:3], 1.0)
     singular = method_step(PSEUDOINVERSE, H, b, np.zeros((3, 6)), np.ones(3), *args)
     assert singular[0] == 1  # FALLBACK: the Python path raises 'singular'
-
-
-# ---------------------------------------------------------------- from test_criteria.py
 
 
 def criterion_problems(puma, name, count=8, seed=0, bounded=True, tight=False, **settings):
@@ -180,8 +175,6 @@ def test_null_space_damping_must_be_a_non_negative_number():
     with pytest.raises(Exception, match="greater than or equal to 0"):
         METHODS["null_space"].Settings(null_space_damping=-1.0)
 
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 runner = CliRunner()
 
@@ -356,9 +349,6 @@ def test_plugins_that_cannot_be_registered_are_reported(monkeypatch, registry):
     assert "'lax' has Settings that do not subclass MethodSettings" in text
     assert "'crash' (fake_crash:obj) failed: ImportError: no module named fake" in text
     assert len(registry.PLUGIN_NOTES) == 5
-
-
-# ---------------------------------------------------------------- from test_results_format.py
 
 
 def test_resolved_settings_are_a_fixed_point_for_every_method():

@@ -534,8 +534,6 @@ def test_an_undecided_lp_never_confirms_infeasible(puma, monkeypatch, api):
             assert "could not decide" in info.value.message, info.value.message
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
 runner = CliRunner()
 
 
@@ -557,8 +555,6 @@ def test_valid_solver_options_still_pass(tmp_path):
     data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": 1e-9}}])
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
 
-
-# ---------------------------------------------------------------- from test_multipliers.py
 
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are
 #: exact, interior-point and ADMM ones stop at their tolerances.

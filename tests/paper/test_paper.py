@@ -1,10 +1,5 @@
-"""The paper reproduction: the line experiment against the paper, claims table, plot, reproduce.
-
-The one long test runs ``configs/paper/line_limits.toml`` (10 s, dt = 1 ms,
-10 000 steps) with the paper's scheme — the dual network, or qp:proxqp (the
-same QP solved exactly) when the dual network is not installed; the method
-used is in the test's id via `CLAIM`. Everything else runs on short tasks.
-"""
+"""The paper reproduction (`paper/`: claims, experiments, reproduce): the line experiment
+against the paper, the claims table, reproduce."""
 
 from __future__ import annotations
 
@@ -283,9 +278,6 @@ def test_configs_are_the_papers_settings():
             assert sc.trajectory.length == 0.30
             assert np.allclose(sc.trajectory.direction, (1.0, 1.0, 1.0))
     assert robot.n == 6
-
-
-# ---------------------------------------------------------------- from test_hostile.py
 
 
 def test_reproduce_with_edited_configs_says_it_is_not_the_papers_setup(tmp_path):

@@ -1,4 +1,5 @@
-"""`torqueopt compare` on results written by a real (tiny) `torqueopt run`."""
+"""`torqueopt compare` (`report/`: compare, gather, selection, metrics, numbers, status,
+aggregates, ranking, tables, markdown, latex, tidy) on results written by a real (tiny) run."""
 
 from __future__ import annotations
 
@@ -593,9 +594,6 @@ def test_a_tree_of_results_directories(results, tmp_path):
     assert res.exit_code == 2 and len(res.stderr.strip().splitlines()) == 1
 
 
-# ---------------------------------------------------------------- from test_accuracy.py
-
-
 def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     """compare's note under a table: an inaccurate run is not listed among 'Failed runs'
     (it ran the whole task; docs/statuses.md: counted apart from failures)."""
@@ -618,8 +616,6 @@ def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
     assert failure_note(frame.iloc[[0]]).startswith("Inaccurate runs")
     assert failure_note(frame.iloc[[2]]) is None
 
-
-# ---------------------------------------------------------------- from test_print.py
 
 # Two scenarios × four methods, 10 steps each, with time series; in `tight` both QP
 # backends turn infeasible (the scatter's "not shown" note has something to list).

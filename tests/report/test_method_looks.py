@@ -1,7 +1,7 @@
-"""A method's colour and label set in the config (``color``, ``display_label``): checked,
-written in the results' config.toml, the same in `plot`, `compare --plot` and the sweep
-figure (built-in, plug-in and config-coloured methods alike), overridden by the command
-line; and the sweep figure in the print style."""
+"""A method's colour and label (`report/method_looks.py`) set in the config (``color``,
+``display_label``): written in the results' config.toml, the same in `plot`, `compare --plot`
+and the sweep figure (built-in, plug-in and config-coloured methods alike), overridden by the
+command line; and the sweep figure in the print style."""
 
 from __future__ import annotations
 

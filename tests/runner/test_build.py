@@ -1,4 +1,4 @@
-"""Tests of runner/build.py."""
+"""Building a config's methods (`runner/build.py`): what a row's settings and looks may be."""
 
 from __future__ import annotations
 
@@ -14,9 +14,6 @@ from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 
 pytestmark = pytest.mark.usefixtures("clean_registry")
-
-
-# ---------------------------------------------------------------- from test_api.py
 
 
 @pytest.mark.parametrize(("settings", "fragment"), [
@@ -37,8 +34,6 @@ def test_settings_config_toml_cannot_hold_are_said_at_validation(settings, fragm
     )
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
 runner = CliRunner()
 
 
@@ -55,8 +50,6 @@ def test_a_label_may_not_be_another_methods_name(tmp_path):
     data = tiny(methods=[{"name": "null_space", "label": "null_space"}])  # its own: fine
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
 
-
-# ---------------------------------------------------------------- from test_method_looks.py
 
 LOOKS_BASE = """
 name = "looks"

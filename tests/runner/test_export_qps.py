@@ -1,5 +1,5 @@
-"""`torqueopt export-qps`: the step QPs as qpsolvers files, their reference solutions and
-the qpbenchmark test set, loaded back and solved."""
+"""`torqueopt export-qps` (`runner/export_qps.py`): the step QPs as qpsolvers files, their
+reference solutions and the qpbenchmark test set, loaded back and solved."""
 
 from __future__ import annotations
 

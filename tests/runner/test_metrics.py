@@ -1,4 +1,4 @@
-"""Tests of runner/metrics.py."""
+"""The metrics of a run (`runner/metrics.py`): limit usage, self-motion speed, joint drift."""
 
 from __future__ import annotations
 
@@ -11,8 +11,6 @@ from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.metrics import VIOLATION_RTOL, limit_usage
 from torqueopt_cli.runner.plan import make_plan
-
-# ---------------------------------------------------------------- from test_limits.py
 
 
 def _plan(data):
@@ -59,9 +57,6 @@ def test_joint_drift_is_measured_on_closed_paths_only():
     rec = rows["pseudoinverse"].record
     assert drift == pytest.approx(float(np.linalg.norm(rec.q[-1] - rec.q[0])))
     assert np.isnan(_rows(_plan(tiny()))["pseudoinverse"].row["joint_drift_rad"])  # a line
-
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 
 class _Huge(Method):

@@ -1,4 +1,5 @@
-"""Accuracy profiles and the optimality conditions the framework measures (docs/accuracy.md)."""
+"""The optimality conditions the framework measures (`runner/optimality.py`, docs/accuracy.md)
+and the multipliers they are measured with."""
 
 from __future__ import annotations
 
@@ -260,8 +261,6 @@ def test_a_joint_without_limits_leaves_the_others_bounds_measured():
     assert cond.primal[0] == pytest.approx(1e-3, rel=1e-9)
 
 
-# ---------------------------------------------------------------- from test_multipliers.py
-
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are
 #: exact, interior-point and ADMM ones stop at their tolerances.
 STATIONARITY = {"qp:osqp": 1e-4, "qp:highs": 1e-5, "qp:clarabel": 1e-6, "qp:piqp": 1e-5}
@@ -378,8 +377,6 @@ def test_every_backend_is_measured_with_its_own_duals_in_a_run(tmp_path):
         tol = 100 * STATIONARITY.get(name, 1e-8) * (1 + s.loc[name, "peak_torque_Nm"])
         assert s.loc[name, "max_dual_residual"] < tol, (name, s.loc[name, "max_dual_residual"])
 
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 VALID = tiny(
     robot={"name": "puma560"},

@@ -1,4 +1,5 @@
-"""Tests of runner/plan.py, case.py, memory.py, execute.py."""
+"""Planning and running a config (`runner/`: plan, case, memory, execute): jobs, the memory
+budget, the resolved config and the run's metadata."""
 
 from __future__ import annotations
 
@@ -25,8 +26,6 @@ from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.store.readers import read_summary
 from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TIMING_COLUMNS
-
-# ---------------------------------------------------------------- from test_cli.py
 
 runner = CliRunner()
 
@@ -92,9 +91,6 @@ def test_automatic_jobs_only_for_large_runs(small_config):
     assert auto_jobs(paper) == min(os.cpu_count() or 1, len(paper.cases))
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
-
 def _write(tmp_path, data, filename="c.toml"):
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
@@ -113,8 +109,6 @@ def test_a_misspelt_solver_option_is_a_configone_error_line(tmp_path, name):
     line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
     assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
 
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 TINY = """
 [simulation]
@@ -345,8 +339,6 @@ def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
     assert memory_module.memory_limit(20.0) == (20e9, "--max-memory")
 
 
-# ---------------------------------------------------------------- from test_paths.py
-
 PATHS_SMALL = """
 name = "small"
 [simulation]
@@ -373,8 +365,6 @@ def test_timeseries_names_of_two_runs_never_collide(tmp_path):
     one_error_line(res, "qp:daqp", "qp-daqp", "same time series file")
     assert not (tmp_path / "r").exists()
 
-
-# ---------------------------------------------------------------- from test_results_format.py
 
 SMALL = """
 name = "small"
@@ -413,8 +403,6 @@ def test_rerun_from_the_written_config_is_the_same_run(tmp_path):
     keep = [c for c in a.columns if c not in TIMING_COLUMNS]
     pd.testing.assert_frame_equal(a[keep], b[keep])
 
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 VALID = tiny(
     robot={"name": "puma560"},

@@ -1,10 +1,8 @@
-"""Tests of torqueopt_cli/exceptions.py."""
+"""The exceptions (`torqueopt_cli/exceptions.py`)."""
 
 from __future__ import annotations
 
 import pickle
-
-# ---------------------------------------------------------------- from test_paths.py
 
 
 def test_errors_cross_process_boundaries():
@@ -16,9 +14,6 @@ def test_errors_cross_process_boundaries():
     for exc in errors:
         back = pickle.loads(pickle.dumps(exc))
         assert type(back) is type(exc) and str(back) == str(exc)
-
-
-# ---------------------------------------------------------------- from test_simulation.py
 
 
 def test_a_step_failure_cannot_say_ok():

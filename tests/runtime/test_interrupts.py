@@ -1,4 +1,4 @@
-"""Tests of runtime/interrupts.py."""
+"""Signals and workers (`runtime/interrupts.py`): a run or a sweep stopped part-way."""
 
 from __future__ import annotations
 
@@ -18,8 +18,6 @@ from torqueopt_cli.cli import app
 from torqueopt_cli.paper import experiments as paper
 from torqueopt_cli.runtime import interrupts
 from torqueopt_cli.store.outdir import lock_path
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 # A process that makes a pool the way torqueopt does (spawned workers, `worker_init` told
 # the main pid), gives a worker a 10-minute task, prints the worker's pid and waits.
@@ -91,8 +89,6 @@ def test_workers_end_when_the_main_process_is_killed(tmp_path, main):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(worker, signal.SIGKILL)
 
-
-# ---------------------------------------------------------------- from test_safety.py
 
 runner = CliRunner()
 

@@ -1,4 +1,5 @@
-"""Packaging: one unambiguous import name, no files written into the installed package."""
+"""The numba kernel cache (`runtime/kernel_cache.py`): no files written into the installed
+package, a private fallback folder, one compile for every install of the same sources."""
 
 from __future__ import annotations
 

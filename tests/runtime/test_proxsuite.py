@@ -1,12 +1,10 @@
-"""Tests of runtime/proxsuite.py."""
+"""The proxsuite build torqueopt loads (`runtime/proxsuite.py`)."""
 
 from __future__ import annotations
 
 import os
 
 import numpy as np
-
-# ---------------------------------------------------------------- from test_qp.py
 
 
 def _proxqp_answers(objects: int = 40) -> int:

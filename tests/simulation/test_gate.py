@@ -1,4 +1,5 @@
-"""Tests of simulation/gate.py."""
+"""The gate between a method and the loop (`simulation/gate.py`): checked solutions, problem
+copies, plug-in isolation, multipliers."""
 
 from __future__ import annotations
 
@@ -22,8 +23,6 @@ from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.simulation import checked_solution
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 runner = CliRunner()
 
@@ -274,9 +273,6 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
     assert summary.loc["pseudoinverse", "loop"] == "compiled"
 
 
-# ---------------------------------------------------------------- from test_limits.py
-
-
 def _plan(data):
     return make_plan(parse_config(data, "cfg.toml"))
 
@@ -360,9 +356,6 @@ def test_a_plug_in_that_changes_its_problem_changes_only_its_own_copy():
     assert p.inertia[0, 0] == 1.0 and (p.upper == 1.0).all()
 
 
-# ---------------------------------------------------------------- from test_multipliers.py
-
-
 def test_the_gate_converts_multipliers_after_the_solve_clock(puma):
     """A method may hand its multipliers as a function: the loop calls it after stamping
     the solve's end, so converting a backend's duals is not timed as its solve."""
@@ -395,8 +388,6 @@ def test_the_gate_converts_multipliers_after_the_solve_clock(puma):
     assert called["t"] >= gate.t_solved
     assert gate.multipliers is not None and gate.multipliers.shape == (9,)
 
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 VALID = tiny(
     robot={"name": "puma560"},

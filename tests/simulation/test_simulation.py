@@ -1,4 +1,5 @@
-"""The simulation package: each loop formula once, run as Python and compiled, and the steppers."""
+"""The simulation package (formulas, kernels, loop, records): each loop formula once, run as
+Python and compiled, and what a run records."""
 
 from __future__ import annotations
 
@@ -242,8 +243,6 @@ def test_the_loop_stays_small():
         assert not twins, f"{python.__name__} redefines {twins}"
 
 
-# ---------------------------------------------------------------- from test_cli.py
-
 runner = CliRunner()
 
 
@@ -298,8 +297,6 @@ def test_cartesian_feedback_removes_euler_drift(tmp_path):
         errors[name] = summary["final_position_error_m"]
     assert (errors["closed"] < 0.5 * errors["open"]).all(), errors
 
-
-# ---------------------------------------------------------------- from test_limits.py
 
 # A fast line for the Panda from its ready pose: without limits the joints exceed the URDF's
 # θ̇max (the local torque optimum's self-motion grows), with them the QP keeps every θ̇ inside.

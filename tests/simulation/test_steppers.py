@@ -1,4 +1,5 @@
-"""The compiled and hybrid steppers (`simulation.kernels`, `methods.compiled`) vs the Python one."""
+"""The steppers (`simulation/steppers.py`, `plant_step.py`; `simulation.kernels`,
+`methods.compiled`): compiled and hybrid vs the Python one, the loop's statuses."""
 
 from __future__ import annotations
 
@@ -146,8 +147,6 @@ def test_a_failing_kernel_leaves_the_run_to_python(line_limits, method, monkeypa
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
 
 
-# ---------------------------------------------------------------- from test_criteria.py
-
 CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
 
 
@@ -182,9 +181,6 @@ def test_the_hybrid_loop_applies_the_criterion_as_the_python_step_does(name):
         np.testing.assert_allclose(a[cols].to_numpy(), b[cols].to_numpy(), rtol=1e-9, atol=1e-9)
         row = rk4.summary.set_index("method").loc[method]
         assert row["status"] == "ok" and row["max_position_error_m"] < 1e-3
-
-
-# ---------------------------------------------------------------- from test_limits.py
 
 
 def _plan(data):
@@ -358,8 +354,6 @@ def test_the_hybrid_loop_checks_the_rows_in_its_update_kernel():
     assert np.max(np.abs(rec.tau[1:]) / tmax) < 1  # then inside again
 
 
-# ---------------------------------------------------------------- from test_plant.py
-
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
 LINE = {
     "name": "plant",
@@ -425,8 +419,6 @@ def test_the_compiled_plant_step_is_the_python_plant_step(method, scale):
     np.testing.assert_allclose(fast.position_error, ref.position_error, rtol=0, atol=1e-10)
 
 
-# ---------------------------------------------------------------- from test_robustness.py
-
 VALID = tiny(
     robot={"name": "puma560"},
     joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
@@ -486,9 +478,6 @@ def test_wrist_singularity_pose_task():
     assert set(summary["status"]) == {"singular"}
     assert (summary["failure_time_s"] == 0.0).all()
     assert summary["message"].str.contains("σ_min/σ_max").all()
-
-
-# ---------------------------------------------------------------- from test_simulation.py
 
 
 # A plug-in from outside `methods/` with a kernel of its own (the inertia-weighted

@@ -1,8 +1,8 @@
-"""Results are never lost, and nothing is deleted that torqueopt did not write.
+"""Results folders (`store/outdir.py`): results are never lost, and nothing is deleted that
+torqueopt did not write.
 
 Every destructive case runs inside the test's tmp_path (the working directory and
-$HOME are moved there where the case needs them).
-"""
+$HOME are moved there where the case needs them)."""
 
 from __future__ import annotations
 
@@ -40,9 +40,6 @@ def _tiny_config(tmp_path, filename="tiny.toml", **changes):
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
     return path
-
-
-# --------------------------------------------------------------------------- names
 
 
 # --------------------------------------------------------------------------- --force
@@ -362,12 +359,6 @@ def test_concurrent_runs_one_out_second_fails_nothing_removed(tmp_path, configs,
     assert _tree(out) == before
 
 
-# --------------------------------------------------------------------------- signals
-
-
-# --------------------------------------------------------------------------- --resume
-
-
 # --------------------------------------------------------------------------- a hostile user's
 
 
@@ -454,8 +445,6 @@ def test_force_tells_the_users_files_from_what_torqueopt_and_the_system_add(tmp_
         assert not (out / own).exists()
 
 
-# ---------------------------------------------------------------- from test_cli.py
-
 CLI_SMALL = """
 name = "small"
 [simulation]
@@ -500,8 +489,6 @@ def test_rerun_never_overwrites(small_config, tmp_path):
     assert result.exit_code == 0
     assert not list(tmp_path.glob(".res.*"))  # no staging leftovers
 
-
-# ---------------------------------------------------------------- from test_robustness.py
 
 # Where the run is killed: while simulating (nothing written), after the first time series,
 # and with every file but the summary in place (the summary is written last).

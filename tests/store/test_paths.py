@@ -1,4 +1,4 @@
-"""Tests of store/paths.py."""
+"""Output paths (`store/paths.py`): outputs that cannot be written, and never over the inputs."""
 
 from __future__ import annotations
 
@@ -14,8 +14,6 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-
-# ---------------------------------------------------------------- from test_accuracy.py
 
 runner = CliRunner()
 
@@ -50,9 +48,6 @@ def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
     assert (out / "config.toml").read_bytes() == before
 
 
-# ---------------------------------------------------------------- from test_hostile.py
-
-
 def _write(tmp_path, data, filename="c.toml"):
     path = tmp_path / filename
     path.write_text(tomli_w.dumps(data))
@@ -70,8 +65,6 @@ def test_bench_never_writes_over_its_config(tmp_path):
     args = ["bench", str(path), "--steps", "5", "--csv", str(out), "--json", str(out)]
     assert "same file" in one_error_line(runner.invoke(app, args)) and not out.exists()
 
-
-# ---------------------------------------------------------------- from test_paths.py
 
 PATHS_SMALL = """
 name = "small"
@@ -207,9 +200,6 @@ def test_compare_never_overwrites_the_results_it_reads(results, tmp_path):
     result = invoke("compare", res, "-f", "csv", "-o", res / "summary.csv")
     one_error_line(result, "summary.csv", "results being compared")
     assert (res / "summary.csv").read_bytes() == before
-
-
-# ---------------------------------------------------------------- from test_safety.py
 
 
 def _tiny_config(tmp_path, filename="tiny.toml", **changes):

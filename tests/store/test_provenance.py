@@ -1,5 +1,5 @@
-"""Machine info in reports: the CPU and solver versions recorded and shown, and `compare`'s
-warning when results from different machines are put side by side (through CliRunner)."""
+"""Machine info in reports (`store/provenance.py`): the CPU and solver versions recorded and
+shown, and `compare`'s warning when results from different machines are put side by side."""
 
 from __future__ import annotations
 
@@ -147,8 +147,6 @@ def test_sweep_report_prints_the_machine(tmp_path):
     line = next(ln for ln in result.stdout.splitlines() if ln.startswith("measured on"))
     assert cpu_model() in line and "proxsuite" in line
 
-
-# ---------------------------------------------------------------- from test_results_format.py
 
 SMALL = """
 name = "small"

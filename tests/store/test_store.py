@@ -1,9 +1,9 @@
-"""Files from data: safe names, outputs that cannot be written, malformed results, umask.
+"""Results files (`store/`: schema, columns, atomic, timeseries, checks, readers, folder): the
+format, safe names, malformed results, umask.
 
 Results directories are data anyone can edit: names in them never become paths
 outside the intended folder, and every malformed file or unwritable output is a
-one-line ``error:`` with exit 2, never an internal error.
-"""
+one-line ``error:`` with exit 2, never an internal error."""
 
 from __future__ import annotations
 
@@ -88,9 +88,6 @@ def edit_summary(folder: Path, row: int, column: str, value: str) -> None:
     frame = pd.read_csv(folder / "summary.csv", dtype=str, keep_default_na=False)
     frame.loc[row, column] = value
     frame.to_csv(folder / "summary.csv", index=False)
-
-
-# --------------------------------------------------------------------------- safe names
 
 
 # --------------------------------------------------------------------------- writing
@@ -399,8 +396,6 @@ def test_unreadable_results_are_one_line_errors(results, tmp_path):
         locked.chmod(0o755)
 
 
-# ---------------------------------------------------------------- from test_plant.py
-
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
 LINE = {
     "name": "plant",
@@ -465,8 +460,6 @@ def test_cli_run_writes_the_plant_columns_and_compare_reads_them(tmp_path):
     shown = CliRunner().invoke(app, ["compare", str(out), "--metrics", "saturation_time_s"])
     assert shown.exit_code == 0 and "saturation time [s]" in shown.output, shown.output
 
-
-# ---------------------------------------------------------------- from test_results.py
 
 floats = st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True, width=64)
 
@@ -540,8 +533,6 @@ def test_committed_reference_results_read_back():
         assert set(frame["status"]) <= {"ok", "infeasible", "singular", "unreachable",
                                         "no_equilibrium", "diverged", "error"}  # fmt: skip
 
-
-# ---------------------------------------------------------------- from test_results_format.py
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -717,9 +708,6 @@ def test_a_plant_runs_columns_are_declared(tmp_path):
     frame = load_results(tmp_path / "r").timeseries["line", "qp:proxqp"]
     patterns = {columns.timeseries_column(c) for c in frame.columns}
     assert "tau_applied<i>_Nm" in patterns and "<state>" not in patterns
-
-
-# ---------------------------------------------------------------- from test_safety.py
 
 
 def _tiny_config(tmp_path, filename="tiny.toml", **changes):

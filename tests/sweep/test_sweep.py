@@ -1,4 +1,5 @@
-"""`torqueopt sweep`: grid expansion, executors, kill and resume, random tasks, report."""
+"""`torqueopt sweep` (`sweep/`: spec, plan, tasks, execute, store, figure): grid expansion,
+executors, kill and resume, random tasks, memory and size caps, report."""
 
 from __future__ import annotations
 
@@ -390,8 +391,6 @@ def test_cases_keep_the_limit_families_and_a_grid_varies_them():
     assert seen == {(10.0,) * 6, (500.0,) * 6}
 
 
-# ---------------------------------------------------------------- from test_criteria.py
-
 CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
 
 
@@ -423,8 +422,6 @@ def test_a_sweep_grid_varies_the_criterion_and_its_cases_carry_it():
     loaded = parse_config(by["repetitive", "qp:daqp"].config, "case")
     assert loaded.scenarios[0].criterion.name == "repetitive"
 
-
-# ---------------------------------------------------------------- from test_inputs.py
 
 TINY = """
 [simulation]
@@ -690,8 +687,6 @@ def test_a_urdf_changed_after_planning_is_an_error_row(tmp_path):
     )
 
 
-# ---------------------------------------------------------------- from test_paths.py
-
 PATHS_SMALL = """
 name = "small"
 [simulation]
@@ -772,8 +767,6 @@ def test_sweep_case_file_without_its_row_is_a_one_line_error(
     one_error_line(result, case.name, fragment, "--resume")
 
 
-# ---------------------------------------------------------------- from test_plant.py
-
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
 LINE = {
     "name": "plant",
@@ -805,9 +798,6 @@ def test_plant_settings_are_sweep_paths():
     plan = plan_sweep(data, "s.toml")
     assert len(plan.cases) == 4
     assert "line[plant.payload_mass=2.0,feedback.kp=0.0]" in {c.scenario_label for c in plan.cases}
-
-
-# ---------------------------------------------------------------- from test_safety.py
 
 
 def _tiny_config(tmp_path, filename="tiny.toml", **changes):

@@ -268,7 +268,7 @@ EVENTS: dict[str, Column] = {
 #: A run's time series (``timeseries/<scenario>__<method>.parquet`` or ``.csv``), one row per
 #: step from t = 0: the columns by pattern, ``<i>`` a joint (1 … n), ``<a>`` a task axis
 #: (x, y, z; with a pose task also rx, ry, rz, whose values are in rad). Every column a run
-#: writes matches one pattern (tests/test_results.py checks them against
+#: writes matches one pattern (tests/store/test_store.py checks them against
 #: `timeseries.timeseries_frame`); the optional ones only some runs have.
 TIMESERIES: dict[str, Column] = {
     "t_s": Column("s", "simulated time of the step"),
