@@ -155,7 +155,8 @@ def _compiled_kernels():
     try:
         # Imported on first use, not at the top: numba and its cache folder are set up only
         # for a run that compiles, not at every command's start-up (``import
-        # torqueopt_cli.api`` imports no numba, sets no NUMBA_CACHE_DIR: tests/runtime/test_kernel_cache.py).
+        # torqueopt_cli.api`` imports no numba, sets no NUMBA_CACHE_DIR: tests/runtime/
+        # test_kernel_cache.py).
         from torqueopt_cli.methods import compiled
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
