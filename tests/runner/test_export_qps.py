@@ -3,6 +3,9 @@ reference solutions and the qpbenchmark test set, loaded back and solved."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,6 +14,7 @@ from conftest import one_error_line, reference, torque_problems
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
+from torqueopt_cli.docgen.qpbench import load_exported_test_set
 from torqueopt_cli.runner.export_qps import (
     TEST_SET_MODULE,
     load_reference,
@@ -19,6 +23,7 @@ from torqueopt_cli.runner.export_qps import (
     to_qpsolvers,
 )
 
+ROOT = Path(__file__).resolve().parents[2]
 runner = CliRunner()
 
 #: The paper's line with limits and torque rows, short, and a scenario whose name is too
@@ -93,13 +98,37 @@ def test_export_names_stay_inside(exported):
     assert sum(n.startswith("c" * 83 + "+") and len(n) == 96 + 12 for n in names) == 5
 
 
+def _qpbenchmark_load(folder):
+    """qpbenchmark's own loader of a test set, in a process that may have loaded another
+    export's module (it imports the module by name from a folder it appends to sys.path)."""
+    from qpbenchmark.benchmark import load_test_set
+
+    name = TEST_SET_MODULE.removesuffix(".py")
+    path = list(sys.path)
+    sys.modules.pop(name, None)
+    try:
+        return load_test_set(str(folder / TEST_SET_MODULE))
+    finally:
+        sys.path[:] = path
+        sys.modules.pop(name, None)
+
+
+def test_a_second_export_in_one_process_is_its_own_set(exported, tmp_path):
+    """docgen.qpbench loads each export's problems, whichever export a process loaded first."""
+    pytest.importorskip("qpbenchmark")
+    out, _ = exported
+    committed = ROOT / "results" / "qpbench" / "steps"
+    first = load_exported_test_set(committed)
+    second = load_exported_test_set(out)
+    assert sorted(p.name for p in second) == sorted(pd.read_csv(out / "manifest.csv")["problem"])
+    assert {p.name for p in first}.isdisjoint(p.name for p in second)
+
+
 def test_export_is_a_qpbenchmark_test_set(exported):
     """qpbenchmark's own loader finds the test set and its problems."""
     pytest.importorskip("qpbenchmark")
-    from qpbenchmark.benchmark import load_test_set
-
     out, _ = exported
-    test_set = load_test_set(str(out / TEST_SET_MODULE))
+    test_set = _qpbenchmark_load(out)
     names = [p.name for p in test_set]
     assert names == sorted(pd.read_csv(out / "manifest.csv")["problem"])
     assert test_set.title and "default" in test_set.tolerances
@@ -191,7 +220,6 @@ def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
     """qpbenchmark's own run on the exported set (one solver, default settings), then the
     docs/export.md's table from its results beside torqueopt's run of the same config."""
     pytest.importorskip("qpbenchmark")
-    from qpbenchmark.benchmark import load_test_set
     from qpbenchmark.results import Results
     from qpbenchmark.run import run
 
@@ -199,7 +227,7 @@ def test_qpbenchmark_runs_it_and_the_table(exported, tmp_path):
 
     out, config = exported
     csv = tmp_path / "qpbench.csv"
-    test_set = load_test_set(str(out / TEST_SET_MODULE))
+    test_set = _qpbenchmark_load(out)
     results = Results(str(csv), test_set)
     run(test_set, results, only_settings="default", only_solver="proxqp")
     frame = pd.read_csv(csv)

@@ -18,12 +18,6 @@ from torqueopt_cli.cli import app
 runner = CliRunner()
 
 
-def _write(tmp_path, data):
-    path = tmp_path / "c.toml"
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 LIMITED = {
     "name": "limited",
     "simulation": {"dt": 0.01, "duration": 0.3},

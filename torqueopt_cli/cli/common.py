@@ -49,7 +49,7 @@ def guarded(func):
 
 
 def max_memory_option(what: str):
-    """The ``--max-memory GB`` option (`runner.memory_limit`)."""
+    """The ``--max-memory GB`` option (`runner.memory.memory_limit`)."""
     return typer.Option(
         "--max-memory",
         min=1e-3,

@@ -47,7 +47,7 @@ def _usable_streams() -> None:
 
     A closed stream (``>&-``, ``2>&-``: sys.stdout is then None) becomes os.devnull, on
     its file descriptor too, so that no file opened later takes fd 1 or 2 (worker
-    processes inherit them; `methods.qp` dups fd 1). Characters the stream's encoding
+    processes inherit them; `methods.qp.highs_` dups fd 1). Characters the stream's encoding
     cannot represent (``PYTHONIOENCODING=ascii``, a latin-1 pipe) are written as
     backslash escapes instead of failing the command.
     """

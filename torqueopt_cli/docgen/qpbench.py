@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import re
 from importlib import metadata
@@ -54,12 +55,11 @@ def qpbenchmark_frames(export: Path, csv: Path):
         solver × settings, and the raw results frame.
     """
     try:
-        from qpbenchmark.benchmark import load_test_set
         from qpbenchmark.results import Results
     except ImportError:
         missing = "qpbenchmark is not installed: pip install 'torqueopt[bench]'"
-        raise TorqueoptError(missing) from None
-    test_set = load_test_set(str((Path(export) / TEST_SET_MODULE).resolve()))
+        raise TorqueoptError("", missing) from None
+    test_set = load_exported_test_set(Path(export))
     results = Results(str(csv), test_set)
     tol = test_set.tolerances
     success = results.build_success_rate_df(
@@ -88,6 +88,23 @@ def torqueopt_frame(paths: list[Path]) -> tuple[pd.DataFrame, list[str]]:
                      "closed loop [µs]": float(np.median(ok["solve_time_median_us"]))
                      if len(ok) else float("nan")})  # fmt: skip
     return pd.DataFrame(rows), report_lines(machines)
+
+
+def load_exported_test_set(export: Path):
+    """The qpbenchmark `TestSet` of an export, loaded from its own module file.
+
+    qpbenchmark's ``load_test_set`` imports the module by its name from a folder it appends
+    to ``sys.path``: in one process, a second export's set would come back as the first
+    one's (its module cached, its folder first on the path). Loading the file under a name
+    of its own gives each export its own problems.
+    """
+    path = (Path(export) / TEST_SET_MODULE).resolve()
+    name = f"_torqueopt_test_set_{hashlib.sha256(str(path).encode()).hexdigest()[:16]}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    class_name = path.stem.title().replace("_", "")  # qpbenchmark's rule for the class
+    return getattr(module, class_name)()
 
 
 def tables(export: Path, csv: Path, paths: list[Path]) -> str:

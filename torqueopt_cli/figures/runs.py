@@ -35,7 +35,7 @@ class Run:
         results_dir: The results directory it comes from.
         scenario: Scenario name.
         method: Method row label.
-        frame: The time series (`results.timeseries_frame` columns).
+        frame: The time series (`store.timeseries.timeseries_frame` columns).
         lower: Joint lower limits θ⁻ in [rad].
         upper: Joint upper limits θ⁺ in [rad].
         limits: The scenario's joint-limit settings (μ, η, enabled).

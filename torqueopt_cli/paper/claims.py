@@ -89,8 +89,8 @@ class Measurement:
     Attributes:
         experiment: Experiment name.
         dt: Control period in [s].
-        row: The method's summary row (`results.SUMMARY_COLUMNS`).
-        events: Its critical-area events (`results.EVENT_COLUMNS`), as dicts.
+        row: The method's summary row (`store.schema.SUMMARY_COLUMNS`).
+        events: Its critical-area events (`store.schema.EVENT_COLUMNS`), as dicts.
     """
 
     experiment: str

@@ -11,7 +11,7 @@ values relative to a baseline), `tables` (the table model every format shares),
 
 Conventions (stated once, used by every format):
 
-* Metric units come from `results.SUMMARY_COLUMNS`; tables show them scaled by
+* Metric units come from `store.schema.SUMMARY_COLUMNS`; tables show them scaled by
   `DISPLAY_UNITS` (m → mm, m/s² → mm/s²; µs, N·m, J·s, rad kept) with
   `SIGNIFICANT` significant figures. The tidy CSV keeps SI units and full
   precision.

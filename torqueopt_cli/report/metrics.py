@@ -1,7 +1,7 @@
 """The summary columns a comparison reports: label, which way is better, how a value is
 compared with a baseline's, its noise floor, and the unit it is shown in.
 
-Metric units come from `results.SUMMARY_COLUMNS`; tables show them scaled by
+Metric units come from `store.schema.SUMMARY_COLUMNS`; tables show them scaled by
 `columns.DISPLAY_UNITS` (m → mm, m/s² → mm/s²; µs, N·m, J·s, rad kept). Which way is
 better is declared once per metric (`columns.SUMMARY`), read here into `METRICS`.
 """

@@ -3,7 +3,7 @@
 A `Column` holds what is known of it — unit, meaning, short label, the unit and
 scale it is shown in, which way is better, how `--baseline` compares it, its
 kind, whether it may be negative or absent — and everything else derives from
-these declarations: the CSV schemas and their checks on reading (`results`), the
+these declarations: the CSV schemas and their checks on reading (`schema`, `readers`), the
 docs/results.md's columns table (`columns_markdown`), the run summary (`cli`), `compare`'s
 tables (`report`) and the sweep report (`cli.sweep`, `sweep.store`).
 """

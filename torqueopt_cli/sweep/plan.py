@@ -100,7 +100,7 @@ class SweepPlan:
         spec: The validated ``[sweep]`` table.
         params: The grid parameters.
         cases: Unique cases in run order (grid point, scenario, method).
-        param_columns: Sweep columns of the summary, after `results.SUMMARY_COLUMNS`.
+        param_columns: Sweep columns of the summary, after `store.schema.SUMMARY_COLUMNS`.
         grid_points: Number of grid points.
         duplicates: Cases dropped because an earlier one has the same id.
         robot: Robot name.
