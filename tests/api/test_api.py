@@ -6,15 +6,23 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
-from conftest import one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import (
+    CIRCLE,
+    _text_config,
+    _tiny_config,
+    _write,
+    _write_args,
+    cli,
+    one_error_line,
+    runner,
+    tiny,
+)
 
 import torqueopt_cli
 import torqueopt_cli as to
@@ -30,7 +38,6 @@ from torqueopt_cli.exceptions import (
     UnknownMethodError,
 )
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
-from torqueopt_cli.paper import experiments as paper
 from torqueopt_cli.runner.memory import run_size
 from torqueopt_cli.store.outdir import read_marker
 from torqueopt_cli.store.schema import TIMING_COLUMNS
@@ -38,7 +45,6 @@ from torqueopt_cli.store.schema import TIMING_COLUMNS
 pytestmark = pytest.mark.usefixtures("clean_registry")
 
 ROOT = Path(__file__).resolve().parents[2]
-cli = CliRunner()
 
 
 def write_config(path: Path, data: dict) -> Path:
@@ -506,9 +512,6 @@ def test_overriding_a_row_of_qp_star_by_its_label_says_how():
     )
 
 
-CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
-
-
 def test_simulate_one_takes_a_criterion():
     args = {"trajectory": CIRCLE, "method": "qp:proxqp", "dt": 1e-2, "duration": 1.0}
     paper = to.simulate_one(**args)
@@ -519,15 +522,6 @@ def test_simulate_one_takes_a_criterion():
     assert damped.summary["torque_cost"] != paper.summary["torque_cost"]
     with pytest.raises(ConfigError, match="criterion.name: input should be .paper."):
         to.simulate_one(**args, criterion="speed")
-
-
-runner = CliRunner()
-
-
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
 
 
 def test_bench_refuses_a_run_that_is_all_warm_up(tmp_path):
@@ -551,23 +545,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-@pytest.fixture
-def no_simulation(monkeypatch):
-    """Fail the test if anything is simulated (a refusal must come before any allocation)."""
-    from torqueopt_cli.runner import case as case_module
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("simulate was called")
-
-    monkeypatch.setattr(case_module, "simulate", refuse)
 
 
 LONG = """
@@ -629,52 +606,6 @@ def test_simulate_one_takes_a_plant():
     assert "tau_applied1_Nm" in run.timeseries.columns
     with pytest.raises(ConfigError, match="plant.mass_scale"):
         to.simulate_one(duration=0.05, plant={"mass_scale": -1.0})
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
-TINY_SWEEP = """
-name = "tinysweep"
-[simulation]
-dt = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.01, duration = 0.1 }
-[[methods]]
-name = "pseudoinverse"
-[sweep.grid]
-"joint_limits.mu" = [20, 200]
-"""
-
-
-@pytest.fixture
-def configs(tmp_path):
-    """A tiny run config, a tiny sweep config and a one-experiment paper config dir (0.05 s)."""
-    cfg = tmp_path / "cfg"
-    (cfg / "paper").mkdir(parents=True)
-    run = _tiny_config(cfg)
-    sweep = cfg / "sweep.toml"
-    sweep.write_text(TINY_SWEEP)
-    text = (paper.CONFIG_DIR / "line_limits.toml").read_text(encoding="utf-8")
-    text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.05", text)
-    assert k == 1
-    (cfg / "paper" / "line_limits.toml").write_text(text, encoding="utf-8")
-    return {"run": run, "sweep": sweep, "paper": cfg / "paper"}
-
-
-def _write_args(command, configs, out, *extra):
-    """Arguments of `command` (run, reproduce or sweep) writing to `out`."""
-    if command == "run":
-        return ["run", str(configs["run"]), "--out", str(out), "-q", *extra]
-    if command == "sweep":
-        return ["sweep", str(configs["sweep"]), "--out", str(out), "-q", "-j", "1", *extra]
-    return ["reproduce", "--quick", "--configs", str(configs["paper"]), "-e", "line_limits",
-            "--no-figures", "--jobs", "1", "--out", str(out), "-q", *extra]  # fmt: skip
 
 
 def test_timeseries_format_with_no_timeseries_is_refused(tmp_path):

@@ -14,47 +14,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import tomli_w
-from conftest import tiny
+from conftest import CLI_SMALL, VALID, _write, runner, tiny
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
-
-CLI_SMALL = """
-name = "small"
-[simulation]
-dt = 0.01
-duration = 0.5
-[joint_limits]
-mu = 20.0
-eta = 0.9
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.5 }
-[[scenarios]]
-name = "circle"
-trajectory = { kind = "circle", radius = 0.05, duration = 0.5 }
-joint_limits = { enabled = false }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-label = "daqp_fast"
-"""
-
-
-@pytest.fixture
-def small_config(tmp_path):
-    path = tmp_path / "small.toml"
-    path.write_text(CLI_SMALL)
-    return path
 
 
 def test_run_writes_every_file(small_config, tmp_path):
@@ -216,12 +183,6 @@ def test_reader_gone_exits_141_silently(args):
     assert done.stderr == ""
 
 
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 def test_paths_are_printed_as_written_not_as_markup(tmp_path):
     # 'res[old]' was printed as 'res' (rich markup), a different directory.
     path = _write(tmp_path, tiny())
@@ -230,13 +191,6 @@ def test_paths_are_printed_as_written_not_as_markup(tmp_path):
     assert result.exit_code == 0, result.output
     assert f"results written to {out}" in result.stderr
     assert out.is_dir()
-
-
-VALID = tiny(
-    robot={"name": "puma560"},
-    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
-    feedback={"kp": 0.0, "kd": 0.0},
-)
 
 
 # (path, invalid values) — each value is invalid for that field by construction.

@@ -7,13 +7,11 @@ import importlib.metadata
 import re
 
 import pytest
-from conftest import one_error_line
+from conftest import one_error_line, runner
 from typer.main import get_command
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 
-runner = CliRunner()
 COMMANDS = sorted(get_command(app).commands)  # type: ignore[attr-defined]
 
 

@@ -3,12 +3,11 @@ QP backends as the command shows them."""
 
 from __future__ import annotations
 
+from conftest import runner
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import CRITERIA
-
-runner = CliRunner()
 
 
 def test_list_says_which_backends_run_on_their_native_api():

@@ -7,48 +7,14 @@ import io
 import shlex
 
 import tomli_w
+from conftest import CONFIG, LIMITED, run, runner
 from rich.console import Console
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.cli.progress import RunProgress, shown
 from torqueopt_cli.core.config import parse_config, read_toml
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
-
-runner = CliRunner()
-
-LABEL = "dual_network_with_a_long_label"
-CONFIG = f"""
-name = "printed"
-[simulation]
-dt = 0.02
-duration = 0.4
-[[scenarios]]
-name = "line_with_a_long_name"
-trajectory = {{ kind = "line", length = 0.05, duration = 0.4 }}
-[[scenarios]]
-name = "tight"
-trajectory = {{ kind = "line", length = 0.05, duration = 1.0 }}
-joint_limits = {{ mu = 1e6, eta = 0.01 }}
-simulation = {{ dt = 0.01, duration = 1.0 }}
-[[methods]]
-name = "dual_network"
-label = "{LABEL}"
-[[methods]]
-name = "qp:daqp"
-[[methods]]
-name = "null_space"
-"""
-
-
-def run(tmp_path, *extra, columns="100"):
-    tmp_path.mkdir(exist_ok=True)
-    cfg = tmp_path / "printed.toml"
-    cfg.write_text(CONFIG)
-    out = tmp_path / "my results"  # a space: the next commands quote it
-    args = ["run", str(cfg), "-o", str(out), *extra]
-    return runner.invoke(app, args, env={"COLUMNS": columns}), out
 
 
 def test_end_report_names_the_failures_and_the_next_commands(tmp_path):
@@ -119,14 +85,6 @@ def _write(tmp_path, data):
     path = tmp_path / "c.toml"
     path.write_text(tomli_w.dumps(data))
     return path
-
-
-LIMITED = {
-    "name": "limited",
-    "simulation": {"dt": 0.01, "duration": 0.3},
-    "joint_limits": {"enabled": True, "mu": 20.0, "eta": 0.9},
-    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.05}}],
-}
 
 
 def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):

@@ -3,47 +3,10 @@
 from __future__ import annotations
 
 import tomli_w
-from typer.testing import CliRunner
+from conftest import LABEL, run, runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import read_toml
-
-runner = CliRunner()
-
-
-LABEL = "dual_network_with_a_long_label"
-
-
-CONFIG = f"""
-name = "printed"
-[simulation]
-dt = 0.02
-duration = 0.4
-[[scenarios]]
-name = "line_with_a_long_name"
-trajectory = {{ kind = "line", length = 0.05, duration = 0.4 }}
-[[scenarios]]
-name = "tight"
-trajectory = {{ kind = "line", length = 0.05, duration = 1.0 }}
-joint_limits = {{ mu = 1e6, eta = 0.01 }}
-simulation = {{ dt = 0.01, duration = 1.0 }}
-[[methods]]
-name = "dual_network"
-label = "{LABEL}"
-[[methods]]
-name = "qp:daqp"
-[[methods]]
-name = "null_space"
-"""
-
-
-def run(tmp_path, *extra, columns="100"):
-    tmp_path.mkdir(exist_ok=True)
-    cfg = tmp_path / "printed.toml"
-    cfg.write_text(CONFIG)
-    out = tmp_path / "my results"  # a space: the next commands quote it
-    args = ["run", str(cfg), "-o", str(out), *extra]
-    return runner.invoke(app, args, env={"COLUMNS": columns}), out
 
 
 def whole_labels(lines: list[str]) -> int:

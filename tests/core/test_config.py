@@ -4,14 +4,21 @@ one-line errors."""
 from __future__ import annotations
 
 import copy
-import textwrap
 
 import pytest
 import tomli_w
-from conftest import one_error_line, tiny
+from conftest import (
+    LOOKS_BASE,
+    _text_config,
+    _tiny_config,
+    _write,
+    invoke,
+    one_error_line,
+    runner,
+    tiny,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import load_config, parse_config
@@ -121,15 +128,6 @@ def test_every_shipped_config_validates():
         assert plan.methods and plan.loaded.scenarios, path
 
 
-runner = CliRunner()
-
-
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 @pytest.mark.parametrize("duration", [1e-4, 5e-4])
 def test_a_run_of_no_step_is_refused(tmp_path, duration):
     # duration < dt/2 ran 0 steps with status ok and every error 0; so did duration = dt/2
@@ -164,23 +162,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-@pytest.fixture
-def no_simulation(monkeypatch):
-    """Fail the test if anything is simulated (a refusal must come before any allocation)."""
-    from torqueopt_cli.runner import case as case_module
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("simulate was called")
-
-    monkeypatch.setattr(case_module, "simulate", refuse)
 
 
 LONG = """
@@ -238,21 +219,6 @@ def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation
     assert "is inf control steps, above the cap" in error
 
 
-LOOKS_BASE = """
-name = "looks"
-[simulation]
-dt = 1e-2
-duration = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.2, duration = 5.0 }
-"""
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
 @pytest.mark.parametrize(
     ("entry", "fragments"),
     [
@@ -272,13 +238,6 @@ def test_bad_colours_and_labels_are_one_line_naming_the_field(tmp_path, entry, f
         LOOKS_BASE + f'[[methods]]\nname = "pseudoinverse"\n{entry}\n', encoding="utf-8"
     )
     one_error_line(invoke("validate", path), "bad.toml", *fragments)
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
 
 
 UNSAFE = [".", "..", ".hidden", "a/b", "a\\b", "a\0b", ""]

@@ -14,21 +14,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import (
+    AGREEMENT,
     QP_METHODS,
+    config,
+    criterion_problems,
     kkt_residual_rows,
     one_error_line,
-    random_state,
     reference,
 )
 from typer.testing import CliRunner
 
 import torqueopt_cli as to
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import CRITERIA, CriterionConfig, JointLimitsConfig
+from torqueopt_cli.core.config import CRITERIA, CriterionConfig
 from torqueopt_cli.core.criteria import Criterion, resolve
-from torqueopt_cli.core.limits import acceleration_bounds
 from torqueopt_cli.exceptions import ConfigError, Status, StepFailure
-from torqueopt_cli.methods import METHODS, StepProblem
+from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.dual_network import DualNetworkSettings, DualNeuralNetwork
 from torqueopt_cli.methods.dual_network_discrete import (
     DiscreteDualNetwork,
@@ -37,37 +38,7 @@ from torqueopt_cli.methods.dual_network_discrete import (
 
 #: Agreement with proxqp (as test_qp's: interior-point and ADMM backends stop at their
 #: tolerances, active-set backends are exact).
-AGREEMENT = {"qp:osqp": 1e-5, "qp:highs": 1e-5, "qp:clarabel": 1e-6, "qp:piqp": 1e-5}
 NETWORKS = ("dual_network", "dual_network_discrete", "lvi_pdnn", "simplified_dual_network")
-
-
-def criterion_problems(puma, name, count=8, seed=0, bounded=True, tight=False, **settings):
-    """Step problems at random states with criterion `name`'s cost (θ(0) random too)."""
-    rng = np.random.default_rng(seed)
-    limits = JointLimitsConfig(mu=20.0, eta=0.9)
-    q0 = 0.3 * rng.standard_normal(puma.n)
-    crit = resolve(CriterionConfig(name=name, **settings), q0, np.asarray(puma.effort_max))
-    out = []
-    while len(out) < count:
-        q, qd = random_state(puma, rng)
-        t = puma.terms(q, qd)
-        rdd = rng.normal(scale=0.5, size=3)
-        p = StepProblem(t.inertia.copy(), t.bias.copy(), t.jacobian.copy(), rdd,
-                        q=q.copy(), qd=qd.copy())  # fmt: skip
-        crit.apply(p)
-        if bounded:
-            lo, hi = acceleration_bounds(q, puma.lower, puma.upper, limits)
-            if tight:  # a box that cuts into this criterion's free optimum
-                edge = 0.7 * np.abs(reference(p)).max()
-                lo, hi = np.maximum(lo, -edge), np.minimum(hi, edge)
-            p.lower, p.upper = lo, hi
-        if tight:
-            try:
-                reference(p)
-            except AssertionError:
-                continue  # the box made it infeasible: not a test of agreement
-        out.append(p)
-    return out, crit
 
 
 def objective(name, crit, p, qdd):
@@ -181,22 +152,6 @@ def test_acceleration_without_bounds_is_the_pseudoinverse_solution(puma):
                 m.reset(puma.n, 3)
                 qdd = m.solve(p).qdd
             np.testing.assert_allclose(qdd, np.linalg.pinv(p.jacobian) @ p.rdd, atol=1e-7)
-
-
-CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
-
-
-def config(radius, scenarios, methods, dt=2e-3):
-    """Circles of one turn (the paper's, at a coarser dt) with per-scenario criteria."""
-    return {
-        "name": "crit",
-        "simulation": {"dt": dt},
-        "scenarios": [
-            {"name": n, "trajectory": {**CIRCLE, "radius": radius}, "criterion": c}
-            for n, c in scenarios.items()
-        ],
-        "methods": methods,
-    }
 
 
 def summary(raw):

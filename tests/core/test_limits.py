@@ -3,50 +3,18 @@ records, which methods keep them."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
-from conftest import make_method, tiny
+from conftest import FAST_PANDA, _plan, _rows, make_method, tiny
 
-from torqueopt_cli.core.config import JointLimitsConfig, parse_config
+from torqueopt_cli.core.config import JointLimitsConfig
 from torqueopt_cli.core.limits import physical_limits, run_bounds
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.metrics import VIOLATION_RTOL
-from torqueopt_cli.runner.plan import make_plan
 
 # A fast line for the Panda from its ready pose: without limits the joints exceed the URDF's
 # θ̇max (the local torque optimum's self-motion grows), with them the QP keeps every θ̇ inside.
-READY = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4]
-FAST_PANDA = {
-    "name": "fast",
-    "robot": {"name": "panda"},
-    "simulation": {"dt": 1e-3, "q0": READY},
-    "joint_limits": {"enabled": False, "reference": "midpoint"},
-    "scenarios": [
-        {
-            "name": "line",
-            "trajectory": {
-                "kind": "line",
-                "length": 0.3,
-                "duration": 0.5,
-                "direction": [0.0, 1.0, 0.0],
-            },
-        }
-    ],  # fmt: skip
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:proxqp"}, {"name": "qp:daqp"}],
-}
-
-
-def _plan(data):
-    return make_plan(parse_config(data, "cfg.toml"))
-
-
-def _rows(plan):
-    return {spec.label: run_case(plan, sc.name, spec) for sc in plan.loaded.scenarios
-            for spec in plan.methods}  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -3,12 +3,10 @@ saturation."""
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import one_error_line
+from conftest import _plant_config, _runs, one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
@@ -16,36 +14,8 @@ from torqueopt_cli.core.config import PlantConfig, parse_config
 from torqueopt_cli.core.plant import build_plant, plant_model, rotor_of
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.runner.case import run_case
-from torqueopt_cli.runner.plan import make_plan
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
-LINE = {
-    "name": "plant",
-    "simulation": {"dt": 1e-3, "duration": 0.4},
-    "scenarios": [
-        {"name": "line", "trajectory": {"kind": "line", "length": 0.3, "duration": 10.0}}
-    ],
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:daqp"}],
-}
-
-
-def _plant_config(plant=None, feedback=None, methods=None, **tables):
-    data = copy.deepcopy(LINE)
-    if plant is not None:
-        data["plant"] = plant
-    if feedback is not None:
-        data["feedback"] = feedback
-    if methods is not None:
-        data["methods"] = [{"name": m} for m in methods]
-    data.update(tables)
-    return data
-
-
-def _runs(data):
-    plan = make_plan(parse_config(data, "cfg.toml"))
-    sc = plan.loaded.scenarios[0]
-    return {spec.label: run_case(plan, sc.name, spec) for spec in plan.methods}
 
 
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])

@@ -3,13 +3,10 @@ counts."""
 
 from __future__ import annotations
 
-import textwrap
-
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import one_error_line, random_state
-from typer.testing import CliRunner
+from conftest import ROBOT_TOML, _chain_urdf, _text_config, one_error_line, random_state, runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.robots import load_robot, panda_urdf
@@ -155,58 +152,6 @@ def test_a_urdf_that_is_not_xml_is_one_message_with_the_reason(tmp_path, capfd):
         load_robot(bad, tip_frame="x")
     assert "cannot parse URDF: not well-formed XML (mismatched tag: line 3" in str(info.value)
     assert capfd.readouterr().err == ""
-
-
-runner = CliRunner()
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def _chain_urdf(joints: int, name: str = "chain") -> str:
-    """A serial chain of `joints` revolute joints (alternating z and y axes) with a tip frame."""
-    links = ['  <link name="base"/>']
-    parent = "base"
-    for i in range(joints):
-        links.append(
-            f'  <link name="l{i}"><inertial><mass value="1"/><origin xyz="0 0 0.2"/>'
-            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>'
-            "</link>"
-        )
-        links.append(
-            f'  <joint name="j{i}" type="revolute"><parent link="{parent}"/>'
-            f'<child link="l{i}"/><origin xyz="0 0 {0.4 if i else 0}"/>'
-            f'<axis xyz="{"0 0 1" if i % 2 == 0 else "0 1 0"}"/>'
-            '<limit lower="-2" upper="2" effort="10" velocity="1"/></joint>'
-        )
-        parent = f"l{i}"
-    links.append('  <link name="tip"/>')
-    links.append(
-        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>'
-        '<origin xyz="0.1 0 0.4"/></joint>'
-    )
-    return f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links) + "\n</robot>\n"
-
-
-ROBOT_TOML = """
-[robot]
-name = "{urdf}"
-tip_frame = "tip"
-task = "{task}"
-[joint_limits]
-reference = "midpoint"
-[simulation]
-dt = 0.01
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = {{ kind = "line", length = 0.02, duration = 0.1 }}
-[[methods]]
-name = "pseudoinverse"
-"""
 
 
 @pytest.mark.parametrize(

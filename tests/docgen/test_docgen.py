@@ -3,24 +3,10 @@
 from __future__ import annotations
 
 import pandas as pd
+from conftest import config
 
 import torqueopt_cli as to
 from torqueopt_cli.docgen import criteria as criteria_table
-
-CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
-
-
-def config(radius, scenarios, methods, dt=2e-3):
-    """Circles of one turn (the paper's, at a coarser dt) with per-scenario criteria."""
-    return {
-        "name": "crit",
-        "simulation": {"dt": dt},
-        "scenarios": [
-            {"name": n, "trajectory": {**CIRCLE, "radius": radius}, "criterion": c}
-            for n, c in scenarios.items()
-        ],
-        "methods": methods,
-    }
 
 
 def test_the_criteria_table_groups_agreeing_methods_and_shows_the_summarys_figures(tmp_path):

@@ -13,8 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import one_error_line
-from typer.testing import CliRunner
+from conftest import cli, one_error_line
 
 from torqueopt_cli import methods as registry
 from torqueopt_cli.cli import app
@@ -23,9 +22,6 @@ pytestmark = pytest.mark.usefixtures("clean_registry")
 
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-cli = CliRunner()
 
 
 def code_blocks(path: Path, lang: str) -> list[str]:

@@ -2,22 +2,15 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import _python
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _python(code: str, cwd: Path, **env) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
-        env={**os.environ, **env}, timeout=300,
-    )  # fmt: skip
 
 
 def test_no_generic_top_level_name(tmp_path):

@@ -9,14 +9,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from conftest import one_error_line
-from typer.testing import CliRunner
+from conftest import copy_of, edit_summary, invoke, one_error_line, runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.paper import claims as paper_claims
-
-runner = CliRunner()
-
 
 CLAIM, CLAIM_NOTE = paper_claims.claim_method()
 
@@ -110,55 +106,12 @@ def test_plot_of_a_method_not_in_the_results_names_those_that_are(tmp_path):
     assert "--no-timeseries" not in err and "\n" not in err
 
 
-PATHS_SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
 #: Crafted scenario and method values of a results directory ("ABS" is made absolute).
 CRAFTED = ["../../x", "ABS", "a/b", "..", ".", ".hidden", "-rf", "a\nb"]
 
 
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
 def files_under(root: Path) -> set[Path]:
     return {p for p in root.rglob("*") if p.is_file() or p.is_symlink()}
-
-
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    """A small results directory with CSV time series (never modified: copy it first)."""
-    root = tmp_path_factory.mktemp("paths")
-    cfg = root / "small.toml"
-    cfg.write_text(PATHS_SMALL, encoding="utf-8")
-    out = root / "res"
-    res = invoke("run", cfg, "--out", out, "-q", "--timeseries", "csv")  # text to edit
-    assert res.exit_code == 0, res.output
-    return out
-
-
-def copy_of(results, tmp_path, name="copy") -> Path:
-    target = tmp_path / name
-    shutil.copytree(results, target)
-    return target
-
-
-def edit_summary(folder: Path, row: int, column: str, value: str) -> None:
-    frame = pd.read_csv(folder / "summary.csv", dtype=str, keep_default_na=False)
-    frame.loc[row, column] = value
-    frame.to_csv(folder / "summary.csv", index=False)
 
 
 def _old_timeseries_name(scenario: str, method: str) -> str:

@@ -4,88 +4,19 @@
 from __future__ import annotations
 
 import re
-import struct
 
 import pytest
-from conftest import one_error_line
+from conftest import invoke, legend_colours, one_error_line, png_size
 from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.text import Text
-from typer.testing import CliRunner
 
-from torqueopt_cli.cli import app
 from torqueopt_cli.figures.palette import BUILTIN_COLOURS
 from torqueopt_cli.figures.style import MIN_PRINT_PT, ONE_COLUMN_IN, TWO_COLUMNS_IN
 
 # Two scenarios × four methods, 10 steps each, with time series; in `tight` both QP
 # backends turn infeasible (the scatter's "not shown" note has something to list).
-PRINT_CONFIG = """
-name = "print"
-[robot]
-name = "puma560"
-[simulation]
-dt = 1e-2
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.30, duration = 10.0 }
-[[scenarios]]
-name = "tight"
-trajectory = { kind = "line", length = 0.30, duration = 0.2 }
-joint_limits = { mu = 1e6, eta = 0.01 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "null_space"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-"""
 METHODS = ["pseudoinverse", "null_space", "qp:proxqp", "qp:daqp"]
-
-runner = CliRunner()
-
-
-@pytest.fixture(scope="module")
-def print_results(tmp_path_factory):
-    root = tmp_path_factory.mktemp("print")
-    cfg = root / "print.toml"
-    cfg.write_text(PRINT_CONFIG, encoding="utf-8")
-    out = root / "results"
-    res = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--force", "--quiet"])
-    assert res.exit_code == 0, res.output
-    return out
-
-
-@pytest.fixture
-def saved(monkeypatch):
-    """Every Figure the commands save, in order (the real objects, after drawing)."""
-    figures: list[Figure] = []
-    original = Figure.savefig
-
-    def record(self, *args, **kwargs):
-        if not figures or figures[-1] is not self:
-            figures.append(self)
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", record)
-    return figures
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def legend_colours(fig: Figure, title: str | None = None) -> dict[str, str]:
-    """label → hex colour of the entries of the figure's legend (the one titled `title`)."""
-    for legend in fig.legends:
-        if title is None or legend.get_title().get_text() == title:
-            return {
-                t.get_text(): to_hex(h.get_color())
-                for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)
-            }
-    raise AssertionError(f"no legend {title!r}")
 
 
 def line_colours(fig: Figure) -> set[str]:
@@ -153,12 +84,6 @@ def test_bad_figure_options(print_results, tmp_path, args, fragments):
 
 
 # --------------------------------------------------------------------------- print style
-
-
-def png_size(path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    return struct.unpack(">II", data[16:24])
 
 
 def test_paper_style_figures_are_print_sized(print_results, tmp_path, saved):

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import pytest
 import tomli_w
-from conftest import QP_METHODS, one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import QP_METHODS, one_error_line, runner, tiny
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import PROFILES, TOLERANCES, eps_options
 from torqueopt_cli.methods.qp import DEFAULT_OPTIONS, ROW_OPTIONS, QPSettings
-
-runner = CliRunner()
 
 
 def _write(tmp_path, data):

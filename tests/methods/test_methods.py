@@ -4,27 +4,24 @@
 from __future__ import annotations
 
 import importlib.metadata
-import textwrap
 
 import numpy as np
 import pandas as pd
 import pytest
 from conftest import (
+    _text_config,
+    criterion_problems,
     kkt_residual,
     make_method,
     one_error_line,
-    random_state,
     reference,
+    runner,
     step_problems,
 )
-from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import CriterionConfig, JointLimitsConfig
-from torqueopt_cli.core.criteria import resolve
-from torqueopt_cli.core.limits import acceleration_bounds
-from torqueopt_cli.methods import METHODS, StepProblem, get_method_class
+from torqueopt_cli.methods import METHODS, get_method_class
 from torqueopt_cli.methods.base import MethodSettings
 from torqueopt_cli.methods.null_space import NullSpace
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
@@ -124,35 +121,6 @@ def test_singular_kkt_goes_to_the_python_path():
     assert singular[0] == 1  # FALLBACK: the Python path raises 'singular'
 
 
-def criterion_problems(puma, name, count=8, seed=0, bounded=True, tight=False, **settings):
-    """Step problems at random states with criterion `name`'s cost (θ(0) random too)."""
-    rng = np.random.default_rng(seed)
-    limits = JointLimitsConfig(mu=20.0, eta=0.9)
-    q0 = 0.3 * rng.standard_normal(puma.n)
-    crit = resolve(CriterionConfig(name=name, **settings), q0, np.asarray(puma.effort_max))
-    out = []
-    while len(out) < count:
-        q, qd = random_state(puma, rng)
-        t = puma.terms(q, qd)
-        rdd = rng.normal(scale=0.5, size=3)
-        p = StepProblem(t.inertia.copy(), t.bias.copy(), t.jacobian.copy(), rdd,
-                        q=q.copy(), qd=qd.copy())  # fmt: skip
-        crit.apply(p)
-        if bounded:
-            lo, hi = acceleration_bounds(q, puma.lower, puma.upper, limits)
-            if tight:  # a box that cuts into this criterion's free optimum
-                edge = 0.7 * np.abs(reference(p)).max()
-                lo, hi = np.maximum(lo, -edge), np.minimum(hi, edge)
-            p.lower, p.upper = lo, hi
-        if tight:
-            try:
-                reference(p)
-            except AssertionError:
-                continue  # the box made it infeasible: not a test of agreement
-        out.append(p)
-    return out, crit
-
-
 def test_null_space_damping_adds_the_projected_damping_and_keeps_the_task(puma):
     problems, _ = criterion_problems(puma, "paper", count=4, seed=8, bounded=False)
     for name in ("pseudoinverse", "null_space"):
@@ -176,9 +144,6 @@ def test_null_space_damping_must_be_a_non_negative_number():
         METHODS["null_space"].Settings(null_space_damping=-1.0)
 
 
-runner = CliRunner()
-
-
 TINY = """
 [simulation]
 dt = 0.05
@@ -187,12 +152,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
 
 
 STRICT_BAD = [

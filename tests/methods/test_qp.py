@@ -4,21 +4,25 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import tomli_w
 from conftest import (
+    AGREEMENT,
     QP_METHODS,
+    STATIONARITY,
+    _make,
     _solve_reference,
+    _split,
+    _write,
     active_rows,
     kkt_residual,
     kkt_residual_rows,
     make_method,
     one_error_line,
     reference,
+    runner,
     step_problems,
     tiny,
     torque_problems,
 )
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.exceptions import StepFailure
@@ -28,7 +32,6 @@ from torqueopt_cli.runner.optimality import inequalities
 
 #: Agreement with proxqp on bounded problems: interior-point and ADMM backends
 #: stop at their (tight) tolerances, active-set backends are exact.
-AGREEMENT = {"qp:osqp": 1e-5, "qp:highs": 1e-5, "qp:clarabel": 1e-6, "qp:piqp": 1e-5}
 
 
 @pytest.mark.parametrize("name", QP_METHODS)
@@ -135,13 +138,6 @@ def _torque_set(puma, tight, one_sided):
         probs = torque_problems(puma, 30, seed=2, tight=tight, one_sided=one_sided)
         _TORQUE_SETS[key] = [(p, reference(p)) for p in probs]
     return _TORQUE_SETS[key]
-
-
-def _make(name, api):
-    cls = METHODS[name]
-    method = cls(cls.Settings(api=api))
-    method.reset(6, 3)
-    return method
 
 
 def _without_rows(p):
@@ -534,15 +530,6 @@ def test_an_undecided_lp_never_confirms_infeasible(puma, monkeypatch, api):
             assert "could not decide" in info.value.message, info.value.message
 
 
-runner = CliRunner()
-
-
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), [1.0, float("-inf")]])
 def test_a_solver_option_that_is_not_finite_is_refused(tmp_path, value):
     # A NaN tolerance validated, ran every step and then broke the resolved config.toml.
@@ -558,14 +545,6 @@ def test_valid_solver_options_still_pass(tmp_path):
 
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are
 #: exact, interior-point and ADMM ones stop at their tolerances.
-STATIONARITY = {"qp:osqp": 1e-4, "qp:highs": 1e-5, "qp:clarabel": 1e-6, "qp:piqp": 1e-5}
-
-
-def _split(p, mult):
-    m, n = p.m, p.n
-    z_box, y, z_rows = mult[:n], mult[n : n + m], mult[m + n :]
-    assert z_rows.shape == ((p.rows.shape[0],) if p.has_rows else (0,))
-    return y, z_box, z_rows
 
 
 def _check(p, sol, tol):

@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from conftest import runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.robots import load_robot
@@ -17,7 +17,6 @@ from torqueopt_cli.paper import claims as paper_claims
 from torqueopt_cli.paper import experiments as paper_experiments
 from torqueopt_cli.runner.case import run_case
 
-runner = CliRunner()
 CLAIM, CLAIM_NOTE = paper_claims.claim_method()
 
 # Paper, Section V-B (line, Table I limits, μ = 20, η = 0.9).

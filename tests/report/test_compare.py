@@ -14,8 +14,7 @@ import textwrap
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import one_error_line
-from typer.testing import CliRunner
+from conftest import invoke, one_error_line, runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.figures.scatter import scatter_figure
@@ -59,8 +58,6 @@ name = "qp:daqp"
 METHODS = ["pseudoinverse", "null_space", "qp:proxqp", "qp:daqp"]
 SCENARIOS = ["line", "circle", "tight"]
 NUMERIC = [c for c in SUMMARY_COLUMNS if c not in TEXT_COLUMNS]
-
-runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
@@ -619,44 +616,6 @@ def test_compare_notes_inaccurate_runs_apart_from_failed_ones():
 
 # Two scenarios × four methods, 10 steps each, with time series; in `tight` both QP
 # backends turn infeasible (the scatter's "not shown" note has something to list).
-PRINT_CONFIG = """
-name = "print"
-[robot]
-name = "puma560"
-[simulation]
-dt = 1e-2
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.30, duration = 10.0 }
-[[scenarios]]
-name = "tight"
-trajectory = { kind = "line", length = 0.30, duration = 0.2 }
-joint_limits = { mu = 1e6, eta = 0.01 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "null_space"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
-@pytest.fixture(scope="module")
-def print_results(tmp_path_factory):
-    root = tmp_path_factory.mktemp("print")
-    cfg = root / "print.toml"
-    cfg.write_text(PRINT_CONFIG, encoding="utf-8")
-    out = root / "results"
-    res = runner.invoke(app, ["run", str(cfg), "--out", str(out), "--force", "--quiet"])
-    assert res.exit_code == 0, res.output
-    return out
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 def body_rows(tex: str) -> list[str]:

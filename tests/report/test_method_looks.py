@@ -6,35 +6,21 @@ command line; and the sweep figure in the print style."""
 from __future__ import annotations
 
 import re
-import struct
 import tomllib
 
 import pytest
-from conftest import one_error_line
+from conftest import LOOKS_BASE, invoke, legend_colours, one_error_line, png_size
 from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.text import Text
-from typer.testing import CliRunner
 
 from torqueopt_cli import api
-from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import PRESENTATION_FIELDS, parse_config
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.figures.palette import BUILTIN_COLOURS, palette
 from torqueopt_cli.figures.style import MIN_PRINT_PT, TWO_COLUMNS_IN
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 
-runner = CliRunner()
-
-LOOKS_BASE = """
-name = "looks"
-[simulation]
-dt = 1e-2
-duration = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.2, duration = 5.0 }
-"""
 METHODS = """
 [[methods]]
 name = "pseudoinverse"
@@ -72,10 +58,6 @@ def plugin():
     api.unregister_method("looks_plugin")
 
 
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory, plugin):
     """A run and a sweep (in this process: the plug-in is registered here only)."""
@@ -87,32 +69,6 @@ def outputs(tmp_path_factory, plugin):
     res = invoke("sweep", root / "sweep.toml", "--out", root / "sweep", "-j", "1", "-q")
     assert res.exit_code == 0, res.output
     return root
-
-
-@pytest.fixture
-def saved(monkeypatch):
-    """Every Figure the commands save, in order (the real objects, after drawing)."""
-    figures: list[Figure] = []
-    original = Figure.savefig
-
-    def record(self, *args, **kwargs):
-        if not figures or figures[-1] is not self:
-            figures.append(self)
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", record)
-    return figures
-
-
-def legend_colours(fig: Figure, title: str | None = None) -> dict[str, str]:
-    """label → hex colour of the entries of the figure's legend (the one titled `title`)."""
-    for legend in fig.legends:
-        if title is None or legend.get_title().get_text() == title:
-            return {
-                t.get_text(): to_hex(h.get_color())
-                for t, h in zip(legend.get_texts(), legend.legend_handles, strict=True)
-            }
-    raise AssertionError(f"no legend {title!r}")
 
 
 def bar_colours(fig: Figure) -> dict[str, str]:
@@ -204,12 +160,6 @@ def test_bad_sweep_plot_options(outputs, tmp_path):
     one_error_line(invoke("sweep-report", sweep, "--plot", tmp_path / "w.png", "--color",
                           "pseudoinvers=red"), "--color", "did you mean")  # fmt: skip
     assert not (tmp_path / "w.png").exists()
-
-
-def png_size(path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    return struct.unpack(">II", data[16:24])
 
 
 @pytest.mark.parametrize("by", [[], ["--by", "joint_limits.mu"], ["--by", "scenario"]])

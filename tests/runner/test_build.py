@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import tomli_w
-from conftest import one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import LOOKS_BASE, _write, invoke, one_error_line, runner, tiny
 
 from torqueopt_cli import api
 from torqueopt_cli.cli import app
@@ -34,36 +32,12 @@ def test_settings_config_toml_cannot_hold_are_said_at_validation(settings, fragm
     )
 
 
-runner = CliRunner()
-
-
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 def test_a_label_may_not_be_another_methods_name(tmp_path):
     data = tiny(methods=[{"name": "null_space", "label": "pseudoinverse"}])
     line = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
     assert "methods[0].label" in line and "another method" in line
     data = tiny(methods=[{"name": "null_space", "label": "null_space"}])  # its own: fine
     assert runner.invoke(app, ["validate", str(_write(tmp_path, data))]).exit_code == 0
-
-
-LOOKS_BASE = """
-name = "looks"
-[simulation]
-dt = 1e-2
-duration = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.2, duration = 5.0 }
-"""
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
 
 
 @pytest.mark.parametrize(

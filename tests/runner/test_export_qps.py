@@ -10,8 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import qpsolvers
-from conftest import one_error_line, reference, torque_problems
-from typer.testing import CliRunner
+from conftest import one_error_line, reference, runner, torque_problems
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.docgen.qpbench import load_exported_test_set
@@ -24,7 +23,6 @@ from torqueopt_cli.runner.export_qps import (
 )
 
 ROOT = Path(__file__).resolve().parents[2]
-runner = CliRunner()
 
 #: The paper's line with limits and torque rows, short, and a scenario whose name is too
 #: long for a file name as it is.

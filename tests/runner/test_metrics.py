@@ -4,22 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import tiny
+from conftest import _plan, _rows, tiny
 
-from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods.base import Method, StepSolution
-from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.metrics import VIOLATION_RTOL, limit_usage
-from torqueopt_cli.runner.plan import make_plan
-
-
-def _plan(data):
-    return make_plan(parse_config(data, "cfg.toml"))
-
-
-def _rows(plan):
-    return {spec.label: run_case(plan, sc.name, spec) for sc in plan.loaded.scenarios
-            for spec in plan.methods}  # fmt: skip
 
 
 def rng_problem_jacobians(k):

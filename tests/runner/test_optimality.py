@@ -3,14 +3,23 @@ and the multipliers they are measured with."""
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pandas as pd
 import pytest
 import qpsolvers
 import tomli_w
-from conftest import QP_METHODS, reference, step_problems, tiny
+from conftest import (
+    LIMITED,
+    QP_METHODS,
+    STATIONARITY,
+    _make,
+    _OddMultipliers,
+    _split,
+    _valid_plan,
+    reference,
+    runner,
+    step_problems,
+)
 from typer.testing import CliRunner
 
 from torqueopt_cli import methods
@@ -19,7 +28,6 @@ from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import eps_options
 from torqueopt_cli.methods.base import Method, StepSolution
-from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.case import run_case
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.optimality import (
@@ -30,8 +38,6 @@ from torqueopt_cli.runner.optimality import (
     step_conditions,
 )
 from torqueopt_cli.runner.plan import make_plan
-
-runner = CliRunner()
 
 
 def hand_built():
@@ -130,14 +136,6 @@ def _write(tmp_path, data):
     path = tmp_path / "c.toml"
     path.write_text(tomli_w.dumps(data))
     return path
-
-
-LIMITED = {
-    "name": "limited",
-    "simulation": {"dt": 0.01, "duration": 0.3},
-    "joint_limits": {"enabled": True, "mu": 20.0, "eta": 0.9},
-    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.05}}],
-}
 
 
 def test_a_loose_solver_judged_at_high_accuracy_is_inaccurate(tmp_path):
@@ -263,21 +261,6 @@ def test_a_joint_without_limits_leaves_the_others_bounds_measured():
 
 #: Stationarity of the returned multipliers, relative to ‖Wθ̈ + c‖∞: active-set backends are
 #: exact, interior-point and ADMM ones stop at their tolerances.
-STATIONARITY = {"qp:osqp": 1e-4, "qp:highs": 1e-5, "qp:clarabel": 1e-6, "qp:piqp": 1e-5}
-
-
-def _make(name, api):
-    cls = METHODS[name]
-    method = cls(cls.Settings(api=api))
-    method.reset(6, 3)
-    return method
-
-
-def _split(p, mult):
-    m, n = p.m, p.n
-    z_box, y, z_rows = mult[:n], mult[n : n + m], mult[m + n :]
-    assert z_rows.shape == ((p.rows.shape[0],) if p.has_rows else (0,))
-    return y, z_box, z_rows
 
 
 def _line(methods, torque=True, duration=1.0):
@@ -378,23 +361,6 @@ def test_every_backend_is_measured_with_its_own_duals_in_a_run(tmp_path):
         assert s.loc[name, "max_dual_residual"] < tol, (name, s.loc[name, "max_dual_residual"])
 
 
-VALID = tiny(
-    robot={"name": "puma560"},
-    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
-    feedback={"kp": 0.0, "kd": 0.0},
-)
-
-
-def _valid_plan(extra_scenarios=None, methods_list=None, **top):
-    data = copy.deepcopy(VALID)
-    data["simulation"] = {"dt": 0.01, "duration": 1.0}
-    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
-    data["scenarios"] += extra_scenarios or []
-    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
-    data.update(top)
-    return make_plan(parse_config(data, "test"))
-
-
 class _Scribbles(Method):
     """Overwrites its problem's Jacobian and inertia (the loop's records, were they not a
     copy) and returns θ̈ = 0."""
@@ -405,26 +371,6 @@ class _Scribbles(Method):
         problem.jacobian[:] = 0.0
         problem.inertia[:] = 0.0
         return StepSolution(np.zeros(problem.n))
-
-
-class _OddMultipliers(InertiaWeightedPseudoinverse):
-    """The pseudoinverse's θ̈, with a state and multipliers of the wrong form."""
-
-    name = "odd_multipliers"
-    stateful = True
-    form = None
-
-    def state_size(self, n, m):
-        return 3
-
-    @classmethod
-    def state_multipliers(cls, state, n, m):
-        return cls.form(len(state), n, m)
-
-    def solve(self, problem, commit=True):
-        sol = super().solve(problem, commit)
-        sol.state = np.zeros(3)
-        return sol
 
 
 @pytest.mark.parametrize("form", [

@@ -3,63 +3,38 @@ budget, the resolved config and the run's metadata."""
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import os
-import textwrap
 import tomllib
 
 import numpy as np
 import pandas as pd
 import pytest
-import tomli_w
-from conftest import one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import (
+    PATHS_SMALL,
+    ROBOT_TOML,
+    SMALL,
+    _chain_urdf,
+    _complete,
+    _OddMultipliers,
+    _text_config,
+    _valid_plan,
+    _write,
+    invoke,
+    one_error_line,
+    runner,
+    tiny,
+)
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.methods import METHODS
-from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.store.readers import read_summary
 from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TIMING_COLUMNS
-
-runner = CliRunner()
-
-
-CLI_SMALL = """
-name = "small"
-[simulation]
-dt = 0.01
-duration = 0.5
-[joint_limits]
-mu = 20.0
-eta = 0.9
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.5 }
-[[scenarios]]
-name = "circle"
-trajectory = { kind = "circle", radius = 0.05, duration = 0.5 }
-joint_limits = { enabled = false }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-label = "daqp_fast"
-"""
-
-
-@pytest.fixture
-def small_config(tmp_path):
-    path = tmp_path / "small.toml"
-    path.write_text(CLI_SMALL)
-    return path
 
 
 def test_parallel_run_gives_the_serial_results(small_config, tmp_path):
@@ -91,12 +66,6 @@ def test_automatic_jobs_only_for_large_runs(small_config):
     assert auto_jobs(paper) == min(os.cpu_count() or 1, len(paper.cases))
 
 
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 QP_BACKENDS = [
     n for n in __import__("torqueopt_cli.methods").methods.METHODS if n.startswith("qp:")
 ]
@@ -118,66 +87,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def _chain_urdf(joints: int, name: str = "chain") -> str:
-    """A serial chain of `joints` revolute joints (alternating z and y axes) with a tip frame."""
-    links = ['  <link name="base"/>']
-    parent = "base"
-    for i in range(joints):
-        links.append(
-            f'  <link name="l{i}"><inertial><mass value="1"/><origin xyz="0 0 0.2"/>'
-            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>'
-            "</link>"
-        )
-        links.append(
-            f'  <joint name="j{i}" type="revolute"><parent link="{parent}"/>'
-            f'<child link="l{i}"/><origin xyz="0 0 {0.4 if i else 0}"/>'
-            f'<axis xyz="{"0 0 1" if i % 2 == 0 else "0 1 0"}"/>'
-            '<limit lower="-2" upper="2" effort="10" velocity="1"/></joint>'
-        )
-        parent = f"l{i}"
-    links.append('  <link name="tip"/>')
-    links.append(
-        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>'
-        '<origin xyz="0.1 0 0.4"/></joint>'
-    )
-    return f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links) + "\n</robot>\n"
-
-
-ROBOT_TOML = """
-[robot]
-name = "{urdf}"
-tip_frame = "tip"
-task = "{task}"
-[joint_limits]
-reference = "midpoint"
-[simulation]
-dt = 0.01
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = {{ kind = "line", length = 0.02, duration = 0.1 }}
-[[methods]]
-name = "pseudoinverse"
-"""
-
-
-@pytest.fixture
-def no_simulation(monkeypatch):
-    """Fail the test if anything is simulated (a refusal must come before any allocation)."""
-    from torqueopt_cli.runner import case as case_module
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("simulate was called")
-
-    monkeypatch.setattr(case_module, "simulate", refuse)
 
 
 LONG = """
@@ -339,46 +248,12 @@ def test_the_default_memory_limit_honours_a_cgroup_limit(tmp_path, monkeypatch):
     assert memory_module.memory_limit(20.0) == (20e9, "--max-memory")
 
 
-PATHS_SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
 def test_timeseries_names_of_two_runs_never_collide(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(PATHS_SMALL + '[[methods]]\nname = "pseudoinverse"\nlabel = "qp-daqp"\n')
     res = invoke("run", cfg, "--out", tmp_path / "r", "-q")
     one_error_line(res, "qp:daqp", "qp-daqp", "same time series file")
     assert not (tmp_path / "r").exists()
-
-
-SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "dual_network"
-[[methods]]
-name = "qp:proxqp"
-"""
 
 
 def test_rerun_from_the_written_config_is_the_same_run(tmp_path):
@@ -402,48 +277,6 @@ def test_rerun_from_the_written_config_is_the_same_run(tmp_path):
     b, _ = read_summary(second)
     keep = [c for c in a.columns if c not in TIMING_COLUMNS]
     pd.testing.assert_frame_equal(a[keep], b[keep])
-
-
-VALID = tiny(
-    robot={"name": "puma560"},
-    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
-    feedback={"kp": 0.0, "kd": 0.0},
-)
-
-
-def _valid_plan(extra_scenarios=None, methods_list=None, **top):
-    data = copy.deepcopy(VALID)
-    data["simulation"] = {"dt": 0.01, "duration": 1.0}
-    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
-    data["scenarios"] += extra_scenarios or []
-    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
-    data.update(top)
-    return make_plan(parse_config(data, "test"))
-
-
-def _complete(row):
-    assert row["status"] == "ok", row
-    assert row["steps"] == 100 and np.isfinite(row["max_position_error_m"])
-
-
-class _OddMultipliers(InertiaWeightedPseudoinverse):
-    """The pseudoinverse's θ̈, with a state and multipliers of the wrong form."""
-
-    name = "odd_multipliers"
-    stateful = True
-    form = None
-
-    def state_size(self, n, m):
-        return 3
-
-    @classmethod
-    def state_multipliers(cls, state, n, m):
-        return cls.form(len(state), n, m)
-
-    def solve(self, problem, commit=True):
-        sol = super().solve(problem, commit)
-        sol.state = np.zeros(3)
-        return sol
 
 
 def test_infeasible_ends_only_that_run():

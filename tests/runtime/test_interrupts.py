@@ -4,18 +4,14 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import signal
 import subprocess
 from pathlib import Path
 
 import pytest
-import tomli_w
-from conftest import LONG, tiny
-from typer.testing import CliRunner
+from conftest import LONG, _tree, _write_args, runner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.paper import experiments as paper
 from torqueopt_cli.runtime import interrupts
 from torqueopt_cli.store.outdir import lock_path
 
@@ -88,63 +84,6 @@ def test_workers_end_when_the_main_process_is_killed(tmp_path, main):
         if worker is not None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(worker, signal.SIGKILL)
-
-
-runner = CliRunner()
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
-TINY_SWEEP = """
-name = "tinysweep"
-[simulation]
-dt = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.01, duration = 0.1 }
-[[methods]]
-name = "pseudoinverse"
-[sweep.grid]
-"joint_limits.mu" = [20, 200]
-"""
-
-
-@pytest.fixture
-def configs(tmp_path):
-    """A tiny run config, a tiny sweep config and a one-experiment paper config dir (0.05 s)."""
-    cfg = tmp_path / "cfg"
-    (cfg / "paper").mkdir(parents=True)
-    run = _tiny_config(cfg)
-    sweep = cfg / "sweep.toml"
-    sweep.write_text(TINY_SWEEP)
-    text = (paper.CONFIG_DIR / "line_limits.toml").read_text(encoding="utf-8")
-    text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.05", text)
-    assert k == 1
-    (cfg / "paper" / "line_limits.toml").write_text(text, encoding="utf-8")
-    return {"run": run, "sweep": sweep, "paper": cfg / "paper"}
-
-
-def _write_args(command, configs, out, *extra):
-    """Arguments of `command` (run, reproduce or sweep) writing to `out`."""
-    if command == "run":
-        return ["run", str(configs["run"]), "--out", str(out), "-q", *extra]
-    if command == "sweep":
-        return ["sweep", str(configs["sweep"]), "--out", str(out), "-q", "-j", "1", *extra]
-    return ["reproduce", "--quick", "--configs", str(configs["paper"]), "-e", "line_limits",
-            "--no-figures", "--jobs", "1", "--out", str(out), "-q", *extra]  # fmt: skip
-
-
-def _tree(root: Path) -> dict[str, bytes | None]:
-    """Every path under `root` with its content (None for directories)."""
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
 
 
 SIGNALS = {"SIGINT": (signal.SIGINT, 130, "interrupted"),

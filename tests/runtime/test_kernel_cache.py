@@ -9,18 +9,12 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import _python
 
 import torqueopt_cli
 from torqueopt_cli import methods
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _python(code: str, cwd: Path, **env) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True,
-        env={**os.environ, **env}, timeout=300,
-    )  # fmt: skip
 
 
 def test_numba_cache_is_outside_the_package(tmp_path):

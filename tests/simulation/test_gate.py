@@ -3,29 +3,31 @@ copies, plug-in isolation, multipliers."""
 
 from __future__ import annotations
 
-import copy
 import sys
-import textwrap
 import warnings
 
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import step_problems, tiny
-from typer.testing import CliRunner
+from conftest import (
+    _broken,
+    _complete,
+    _line_run,
+    _text_config,
+    _valid_plan,
+    runner,
+    step_problems,
+)
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.exceptions import StepFailure
-from torqueopt_cli.methods.base import CompiledStep, Method, StepProblem, StepSolution
+from torqueopt_cli.methods.base import Method, StepProblem, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.simulation import checked_solution
-
-runner = CliRunner()
-
 
 TINY = """
 [simulation]
@@ -35,68 +37,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def _returns(kind: str, problem, commit: bool):
-    """What a broken `solve` returns for the step, by kind."""
-    n = problem.n
-    good = np.zeros(n)
-    if kind == "short":
-        return StepSolution(np.zeros(n - 3))
-    if kind == "matrix":
-        return StepSolution(np.zeros((n, 1)))
-    if kind == "nan":
-        return StepSolution(np.full(n, np.nan) if problem.t > 0.05 else good)
-    if kind == "inf_in_stage":  # rk4: only the uncommitted stages are broken
-        return StepSolution(good if commit else np.full(n, np.inf))
-    if kind == "complex":
-        return StepSolution(np.zeros(n, dtype=complex))
-    if kind == "strings":
-        return StepSolution(["0"] * n)
-    if kind == "none":
-        return StepSolution(None)
-    if kind == "tuple":
-        return (good, 0)
-    if kind == "dict":
-        return {"qdd": good}
-    if kind == "ragged":
-        return StepSolution([0.0, [1.0, 2.0]])
-    if kind == "negative_iterations":
-        return StepSolution(good, iterations=-1)
-    if kind == "text_residual":
-        return StepSolution(good, residual="small")
-    if kind == "long_state":
-        return StepSolution(good, state=np.zeros(50))
-    if kind == "raises_in_stage":
-        if not commit:
-            raise ZeroDivisionError("stage bug")
-        return StepSolution(good)
-    raise AssertionError(kind)
-
-
-def _broken(kind: str, kernel: bool = False, k_state: int = 0):
-    """A plug-in method whose `solve` returns a broken value; `kernel`: one that always falls
-    back to `solve` (a kernel id the compiled loop does not know)."""
-
-    class Broken(Method):
-        name = "broken"
-
-        def state_size(self, n, m):
-            return k_state
-
-        def compiled_step(self):
-            return CompiledStep(99, np.zeros(0)) if kernel else None
-
-        def solve(self, problem, commit=True):
-            return _returns(kind, problem, commit)
-
-    return Broken
 
 
 BROKEN = [
@@ -273,10 +213,6 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
     assert summary.loc["pseudoinverse", "loop"] == "compiled"
 
 
-def _plan(data):
-    return make_plan(parse_config(data, "cfg.toml"))
-
-
 class _RowsReference(Method):
     """proxqp through qpsolvers with the rows as G, h; keeps every problem it saw."""
 
@@ -301,22 +237,6 @@ class _RowsReference(Method):
         if x is None:
             raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
         return StepSolution(np.ascontiguousarray(x))
-
-
-def _line_run(method, torque_max, duration=0.3, compiled=True):
-    from torqueopt_cli.runner.build import build_trajectory
-    from torqueopt_cli.simulation import simulate
-
-    data = tiny(torque_limits={"enabled": True, "max": list(torque_max)},
-                simulation={"dt": 1e-3, "duration": duration})  # fmt: skip
-    plan = _plan(data)
-    sc = plan.loaded.scenarios[0]
-    q0, qd0 = plan.initial[sc.name]
-    rec = simulate(plan.robot, build_trajectory(sc, plan.robot.tip_position(q0)), method, dt=1e-3,
-                   duration=duration, q0=q0, qd0=qd0, limits=sc.joint_limits,
-                   feedback=sc.feedback, physical=plan.limits_of(sc),
-                   use_compiled=compiled)  # fmt: skip
-    return rec, plan
 
 
 def test_torque_limits_below_gravity_are_infeasible_naming_the_family():
@@ -387,28 +307,6 @@ def test_the_gate_converts_multipliers_after_the_solve_clock(puma):
     gate(p, True)
     assert called["t"] >= gate.t_solved
     assert gate.multipliers is not None and gate.multipliers.shape == (9,)
-
-
-VALID = tiny(
-    robot={"name": "puma560"},
-    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
-    feedback={"kp": 0.0, "kd": 0.0},
-)
-
-
-def _valid_plan(extra_scenarios=None, methods_list=None, **top):
-    data = copy.deepcopy(VALID)
-    data["simulation"] = {"dt": 0.01, "duration": 1.0}
-    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
-    data["scenarios"] += extra_scenarios or []
-    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
-    data.update(top)
-    return make_plan(parse_config(data, "test"))
-
-
-def _complete(row):
-    assert row["status"] == "ok", row
-    assert row["steps"] == 100 and np.isfinite(row["max_position_error_m"])
 
 
 class _Exploding(Method):

@@ -3,15 +3,13 @@ Python and compiled, and what a run records."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from conftest import CLI_SMALL, FAST_PANDA, _plan, runner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import load_config, parse_config
+from torqueopt_cli.core.config import load_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse
@@ -243,34 +241,6 @@ def test_the_loop_stays_small():
         assert not twins, f"{python.__name__} redefines {twins}"
 
 
-runner = CliRunner()
-
-
-CLI_SMALL = """
-name = "small"
-[simulation]
-dt = 0.01
-duration = 0.5
-[joint_limits]
-mu = 20.0
-eta = 0.9
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.5 }
-[[scenarios]]
-name = "circle"
-trajectory = { kind = "circle", radius = 0.05, duration = 0.5 }
-joint_limits = { enabled = false }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-label = "daqp_fast"
-"""
-
-
 def test_rk4_is_more_accurate_than_euler(tmp_path):
     errors = {}
     for integrator in ("euler", "rk4"):
@@ -300,31 +270,6 @@ def test_cartesian_feedback_removes_euler_drift(tmp_path):
 
 # A fast line for the Panda from its ready pose: without limits the joints exceed the URDF's
 # θ̇max (the local torque optimum's self-motion grows), with them the QP keeps every θ̇ inside.
-READY = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4]
-
-
-FAST_PANDA = {
-    "name": "fast",
-    "robot": {"name": "panda"},
-    "simulation": {"dt": 1e-3, "q0": READY},
-    "joint_limits": {"enabled": False, "reference": "midpoint"},
-    "scenarios": [
-        {
-            "name": "line",
-            "trajectory": {
-                "kind": "line",
-                "length": 0.3,
-                "duration": 0.5,
-                "direction": [0.0, 1.0, 0.0],
-            },
-        }
-    ],  # fmt: skip
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:proxqp"}, {"name": "qp:daqp"}],
-}
-
-
-def _plan(data):
-    return make_plan(parse_config(data, "cfg.toml"))
 
 
 class _Recorder(Method):

@@ -3,12 +3,20 @@
 
 from __future__ import annotations
 
-import copy
-
 import numba
 import numpy as np
 import pytest
-from conftest import tiny
+from conftest import (
+    _complete,
+    _line_run,
+    _plan,
+    _plant_config,
+    _rows,
+    _runs,
+    _valid_plan,
+    config,
+    tiny,
+)
 
 import torqueopt_cli as to
 from torqueopt_cli.core.config import FeedbackConfig, load_config, parse_config
@@ -147,22 +155,6 @@ def test_a_failing_kernel_leaves_the_run_to_python(line_limits, method, monkeypa
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-9)
 
 
-CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
-
-
-def config(radius, scenarios, methods, dt=2e-3):
-    """Circles of one turn (the paper's, at a coarser dt) with per-scenario criteria."""
-    return {
-        "name": "crit",
-        "simulation": {"dt": dt},
-        "scenarios": [
-            {"name": n, "trajectory": {**CIRCLE, "radius": radius}, "criterion": c}
-            for n, c in scenarios.items()
-        ],
-        "methods": methods,
-    }
-
-
 @pytest.mark.parametrize("name", ["torque", "repetitive", "damped"])
 def test_the_hybrid_loop_applies_the_criterion_as_the_python_step_does(name):
     """Compiled assembly around solve (hybrid) = the Python stepper, under each criterion;
@@ -181,15 +173,6 @@ def test_the_hybrid_loop_applies_the_criterion_as_the_python_step_does(name):
         np.testing.assert_allclose(a[cols].to_numpy(), b[cols].to_numpy(), rtol=1e-9, atol=1e-9)
         row = rk4.summary.set_index("method").loc[method]
         assert row["status"] == "ok" and row["max_position_error_m"] < 1e-3
-
-
-def _plan(data):
-    return make_plan(parse_config(data, "cfg.toml"))
-
-
-def _rows(plan):
-    return {spec.label: run_case(plan, sc.name, spec) for sc in plan.loaded.scenarios
-            for spec in plan.methods}  # fmt: skip
 
 
 class _RowsReference(Method):
@@ -216,22 +199,6 @@ class _RowsReference(Method):
         if x is None:
             raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
         return StepSolution(np.ascontiguousarray(x))
-
-
-def _line_run(method, torque_max, duration=0.3, compiled=True):
-    from torqueopt_cli.runner.build import build_trajectory
-    from torqueopt_cli.simulation import simulate
-
-    data = tiny(torque_limits={"enabled": True, "max": list(torque_max)},
-                simulation={"dt": 1e-3, "duration": duration})  # fmt: skip
-    plan = _plan(data)
-    sc = plan.loaded.scenarios[0]
-    q0, qd0 = plan.initial[sc.name]
-    rec = simulate(plan.robot, build_trajectory(sc, plan.robot.tip_position(q0)), method, dt=1e-3,
-                   duration=duration, q0=q0, qd0=qd0, limits=sc.joint_limits,
-                   feedback=sc.feedback, physical=plan.limits_of(sc),
-                   use_compiled=compiled)  # fmt: skip
-    return rec, plan
 
 
 class _IgnoresRows(Method):
@@ -355,32 +322,6 @@ def test_the_hybrid_loop_checks_the_rows_in_its_update_kernel():
 
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
-LINE = {
-    "name": "plant",
-    "simulation": {"dt": 1e-3, "duration": 0.4},
-    "scenarios": [
-        {"name": "line", "trajectory": {"kind": "line", "length": 0.3, "duration": 10.0}}
-    ],
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:daqp"}],
-}
-
-
-def _plant_config(plant=None, feedback=None, methods=None, **tables):
-    data = copy.deepcopy(LINE)
-    if plant is not None:
-        data["plant"] = plant
-    if feedback is not None:
-        data["feedback"] = feedback
-    if methods is not None:
-        data["methods"] = [{"name": m} for m in methods]
-    data.update(tables)
-    return data
-
-
-def _runs(data):
-    plan = make_plan(parse_config(data, "cfg.toml"))
-    sc = plan.loaded.scenarios[0]
-    return {spec.label: run_case(plan, sc.name, spec) for spec in plan.methods}
 
 
 #: 0.9 × the peak torques of the paper's line without limits [N·m] (`test_limits`).
@@ -417,28 +358,6 @@ def test_the_compiled_plant_step_is_the_python_plant_step(method, scale):
     np.testing.assert_allclose(fast.tau, ref.tau, rtol=0, atol=1e-7)
     np.testing.assert_allclose(fast.tau_applied, ref.tau_applied, rtol=0, atol=1e-7)
     np.testing.assert_allclose(fast.position_error, ref.position_error, rtol=0, atol=1e-10)
-
-
-VALID = tiny(
-    robot={"name": "puma560"},
-    joint_limits={"enabled": True, "mu": 20.0, "eta": 0.9},
-    feedback={"kp": 0.0, "kd": 0.0},
-)
-
-
-def _valid_plan(extra_scenarios=None, methods_list=None, **top):
-    data = copy.deepcopy(VALID)
-    data["simulation"] = {"dt": 0.01, "duration": 1.0}
-    data["scenarios"][0]["trajectory"] = {"kind": "line", "length": 0.05, "duration": 1.0}
-    data["scenarios"] += extra_scenarios or []
-    data["methods"] = methods_list or [{"name": "pseudoinverse"}, {"name": "qp:daqp"}]
-    data.update(top)
-    return make_plan(parse_config(data, "test"))
-
-
-def _complete(row):
-    assert row["status"] == "ok", row
-    assert row["steps"] == 100 and np.isfinite(row["max_position_error_m"])
 
 
 def test_unreachable_line():

@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import fcntl
 import os
-import re
 import signal
 import stat
 from pathlib import Path
 
 import pandas as pd
 import pytest
-import tomli_w
-from conftest import LONG, one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import (
+    LONG,
+    _tiny_config,
+    _tree,
+    _write_args,
+    one_error_line,
+    runner,
+)
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.exceptions import ResultsError
@@ -31,64 +35,10 @@ from torqueopt_cli.store.outdir import (
     writer_lock,
 )
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 # --------------------------------------------------------------------------- --force
-
-TINY_SWEEP = """
-name = "tinysweep"
-[simulation]
-dt = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.01, duration = 0.1 }
-[[methods]]
-name = "pseudoinverse"
-[sweep.grid]
-"joint_limits.mu" = [20, 200]
-"""
-
-
-@pytest.fixture
-def configs(tmp_path):
-    """A tiny run config, a tiny sweep config and a one-experiment paper config dir (0.05 s)."""
-    cfg = tmp_path / "cfg"
-    (cfg / "paper").mkdir(parents=True)
-    run = _tiny_config(cfg)
-    sweep = cfg / "sweep.toml"
-    sweep.write_text(TINY_SWEEP)
-    text = (paper.CONFIG_DIR / "line_limits.toml").read_text(encoding="utf-8")
-    text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.05", text)
-    assert k == 1
-    (cfg / "paper" / "line_limits.toml").write_text(text, encoding="utf-8")
-    return {"run": run, "sweep": sweep, "paper": cfg / "paper"}
-
-
-def _write_args(command, configs, out, *extra):
-    """Arguments of `command` (run, reproduce or sweep) writing to `out`."""
-    if command == "run":
-        return ["run", str(configs["run"]), "--out", str(out), "-q", *extra]
-    if command == "sweep":
-        return ["sweep", str(configs["sweep"]), "--out", str(out), "-q", "-j", "1", *extra]
-    return ["reproduce", "--quick", "--configs", str(configs["paper"]), "-e", "line_limits",
-            "--no-figures", "--jobs", "1", "--out", str(out), "-q", *extra]  # fmt: skip
-
-
-def _tree(root: Path) -> dict[str, bytes | None]:
-    """Every path under `root` with its content (None for directories)."""
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
 
 
 COMMANDS = ["run", "reproduce", "sweep"]
@@ -443,38 +393,6 @@ def test_force_tells_the_users_files_from_what_torqueopt_and_the_system_add(tmp_
     else:
         assert result.exit_code == 0, result.output
         assert not (out / own).exists()
-
-
-CLI_SMALL = """
-name = "small"
-[simulation]
-dt = 0.01
-duration = 0.5
-[joint_limits]
-mu = 20.0
-eta = 0.9
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.5 }
-[[scenarios]]
-name = "circle"
-trajectory = { kind = "circle", radius = 0.05, duration = 0.5 }
-joint_limits = { enabled = false }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:proxqp"
-[[methods]]
-name = "qp:daqp"
-label = "daqp_fast"
-"""
-
-
-@pytest.fixture
-def small_config(tmp_path):
-    path = tmp_path / "small.toml"
-    path.write_text(CLI_SMALL)
-    return path
 
 
 def test_rerun_never_overwrites(small_config, tmp_path):

@@ -2,28 +2,25 @@
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import pytest
-import tomli_w
-from conftest import one_error_line, tiny
+from conftest import (
+    LIMITED,
+    ODD_NAMES,
+    _tiny_config,
+    _write,
+    copy_of,
+    invoke,
+    needs_non_root,
+    one_error_line,
+    runner,
+    tiny,
+)
 from hypothesis import given
 from hypothesis import strategies as st
-from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-
-runner = CliRunner()
-
-
-LIMITED = {
-    "name": "limited",
-    "simulation": {"dt": 0.01, "duration": 0.3},
-    "joint_limits": {"enabled": True, "mu": 20.0, "eta": 0.9},
-    "scenarios": [{"name": "line", "trajectory": {"kind": "line", "length": 0.05}}],
-}
 
 
 def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
@@ -42,12 +39,6 @@ def test_speed_accuracy_never_writes_over_the_results_it_reads(tmp_path):
     assert (out / "config.toml").read_bytes() == before
 
 
-def _write(tmp_path, data, filename="c.toml"):
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
 def test_bench_never_writes_over_its_config(tmp_path):
     path = _write(tmp_path, tiny())
     before = path.read_text()
@@ -60,52 +51,10 @@ def test_bench_never_writes_over_its_config(tmp_path):
     assert "same file" in one_error_line(runner.invoke(app, args)) and not out.exists()
 
 
-PATHS_SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
 #: Scenario names the config accepts and that a CSV reader would guess to be NaN or numbers.
-ODD_NAMES = ["null", "NA", "None", "nan", "007", "1e3"]
-
-
-AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 
 
 #: chmod does not stop root from writing or reading.
-needs_non_root = pytest.mark.skipif(AS_ROOT, reason="root ignores file permissions")
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    """A small results directory with CSV time series (never modified: copy it first)."""
-    root = tmp_path_factory.mktemp("paths")
-    cfg = root / "small.toml"
-    cfg.write_text(PATHS_SMALL, encoding="utf-8")
-    out = root / "res"
-    res = invoke("run", cfg, "--out", out, "-q", "--timeseries", "csv")  # text to edit
-    assert res.exit_code == 0, res.output
-    return out
-
-
-def copy_of(results, tmp_path, name="copy") -> Path:
-    target = tmp_path / name
-    shutil.copytree(results, target)
-    return target
 
 
 def _unwritable_cases(tmp_path: Path, results: Path):
@@ -194,13 +143,6 @@ def test_compare_never_overwrites_the_results_it_reads(results, tmp_path):
     result = invoke("compare", res, "-f", "csv", "-o", res / "summary.csv")
     one_error_line(result, "summary.csv", "results being compared")
     assert (res / "summary.csv").read_bytes() == before
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,7 @@ import shutil
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from conftest import runner
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.store import provenance
@@ -21,8 +21,6 @@ from torqueopt_cli.store.provenance import (
     of_metadata,
     profiles_of,
 )
-
-runner = CliRunner()
 
 CONFIG = """
 name = "{name}"
@@ -146,34 +144,6 @@ def test_sweep_report_prints_the_machine(tmp_path):
     assert result.exit_code == 0, result.output
     line = next(ln for ln in result.stdout.splitlines() if ln.startswith("measured on"))
     assert cpu_model() in line and "proxsuite" in line
-
-
-SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "dual_network"
-[[methods]]
-name = "qp:proxqp"
-"""
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fmt")
-    (root / "small.toml").write_text(SMALL)
-    res = invoke("run", root / "small.toml", "--out", root / "res", "-q")
-    assert res.exit_code == 0, res.output
-    return root / "res"
 
 
 def test_metadata_lists_the_distributions_that_matter(run_dir, monkeypatch):

@@ -7,7 +7,6 @@ one-line ``error:`` with exit 2, never an internal error."""
 
 from __future__ import annotations
 
-import copy
 import json
 import os
 import shutil
@@ -18,17 +17,28 @@ import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
-from conftest import one_error_line, tiny
+from conftest import (
+    AS_ROOT,
+    ODD_NAMES,
+    PATHS_SMALL,
+    SMALL,
+    _plant_config,
+    _runs,
+    _tiny_config,
+    copy_of,
+    edit_summary,
+    invoke,
+    needs_non_root,
+    one_error_line,
+    runner,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from torqueopt_cli.api import load_results
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.exceptions import ResultsError
-from torqueopt_cli.runner.case import run_case
-from torqueopt_cli.runner.plan import make_plan
 from torqueopt_cli.store import atomic, columns, schema
 from torqueopt_cli.store.atomic import atomic_write_text, write_csv
 from torqueopt_cli.store.folder import expand_results
@@ -40,54 +50,8 @@ from torqueopt_cli.store.timeseries import (
     write_timeseries,
 )
 
-runner = CliRunner()
-
-PATHS_SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
 #: Scenario names the config accepts and that a CSV reader would guess to be NaN or numbers.
-ODD_NAMES = ["null", "NA", "None", "nan", "007", "1e3"]
-AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 #: chmod does not stop root from writing or reading.
-needs_non_root = pytest.mark.skipif(AS_ROOT, reason="root ignores file permissions")
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-@pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    """A small results directory with CSV time series (never modified: copy it first)."""
-    root = tmp_path_factory.mktemp("paths")
-    cfg = root / "small.toml"
-    cfg.write_text(PATHS_SMALL, encoding="utf-8")
-    out = root / "res"
-    res = invoke("run", cfg, "--out", out, "-q", "--timeseries", "csv")  # text to edit
-    assert res.exit_code == 0, res.output
-    return out
-
-
-def copy_of(results, tmp_path, name="copy") -> Path:
-    target = tmp_path / name
-    shutil.copytree(results, target)
-    return target
-
-
-def edit_summary(folder: Path, row: int, column: str, value: str) -> None:
-    frame = pd.read_csv(folder / "summary.csv", dtype=str, keep_default_na=False)
-    frame.loc[row, column] = value
-    frame.to_csv(folder / "summary.csv", index=False)
 
 
 # --------------------------------------------------------------------------- writing
@@ -397,32 +361,6 @@ def test_unreadable_results_are_one_line_errors(results, tmp_path):
 
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
-LINE = {
-    "name": "plant",
-    "simulation": {"dt": 1e-3, "duration": 0.4},
-    "scenarios": [
-        {"name": "line", "trajectory": {"kind": "line", "length": 0.3, "duration": 10.0}}
-    ],
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:daqp"}],
-}
-
-
-def _plant_config(plant=None, feedback=None, methods=None, **tables):
-    data = copy.deepcopy(LINE)
-    if plant is not None:
-        data["plant"] = plant
-    if feedback is not None:
-        data["feedback"] = feedback
-    if methods is not None:
-        data["methods"] = [{"name": m} for m in methods]
-    data.update(tables)
-    return data
-
-
-def _runs(data):
-    plan = make_plan(parse_config(data, "cfg.toml"))
-    sc = plan.loaded.scenarios[0]
-    return {spec.label: run_case(plan, sc.name, spec) for spec in plan.methods}
 
 
 def test_timeseries_has_commanded_and_applied_torque():
@@ -440,7 +378,6 @@ def test_timeseries_has_commanded_and_applied_torque():
 
 def test_cli_run_writes_the_plant_columns_and_compare_reads_them(tmp_path):
     import pandas as pd
-    import tomli_w
 
     from torqueopt_cli.store.timeseries import read_timeseries
 
@@ -537,21 +474,6 @@ def test_committed_reference_results_read_back():
 ROOT = Path(__file__).resolve().parents[2]
 
 
-SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "dual_network"
-[[methods]]
-name = "qp:proxqp"
-"""
-
-
 def bits(column: pd.Series) -> np.ndarray:
     """The exact content of a column: float64 as its bit pattern, int64 as is."""
     values = column.to_numpy()
@@ -569,15 +491,6 @@ def assert_bit_identical(a: pd.DataFrame, b: pd.DataFrame, nan_bits: bool = True
             assert np.array_equal(nan, np.isnan(b[col].to_numpy())), col
             x, y = x[~nan], y[~nan]
         assert np.array_equal(x, y), col
-
-
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("fmt")
-    (root / "small.toml").write_text(SMALL)
-    res = invoke("run", root / "small.toml", "--out", root / "res", "-q")
-    assert res.exit_code == 0, res.output
-    return root / "res"
 
 
 @settings(max_examples=60, deadline=None)
@@ -708,13 +621,6 @@ def test_a_plant_runs_columns_are_declared(tmp_path):
     frame = load_results(tmp_path / "r").timeseries["line", "qp:proxqp"]
     patterns = {columns.timeseries_column(c) for c in frame.columns}
     assert "tau_applied<i>_Nm" in patterns and "<state>" not in patterns
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
 
 
 def test_a_parent_folder_read_by_compare_and_plot_skips_hidden_partial_trees(tmp_path):

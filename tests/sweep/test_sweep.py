@@ -3,30 +3,36 @@ executors, kill and resume, random tasks, memory and size caps, report."""
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import json
 import os
-import re
-import shutil
 import signal
-import textwrap
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-import tomli_w
-from conftest import one_error_line, tiny
-from typer.testing import CliRunner
+from conftest import (
+    PATHS_SMALL,
+    TINY_SWEEP,
+    _broken,
+    _chain_urdf,
+    _plant_config,
+    _text_config,
+    _tree,
+    _write_args,
+    config,
+    copy_of,
+    invoke,
+    one_error_line,
+    runner,
+)
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
 from torqueopt_cli.core.config import JointLimitsConfig, parse_config
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution
-from torqueopt_cli.paper import experiments as paper
 from torqueopt_cli.store.outdir import MARKER, read_marker
 from torqueopt_cli.store.readers import read_summary
 from torqueopt_cli.store.schema import SUMMARY_COLUMNS, TIMING_COLUMNS
@@ -34,7 +40,6 @@ from torqueopt_cli.sweep.plan import CASE_ID_LENGTH, load_sweep, plan_sweep
 from torqueopt_cli.sweep.store import report_frame
 from torqueopt_cli.sweep.tasks import reach_bound, task_bounds, task_path
 
-runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 
 BASE = """
@@ -391,22 +396,6 @@ def test_cases_keep_the_limit_families_and_a_grid_varies_them():
     assert seen == {(10.0,) * 6, (500.0,) * 6}
 
 
-CIRCLE = {"kind": "circle", "radius": 0.10, "tilt": 0.5235987755982988, "duration": 10.0}
-
-
-def config(radius, scenarios, methods, dt=2e-3):
-    """Circles of one turn (the paper's, at a coarser dt) with per-scenario criteria."""
-    return {
-        "name": "crit",
-        "simulation": {"dt": dt},
-        "scenarios": [
-            {"name": n, "trajectory": {**CIRCLE, "radius": radius}, "criterion": c}
-            for n, c in scenarios.items()
-        ],
-        "methods": methods,
-    }
-
-
 def test_a_sweep_grid_varies_the_criterion_and_its_cases_carry_it():
     from torqueopt_cli.sweep.plan import plan_sweep
 
@@ -431,93 +420,6 @@ duration = 0.1
 name = "line"
 trajectory = { kind = "line", length = 0.05, duration = 0.1 }
 """
-
-
-def _text_config(tmp_path, text, name="cfg.toml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
-
-
-def _returns(kind: str, problem, commit: bool):
-    """What a broken `solve` returns for the step, by kind."""
-    n = problem.n
-    good = np.zeros(n)
-    if kind == "short":
-        return StepSolution(np.zeros(n - 3))
-    if kind == "matrix":
-        return StepSolution(np.zeros((n, 1)))
-    if kind == "nan":
-        return StepSolution(np.full(n, np.nan) if problem.t > 0.05 else good)
-    if kind == "inf_in_stage":  # rk4: only the uncommitted stages are broken
-        return StepSolution(good if commit else np.full(n, np.inf))
-    if kind == "complex":
-        return StepSolution(np.zeros(n, dtype=complex))
-    if kind == "strings":
-        return StepSolution(["0"] * n)
-    if kind == "none":
-        return StepSolution(None)
-    if kind == "tuple":
-        return (good, 0)
-    if kind == "dict":
-        return {"qdd": good}
-    if kind == "ragged":
-        return StepSolution([0.0, [1.0, 2.0]])
-    if kind == "negative_iterations":
-        return StepSolution(good, iterations=-1)
-    if kind == "text_residual":
-        return StepSolution(good, residual="small")
-    if kind == "long_state":
-        return StepSolution(good, state=np.zeros(50))
-    if kind == "raises_in_stage":
-        if not commit:
-            raise ZeroDivisionError("stage bug")
-        return StepSolution(good)
-    raise AssertionError(kind)
-
-
-def _broken(kind: str, kernel: bool = False, k_state: int = 0):
-    """A plug-in method whose `solve` returns a broken value; `kernel`: one that always falls
-    back to `solve` (a kernel id the compiled loop does not know)."""
-
-    class Broken(Method):
-        name = "broken"
-
-        def state_size(self, n, m):
-            return k_state
-
-        def compiled_step(self):
-            return CompiledStep(99, np.zeros(0)) if kernel else None
-
-        def solve(self, problem, commit=True):
-            return _returns(kind, problem, commit)
-
-    return Broken
-
-
-def _chain_urdf(joints: int, name: str = "chain") -> str:
-    """A serial chain of `joints` revolute joints (alternating z and y axes) with a tip frame."""
-    links = ['  <link name="base"/>']
-    parent = "base"
-    for i in range(joints):
-        links.append(
-            f'  <link name="l{i}"><inertial><mass value="1"/><origin xyz="0 0 0.2"/>'
-            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>'
-            "</link>"
-        )
-        links.append(
-            f'  <joint name="j{i}" type="revolute"><parent link="{parent}"/>'
-            f'<child link="l{i}"/><origin xyz="0 0 {0.4 if i else 0}"/>'
-            f'<axis xyz="{"0 0 1" if i % 2 == 0 else "0 1 0"}"/>'
-            '<limit lower="-2" upper="2" effort="10" velocity="1"/></joint>'
-        )
-        parent = f"l{i}"
-    links.append('  <link name="tip"/>')
-    links.append(
-        f'  <joint name="tip_joint" type="fixed"><parent link="{parent}"/><child link="tip"/>'
-        '<origin xyz="0.1 0 0.4"/></joint>'
-    )
-    return f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links) + "\n</robot>\n"
 
 
 HUGE_GRID = "".join(
@@ -687,31 +589,6 @@ def test_a_urdf_changed_after_planning_is_an_error_row(tmp_path):
     )
 
 
-PATHS_SMALL = """
-name = "small"
-[simulation]
-dt = 0.02
-duration = 0.2
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.2 }
-[[methods]]
-name = "pseudoinverse"
-[[methods]]
-name = "qp:daqp"
-"""
-
-
-def invoke(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
-
-def copy_of(results, tmp_path, name="copy") -> Path:
-    target = tmp_path / name
-    shutil.copytree(results, target)
-    return target
-
-
 PATHS_SWEEP = PATHS_SMALL + '\n[sweep.grid]\n"joint_limits.mu" = [20, 200]\n'
 
 
@@ -768,26 +645,6 @@ def test_sweep_case_file_without_its_row_is_a_one_line_error(
 
 
 #: The paper's 30 cm line on the PUMA 560, cut short (1 ms steps).
-LINE = {
-    "name": "plant",
-    "simulation": {"dt": 1e-3, "duration": 0.4},
-    "scenarios": [
-        {"name": "line", "trajectory": {"kind": "line", "length": 0.3, "duration": 10.0}}
-    ],
-    "methods": [{"name": "pseudoinverse"}, {"name": "qp:daqp"}],
-}
-
-
-def _plant_config(plant=None, feedback=None, methods=None, **tables):
-    data = copy.deepcopy(LINE)
-    if plant is not None:
-        data["plant"] = plant
-    if feedback is not None:
-        data["feedback"] = feedback
-    if methods is not None:
-        data["methods"] = [{"name": m} for m in methods]
-    data.update(tables)
-    return data
 
 
 def test_plant_settings_are_sweep_paths():
@@ -798,60 +655,6 @@ def test_plant_settings_are_sweep_paths():
     plan = plan_sweep(data, "s.toml")
     assert len(plan.cases) == 4
     assert "line[plant.payload_mass=2.0,feedback.kp=0.0]" in {c.scenario_label for c in plan.cases}
-
-
-def _tiny_config(tmp_path, filename="tiny.toml", **changes):
-    data = tiny(**changes)
-    path = tmp_path / filename
-    path.write_text(tomli_w.dumps(data))
-    return path
-
-
-TINY_SWEEP = """
-name = "tinysweep"
-[simulation]
-dt = 0.05
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.01, duration = 0.1 }
-[[methods]]
-name = "pseudoinverse"
-[sweep.grid]
-"joint_limits.mu" = [20, 200]
-"""
-
-
-@pytest.fixture
-def configs(tmp_path):
-    """A tiny run config, a tiny sweep config and a one-experiment paper config dir (0.05 s)."""
-    cfg = tmp_path / "cfg"
-    (cfg / "paper").mkdir(parents=True)
-    run = _tiny_config(cfg)
-    sweep = cfg / "sweep.toml"
-    sweep.write_text(TINY_SWEEP)
-    text = (paper.CONFIG_DIR / "line_limits.toml").read_text(encoding="utf-8")
-    text, k = re.subn(r"(?m)^duration = 10\.0", "duration = 0.05", text)
-    assert k == 1
-    (cfg / "paper" / "line_limits.toml").write_text(text, encoding="utf-8")
-    return {"run": run, "sweep": sweep, "paper": cfg / "paper"}
-
-
-def _write_args(command, configs, out, *extra):
-    """Arguments of `command` (run, reproduce or sweep) writing to `out`."""
-    if command == "run":
-        return ["run", str(configs["run"]), "--out", str(out), "-q", *extra]
-    if command == "sweep":
-        return ["sweep", str(configs["sweep"]), "--out", str(out), "-q", "-j", "1", *extra]
-    return ["reproduce", "--quick", "--configs", str(configs["paper"]), "-e", "line_limits",
-            "--no-figures", "--jobs", "1", "--out", str(out), "-q", *extra]  # fmt: skip
-
-
-def _tree(root: Path) -> dict[str, bytes | None]:
-    """Every path under `root` with its content (None for directories)."""
-    return {
-        str(p.relative_to(root)): None if p.is_dir() else p.read_bytes()
-        for p in sorted(root.rglob("*"))
-    }
 
 
 SWEEP_TABLE = '[sweep.grid]\n"joint_limits.mu" = [20]\n'
