@@ -960,3 +960,26 @@ def run_dir(tmp_path_factory):
     res = invoke("run", root / "small.toml", "--out", root / "res", "-q")
     assert res.exit_code == 0, res.output
     return root / "res"
+
+
+#: A config's text without methods (tests add their own `[[methods]]`).
+TINY_TOML = """
+[simulation]
+dt = 0.05
+duration = 0.1
+[[scenarios]]
+name = "line"
+trajectory = { kind = "line", length = 0.05, duration = 0.1 }
+"""
+
+#: A long run's config text, `duration` and the trajectory's left to fill in.
+LONG_TOML = """
+[simulation]
+dt = 1e-4
+{duration}
+[[scenarios]]
+name = "long"
+trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
+[[methods]]
+name = "pseudoinverse"
+"""

@@ -14,6 +14,8 @@ import pytest
 import tomli_w
 from conftest import (
     CIRCLE,
+    LONG_TOML,
+    TINY_TOML,
     _text_config,
     _tiny_config,
     _write,
@@ -537,30 +539,8 @@ def test_bench_refuses_a_run_that_is_all_warm_up(tmp_path):
     assert "pseudoinverse" in result.stdout and " — " not in result.stdout.split("medians")[1]
 
 
-TINY = """
-[simulation]
-dt = 0.05
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.1 }
-"""
-
-
-LONG = """
-[simulation]
-dt = 1e-4
-{duration}
-[[scenarios]]
-name = "long"
-trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
-[[methods]]
-name = "pseudoinverse"
-"""
-
-
 def test_bench_checks_the_memory_of_the_steps_it_times(tmp_path, no_simulation):
-    path = _text_config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
+    path = _text_config(tmp_path, LONG_TOML.format(duration="", trajectory="4000.0"))
     error = one_error_line(runner.invoke(app, ["bench", str(path), "--max-memory", "10"]))
     assert "scenarios.long × pseudoinverse: its records need ~54.4 GB" in error
 
@@ -570,7 +550,7 @@ def test_two_configs_of_one_name_are_refused_naming_both(tmp_path):
     for sub in ("a", "b"):
         (tmp_path / sub).mkdir()
         _text_config(
-            tmp_path / sub, TINY + "[[methods]]\nname = 'pseudoinverse'\n", name="same.toml"
+            tmp_path / sub, TINY_TOML + "[[methods]]\nname = 'pseudoinverse'\n", name="same.toml"
         )
     a, b = tmp_path / "a" / "same.toml", tmp_path / "b" / "same.toml"
     out = tmp_path / "o"
@@ -586,7 +566,8 @@ def test_a_sweep_too_large_for_memory_is_refused_before_it_starts(
 
     path = _text_config(
         tmp_path,
-        LONG.format(duration="", trajectory="200.0") + "[sweep.grid]\n'feedback.kp' = [0, 1]\n",
+        LONG_TOML.format(duration="", trajectory="200.0")
+        + "[sweep.grid]\n'feedback.kp' = [0, 1]\n",
     )
     out = tmp_path / "sw"
     monkeypatch.setattr(sweep_exec, "run_payload", None)  # a case that ran would fail loudly

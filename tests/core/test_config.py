@@ -8,7 +8,9 @@ import copy
 import pytest
 import tomli_w
 from conftest import (
+    LONG_TOML,
     LOOKS_BASE,
+    TINY_TOML,
     _text_config,
     _tiny_config,
     _write,
@@ -154,28 +156,6 @@ def test_a_file_stem_name_has_the_charset_of_name(tmp_path, stem):
     assert "set `name`" in line
 
 
-TINY = """
-[simulation]
-dt = 0.05
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.1 }
-"""
-
-
-LONG = """
-[simulation]
-dt = 1e-4
-{duration}
-[[scenarios]]
-name = "long"
-trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
-[[methods]]
-name = "pseudoinverse"
-"""
-
-
 @pytest.mark.parametrize(
     ("line", "where"),
     [
@@ -185,12 +165,14 @@ name = "pseudoinverse"
     ],
 )
 def test_top_level_values_are_strict_too(tmp_path, line, where):
-    path = _text_config(tmp_path, line + "\n" + TINY + "[[methods]]\nname = 'pseudoinverse'\n")
+    path = _text_config(tmp_path, line + "\n" + TINY_TOML + "[[methods]]\nname = 'pseudoinverse'\n")
     assert f"{path}: {where}:" in one_error_line(runner.invoke(app, ["validate", str(path)]))
 
 
 def test_scenario_override_values_are_strict(tmp_path):
-    text = TINY.replace("duration = 0.1 }", "duration = 0.1 }\nsimulation = { timeseries = 1 }")
+    text = TINY_TOML.replace(
+        "duration = 0.1 }", "duration = 0.1 }\nsimulation = { timeseries = 1 }"
+    )
     path = _text_config(tmp_path, text + "[[methods]]\nname = 'pseudoinverse'\n")
     error = one_error_line(runner.invoke(app, ["validate", str(path)]))
     assert "scenarios[0].simulation: timeseries" in error and "valid boolean" in error
@@ -204,7 +186,7 @@ def test_the_step_cap_holds_for_the_effective_duration(
     tmp_path, no_simulation, duration, trajectory, field
 ):
     """1e6 s at dt = 1e-4 s: refused whether the duration is set or the trajectory's."""
-    path = _text_config(tmp_path, LONG.format(duration=duration, trajectory=trajectory))
+    path = _text_config(tmp_path, LONG_TOML.format(duration=duration, trajectory=trajectory))
     for args in (["validate", str(path)], ["run", str(path), "-o", str(tmp_path / "o")]):
         error = one_error_line(runner.invoke(app, args))
         assert f"scenarios[0].{field}: 1e+06 s at dt = 0.0001 s is 1e+10 control steps" in error
@@ -214,7 +196,7 @@ def test_the_step_cap_holds_for_the_effective_duration(
 
 def test_the_step_cap_survives_an_overflowing_step_count(tmp_path, no_simulation):
     """1e300 s at dt = 1e-300 s: duration/dt is inf, still one line (not an OverflowError)."""
-    text = LONG.format(duration="", trajectory="1e300").replace("dt = 1e-4", "dt = 1e-300")
+    text = LONG_TOML.format(duration="", trajectory="1e300").replace("dt = 1e-4", "dt = 1e-300")
     error = one_error_line(runner.invoke(app, ["validate", str(_text_config(tmp_path, text))]))
     assert "is inf control steps, above the cap" in error
 

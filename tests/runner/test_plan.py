@@ -12,9 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import (
+    LONG_TOML,
     PATHS_SMALL,
     ROBOT_TOML,
     SMALL,
+    TINY_TOML,
     _chain_urdf,
     _complete,
     _OddMultipliers,
@@ -79,32 +81,10 @@ def test_a_misspelt_solver_option_is_a_configone_error_line(tmp_path, name):
     assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
 
 
-TINY = """
-[simulation]
-dt = 0.05
-duration = 0.1
-[[scenarios]]
-name = "line"
-trajectory = { kind = "line", length = 0.05, duration = 0.1 }
-"""
-
-
-LONG = """
-[simulation]
-dt = 1e-4
-{duration}
-[[scenarios]]
-name = "long"
-trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
-[[methods]]
-name = "pseudoinverse"
-"""
-
-
 @pytest.mark.parametrize("method", ["dual_network", "lvi_pdnn", "simplified_dual_network"])
 def test_an_initial_state_of_the_wrong_size_names_the_file_and_the_entry(tmp_path, method):
     # It said "methods.dual_network.u0: …", without the config file, unlike every other error.
-    path = _text_config(tmp_path, TINY + f"[[methods]]\nname = '{method}'\nu0 = [1.0, 2.0]\n")
+    path = _text_config(tmp_path, TINY_TOML + f"[[methods]]\nname = '{method}'\nu0 = [1.0, 2.0]\n")
     for args in (["validate"], ["run", "-o", str(tmp_path / "o")]):
         error = one_error_line(runner.invoke(app, [*args, str(path)]))
         assert error.startswith(f"error: {path}: methods ({method}).u0: needs "), error
@@ -130,7 +110,7 @@ def test_a_results_config_of_a_relative_urdf_reruns_from_the_results_folder(tmp_
 def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_simulation):
     """4000 s at dt = 1e-4 s (4e7 steps, under the step cap): ~84 GB with Parquet time series,
     ~210 GB with CSV."""
-    path = _text_config(tmp_path, LONG.format(duration="", trajectory="4000.0"))
+    path = _text_config(tmp_path, LONG_TOML.format(duration="", trajectory="4000.0"))
     out = tmp_path / "o"
     error = one_error_line(runner.invoke(app, ["run", str(path), "-o", str(out)]))
     assert "scenarios.long × pseudoinverse: its records need ~84.2 GB" in error
@@ -157,7 +137,7 @@ def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
     from torqueopt_cli.runner import execute as execute_module
     from torqueopt_cli.runner import memory as memory_module
 
-    text = LONG.format(duration="", trajectory="60.0")
+    text = LONG_TOML.format(duration="", trajectory="60.0")
     path = _text_config(tmp_path, text + "[[methods]]\nname = 'null_space'\n")
     plan = make_plan(load_config(path))
     sizes = [b for _, b in memory_module.case_bytes(plan, False)]
