@@ -983,3 +983,29 @@ trajectory = {{ kind = "line", length = 0.1, duration = {trajectory} }}
 [[methods]]
 name = "pseudoinverse"
 """
+
+
+class _RowsReference(Method):
+    """proxqp through qpsolvers with the rows as G, h; keeps every problem it saw."""
+
+    name = "rows_reference"
+    constraints = frozenset({"bounds", "rows"})
+
+    def reset(self, n, m):
+        self.seen = []
+
+    def solve(self, problem, commit=True):
+        import qpsolvers
+
+        from torqueopt_cli.exceptions import Status, StepFailure
+
+        p = problem
+        self.seen.append((p.inertia.copy(), p.bias.copy(), p.rows.copy(), p.rows_lower.copy(),
+                          p.rows_upper.copy()))  # fmt: skip
+        G = np.vstack([p.rows, -p.rows])
+        h = np.concatenate([p.rows_upper, -p.rows_lower])
+        x = qpsolvers.solve_qp(p.inertia, p.bias, G, h, p.jacobian, p.rdd, p.lower, p.upper,
+                               solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
+        if x is None:
+            raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
+        return StepSolution(np.ascontiguousarray(x))

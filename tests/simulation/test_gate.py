@@ -13,6 +13,7 @@ from conftest import (
     _broken,
     _complete,
     _line_run,
+    _RowsReference,
     _text_config,
     _valid_plan,
     runner,
@@ -211,32 +212,6 @@ def test_a_subclass_overriding_solve_does_not_run_its_parents_kernel(monkeypatch
     assert summary.loc["broken", "status"] == "error"
     assert summary.loc["broken", "loop"] == "hybrid"
     assert summary.loc["pseudoinverse", "loop"] == "compiled"
-
-
-class _RowsReference(Method):
-    """proxqp through qpsolvers with the rows as G, h; keeps every problem it saw."""
-
-    name = "rows_reference"
-    constraints = frozenset({"bounds", "rows"})
-
-    def reset(self, n, m):
-        self.seen = []
-
-    def solve(self, problem, commit=True):
-        import qpsolvers
-
-        from torqueopt_cli.exceptions import Status, StepFailure
-
-        p = problem
-        self.seen.append((p.inertia.copy(), p.bias.copy(), p.rows.copy(), p.rows_lower.copy(),
-                          p.rows_upper.copy()))  # fmt: skip
-        G = np.vstack([p.rows, -p.rows])
-        h = np.concatenate([p.rows_upper, -p.rows_lower])
-        x = qpsolvers.solve_qp(p.inertia, p.bias, G, h, p.jacobian, p.rdd, p.lower, p.upper,
-                               solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
-        if x is None:
-            raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
-        return StepSolution(np.ascontiguousarray(x))
 
 
 def test_torque_limits_below_gravity_are_infeasible_naming_the_family():

@@ -12,6 +12,7 @@ from conftest import (
     _plan,
     _plant_config,
     _rows,
+    _RowsReference,
     _runs,
     _valid_plan,
     config,
@@ -173,32 +174,6 @@ def test_the_hybrid_loop_applies_the_criterion_as_the_python_step_does(name):
         np.testing.assert_allclose(a[cols].to_numpy(), b[cols].to_numpy(), rtol=1e-9, atol=1e-9)
         row = rk4.summary.set_index("method").loc[method]
         assert row["status"] == "ok" and row["max_position_error_m"] < 1e-3
-
-
-class _RowsReference(Method):
-    """proxqp through qpsolvers with the rows as G, h; keeps every problem it saw."""
-
-    name = "rows_reference"
-    constraints = frozenset({"bounds", "rows"})
-
-    def reset(self, n, m):
-        self.seen = []
-
-    def solve(self, problem, commit=True):
-        import qpsolvers
-
-        from torqueopt_cli.exceptions import Status, StepFailure
-
-        p = problem
-        self.seen.append((p.inertia.copy(), p.bias.copy(), p.rows.copy(), p.rows_lower.copy(),
-                          p.rows_upper.copy()))  # fmt: skip
-        G = np.vstack([p.rows, -p.rows])
-        h = np.concatenate([p.rows_upper, -p.rows_lower])
-        x = qpsolvers.solve_qp(p.inertia, p.bias, G, h, p.jacobian, p.rdd, p.lower, p.upper,
-                               solver="proxqp", eps_abs=1e-10, eps_rel=0)  # fmt: skip
-        if x is None:
-            raise StepFailure(Status.INFEASIBLE, "rows_reference: no solution")
-        return StepSolution(np.ascontiguousarray(x))
 
 
 class _IgnoresRows(Method):
