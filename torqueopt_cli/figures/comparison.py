@@ -12,7 +12,6 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from torqueopt_cli.figures.curves import LIMIT_COLOUR, _keep, default_look, method_style
@@ -24,6 +23,7 @@ from torqueopt_cli.figures.layout import (
     _layout,
     _near_limits,
     _save,
+    pyplot,
 )
 from torqueopt_cli.figures.runs import Run
 from torqueopt_cli.figures.scatter import plain_text
@@ -42,6 +42,7 @@ def plot_joint_comparison(
 
     One panel per run with its critical area, then all runs overlaid.
     """
+    plt = pyplot()
     look = look or default_look(runs)
     st = look.style
     j = joint - 1

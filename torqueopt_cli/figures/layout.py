@@ -17,23 +17,30 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from torqueopt_cli.figures.curves import BAND_COLOUR, LIMIT_COLOUR, method_style  # noqa: E402
-from torqueopt_cli.figures.runs import Run  # noqa: E402
-from torqueopt_cli.figures.scatter import plain_text  # noqa: E402
-from torqueopt_cli.figures.style import Look  # noqa: E402
-from torqueopt_cli.store.atomic import atomic_write_bytes  # noqa: E402
-from torqueopt_cli.store.paths import inside, make_dir, safe_component  # noqa: E402
+from torqueopt_cli.figures.curves import BAND_COLOUR, LIMIT_COLOUR, method_style
+from torqueopt_cli.figures.runs import Run
+from torqueopt_cli.figures.scatter import plain_text
+from torqueopt_cli.figures.style import Look
+from torqueopt_cli.store.atomic import atomic_write_bytes
+from torqueopt_cli.store.paths import inside, make_dir, safe_component
 
 FORMATS = ("png", "pdf")
 #: Joint-angle views extend at most this fraction of the joint's range beyond its limits.
 JOINT_VIEW_MARGIN = 0.5
+
+
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (files, no screen), imported when a figure is
+    first drawn: not at import, which would slow every command's and the API's start-up and
+    switch a notebook's backend before it draws anything of torqueopt's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _stem(run: Run, kind: str) -> str:
@@ -51,6 +58,7 @@ def _save(fig, out_dir: Path, stem: str, formats: Iterable[str], dpi: int = 100)
         ResultsError: The folder or a file cannot be written, or a name would leave
             `out_dir`.
     """
+    plt = pyplot()
     try:
         make_dir(out_dir)
         paths = []
@@ -104,6 +112,7 @@ def _fit_ylim(
 
 def _legend(fig, runs: list[Run], look: Look, extra: list[tuple[str, dict]] = ()) -> int:
     """One legend under the figure: the `extra` entries, then each method; its row count."""
+    plt = pyplot()
     handles, labels = [], []
     for label, style in extra:
         handles.append(plt.Line2D([], [], **style))
@@ -170,6 +179,7 @@ def _pair_grid(
     Returns:
         The figure and a list of `count` (left, right) axes pairs.
     """
+    plt = pyplot()
     per = min(look.style.per_row if per_row is None else per_row, count)
     rows, cols = math.ceil(count / per), 2 * per
     size = look.style.size((10, screen_row_in * rows + 1.2), print_row_in * rows + 0.9)

@@ -17,7 +17,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
-from matplotlib.colors import is_color_like, to_hex, to_rgb
 
 from torqueopt_cli.core.oneline import control_character
 from torqueopt_cli.exceptions import PaletteError
@@ -50,6 +49,8 @@ MIN_DELTA_E = 20.0
 
 def _lab(colour: str) -> np.ndarray:
     """CIELAB (D65) coordinates of an sRGB colour."""
+    from matplotlib.colors import to_rgb  # here: matplotlib only to draw
+
     rgb = np.asarray(to_rgb(colour))
     lin = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
     m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
@@ -66,6 +67,8 @@ def delta_e(a: str, b: str) -> float:
 
 def _fallback_candidates() -> list[str]:
     """Evenly spread hues at two lightnesses, for when `EXTRA` is used up."""
+    from matplotlib.colors import to_hex  # here: matplotlib only to draw
+
     out = []
     for value in (0.75, 0.5):
         for k in range(24):
@@ -122,6 +125,8 @@ def palette(
         PaletteError: A colour or label names a method not in `methods`, or two
             methods would get the same label.
     """
+    from matplotlib.colors import to_hex  # here: matplotlib only to draw
+
     methods = list(dict.fromkeys(methods))
     colours, labels = dict(colours or {}), dict(labels or {})
     check_looks(methods, colours, labels)
@@ -146,6 +151,8 @@ def parse_pairs(values: Iterable[str] | None, option: str) -> dict[str, str]:
     Raises:
         PaletteError: No ``=``, an empty method or value, or (``--color``) not a colour.
     """
+    from matplotlib.colors import is_color_like  # here: matplotlib only to draw
+
     out: dict[str, str] = {}
     for raw in values or ():
         method, sep, value = raw.partition("=")

@@ -19,7 +19,6 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from torqueopt_cli.exceptions import ResultsError
@@ -44,6 +43,7 @@ from torqueopt_cli.figures.layout import (
     _save,
     _stem,
     _title,
+    pyplot,
 )
 from torqueopt_cli.figures.runs import Run
 from torqueopt_cli.figures.scatter import plain_text
@@ -54,6 +54,7 @@ AXES = ("x", "y", "z")
 
 def plot_path(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> list[Path]:
     """3-D tool-tip path and its xy, yz, xz projections, with the desired path."""
+    plt = pyplot()
     look = look or default_look(runs)
     st_ = look.style
     ref = runs[0]
@@ -93,6 +94,7 @@ def plot_path(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> lis
 
 def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> list[Path]:
     """Position [mm] and acceleration [mm/s²] error components, a pair of panels per method."""
+    plt = pyplot()
     look = look or default_look(runs)
     st = look.style
     ref = runs[0]
@@ -134,6 +136,7 @@ def plot_errors(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> l
 
 
 def _joint_grid(n: int, look: Look, figsize=(11, 6.5)):
+    plt = pyplot()
     cols = 3 if n > 4 else 2
     rows = math.ceil(n / cols)
     size = look.style.size(figsize, 1.55 * rows + 0.9)
@@ -236,6 +239,7 @@ def plot_torques(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> 
 
 def plot_dual(runs: list[Run], out_dir: Path, formats=FORMATS, look=None) -> list[Path]:
     """Dual variables u(t) of each stateful method (task rows [N], joint rows [N·m])."""
+    plt = pyplot()
     stateful = [r for r in runs if r.state_columns]
     if not stateful:
         return []
