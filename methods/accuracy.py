@@ -7,8 +7,9 @@ The four profiles and their mapping follow qpbenchmark (github.com/qpsolvers/qpb
 duality-gap tolerances to 1e-3, 1e-6 and 1e-9, the relative ones to 0, and turn on the
 duality-gap test of proxqp and piqp; a run is then judged by the same three numbers
 (`TOLERANCES`). ``default`` keeps torqueopt's own settings of each backend
-(`qp.DEFAULT_OPTIONS`) and is not judged, so that today's results and statuses are
-unchanged (qpbenchmark judges its ``default`` against 1.0).
+(`qp.DEFAULT_OPTIONS`) and is judged as qpbenchmark judges its ``default``: primal residual,
+dual residual and duality gap within 1.0 (a run that did not solve its step problems, a
+cold-started network, a network on an infeasible step, fails it; a solver's round-off passes).
 
 Where qpbenchmark uses a time limit torqueopt keeps its iteration limits (a time limit
 makes the results depend on the machine); the options that are not about accuracy
@@ -17,7 +18,6 @@ makes the results depend on the machine); the options that are not about accurac
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -49,9 +49,9 @@ class Tolerance:
 
 #: qpbenchmark's validation tolerances per profile.
 TOLERANCES: dict[str, Tolerance] = {
-    # Not judged: the default keeps every run's status as it was (qpbenchmark judges its
-    # default against 1.0, which the networks' lag exceeds on the paper's hard tasks).
-    "default": Tolerance(math.inf, math.inf, math.inf, None),
+    # qpbenchmark's own tolerances of its default settings (`define_tolerances`): loose
+    # enough for any solver that solves the problem, tight enough for one that does not.
+    "default": Tolerance(1.0, 1.0, 1.0, None),
     "low_accuracy": Tolerance(1e-3, 1e-3, 1e-3, 1e-3),
     "mid_accuracy": Tolerance(1e-6, 1e-6, 1e-6, 1e-6),
     "high_accuracy": Tolerance(1e-9, 1e-9, 1e-9, 1e-9),

@@ -30,21 +30,32 @@ class Status(StrEnum):
     #: The whole task ran, but some step's optimality conditions exceed the tolerances of
     #: the method's accuracy profile (`optimality`; counted apart from failures).
     INACCURATE = "inaccurate"
+    #: The whole task ran, but a limit its scenario enables (position, velocity,
+    #: acceleration, torque) was broken beyond its tolerance (`runner.metrics.limit_verdict`;
+    #: counted apart from failures, as ``inaccurate`` is, and before it).
+    VIOLATED = "violated"
 
 
-#: The statuses of runs that ran the whole task (`failed_count` counts the others).
-COMPLETED = (Status.OK, Status.INACCURATE)
+#: The statuses of runs that ran the whole task (`failed_count` counts the others). Only
+#: ``ok`` is a success: within every enabled limit and accurate under its profile.
+COMPLETED = (Status.OK, Status.INACCURATE, Status.VIOLATED)
 
 
 def failed_count(statuses) -> int:
     """Runs that failed among `statuses` (a pandas Series or an iterable of statuses): not
-    ``ok`` and not ``inaccurate`` (which ran the whole task, and is counted apart)."""
+    ``ok``, ``inaccurate`` or ``violated`` (which ran the whole task, and are counted
+    apart)."""
     return sum(1 for s in statuses if s not in COMPLETED)
 
 
 def inaccurate_count(statuses) -> int:
     """Runs among `statuses` that are ``inaccurate``."""
     return sum(1 for s in statuses if s == Status.INACCURATE)
+
+
+def violated_count(statuses) -> int:
+    """Runs among `statuses` that are ``violated`` (completed beyond an enabled limit)."""
+    return sum(1 for s in statuses if s == Status.VIOLATED)
 
 
 class TorqueoptError(Exception):

@@ -146,7 +146,16 @@ def test_run_in_memory_to_a_folder_and_by_the_cli_give_the_same_results(tmp_path
     assert sorted(p.name for p in (tmp_path / "api").iterdir()) == sorted(
         p.name for p in (tmp_path / "cli").iterdir()
     )
-    assert repr(memory) == "Results('tiny': 4 runs, 0 failed, in memory)"
+    # Counted by verdict: successes, failures, and the runs that ran through but are not
+    # successes (pseudoinverse past a limit on `tight`, the cold network's first steps).
+    status = list(memory.summary["status"])
+    ok, violated, inaccurate = (status.count(s) for s in ("ok", "violated", "inaccurate"))
+    assert ok + violated + inaccurate == 4 and violated >= 1
+    apart = "".join(f", {k} {w}" for k, w in ((violated, "violated"), (inaccurate, "inaccurate"))
+                    if k)  # fmt: skip
+    assert repr(memory) == f"Results('tiny': 4 runs, {ok} ok, 0 failed{apart}, in memory)"
+    assert memory.verdicts == {"ok": ok, "violated": violated, "inaccurate": inaccurate,
+                               "failed": 0}  # fmt: skip
     assert type(memory.summary["status"][0]) is str  # not a Status: plain text, as read back
     assert memory.timeseries["tight", "dual_network"].shape[0] == 3  # t = 0, 0.05, 0.1
 

@@ -97,7 +97,7 @@ def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
     assert result.exit_code == 0, result.output
     err = result.stderr.splitlines()
     done = next(line for line in err if line.startswith("done in "))
-    assert done.endswith("2 runs, 0 failed, 1 inaccurate"), done
+    assert done.endswith("2 runs, 1 ok, 0 failed, 1 inaccurate"), done
     assert not any("failed: " in line or "nan" in line for line in err), err
     named = [line.strip() for line in err if line.strip().startswith("inaccurate: ")]
     assert len(named) == 1 and named[0].startswith("inaccurate: line / loose: high_accuracy")
@@ -107,6 +107,7 @@ def test_the_end_report_counts_inaccurate_runs_apart(tmp_path):
     from torqueopt_cli.api.results import load_results
 
     meta = json.loads((tmp_path / "out" / "metadata.json").read_text())
-    assert (meta["cases"], meta["failed"], meta["inaccurate"]) == (2, 0, 1)
-    assert repr(load_results(tmp_path / "out")).endswith("2 runs, 0 failed, 1 inaccurate, "
-                                                         f"{tmp_path / 'out'})")  # fmt: skip
+    assert (meta["cases"], meta["failed"], meta["inaccurate"], meta["violated"]) == (2, 0, 1, 0)
+    assert repr(load_results(tmp_path / "out")).endswith(
+        f"2 runs, 1 ok, 0 failed, 1 inaccurate, {tmp_path / 'out'})"
+    )

@@ -17,6 +17,7 @@ import pytest
 from conftest import invoke, one_error_line, runner
 
 from torqueopt_cli.cli import app
+from torqueopt_cli.exceptions import COMPLETED
 from torqueopt_cli.figures.scatter import scatter_figure
 from torqueopt_cli.report.aggregates import shifted_geometric_mean
 from torqueopt_cli.report.latex import latex_escape
@@ -152,10 +153,16 @@ def hand_aggregates(summary):
 def test_fixture_has_a_real_failure(summary):
     assert list(dict.fromkeys(summary.scenario)) == SCENARIOS
     assert list(dict.fromkeys(summary.method)) == METHODS
-    failed = summary[summary.status != "ok"]
+    failed = summary[~summary.status.isin(COMPLETED)]
     assert set(failed.scenario) == {"tight"}
     assert set(failed.method) == {"qp:proxqp", "qp:daqp"}
     assert set(failed.status) == {"infeasible"}
+    # null_space ignores the limits by design: on `tight` it ran through beyond one
+    # (`violated`, not a success), as its own columns say.
+    (broken,) = summary[summary.status == "violated"].itertuples()
+    assert (broken.scenario, broken.method) == ("tight", "null_space")
+    assert broken.violated_limits == "position" and broken.limit_violation_rad > 1e-6
+    assert broken.message.startswith("position limit: ")
 
 
 # --------------------------------------------------------------------------- Markdown
@@ -176,8 +183,14 @@ def test_markdown_default_layout(results, summary):
     for row in main[1:]:
         for method, cell in zip(METHODS, row[1:], strict=True):
             run = run_of(summary, row[0], method)
-            if run.status != "ok":
+            if run.status not in COMPLETED:
                 assert cell == status_of(run)
+                continue
+            if run.status != "ok":  # ran through, not a success: its figure, its status
+                number, word = cell.rsplit(" ", 1)
+                assert word == f"({run.status})" and not cell.startswith("**")
+                assert cell_number(number) == pytest.approx(run.max_position_error_m * 1e3,
+                                                            rel=5e-3)  # fmt: skip
                 continue
             # mm, 3 significant figures, never a raw float
             assert not re.search(r"\d\.\d{5,}[1-9]", cell)
@@ -218,7 +231,7 @@ def test_compare_says_why_each_run_failed(results, summary):
     """A note under the table names each failed run, its status and the message of its row
     (the backend's own status: daqp's exit flag, proxqp's status), in both layouts; the
     runs that did not fail are not named in it, and a table of ok runs has no such note."""
-    failed = summary[summary.status != "ok"]
+    failed = summary[~summary.status.isin(COMPLETED)]
     for args in ([], ["--by", "method", "--scenario", "tight"]):
         res = compare(results, *args)
         assert res.exit_code == 0, res.output
@@ -307,6 +320,36 @@ def test_aggregates_match_hand_computation(results, summary):
     assert "control period" in res.stdout and "1 m for position error" in res.stdout
 
 
+def test_aggregates_count_violations_apart_and_leave_out_the_closed_forms_residuals(
+    results, summary
+):
+    """The violated runs: counted per method beside its successes, with the worst excursion
+    and the longest time beyond a limit (from its rows); the optimality residuals averaged
+    only for the methods that solve the step QP (n/a for the closed forms, said once)."""
+    res = compare(results)
+    _, aggregate = md_tables(res.stdout)
+    header = aggregate[0]
+    rows = {r[0]: dict(zip(header, r, strict=True)) for r in aggregate[1:]}
+    broken = run_of(summary, "tight", "null_space")
+    ns = rows["null_space"]
+    assert ns["violated"] == "1" and ns["runs ok"] == "2/3"
+    assert cell_number(ns["worst pos. violation [rad]"]) == pytest.approx(
+        broken.limit_violation_rad, rel=5e-3
+    )
+    assert cell_number(ns["longest violation [s]"]) == pytest.approx(
+        broken.violation_duration_s, rel=5e-3
+    )
+    residual_columns = [h for h in header if h.startswith("max ") and "res." in h or "gap" in h]
+    assert len(residual_columns) == 3
+    for method in ("pseudoinverse", "null_space"):  # closed forms: n/a, though measured
+        assert all(rows[method][h] == "—" for h in residual_columns)
+        assert summary[summary.method == method].max_duality_gap.notna().all()
+    for method in ("qp:proxqp", "qp:daqp"):
+        assert rows[method]["violated"] == "0"
+        assert all(rows[method][h] != "—" for h in residual_columns)
+    assert res.stdout.count("Residuals n/a: pseudoinverse, null_space") == 1
+
+
 # --------------------------------------------------------------------------- baseline
 
 
@@ -323,7 +366,7 @@ def test_baseline_columns(results, summary):
         ratio = mine[mine.metric == "max_position_error_m / pseudoinverse"].value.iloc[0]
         time = mine[mine.metric == "solve_time_median_us / pseudoinverse"].value.iloc[0]
         diff = mine[mine.metric == "torque_cost - pseudoinverse"].value.iloc[0]
-        if r.status != "ok":
+        if r.status not in COMPLETED or base.status not in COMPLETED:
             assert math.isnan(ratio) and math.isnan(diff)
             continue
         assert ratio == r.max_position_error_m / base.max_position_error_m
@@ -397,7 +440,7 @@ def test_latex(results, tmp_path):
         if line.rstrip().endswith(r"\\") and "&" in line and "tabular}[b]" not in line:
             cells = re.split(r"(?<!\\)&", line)
             spans = sum(int(m) - 1 for m in re.findall(r"\\multicolumn\{(\d+)\}", line))
-            assert len(cells) + spans in (8, 11), line  # main (1 + 4 + 3), aggregates (11)
+            assert len(cells) + spans in (8, 15), line  # main (1 + 4 + 3), aggregates (15)
     if shutil.which("pdflatex") is None:
         pytest.skip("pdflatex not installed: structure checked, not compiled")
     (tmp_path / "table.tex").write_text(tex, encoding="utf-8")
@@ -438,6 +481,9 @@ def test_plot(results, tmp_path):
     assert "[µs]" in ax.get_xlabel() and "[mm]" in ax.get_ylabel()
     assert len(ax.collections) == 10  # 12 runs, 2 failed ones left out (listed in the title)
     assert "infeasible" in ax.get_title(loc="left")
+    # the violated run (null_space on tight) is drawn hollow, in its method's colour
+    faces = [tuple(c.get_facecolors()[0][:3]) for c in ax.collections]
+    assert faces.count((1.0, 1.0, 1.0)) == 1 and "hollow" in ax.get_title(loc="left")
     titles = {lg.get_title().get_text() for lg in fig.legends}
     assert titles == {"method", "scenario"}
     res = compare(results, "--plot", tmp_path / "scatter.bmp")

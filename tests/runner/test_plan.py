@@ -279,7 +279,8 @@ def test_no_equilibrium_ends_only_that_run():
     plan = _valid_plan(
         [{"name": "tight", "trajectory": {"kind": "line", "length": 0.05, "duration": 1.0},
           "joint_limits": {"mu": 1e6, "eta": 0.01}}],
-        methods_list=[{"name": "dual_network"}, {"name": "pseudoinverse"}],
+        # warm: a cold network's first step is not the QP's answer (`inaccurate`: not _complete)
+        methods_list=[{"name": "dual_network", "warm_start": True}, {"name": "pseudoinverse"}],
     )  # fmt: skip
     summary, _ = run_plan(plan, None)
     rows = {(r["scenario"], r["method"]): r for r in summary.to_dict("records")}

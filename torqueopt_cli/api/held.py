@@ -14,7 +14,7 @@ from typing import Any
 
 import pandas as pd
 
-from torqueopt_cli.exceptions import failed_count, inaccurate_count
+from torqueopt_cli.exceptions import failed_count, inaccurate_count, violated_count
 
 
 @dataclass(frozen=True, eq=False)  # DataFrames have no single truth value
@@ -46,10 +46,22 @@ class ResultsData:
 
     def __repr__(self) -> str:
         where = str(self.path) if self.path is not None else "in memory"
+        counts = self.verdicts
+        extra = "".join(f", {counts[k]} {k}" for k in ("violated", "inaccurate") if counts[k])
+        return (f"Results({self.name!r}: {len(self.summary)} runs, {counts['ok']} ok, "
+                f"{counts['failed']} failed{extra}, {where})")  # fmt: skip
+
+    @property
+    def verdicts(self) -> dict[str, int]:
+        """How many runs are ``ok`` (the successes: within every enabled limit, accurate),
+        ``violated`` and ``inaccurate`` (ran through, not successes) and ``failed`` (stopped)."""
         status = self.summary["status"]
-        failed, inaccurate = failed_count(status), inaccurate_count(status)
-        extra = f", {inaccurate} inaccurate" if inaccurate else ""
-        return f"Results({self.name!r}: {len(self.summary)} runs, {failed} failed{extra}, {where})"
+        return {
+            "ok": int((status == "ok").sum()),
+            "violated": violated_count(status),
+            "inaccurate": inaccurate_count(status),
+            "failed": failed_count(status),
+        }
 
 
 __all__ = ["ResultsData"]

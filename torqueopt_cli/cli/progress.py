@@ -104,8 +104,9 @@ def end_report(
     console: Console, summaries: list[pd.DataFrame], targets: list[Path], started: float,
     plots: bool,
 ) -> None:  # fmt: skip
-    """The lines after the runs: wall time, the failed and the inaccurate runs, and the next
-    commands.
+    """The lines after the runs: wall time, the count of each verdict (ok: the successes;
+    violated, inaccurate: ran through, not successes; failed), the failed, violated and
+    inaccurate runs by name, and the next commands.
 
     Args:
         console: Where to write (stderr).
@@ -116,21 +117,26 @@ def end_report(
     """
     wall = time.perf_counter() - started
     rows = pd.concat(summaries, ignore_index=True) if summaries else pd.DataFrame()
-    # An inaccurate run ran the whole task (no failure time): counted and named apart.
-    inaccurate = rows[rows["status"] == Status.INACCURATE] if len(rows) else rows
-    failed = rows[~rows["status"].isin(COMPLETED)] if len(rows) else rows
+    status = rows["status"] if len(rows) else pd.Series([], dtype=str)
+    # Violated and inaccurate runs ran the whole task (no failure time): counted apart.
+    violated = rows[status == Status.VIOLATED] if len(rows) else rows
+    inaccurate = rows[status == Status.INACCURATE] if len(rows) else rows
+    failed = rows[~status.isin(COMPLETED)] if len(rows) else rows
+    ok = int((status == Status.OK).sum())
     say = lambda text: console.print(text, markup=False, highlight=False, soft_wrap=True)  # noqa: E731
-    extra = f", {len(inaccurate)} inaccurate" if len(inaccurate) else ""
-    say(f"done in {wall:.1f} s: {len(rows)} runs, {len(failed)} failed{extra}")
+    apart = ((violated, "violated"), (inaccurate, "inaccurate"))
+    extra = "".join(f", {len(f)} {w}" for f, w in apart if len(f))
+    say(f"done in {wall:.1f} s: {len(rows)} runs, {ok} ok, {len(failed)} failed{extra}")
     for row in failed.head(SHOWN_FAILURES).to_dict("records"):
         say(f"  failed: {row['scenario']} / {row['method']}: {row['status']} "
             f"at t = {row['failure_time_s']:.3g} s")  # fmt: skip
     if len(failed) > SHOWN_FAILURES:
         say(f"  … and {len(failed) - SHOWN_FAILURES} more (see summary.csv)")
-    for row in inaccurate.head(SHOWN_FAILURES).to_dict("records"):
-        say(f"  inaccurate: {row['scenario']} / {row['method']}: {row['message']}")
-    if len(inaccurate) > SHOWN_FAILURES:
-        say(f"  … and {len(inaccurate) - SHOWN_FAILURES} more inaccurate (see summary.csv)")
+    for kind, frame in (("violated", violated), ("inaccurate", inaccurate)):
+        for row in frame.head(SHOWN_FAILURES).to_dict("records"):
+            say(f"  {kind}: {row['scenario']} / {row['method']}: {row['message']}")
+        if len(frame) > SHOWN_FAILURES:
+            say(f"  … and {len(frame) - SHOWN_FAILURES} more {kind} (see summary.csv)")
     paths = " ".join(shlex.quote(str(t)) for t in targets)
     say(f"next: torqueopt compare {paths}")
     if plots:

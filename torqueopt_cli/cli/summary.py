@@ -4,6 +4,7 @@ fitted to the console's width."""
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import textwrap
@@ -119,10 +120,9 @@ def _summary_table(
                          no_wrap=True)  # fmt: skip
     for row, numbers in zip(records, cells, strict=True):
         status = str(row["status"])
-        if status != "ok":
-            status = (
-                f"{status} @ {row['failure_time_s']:.3g}\u00a0s"  # the time and unit stay together
-            )
+        t = row.get("failure_time_s", float("nan"))
+        if status != "ok" and t is not None and math.isfinite(float(t)):  # a stopped run
+            status = f"{status} @ {float(t):.3g}\u00a0s"  # the time and unit stay together
         method = str(row["method"])
         if fold:
             method = "\n".join(fold_label(method, fold))

@@ -11,6 +11,7 @@ import textwrap
 
 import pandas as pd
 
+from torqueopt_cli.exceptions import COMPLETED
 from torqueopt_cli.figures.style import look as make_look
 from torqueopt_cli.report.status import status_text
 
@@ -62,8 +63,9 @@ def scatter_figure(frame: pd.DataFrame, look=None):
     """Median per-step solve time [µs] (x) vs max position error [mm] (y), log axes.
 
     One marker per (scenario, method): colour per method (the `palette` colours, as
-    in `plot`), shape per scenario. Failed runs and non-positive values (not drawable
-    on log axes) are left out and listed in a note wrapped to the figure's width, so
+    in `plot`), shape per scenario; hollow for a run that ran through but is not a success
+    (violated, inaccurate). Failed runs and non-positive values (not drawable on log axes)
+    are left out and listed in a note wrapped to the figure's width, so
     that it stays inside the figure.
 
     Args:
@@ -93,22 +95,26 @@ def scatter_figure(frame: pd.DataFrame, look=None):
     colors = {m: look.palette.colour(m) for m in methods}
     markers = {s: _MARKERS[i % len(_MARKERS)] for i, s in enumerate(scenarios)}
     left_out = []
-    drawn = 0
+    drawn = hollow = 0
     for r in frame.to_dict("records"):
         x = float(r["solve_time_median_us"])
         y = float(r["max_position_error_m"]) * 1e3
-        if r["status"] != "ok" or not (x > 0 and y > 0 and math.isfinite(x) and math.isfinite(y)):
+        drawable = x > 0 and y > 0 and math.isfinite(x) and math.isfinite(y)
+        if str(r["status"]) not in COMPLETED or not drawable:
             name = look.palette.label(r["method"])
             left_out.append(f"{r['scenario']} / {name} ({status_text(r)})")
             continue
+        # A run that ran through but is not a success (violated, inaccurate): hollow.
+        success = r["status"] == "ok"
+        hollow += not success
         ax.scatter(
             x,
             y,
-            color=colors[r["method"]],
+            color=colors[r["method"]] if success else "white",
             marker=markers[r["scenario"]],
             s=48 if style.narrow_in is None else 22,
-            edgecolors="black",
-            linewidths=0.5,
+            edgecolors="black" if success else colors[r["method"]],
+            linewidths=0.5 if success else 1.2,
             alpha=0.8,
             zorder=3,
         )
@@ -139,14 +145,19 @@ def scatter_figure(frame: pd.DataFrame, look=None):
         where, size, ncol = ("outside upper center", "outside lower center"), style.legend_pt, 2
     fig.legend(handles=method_handles, title="method", loc=where[0], fontsize=size, ncol=ncol)
     fig.legend(handles=scenario_handles, title="scenario", loc=where[1], fontsize=size, ncol=ncol)
+    notes = []
+    if hollow:
+        notes.append("hollow: ran through but violated a limit or inaccurate (not a success)")
     if left_out:
         shown = "; ".join(left_out[:4]) + (
             f"; … ({len(left_out)} in all)" if len(left_out) > 4 else ""
         )
+        notes.append(f"not shown: {shown}")
+    if notes:
         note_pt = 7 if style.narrow_in is None else style.note_pt
         # Wrapped to the axes' width (≈ 0.5 em per character), never running off the figure.
         chars = max(20, int(0.8 * width * 72 / (0.5 * note_pt)))
-        text = textwrap.fill(f"not shown: {shown}", chars)
+        text = "\n".join(textwrap.fill(n, chars) for n in notes)
         ax.set_title(plain_text(text), fontsize=note_pt, loc="left")
     return fig
 

@@ -80,9 +80,18 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
     * ``inaccurate``: its runs that ran through but exceeded their accuracy profile's
       tolerances (status ``inaccurate``: not successes, and not failures either, as in
       qpbenchmark); ``accuracy``: the profiles its runs ran with;
+    * ``violated``: its runs that ran through but broke a limit their scenario enables
+      (status ``violated``: not successes, not failures); ``worst_limit_ratio``: the
+      largest |value|/limit over those runs' broken velocity, acceleration and torque
+      limits (NaN: none); ``worst_position_violation_rad``: the largest excursion beyond
+      θ± of those that broke the position limits; ``longest_violation_s``: the longest
+      time one of its runs spent beyond an enabled limit;
     * ``sgm_max_primal_residual``, ``sgm_max_dual_residual``, ``sgm_max_duality_gap``:
       shifted geometric means (shift `RESIDUAL_SHIFT`) of the runs' max residuals
-      (`optimality`), over the runs that measured them (NaN: none did).
+      (`optimality`), over the runs that measured them and that solve the step QP (NaN:
+      none did; a method that honours no constraint, a closed form, solves no step QP:
+      its conditions are in the summary, measured, but averaging them would compare it
+      on a problem it does not solve).
     * ``loop``: the simulation loop(s) its runs ran on (the summary's ``loop``), so that a
       solve time is read with the loop that measured it.
 
@@ -104,13 +113,15 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
         loops = m["loop"] if "loop" in m else pd.Series([], dtype=str)
         profiles = m["accuracy"] if "accuracy" in m else pd.Series([], dtype=str)
         residuals = {}
+        solves = solves_step_qp(m)
         for column, name in RESIDUALS.items():
-            v = m[column].to_numpy(dtype=float) if column in m else np.zeros(0)
+            v = m[column].to_numpy(dtype=float)[solves] if column in m else np.zeros(0)
             v = v[np.isfinite(v)]  # measured runs only (failed runs are counted apart)
             residuals[name] = shifted_geometric_mean(v, RESIDUAL_SHIFT) if v.size else np.nan
         rows.append(
             {
                 "method": method,
+                "solves_qp": bool(solves.any()) if len(m) else True,
                 "loop": ", ".join(sorted({str(v) for v in loops if str(v) not in ("", "nan")})),
                 "accuracy": ", ".join(
                     sorted({str(v) for v in profiles if str(v) not in ("", "nan")})
@@ -118,6 +129,7 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
                 "runs": len(m),
                 "ok": ok,
                 "inaccurate": int((m["status"] == "inaccurate").sum()),
+                **violation_aggregates(m),
                 **residuals,
                 "success_rate": ok / len(m) if len(m) else float("nan"),
                 "sgm_solve_time_median_us": shifted_geometric_mean(times, TIME_SHIFT_US)
@@ -135,6 +147,43 @@ def aggregates(frame: pd.DataFrame) -> Aggregates:
     return Aggregates(table, common, left_out)
 
 
+#: The ratio column of each limit family a run can break (`violated_limits`).
+RATIO_COLUMNS = {
+    "velocity": "velocity_ratio",
+    "acceleration": "acceleration_ratio",
+    "torque": "torque_ratio",
+}
+
+
+def solves_step_qp(frame: pd.DataFrame) -> np.ndarray:
+    """Per row, whether its method solves the step QP: it honours some constraint kind
+    (the summary's ``honours``; results written before that column: every row)."""
+    if "honours" not in frame:
+        return np.ones(len(frame), dtype=bool)
+    return np.array([isinstance(v, str) and bool(v.strip()) for v in frame["honours"]])
+
+
+def violation_aggregates(frame: pd.DataFrame) -> dict[str, float | int]:
+    """One method's ``violated`` count, worst limit ratio, worst position excursion and
+    longest time in violation over its rows (see `aggregates`)."""
+    bad = frame[frame["status"] == "violated"]
+    ratio, position, longest = float("nan"), float("nan"), float("nan")
+    for r in bad.to_dict("records"):
+        families = str(r.get("violated_limits") or "").split(", ")
+        for family, column in RATIO_COLUMNS.items():
+            if family in families and column in r:
+                ratio = float(np.fmax(ratio, float(r[column])))
+        if "position" in families:
+            position = float(np.fmax(position, float(r["limit_violation_rad"])))
+        longest = float(np.fmax(longest, float(r.get("violation_duration_s", float("nan")))))
+    return {
+        "violated": len(bad),
+        "worst_limit_ratio": ratio,
+        "worst_position_violation_rad": position,
+        "longest_violation_s": longest,
+    }
+
+
 def aggregate_note(agg: Aggregates) -> str:
     """The sentence that states how the aggregates were computed (shown under the table)."""
     t = agg.table
@@ -145,12 +194,22 @@ def aggregate_note(agg: Aggregates) -> str:
         f"({', '.join(agg.scenarios)}): shifted geometric mean exp(mean ln(x + s)) − s, "
         f"normalised so that the best method is 1.00; s = {TIME_SHIFT_US:g} µs for the median "
         f"per-step solve time, s = {ERROR_SHIFT_M * 1e6:g} µm for the max position error. "
-        f"A failed run counts as its control period dt for solve time and as "
+        f"A run that is not a success (failed, violated or inaccurate) counts as its control "
+        f"period dt for solve time and as "
         f"{FAILED_POSITION_ERROR_M:g} m for position error (or its measured value if larger). "
-        f"Runs 'inaccurate' (past their accuracy profile's tolerances) are neither successes "
-        f"nor failures; the residuals' means (s = {RESIDUAL_SHIFT:g}, not normalised) are over "
-        f"the runs that measured them."
+        f"A success is a run that completed within every limit its scenario enables and "
+        f"within its accuracy profile's tolerances: runs 'violated' (an enabled limit broken) "
+        f"and 'inaccurate' (past their profile's tolerances) are neither successes nor "
+        f"failures; the residuals' means (s = {RESIDUAL_SHIFT:g}, not normalised) are over the "
+        f"runs that measured them."
     )
+    closed = [str(r["method"]) for r in t.to_dict("records")
+              if r.get("solves_qp") is False]  # fmt: skip
+    if closed:
+        text += (
+            f" Residuals n/a: {', '.join(closed)} honour no constraint and solve no step QP "
+            "(the closed forms); their measured optimality conditions are in the summary."
+        )
     if best_time is not None and best_err is not None:
         text += (
             f" Best: {format_number(best_time['sgm_solve_time_median_us'], 'markdown')} µs "

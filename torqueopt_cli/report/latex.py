@@ -87,6 +87,10 @@ def _table_format(texts: list[str]) -> str:
 
 def _latex_cell(cell: Cell, s_column: bool = False) -> str:
     """A body cell; in a siunitx ``S`` column numbers are bare and text is braced."""
+    if cell.note and cell.value is not None:  # a number and a word: text, not an S number
+        body = format_number(cell.value, "latex")
+        text = f"${body}$ ({latex_escape(cell.note)})" if body != "---" else body
+        return f"{{{text}}}" if s_column else text
     if cell.value is not None and s_column and math.isfinite(cell.value):
         number = _si_number(cell.value)
         return f"\\bfseries {number}" if cell.bold else number  # \bfseries: robust since 2020
@@ -127,7 +131,7 @@ def _s_columns(table: Table) -> list[str | None]:
             texts += [
                 _si_number(cell.value)
                 for cell in row
-                if col_of[id(cell)] == c and cell.span == 1
+                if col_of[id(cell)] == c and cell.span == 1 and not cell.note
                 and cell.value is not None and math.isfinite(cell.value)
             ]  # fmt: skip
         formats.append(_table_format(texts) if texts and c > 0 else None)

@@ -25,6 +25,8 @@ def _md_cell(cell: Cell) -> str:
         if cell.value is not None
         else markdown_escape(cell.text or "")
     )
+    if cell.note:
+        text = f"{text} ({markdown_escape(cell.note)})"
     return f"**{text}**" if cell.bold and text else text
 
 

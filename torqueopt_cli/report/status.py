@@ -23,27 +23,31 @@ def status_text(row: dict[str, Any] | pd.Series) -> str:
 
 def failure_note(frame: pd.DataFrame) -> str | None:
     """Why the failed runs of `frame` failed: each one's status, time and message; the
-    inaccurate runs apart (they ran the whole task), each with why.
+    violated and the inaccurate runs apart (they ran the whole task), each with why.
 
     The message is the one recorded in the run's row (a QP backend's own status, e.g.
     ``highs: Infeasible``, and the LP's verdict on the step's constraints). None when
     every run is ok.
     """
-    failed, inaccurate = [], []
+    failed, violated, inaccurate = [], [], []
     for r in frame.to_dict("records"):
         if str(r["status"]) == "ok":
             continue
         message = r.get("message")
         detail = f": {message}" if isinstance(message, str) and message.strip() else ""
-        if (
-            str(r["status"]) == "inaccurate"
-        ):  # ran through: not a failure (docs/statuses.md, Status)
+        # Ran through, not failures (docs/statuses.md, Status): each kind apart.
+        if str(r["status"]) == "inaccurate":
             inaccurate.append(f"{r['scenario']} × {r['method']}{detail}")
+        elif str(r["status"]) == "violated":
+            violated.append(f"{r['scenario']} × {r['method']}{detail}")
         else:
             failed.append(f"{r['scenario']} × {r['method']}, {status_text(r)}{detail}")
     parts = []
     if failed:
         parts.append("Failed runs: " + "; ".join(failed) + ".")
+    if violated:
+        parts.append("Runs that broke an enabled limit (the whole task ran, not a success): "
+                     + "; ".join(violated) + ".")  # fmt: skip
     if inaccurate:
         parts.append("Inaccurate runs (the whole task ran, past the accuracy profile's "
                      "tolerances): " + "; ".join(inaccurate) + ".")  # fmt: skip

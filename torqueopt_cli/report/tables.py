@@ -15,6 +15,7 @@ from typing import Any
 
 import pandas as pd
 
+from torqueopt_cli.exceptions import COMPLETED
 from torqueopt_cli.report.aggregates import RESIDUALS, Aggregates, aggregate_note
 from torqueopt_cli.report.metrics import METRICS, TEXT_METRICS, TIE_RTOL, display_unit
 from torqueopt_cli.report.numbers import format_number
@@ -31,12 +32,16 @@ class Cell:
         value: Number already scaled to the displayed unit.
         bold: Best in its column or row.
         span: Columns covered (a failed run's status across its metric columns).
+        note: Said after the number: the status of a run that completed but is not a
+            success (``violated``, ``inaccurate``), whose figures are measured but never
+            the best.
     """
 
     text: str | None = None
     value: float | None = None
     bold: bool = False
     span: int = 1
+    note: str = ""
 
 
 @dataclass
@@ -87,7 +92,11 @@ def _direction_note(metrics: list[str], per: str, rtol: float = TIE_RTOL) -> str
     if floors:
         text += f", or both below the noise floor ({', '.join(floors)}),"
     text += " are ties, all bold"
-    return text + "; failed runs show their status and the simulated time of the failure."
+    return text + (
+        "; failed runs show their status and the simulated time of the failure; violated and "
+        "inaccurate runs (ran through, not successes) show their figure with their status, "
+        "never bold."
+    )
 
 
 def _floor_text(metric: str) -> str:
@@ -99,6 +108,22 @@ def _text_value(row: dict[str, Any], metric: str) -> str:
     """A text column's cell (e.g. ``loop``): its value, — when absent (older results)."""
     value = row.get(metric)
     return "—" if value is None or str(value) in ("", "nan") else str(value)
+
+
+def _completed(r: dict) -> bool:
+    """Whether the run ran the whole task (ok, violated, inaccurate): its figures are measured."""
+    return str(r["status"]) in COMPLETED
+
+
+def _unsuccessful_cell(r: dict, metric: str, scale: float, span: int = 1) -> Cell:
+    """The cell of a run that is not a success: its figure and status when it completed
+    (violated, inaccurate: measured, never the best), else its status and failure time."""
+    if str(r["status"]) in COMPLETED:
+        value = float(r[metric]) * scale if str(r.get(metric, "")) not in ("", "nan") else None
+        if value is not None and math.isfinite(value):
+            return Cell(value=value, note=str(r["status"]))
+        return Cell(text=f"— ({r['status']})")
+    return Cell(text=status_text(r), span=span)
 
 
 def scenario_table(
@@ -135,13 +160,14 @@ def scenario_table(
             if r is None:
                 cells.append(Cell(text="—"))
             elif v is None:
-                cells.append(Cell(text=status_text(r)))
+                cells.append(_unsuccessful_cell(r, metric, scale))
             else:
                 cells.append(Cell(value=v, bold=bold))
         base = runs.get((sc, baseline)) if baseline else None
         for m in others:
             r = runs.get((sc, m))
-            if r is None or base is None or r["status"] != "ok" or base["status"] != "ok":
+            # Completed runs (ok, violated, inaccurate) have measured figures to compare.
+            if r is None or base is None or not _completed(r) or not _completed(base):
                 cells.append(Cell(text="—"))
                 continue
             rel = _relative(float(r[metric]), float(base[metric]), spec.relative, True, spec.floor)
@@ -229,7 +255,7 @@ def method_table(
     rows = []
     for i, (method, r) in enumerate(rows_by_method.items()):
         cells = [Cell(text=method)]
-        if r["status"] != "ok":
+        if str(r["status"]) not in COMPLETED:
             cells.append(Cell(text=status_text(r), span=len(header) - 1))
             rows.append(cells)
             continue
@@ -238,11 +264,14 @@ def method_table(
                 cells.append(Cell(text=_text_value(r, metric)))
                 continue
             scale = display_unit(metric)[1]
+            if r["status"] != "ok":  # completed, not a success: measured, never the best
+                cells.append(_unsuccessful_cell(r, metric, scale))
+                continue
             cells.append(Cell(value=float(r[metric]) * scale, bold=flags[metric][i]))
         if baseline:
             for metric in ranked:
                 spec = METRICS[metric]
-                if base is None or base["status"] != "ok":
+                if base is None or not _completed(base):
                     cells.append(Cell(text="—"))
                     continue
                 rel = _relative(
@@ -295,6 +324,17 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
                 Cell(value=rate[i], bold=best_rate[i]),
                 Cell(value=time_rel[i], bold=best_time[i]),
                 Cell(value=err_rel[i], bold=best_err[i]),
+                Cell(text=str(r.get("violated", 0))),
+                *(
+                    Cell(value=float(r[k]))
+                    if math.isfinite(float(r.get(k, math.nan)))
+                    else Cell(text="—")
+                    for k in (
+                        "worst_limit_ratio",
+                        "worst_position_violation_rad",
+                        "longest_violation_s",
+                    )
+                ),  # fmt: skip
                 Cell(text=r.get("accuracy") or "—"),
                 Cell(text=str(r.get("inaccurate", 0))),
                 *(
@@ -314,6 +354,10 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
             "success rate\n[%]",
             "solve time\n(shifted geom.\nmean, rel.)",
             "max pos. err.\n(shifted geom.\nmean, rel.)",
+            "violated",
+            "worst\nlimit ratio",
+            "worst pos.\nviolation\n[rad]",
+            "longest\nviolation\n[s]",
             "accuracy",
             "inaccurate",
             "max primal res.\n(shifted geom.\nmean)",
@@ -321,6 +365,6 @@ def aggregate_table(agg: Aggregates, rtol: float = TIE_RTOL) -> Table:
             "max duality gap\n(shifted geom.\nmean)",
         ],
         rows=rows,
-        align="llrrrrlrrrr",
+        align="llrrrrrrrrlrrrr",
         notes=[aggregate_note(agg)],
     )

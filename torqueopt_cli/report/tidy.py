@@ -8,6 +8,7 @@ import io
 
 import pandas as pd
 
+from torqueopt_cli.exceptions import COMPLETED
 from torqueopt_cli.report.aggregates import RESIDUALS, Aggregates
 from torqueopt_cli.report.metrics import METRICS
 from torqueopt_cli.report.ranking import _relative
@@ -52,7 +53,8 @@ def tidy_frame(
             b = base.get(r["scenario"])
             for metric in metrics:
                 spec = METRICS[metric]
-                ok = b is not None and b["status"] == "ok" and r["status"] == "ok"
+                # Completed runs (ok, violated, inaccurate) have figures to compare.
+                ok = b is not None and b["status"] in COMPLETED and r["status"] in COMPLETED
                 value = (
                     _relative(float(r[metric]), float(b[metric]), spec.relative)  # type: ignore[index]
                     if ok
@@ -73,6 +75,10 @@ def tidy_frame(
             "sgm_max_position_error_m": "m",
             "sgm_max_position_error_m_rel": "",
             "inaccurate": "",
+            "violated": "",
+            "worst_limit_ratio": "",
+            "worst_position_violation_rad": "rad",
+            "longest_violation_s": "s",
             **dict.fromkeys(RESIDUALS.values(), ""),
         }
         for r in agg.table.to_dict("records"):

@@ -14,7 +14,12 @@ from torqueopt_cli.core.plant import build_plant
 from torqueopt_cli.exceptions import COMPLETED, Status
 from torqueopt_cli.methods.accuracy import PROFILES
 from torqueopt_cli.runner.build import MethodSpec, build_trajectory
-from torqueopt_cli.runner.metrics import critical_events, summarize
+from torqueopt_cli.runner.metrics import (
+    critical_events,
+    limit_verdict,
+    limit_violations,
+    summarize,
+)
 from torqueopt_cli.runner.optimality import (
     condition_summary,
     judged,
@@ -99,14 +104,32 @@ def run_case(
     robot = plan.robot
     rec = simulate_scenario(plan, sc, spec, on_step=on_step)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's huge values
-        metrics = summarize(rec, robot.lower, robot.upper, physical=plan.limits_of(sc))
+        physical, position_on = plan.limits_of(sc), sc.joint_limits.enabled
+        metrics = summarize(rec, robot.lower, robot.upper, physical=physical,
+                            position_on=position_on)  # fmt: skip
         metrics.update(accuracy_metrics(plan, sc, spec, rec, metrics["status"]))
+        if metrics["status"] in COMPLETED:
+            broken = limit_violations(rec, robot.lower, robot.upper, physical, position_on)
+            metrics.update(violation_verdict(broken, metrics))
+    metrics["honours"] = ", ".join(k for k in ("bounds", "rows") if k in spec.cls.constraints)
     row = {"scenario": sc.name, "method": spec.label, **metrics}
     events = [
         {"scenario": sc.name, "method": spec.label, **e}
         for e in critical_events(rec, robot.lower, robot.upper, sc.joint_limits)
     ]
     return CaseResult(sc.name, spec.label, rec, row, events)
+
+
+def violation_verdict(broken, metrics: dict) -> dict[str, object]:
+    """Status ``violated`` and its message for a completed run that broke an enabled limit
+    (`metrics.limit_violations`), else nothing. A run also past its accuracy profile keeps
+    that reason in the message: the limits are named first, as they come first."""
+    if not broken:
+        return {}
+    message = limit_verdict(broken)
+    if metrics["status"] == Status.INACCURATE:
+        message += f"; also inaccurate ({metrics['message']})"
+    return {"status": Status.VIOLATED, "message": message}
 
 
 def conditions_of(plan: Plan, sc: Scenario, spec: MethodSpec, rec: RunRecord):

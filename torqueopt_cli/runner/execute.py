@@ -16,7 +16,7 @@ import tomli_w
 
 from torqueopt_cli.core.config import parse_config
 from torqueopt_cli.core.robots import input_hashes
-from torqueopt_cli.exceptions import ConfigError, failed_count, inaccurate_count
+from torqueopt_cli.exceptions import ConfigError, failed_count, inaccurate_count, violated_count
 from torqueopt_cli.methods import RUNTIME_METHODS
 from torqueopt_cli.runner.build import build_robot_name
 from torqueopt_cli.runner.case import CaseResult, case_timeseries, run_case, timeseries_format_of
@@ -307,5 +307,6 @@ def run_metadata(plan: Plan, inputs: dict[str, str], summary: pd.DataFrame) -> d
             "cases": len(summary),
             "failed": failed_count(summary["status"]),
             "inaccurate": inaccurate_count(summary["status"]),
+            "violated": violated_count(summary["status"]),
         },
     )

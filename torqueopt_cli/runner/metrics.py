@@ -6,6 +6,7 @@ Integrals use the trapezoidal rule over the recorded control instants.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -94,12 +95,158 @@ def joint_drift(rec: RunRecord) -> float:
     return float(np.linalg.norm(rec.q[-1] - rec.q[0]))
 
 
+def applied_rows(rec: RunRecord) -> int:
+    """How many of the recorded rows were applied over a control period: every row of a run
+    that stopped (each led to the next state), all but the last of one that completed (the
+    last row is the state at t = T, whose command acts on nothing)."""
+    L = len(rec.t)
+    return max(L - 1, 0) if rec.status == "ok" else L
+
+
 def saturation_time(rec: RunRecord) -> float:
-    """Time in [s] the plant spent in torque saturation: dt × the control steps whose applied
-    torque differs from the command at some joint (NaN without a plant)."""
+    """Time in [s] the plant spent in torque saturation: dt × the applied control steps whose
+    applied torque differs from the command at some joint (NaN without a plant)."""
     if rec.tau_applied is None:
         return float("nan")
-    return float(rec.dt * np.count_nonzero(np.any(rec.tau_applied != rec.tau, axis=1)))
+    k = applied_rows(rec)
+    clipped = np.any(rec.tau_applied[:k] != rec.tau[:k], axis=1)
+    return float(rec.dt * np.count_nonzero(clipped))
+
+
+#: A joint position beyond θ± by more than this [rad] breaks an enabled position limit (the
+#: velocity, acceleration and torque limits use `VIOLATION_RTOL` of the limit): far above
+#: round-off (~1e-15 rad), far below what a robot's joint resolves (~1e-5 rad).
+POSITION_ATOL = 1e-6
+
+#: The limit families a scenario can enable, in the order verdicts name them.
+FAMILIES = ("position", "velocity", "acceleration", "torque")
+
+
+@dataclass(frozen=True)
+class Violation:
+    """How a run broke one limit family.
+
+    Attributes:
+        family: ``position``, ``velocity``, ``acceleration`` or ``torque``.
+        amount: Largest excess beyond the limit, in the family's unit ([rad], [rad/s],
+            [rad/s²], [N·m]).
+        ratio: Largest |value|/limit (NaN for positions, whose limits are not magnitudes).
+        joint: The joint of the largest excess, 1-based.
+        first: First instant beyond the limit in [s].
+        duration: dt × the recorded instants beyond the limit, in [s].
+    """
+
+    family: str
+    amount: float
+    ratio: float
+    joint: int
+    first: float
+    duration: float
+
+    @property
+    def text(self) -> str:
+        """E.g. 'velocity limit: 685× θ̇max (joint 2) from t = 0.012 s for 1.9 s'."""
+        if self.family == "position":
+            how = f"{self.amount:.3g} rad past θ±"
+        else:
+            sym = {"velocity": "θ̇max", "acceleration": "θ̈max", "torque": "τmax"}[self.family]
+            how = f"{self.ratio:.4g}× {sym}"
+        return (f"{self.family} limit: {how} (joint {self.joint}) from t = {self.first:.4g} s "
+                f"for {self.duration:.3g} s")  # fmt: skip
+
+
+def _violation(family: str, excess: np.ndarray, beyond: np.ndarray, ratio: float,
+               t: np.ndarray, dt: float) -> Violation | None:  # fmt: skip
+    """The `Violation` of one family from its per-step excess and whether it counts, (L, n)."""
+    rows = np.flatnonzero(beyond.any(axis=1))
+    if not rows.size:
+        return None
+    masked = np.where(beyond, excess, -np.inf)
+    k, j = np.unravel_index(int(np.argmax(masked)), masked.shape)
+    return Violation(family, float(masked[k, j]), ratio, int(j) + 1, float(t[rows[0]]),
+                     float(dt * rows.size))  # fmt: skip
+
+
+def limit_violations(
+    rec: RunRecord,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    physical: PhysicalLimits | None,
+    position_on: bool,
+) -> list[Violation]:
+    """The limits a run broke among those its scenario enables, in `FAMILIES` order.
+
+    A position beyond [θ⁻, θ⁺] by more than `POSITION_ATOL`, a |θ̇ᵢ|, |θ̈ᵢ| or |τᵢ| beyond
+    its limit by more than `VIOLATION_RTOL` of it, at any recorded instant. θ̈ is the
+    motion's (with a plant: the plant's); τ the command.
+
+    Args:
+        rec: The run's records.
+        lower, upper: θ⁻ and θ⁺ in [rad].
+        physical: The run's velocity, acceleration and torque limits and which are enabled.
+        position_on: Whether the scenario enables the position limits (`joint_limits`).
+    """
+    out: list[Violation] = []
+    if not len(rec.t):
+        return out
+    with np.errstate(invalid="ignore", over="ignore"):
+        if position_on:
+            excess = np.maximum(lower - rec.q, rec.q - upper)
+            v = _violation("position", excess, excess > POSITION_ATOL, float("nan"), rec.t,
+                           rec.dt)  # fmt: skip
+            out += [v] if v else []
+        if physical is None:
+            return out
+        for family, values, limit, on in (
+            ("velocity", rec.qd, physical.velocity, physical.velocity_on),
+            ("acceleration", rec.qdd, physical.acceleration, physical.acceleration_on),
+            ("torque", rec.tau, physical.torque, physical.torque_on),
+        ):
+            known = np.isfinite(limit)
+            if not on or not known.any():
+                continue
+            mag = np.abs(values[:, known])
+            excess = mag - limit[known]
+            ratio = float(np.max(mag / limit[known]))
+            v = _violation(family, excess, excess > VIOLATION_RTOL * limit[known], ratio,
+                           rec.t, rec.dt)  # fmt: skip
+            if v is not None:  # its joint among all joints, not among those with a limit
+                joint = int(np.flatnonzero(known)[v.joint - 1]) + 1
+                out.append(Violation(family, v.amount, ratio, joint, v.first, v.duration))
+    return out
+
+
+def limit_verdict(violations: list[Violation]) -> str:
+    """The message of a `violated` run: each broken family, by how much, from when."""
+    return "; ".join(v.text for v in violations)
+
+
+def violation_duration(
+    rec: RunRecord, lower, upper, physical: PhysicalLimits | None, position_on: bool
+) -> float:
+    """dt × the recorded instants at which some enabled limit was broken, in [s] (NaN: no
+    limit enabled)."""
+    if not (position_on or (physical is not None and (physical.velocity_on or
+            physical.acceleration_on or physical.torque_on))):  # fmt: skip
+        return float("nan")
+    L = len(rec.t)
+    if not L:
+        return 0.0
+    beyond = np.zeros(L, dtype=bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if position_on:
+            beyond |= (np.maximum(lower - rec.q, rec.q - upper) > POSITION_ATOL).any(axis=1)
+        if physical is not None:
+            for values, limit, on in (
+                (rec.qd, physical.velocity, physical.velocity_on),
+                (rec.qdd, physical.acceleration, physical.acceleration_on),
+                (rec.tau, physical.torque, physical.torque_on),
+            ):
+                known = np.isfinite(limit)
+                if on and known.any():
+                    lim = limit[known]
+                    beyond |= (np.abs(values[:, known]) - lim > VIOLATION_RTOL * lim).any(axis=1)
+    return float(rec.dt * np.count_nonzero(beyond))
 
 
 def _rms(x: np.ndarray) -> float:
@@ -133,6 +280,7 @@ def summarize(
     upper: np.ndarray,
     warmup: int = 10,
     physical: PhysicalLimits | None = None,
+    position_on: bool = False,
 ) -> dict[str, float | int | str]:
     """The metrics of one run (the columns of `schema.SUMMARY_COLUMNS` after the keys).
 
@@ -141,7 +289,10 @@ def summarize(
         lower: Joint lower limits θ⁻ in [rad].
         upper: Joint upper limits θ⁺ in [rad].
         warmup: Steps left out of the solve-time statistics (caches, allocations).
-        physical: Velocity and torque limits the run is measured against (None: none).
+        physical: Velocity, acceleration and torque limits the run is measured against,
+            and which its scenario enables (None: none).
+        position_on: Whether the scenario enables the position limits θ± (for
+            ``violated_limits`` and ``violation_duration_s``).
     """
     pos = np.linalg.norm(rec.position_error[:, :3], axis=1)
     acc = np.linalg.norm(rec.acceleration_error[:, :3], axis=1)
@@ -161,6 +312,9 @@ def summarize(
     none = np.full(n, np.inf)
     speed = limit_usage(rec.qd, none if physical is None else physical.velocity, rec.t)
     effort = limit_usage(tau, none if physical is None else physical.torque, rec.t)
+    accel = limit_usage(rec.qdd, none if physical is None else physical.acceleration, rec.t)
+    broken = limit_violations(rec, lower, upper, physical, position_on)
+    beyond = np.flatnonzero((excess > 0).any(axis=1)) if excess.size else np.zeros(0, int)
     return {
         "status": rec.status,
         "failure_time_s": rec.failure_time,
@@ -177,6 +331,7 @@ def summarize(
         "kinetic_energy_integral": _integral(kin, rec.dt),
         "max_joint_speed_rad_s": _finite_max(np.abs(rec.qd)),
         "limit_violation_rad": _finite_max(excess),
+        "limit_violation_time_s": float(rec.t[beyond[0]]) if beyond.size else float("nan"),
         "min_limit_margin_rad": float(np.min(margin)) if margin.size else float("nan"),
         "velocity_ratio": speed["ratio"],
         "velocity_violation_rad_s": speed["violation"],
@@ -184,6 +339,11 @@ def summarize(
         "torque_ratio": effort["ratio"],
         "torque_violation_Nm": effort["violation"],
         "torque_violation_time_s": effort["first"],
+        "acceleration_ratio": accel["ratio"],
+        "acceleration_violation_rad_s2": accel["violation"],
+        "acceleration_violation_time_s": accel["first"],
+        "violated_limits": ", ".join(v.family for v in broken),
+        "violation_duration_s": violation_duration(rec, lower, upper, physical, position_on),
         "self_motion_speed_rad_s": self_motion_speed(rec.qd, rec.jacobian),
         "joint_drift_rad": joint_drift(rec),
         "saturation_time_s": saturation_time(rec),

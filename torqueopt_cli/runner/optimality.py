@@ -28,9 +28,9 @@ network's u from its recorded state (`Method.state_multipliers`, runs without to
 
 The reference x* is the exact closed form of the equality-constrained QP on every step
 where it meets the bounds and rows (it is then the QP's solution), and else a QP solved
-at high accuracy (daqp, or proxqp when daqp is not installed) on every K-th such step
-(`REFERENCE_STEPS`: at most that many per run), the other steps left out of the
-cost error's statistics.
+at high accuracy (daqp, or proxqp when daqp is not installed) on every such step, so that
+``max_cost_error`` is the max over every step of the run (`reference_steps` can cap the QP
+references at a sample of every K-th step; the runs never do).
 
 All of it runs after the loop, on the run's records, outside the timed span.
 """
@@ -51,9 +51,9 @@ from torqueopt_cli.simulation.size import CONDITIONS_CHUNK
 #: constraint that is not active gets none unless stationarity needs it, and then shows in
 #: the duality gap.
 ACTIVE_RTOL = 0.1
-#: At most this many steps per run with a bound or row active at the closed form get a QP
-#: reference for the cost error (every K-th of them).
-REFERENCE_STEPS = 200
+#: The steps per run with a bound or row active at the closed form that get a QP reference
+#: for the cost error: None, every one of them (an int caps them at every K-th).
+REFERENCE_STEPS: int | None = None
 
 
 @dataclass
@@ -223,7 +223,7 @@ def step_conditions(
     cost=None,
     q: np.ndarray | None = None,
     qd: np.ndarray | None = None,
-    reference_steps: int = REFERENCE_STEPS,
+    reference_steps: int | None = REFERENCE_STEPS,
     active_rtol: float = ACTIVE_RTOL,
     multipliers: tuple | None = None,
 ) -> StepConditions:
@@ -285,7 +285,9 @@ def step_conditions(
     constrained = np.flatnonzero(~ok)
     if constrained.size:
         solve = _reference_solver()
-        every = max(1, math.ceil(constrained.size / reference_steps))
+        every = (
+            1 if reference_steps is None else max(1, math.ceil(constrained.size / reference_steps))
+        )
         for k in constrained[::every]:
             W, c, G, h = (v[0] for v in problem(slice(k, k + 1)))
             keep = np.isfinite(h)

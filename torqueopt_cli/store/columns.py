@@ -67,13 +67,19 @@ def _text(meaning: str, optional: bool = False) -> Column:
     return Column("", meaning, kind="text", optional=optional)
 
 
-_FAILURES = ", ".join(s for s in Status if s is not Status.OK)
+_COMPLETED_NOT_OK = (Status.INACCURATE, Status.VIOLATED)
+_FAILURES = ", ".join(s for s in Status if s is not Status.OK and s not in _COMPLETED_NOT_OK)
 
 #: The summary: one row per scenario × method.
 SUMMARY: dict[str, Column] = {
     "scenario": _text("scenario name"),
     "method": _text("method row label"),
-    "status": _text(f"ok, or why the run stopped: {_FAILURES}"),
+    "status": _text(
+        "ok (the whole task ran, within every limit its scenario enables, accurate under its "
+        "profile); violated (ran through, but broke an enabled limit: the message says "
+        "which, by how much, from when); inaccurate (ran through, past its profile's "
+        f"tolerances); or why the run stopped: {_FAILURES}"
+    ),
     "failure_time_s": Column(
         "s",
         "simulated time of the failing step (empty when ok)",
@@ -114,6 +120,13 @@ SUMMARY: dict[str, Column] = {
         "difference",
         floor=1e-12,
     ),  # fmt: skip
+    "limit_violation_time_s": Column(
+        "s",
+        "first instant beyond [θ⁻, θ⁺] (empty if none)",
+        "first limit violation",
+        relative="difference",
+        optional=True,
+    ),
     "min_limit_margin_rad": Column(
         "rad",
         "smallest distance to a joint limit (negative: violated)",
@@ -164,6 +177,48 @@ SUMMARY: dict[str, Column] = {
         "first instant of a torque violation (empty if none)",
         "first torque violation",
         relative="difference",
+        optional=True,
+    ),
+    "acceleration_ratio": Column(
+        "",
+        "max over joints and time of |θ̈ᵢ|/θ̈ᵢmax (empty: no acceleration limits given)",
+        "max θ̈/θ̈max",
+        "lower",
+        optional=True,
+    ),
+    "acceleration_violation_rad_s2": Column(
+        "rad/s²",
+        "largest |θ̈ᵢ| − θ̈ᵢmax beyond 1e-6·θ̈ᵢmax (0 if none)",
+        "acceleration violation",
+        "lower",
+        "difference",
+        optional=True,
+    ),
+    "acceleration_violation_time_s": Column(
+        "s",
+        "first instant of an acceleration violation (empty if none)",
+        "first acceleration violation",
+        relative="difference",
+        optional=True,
+    ),
+    "violated_limits": _text(
+        "the enabled limit families the run broke: position (beyond θ± by more than "
+        "1e-6 rad), velocity, acceleration, torque (beyond 1e-6 of the limit), comma-separated "
+        "(empty: none)",
+        optional=True,
+    ),
+    "violation_duration_s": Column(
+        "s",
+        "time some enabled limit was broken: dt × the recorded instants beyond it (empty: "
+        "the scenario enables no limit)",
+        "time in violation",
+        "lower",
+        "difference",
+        optional=True,
+    ),
+    "honours": _text(
+        "the constraint kinds the method honours: bounds (ξ⁻ ≤ θ̈ ≤ ξ⁺), rows (the torque "
+        "rows); empty: it ignores limits by design (the closed forms), and solves no step QP",
         optional=True,
     ),
     "self_motion_speed_rad_s": Column(
@@ -232,7 +287,7 @@ SUMMARY: dict[str, Column] = {
                 "cost_error",
                 "cost error",
                 "cost error |f(θ̈) − f(θ̈*)| against a high-accuracy reference θ̈* "
-                "(steps without a reference left out)",
+                "on every step (the closed form where it meets the constraints, else a QP)",
             ),
         )
         for stat, word in (("max", "max"), ("median", "median"))

@@ -73,8 +73,11 @@ METADATA_FIELDS: dict[str, tuple[tuple[type, ...], str]] = {
     "robot": ((str,), "the robot's name"),
     "inputs": ((dict,), "SHA-256 of every file the runs read (a URDF), by path"),
     "cases": ((int,), "runs (scenario × method)"),
-    "failed": ((int,), "runs that failed: status neither ok nor inaccurate (before "
-               "2026-12-21 inaccurate runs were counted here too)"),
+    "failed": ((int,), "runs that failed: status neither ok, violated nor inaccurate "
+               "(before 2026-12-21 inaccurate runs, before 2026-12-24 violated ones were "
+               "counted here too, as ok)"),
+    "violated": ((int,), "runs whose status is violated (the whole task ran beyond an "
+                 "enabled limit; absent in results written before 2026-12-24)"),
     "inaccurate": ((int,), "runs whose status is inaccurate (the whole task ran; absent "
                    "in results written before it was counted apart)"),
     "sweep": ((dict,), "a sweep's grid and seed (`torqueopt sweep` only)"),
@@ -89,7 +92,7 @@ NA_TEXTS = frozenset(
 )  # fmt: skip
 
 
-#: Columns every run that completed its task (ok, inaccurate) has a value in.
+#: Columns every run that completed its task (ok, violated, inaccurate) has a value in.
 COMPLETED_REQUIRED = (
     "steps", "dt_s", "max_position_error_m", "max_acceleration_error_m_s2", "peak_torque_Nm",
 )  # fmt: skip
@@ -104,7 +107,7 @@ class RowRule:
             ``"whole"`` (whole numbers, within float's exact integers), ``"choice"``
             (one of `allowed`), ``"time_step"`` (a finite number above 0; a missing value
             is accepted) or ``"completed"`` (present on every row whose status is a
-            completed one: ok, inaccurate).
+            completed one: ok, violated, inaccurate).
         columns: The columns it holds.
         allowed: The values of a ``"choice"`` column.
         optional: The column may be absent (results written before it existed): then

@@ -30,7 +30,13 @@ import numpy as np
 import pandas as pd
 import tomli_w
 
-from torqueopt_cli.exceptions import ConfigError, ResultsError, failed_count, inaccurate_count
+from torqueopt_cli.exceptions import (
+    ConfigError,
+    ResultsError,
+    failed_count,
+    inaccurate_count,
+    violated_count,
+)
 from torqueopt_cli.store import columns
 from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text, write_csv
 from torqueopt_cli.store.checks import row_problem
@@ -208,6 +214,7 @@ class SweepStore:
                 "cases": len(summary),
                 "failed": failed_count(summary["status"]),
                 "inaccurate": inaccurate_count(summary["status"]),
+                "violated": violated_count(summary["status"]),
                 **extra,
             },
         )
