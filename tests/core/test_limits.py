@@ -109,3 +109,158 @@ def test_simulation_bounds_are_the_formula_of_the_spec(puma):
     np.testing.assert_allclose(rec.lower, 20.0 * (0.9 * puma.lower - rec.q), rtol=1e-15)
     np.testing.assert_allclose(rec.upper, 20.0 * (0.9 * puma.upper - rec.q), rtol=1e-15)
     assert np.all(rec.qdd >= rec.lower - 1e-9) and np.all(rec.qdd <= rec.upper + 1e-9)
+
+
+# The viability law (Del Prete, RA-L 2018; TSID's TaskJointPosVelAccBounds), per joint.
+
+
+def _viability(q, dq, qmin=-1.0, qmax=1.0, amax=10.0, dt=1e-3):
+    from torqueopt_cli.simulation.formulas import joint_viability
+
+    return joint_viability(q, dq, qmin, qmax, amax, dt)
+
+
+def test_viability_at_rest_on_the_limit_allows_no_motion_towards_it():
+    """θ = θ⁺, θ̇ = 0: TSID's pos⁺ = 2/dt²·(θ⁺ − θ − dtθ̇) = 0 and via⁺ = (−b + √b²)/2a = 0."""
+    lb_pos, ub_pos, lb_via, ub_via = _viability(1.0, 0.0)
+    assert ub_pos == 0.0 and ub_via == 0.0
+    assert lb_pos == pytest.approx(2e6 * (-2.0)) and lb_via < -100  # free to move away
+
+
+def test_viability_hand_cases_of_each_branch():
+    """TSID's branches by hand (θ⁺ = 1, θ̈max = 10, dt = 1 ms)."""
+    # Moving up, too close to stop within the step: pos⁺ = min(−θ̇²/2(θ⁺ − θ), −θ̇/dt).
+    _, ub_pos, _, _ = _viability(1.0 - 1e-4, 1.0)
+    assert ub_pos == pytest.approx(-1.0 / (2 * 1e-4))  # −5000 < −θ̇/dt = −1000
+    # The same on the limit: TSID's 0 ('you are going to violate the position bound').
+    assert _viability(1.0, 1.0)[1] == 0.0
+    # Far enough to stop within the step: pos⁺ = 2/dt²·(θ⁺ − θ − dtθ̇).
+    assert _viability(0.5, 1.0)[1] == pytest.approx(2e6 * (0.5 - 1e-3))
+    # Not viable (δ < 0: no θ̈ lets the next state brake in time): via⁺ = −θ̇/dt.
+    assert _viability(1.0 - 5e-3, 20.0)[3] == -20.0 / 1e-3
+    # Mirror image at θ⁻ (moving down): pos⁻ = max(θ̇²/2(θ − θ⁻), −θ̇/dt).
+    assert _viability(-1.0 + 1e-4, -1.0)[0] == pytest.approx(1.0 / (2 * 1e-4))
+
+
+@pytest.mark.parametrize("dq", [-1.5, -0.3, 0.0, 0.4, 1.2])
+def test_viability_upper_bound_puts_the_next_state_on_the_braking_border(dq):
+    """via⁺ is the largest θ̈ whose next state (θ + dtθ̇ + ½dt²θ̈, θ̇ + dtθ̈) keeps
+    θ̇'² ≤ 2θ̈max(θ⁺ − θ'): the root of Del Prete's quadratic (when it exceeds −θ̇/dt)."""
+    q, amax, dt = 0.7, 10.0, 1e-2
+    ub_via = _viability(q, dq, amax=amax, dt=dt)[3]
+    qn, dqn = q + dt * dq + 0.5 * dt * dt * ub_via, dq + dt * ub_via
+    if ub_via > -dq / dt:
+        assert dqn**2 == pytest.approx(2 * amax * (1.0 - qn), rel=1e-9)
+    else:
+        assert dqn == pytest.approx(0.0, abs=1e-12)
+
+
+def _law_limits(n, qmin, qmax, vmax, amax, dt):
+    from torqueopt_cli.core.limits import PhysicalLimits, ViabilityLaw
+
+    law = ViabilityLaw(np.full(n, qmin), np.full(n, qmax), np.full(n, amax), dt)
+    return PhysicalLimits(np.full(n, vmax), np.full(n, amax), np.full(n, np.inf),
+                          velocity_on=True, acceleration_on=True, viability=law)  # fmt: skip
+
+
+try:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+except ImportError:  # pragma: no cover
+    given = None
+
+if given is not None:
+
+    @settings(max_examples=400, deadline=None)
+    @given(
+        span=st.tuples(st.floats(0.05, 3.0), st.floats(0.05, 3.0)),
+        frac=st.floats(0.0, 1.0),
+        speed=st.floats(0.0, 1.0),
+        amax=st.floats(1.0, 40.0),
+        vmax=st.floats(0.2, 3.0),
+        log_dt=st.floats(-4.0, -2.0),
+        pick=st.floats(0.0, 1.0),
+    )
+    def test_every_acceleration_within_the_viability_bounds_keeps_the_state_viable(
+        span, frac, speed, amax, vmax, log_dt, pick
+    ):
+        """From a viable state (θ in [θ⁻, θ⁺], |θ̇| ≤ θ̇max, |θ̇| ≤ √(2θ̈max·distance) to the
+        limit it moves to), every θ̈ in [ξ⁻, ξ⁺] gives, by the loop's update, a state within
+        the position and velocity limits whose bounds are again non-empty (Del Prete's
+        theorem; assumes θ̈max·dt ≤ θ̇max: no single step crosses the velocity range)."""
+        from torqueopt_cli.core.limits import VIABILITY_RTOL
+        from torqueopt_cli.simulation.formulas import euler_advance
+
+        dt = 10.0**log_dt
+        if amax * dt > vmax:
+            return
+        qmin, qmax = -span[0], span[1]
+        q = qmin + frac * (qmax - qmin)
+        hi = min(vmax, np.sqrt(2 * amax * (qmax - q)))
+        lo = max(-vmax, -np.sqrt(2 * amax * (q - qmin)))
+        dq = lo + speed * (hi - lo)
+        phys = _law_limits(1, qmin, qmax, vmax, amax, dt)
+        xi = run_bounds(np.array([[q]]), np.array([[dq]]), None, 0.0, phys)
+        a, b = xi[0][0, 0], xi[1][0, 0]
+        assert a <= b
+        X = np.zeros((2, 2))
+        X[0] = q, dq
+        assert euler_advance(0, X, np.array([a + pick * (b - a)]), dt) == 0
+        qn, dqn = X[1]
+        assert qmin - 1e-12 <= qn <= qmax + 1e-12 and abs(dqn) <= vmax * (1 + 1e-12)
+        xn = run_bounds(X[1:, :1], X[1:, 1:], None, 0.0, phys)
+        assert xn[0][0, 0] <= xn[1][0, 0] + VIABILITY_RTOL * (1 + abs(xn[1][0, 0]))
+
+
+def test_bulk_viability_bounds_equal_the_loops_assembly_bit_for_bit():
+    """`run_bounds` (numpy, in bulk) and `formulas.assemble` (the loop's, per step) under the
+    viability law, on random states in and out of the viable set."""
+    from torqueopt_cli.simulation import formulas
+    from torqueopt_cli.simulation.formulas import BRAKE, DT, EDGES, KAPPA, LAW, Q_MAX, Q_MIN
+
+    rng = np.random.default_rng(5)
+    n, dt = 7, 1e-3
+    qmin, qmax = -rng.uniform(0.5, 3, n), rng.uniform(0.5, 3, n)
+    vmax, amax = rng.uniform(1, 3, n), rng.uniform(5, 20, n)
+    from torqueopt_cli.core.limits import PhysicalLimits, ViabilityLaw
+
+    phys = PhysicalLimits(vmax, amax, np.full(n, np.inf), velocity_on=True, acceleration_on=True,
+                          viability=ViabilityLaw(qmin, qmax, amax, dt))  # fmt: skip
+    q = rng.uniform(qmin - 0.01, qmax + 0.01, (400, n))
+    q[:20] = qmax  # on the limit
+    qd = rng.normal(0, 1.5, (400, n))
+    lo, hi = run_bounds(q, qd, None, 0.0, phys)
+    edges = np.empty((EDGES, n))
+    edges[0::2], edges[1::2] = -np.inf, np.inf
+    edges[2], edges[3], edges[4], edges[5] = -vmax, vmax, -amax, amax
+    edges[Q_MIN], edges[Q_MAX], edges[BRAKE] = qmin, qmax, amax
+    s = np.zeros(formulas.SCALARS)
+    s[DT], s[formulas.BOUNDED], s[KAPPA], s[LAW] = dt, 1.0, 1.0 / dt, 1.0
+    for k in range(len(q)):
+        a, b = np.empty(n), np.empty(n)
+        ok = formulas.assemble(np.concatenate([q[k], qd[k]]), np.zeros((3, n)), np.zeros(3),
+                               np.zeros(3), np.zeros(3), np.zeros(3), edges, s, np.empty(3),
+                               a, b)  # fmt: skip
+        np.testing.assert_array_equal(a, lo[k])
+        np.testing.assert_array_equal(b, hi[k])
+        assert ok == bool((a <= b).all())
+
+
+@pytest.mark.parametrize(
+    ("tables", "field", "reason"),
+    [
+        ({"joint_limits": {"law": "viability"}}, "acceleration_limits.max", "needs θ̈max"),
+        ({"joint_limits": {"law": "tsid"}}, "joint_limits.law", "viability"),
+    ],
+)
+def test_viability_law_config_errors_name_the_key(tables, field, reason):
+    with pytest.raises(ConfigError) as err:
+        _plan(tiny(**tables))
+    text = str(err.value)
+    assert field in text and reason in text and "\n" not in text, text
+
+
+def test_the_paper_law_stays_the_default():
+    assert JointLimitsConfig().law == "paper"
+    phys = physical_limits(load_robot("puma560"), _plan(tiny()).loaded.scenarios[0])
+    assert phys.viability is None

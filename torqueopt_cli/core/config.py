@@ -140,6 +140,13 @@ class JointLimitsConfig(Strict):
         description="'zero': the paper's ξ = μ(ηθ± − θ), needs θ⁻ < 0 < θ⁺; "
         "'midpoint': the same measured from the middle of each joint's range",
     )
+    law: Literal["paper", "viability"] = Field(
+        "paper",
+        description="'paper': the position law (8), ξ± = μ(ηθ± − θ) (mu, eta, reference); "
+        "'viability': Del Prete's discrete-time bounds (RA-L 2018, TSID's "
+        "TaskJointPosVelAccBounds) that keep θ within the robot's θ± and θ̇, θ̈ within their "
+        "limits at every step; needs acceleration_limits.max",
+    )
 
 
 LimitValues = Annotated[list[PositiveFinite], Field(min_length=1)]

@@ -6,7 +6,7 @@ executions; the tests compare the two). Nothing here imports numba.
 
 Array conventions: X[k] = [θ; θ̇] at t_k, shape (N, 2n); ``path[k]`` the desired task
 position, velocity and acceleration at t_k, shape (N, 3, m); ``edges`` the constant parts
-of the bounds (`EDGES` rows, below), shape (6, n); ``scalars`` indexed by the constants
+of the bounds (`EDGES` rows, below), shape (EDGES, n); ``scalars`` indexed by the constants
 below.
 """
 
@@ -16,13 +16,19 @@ import math
 
 import numpy as np
 
-#: Layout of the `scalars` argument (KAPPA: κ of the velocity bounds, 0 when off).
-KP, KD, MU, RCOND2, DT, BOUNDED, KAPPA = range(7)
-SCALARS = 7
+from torqueopt_cli.core.limits import VIABILITY_RTOL
+
+#: Layout of the `scalars` argument (KAPPA: κ of the velocity bounds, 0 when off; LAW: 0 the
+#: paper's position law (8), 1 the viability bounds, `joint_viability`).
+KP, KD, MU, RCOND2, DT, BOUNDED, KAPPA, LAW = range(8)
+SCALARS = 8
 #: Rows of the `edges` argument, shape (EDGES, n): μe⁻, μe⁺ of the position law (8);
-#: −κθ̇max, κθ̇max of the velocity limits; −θ̈max, θ̈max of the acceleration limits
-#: (∓∞ for a family that is off).
-EDGES = 6
+#: −κθ̇max, κθ̇max of the velocity limits (with LAW = 1: −θ̇max, θ̇max, the bound being
+#: (±θ̇max − θ̇)/dt); −θ̈max, θ̈max of the acceleration limits (∓∞ for a family that is off);
+#: with LAW = 1, θ⁻, θ⁺ (the physical position limits) and θ̈max (the braking capability).
+EDGES = 9
+#: Rows of `edges` read by the viability law.
+Q_MIN, Q_MAX, BRAKE = 6, 7, 8
 #: Codes of a step whose θ̈ or next state is not finite.
 NONFINITE_QDD, NONFINITE_STATE = 2, 3
 #: Code of `commit` for a θ̈ outside the step's rows or bounds (nothing written).
@@ -65,12 +71,88 @@ def rank_ratio(J, rcond2):
     return ok, ratio
 
 
+def joint_viability(q, dq, qmin, qmax, amax, dt):
+    """One joint's θ̈ bounds from its position limits and from viability (Del Prete 2018).
+
+    Andrea Del Prete, "Joint position and velocity bounds in discrete-time acceleration/torque
+    control of robot manipulators", IEEE RA-L 3(1), 2018, as TSID implements it
+    (src/tasks/task-joint-posVelAcc-bounds.cpp, `computeAccLimitsFromPosLimits` and
+    `computeAccLimitsFromViability`, same operations in the same order). Both assume the
+    update θ' = θ + dt θ̇ + ½dt² θ̈, θ̇' = θ̇ + dt θ̈ (`euler_advance`'s):
+
+    * position: θ' stays in [θ⁻, θ⁺], or, when stopping within the step cannot keep it
+      there, the joint brakes so that the parabola's vertex is at the limit (θ̇²/2Δθ);
+    * viability: the next state keeps |θ̇'| ≤ √(2θ̈max·(distance to the limit)), so that
+      braking at θ̈max from it stops the joint before the limit, now and at every step after.
+
+    TSID's constructor predicts with 2·dt (a margin); here dt is the loop's own period.
+
+    Args:
+        q, dq: θ in [rad] and θ̇ in [rad/s] of the joint.
+        qmin, qmax: Its position limits θ⁻, θ⁺ in [rad].
+        amax: θ̈max in [rad/s²] (its braking capability).
+        dt: The control period in [s].
+
+    Returns:
+        (ξ⁻, ξ⁺) of the position family, then (ξ⁻, ξ⁺) of the viability family, [rad/s²].
+    """
+    # computeAccLimitsFromPosLimits
+    two_dt_sq = 2.0 / (dt * dt)
+    ub_q3 = two_dt_sq * (qmax - q - dt * dq)
+    lb_q3 = two_dt_sq * (qmin - q - dt * dq)
+    stop = -dq / dt
+    if dq <= 0.0:
+        ub_pos = ub_q3
+        if lb_q3 < stop:
+            lb_pos = lb_q3
+        elif q != qmin:
+            lb_pos = (dq * dq) / (2.0 * (q - qmin))
+            if stop > lb_pos:
+                lb_pos = stop
+        else:  # at the limit, moving towards it: it will be passed
+            lb_pos = 0.0
+    else:
+        lb_pos = lb_q3
+        if ub_q3 > stop:
+            ub_pos = ub_q3
+        elif q != qmax:
+            ub_pos = -(dq * dq) / (2.0 * (qmax - q))
+            if stop < ub_pos:
+                ub_pos = stop
+        else:
+            ub_pos = 0.0
+    # computeAccLimitsFromViability
+    dt_square = dt * dt
+    two_a = 2.0 * dt_square
+    dt_dq = dt * dq
+    dt_two_dq = 2.0 * dt_dq
+    two_amax = 2.0 * amax
+    dt_amax_dt = amax * dt_square
+    dq_square = dq * dq
+    q_plus_dt_dq = q + dt_dq
+    b_1 = dt_two_dq + dt_amax_dt
+    b_2 = dt_two_dq - dt_amax_dt
+    c_1 = dq_square - two_amax * (qmax - q_plus_dt_dq)
+    delta_1 = b_1 * b_1 - (2.0 * two_a) * c_1
+    c_2 = dq_square - two_amax * (q_plus_dt_dq - qmin)
+    delta_2 = b_2 * b_2 - (2.0 * two_a) * c_2
+    ddq_1 = (-b_1 + math.sqrt(delta_1)) / two_a if delta_1 >= 0.0 else stop
+    ddq_2 = (-b_2 - math.sqrt(delta_2)) / two_a if delta_2 >= 0.0 else stop
+    ub_via = ddq_1 if ddq_1 > stop else stop
+    lb_via = ddq_2 if ddq_2 < stop else stop
+    return lb_pos, ub_pos, lb_via, ub_via
+
+
 def assemble(x, J, jd, err, vel, acc, edges, scalars, rdd, lo, hi):
     """The step's QP data: r̈_d = r̈_desired − J̇θ̇ (+ Kp e + Kd(ṙ_desired − Jθ̇)) and the bounds
 
         ξ⁻ = max{μe⁻ − μθ, −κθ̇max − κθ̇, −θ̈max},  ξ⁺ = min{μe⁺ − μθ, κθ̇max − κθ̇, θ̈max}
 
-    (the position law (8) and the velocity and acceleration limits, `limits.PhysicalLimits`).
+    (the position law (8) and the velocity and acceleration limits, `limits.PhysicalLimits`);
+    with LAW = 1 the viability law instead of (8) (`joint_viability`'s two families, and the
+    velocity bounds (±θ̇max − θ̇)/dt, TSID's `computeAccLimits`):
+
+        ξ⁻ = max{pos⁻, via⁻, (−θ̇max − θ̇)/dt, −θ̈max},  ξ⁺ = min{pos⁺, via⁺, (θ̇max − θ̇)/dt, θ̈max}.
 
     Args:
         x: State [θ; θ̇] (2n,).
@@ -93,21 +175,44 @@ def assemble(x, J, jd, err, vel, acc, edges, scalars, rdd, lo, hi):
     if scalars[BOUNDED] == 0.0:
         return True
     mu, kappa = scalars[MU], scalars[KAPPA]
+    viability, dt = scalars[LAW] != 0.0, scalars[DT]
     ok = True
     for i in range(n):
-        a = edges[0, i] - mu * x[i]
-        b = edges[1, i] - mu * x[i]
-        if kappa != 0.0:
-            v = edges[2, i] - kappa * x[n + i]
-            if v > a:
-                a = v
-            v = edges[3, i] - kappa * x[n + i]
-            if v < b:
-                b = v
+        if viability:
+            a, b, c, d = joint_viability(x[i], x[n + i], edges[Q_MIN, i], edges[Q_MAX, i],
+                                         edges[BRAKE, i], dt)  # fmt: skip
+            ub_pos = b
+            if c > a:
+                a = c
+            if d < b:
+                b = d
+            if kappa != 0.0:
+                v = (edges[2, i] - x[n + i]) / dt
+                if v > a:
+                    a = v
+                v = (edges[3, i] - x[n + i]) / dt
+                if v < b:
+                    b = v
+        else:
+            a = edges[0, i] - mu * x[i]
+            b = edges[1, i] - mu * x[i]
+            ub_pos = b
+            if kappa != 0.0:
+                v = edges[2, i] - kappa * x[n + i]
+                if v > a:
+                    a = v
+                v = edges[3, i] - kappa * x[n + i]
+                if v < b:
+                    b = v
         if edges[4, i] > a:
             a = edges[4, i]
         if edges[5, i] < b:
             b = edges[5, i]
+        if viability and a > b and a - b <= VIABILITY_RTOL * (1.0 + abs(b)):
+            if b == ub_pos:  # TSID's choice: the position limit wins, else the lower bound
+                a = b
+            else:
+                b = a
         lo[i] = a
         hi[i] = b
         if a > b:
@@ -139,6 +244,10 @@ def prepare_rows(k, X, J6, jd, pos, path, edges, scalars, tmax, b, rdd, lo, hi, 
 
 def euler_advance(k, X, qdd, dt):
     """X[k + 1] = X[k] + dt [θ̇; θ̈] + ½dt² [θ̈; 0] (explicit Euler on θ, θ̇).
+
+    The exact solution over the step for a θ̈ held constant during it: the model the
+    viability bounds assume (`joint_viability`), so with ``integrator = "euler"`` and no
+    plant they hold the position and velocity limits at every step (up to rounding).
 
     Returns:
         0, or `NONFINITE_QDD` (θ̈ not finite; nothing written) or `NONFINITE_STATE`.
@@ -266,7 +375,7 @@ def outside(rows, qdd, lo, hi, box_lo, box_hi, rtol):
 
 #: The functions `kernels` compiles (in this order: callees first).
 COMPILED = (
-    "finite", "rank_ratio", "assemble", "prepare", "torque_rows", "prepare_rows", "outside",
-    "euler_advance", "rk4_stage_state", "rk4_combine", "rk4_stage_row", "record", "commit",
-    "commit_rows", "commit_state",
+    "finite", "rank_ratio", "joint_viability", "assemble", "prepare", "torque_rows",
+    "prepare_rows", "outside", "euler_advance", "rk4_stage_state", "rk4_combine",
+    "rk4_stage_row", "record", "commit", "commit_rows", "commit_state",
 )  # fmt: skip

@@ -180,7 +180,7 @@ def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, tmax, 
         jd: Drift J̇θ̇, (3,).
         pos: Tool-tip position, (3,).
         path: Desired position, velocity, acceleration per step, (N, 3, 3).
-        edges: The constant parts of the bounds (see `formulas`), (6, n).
+        edges: The constant parts of the bounds (see `formulas`), (EDGES, n).
         scalars: See `formulas`.
         tmax: Torque limits τmax [N·m] of the rows τ⁻ ≤ Hθ̈ + b ≤ τ⁺ handed to the kernel,
             (n,); empty (0,): no rows.

@@ -2,16 +2,30 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from torqueopt_cli.core.config import FeedbackConfig, JointLimitsConfig
 from torqueopt_cli.core.criteria import Criterion
-from torqueopt_cli.core.limits import PhysicalLimits, critical_boundaries
+from torqueopt_cli.core.limits import PhysicalLimits, critical_boundaries, viability_law
 from torqueopt_cli.core.robots import Robot
 from torqueopt_cli.core.trajectories import Trajectory
-from torqueopt_cli.simulation.formulas import BOUNDED, DT, EDGES, KAPPA, KD, KP, MU, RCOND2, SCALARS
+from torqueopt_cli.simulation.formulas import (
+    BOUNDED,
+    BRAKE,
+    DT,
+    EDGES,
+    KAPPA,
+    KD,
+    KP,
+    LAW,
+    MU,
+    Q_MAX,
+    Q_MIN,
+    RCOND2,
+    SCALARS,
+)
 
 #: A desired point farther than `Robot.reach` + this [m] is 'unreachable'.
 REACH_TOLERANCE = 1e-3
@@ -31,13 +45,14 @@ class LoopData:
             (zero rotation rows for a pose task: orientation held at `rot0`).
         path: The three stacked, (N, 3, m); `mid`/`mid_path` the same at the half
             steps (rk4 only).
-        use_limits: The joint-limit bounds (8) are computed; `bounded`: the bounds of every
+        use_limits: The joint-limit bounds (8) (or the viability law's, when
+            `physical.viability` is set) are computed; `bounded`: the bounds of every
             enforced family are handed to the method (it honours them).
         lo_edge, hi_edge: Critical-area edges e± in [rad]; `mu` the intensity μ.
         physical: The run's velocity, acceleration and torque limits.
         rows: The torque limits are handed to the method as rows (it honours rows).
-        edges: The constant parts of the bounds (`formulas.EDGES` rows), (6, n).
-        scalars: kp, kd, μ, rcond², dt, bounded, κ (see `formulas`).
+        edges: The constant parts of the bounds (`formulas.EDGES` rows), (EDGES, n).
+        scalars: kp, kd, μ, rcond², dt, bounded, κ, law (see `formulas`).
         use_feedback: Cartesian feedback on (kp or kd non-zero).
         threshold: Singularity threshold on σ_min/σ_max (0: off); rcond2 its square.
         distance: Distance of each desired point from the base in [m].
@@ -125,26 +140,12 @@ def prepare_loop(
         mid = _padded(trajectory.evaluate(t[:-1] + 0.5 * dt), pose)
         mid_path = np.stack(mid, axis=1) if steps else np.zeros((1, 3, m))
     use_limits = limits.enabled
+    physical = _with_law(robot, limits, physical, dt)
     bounded = uses_bounds and (use_limits or physical.enforced)
     lo_edge = hi_edge = None
-    edges = np.empty((EDGES, n))
-    edges[0::2], edges[1::2] = -np.inf, np.inf  # every family off
-    scalars = np.zeros(SCALARS)
     if use_limits:
         lo_edge, hi_edge = critical_boundaries(robot.lower, robot.upper, limits)
-    if bounded:
-        scalars[BOUNDED] = 1.0
-        if use_limits:  # ξ± = μ(e± − θ) = μe± − μθ: the constant part once
-            edges[0], edges[1] = limits.mu * lo_edge, limits.mu * hi_edge
-            scalars[MU] = limits.mu
-        if physical.velocity_on:  # ξ± = κ(±θ̇max − θ̇)
-            edges[2], edges[3] = (
-                -physical.kappa * physical.velocity,
-                physical.kappa * physical.velocity,
-            )
-            scalars[KAPPA] = physical.kappa
-        if physical.acceleration_on:
-            edges[4], edges[5] = -physical.acceleration, physical.acceleration
+    edges, scalars = _bound_data(n, bounded, limits, lo_edge, hi_edge, physical, dt)
     rcond2 = singularity_threshold**2  # compared with λ_min/λ_max of J Jᵀ
     scalars[KP], scalars[KD], scalars[RCOND2], scalars[DT] = feedback.kp, feedback.kd, rcond2, dt
     # The desired path leaving the reach sphere is 'unreachable' at its first such step.
@@ -165,3 +166,40 @@ def prepare_loop(
         rot0=robot.tip_rotation(q0),
         criterion=None if criterion is None or criterion.is_paper else criterion,
     )  # fmt: skip
+
+
+def _with_law(robot: Robot, limits: JointLimitsConfig, physical: PhysicalLimits, dt: float):
+    """`physical` with the viability law when ``joint_limits`` is on with law 'viability'
+    (built here for a caller that passed limits without it), else without one."""
+    if limits.enabled and limits.law == "viability":
+        if physical.viability is None:
+            return replace(physical, viability=viability_law(robot, physical.acceleration, dt))
+        return physical
+    return replace(physical, viability=None)
+
+
+def _bound_data(n, bounded, limits, lo_edge, hi_edge, physical: PhysicalLimits, dt: float):
+    """The `edges` and `scalars` of the bounds (`formulas`; kp, kd, rcond² and dt: the
+    caller's)."""
+    edges = np.empty((EDGES, n))
+    edges[0::2], edges[1::2] = -np.inf, np.inf  # every family off
+    scalars = np.zeros(SCALARS)
+    if not bounded:
+        return edges, scalars
+    scalars[BOUNDED] = 1.0
+    viab = physical.viability
+    if viab is not None:  # Del Prete's bounds from θ±, θ̈max (`formulas.joint_viability`)
+        edges[Q_MIN], edges[Q_MAX], edges[BRAKE] = viab.lower, viab.upper, viab.brake
+        scalars[LAW] = 1.0
+    elif lo_edge is not None:  # ξ± = μ(e± − θ) = μe± − μθ: the constant part once
+        edges[0], edges[1] = limits.mu * lo_edge, limits.mu * hi_edge
+        scalars[MU] = limits.mu
+    if physical.velocity_on and viab is not None:  # ξ± = (±θ̇max − θ̇)/dt
+        edges[2], edges[3] = -physical.velocity, physical.velocity
+        scalars[KAPPA] = 1.0 / dt  # on (the same as κ = 1/dt up to rounding)
+    elif physical.velocity_on:  # ξ± = κ(±θ̇max − θ̇)
+        edges[2], edges[3] = -physical.kappa * physical.velocity, physical.kappa * physical.velocity
+        scalars[KAPPA] = physical.kappa
+    if physical.acceleration_on:
+        edges[4], edges[5] = -physical.acceleration, physical.acceleration
+    return edges, scalars

@@ -27,7 +27,12 @@ import warnings
 
 import numpy as np
 
-from torqueopt_cli.core.limits import ROW_CHECK_RTOL, clash_message
+from torqueopt_cli.core.limits import (
+    ROW_CHECK_RTOL,
+    VIABILITY_POSITION,
+    clash_message,
+    resolve_viability,
+)
 from torqueopt_cli.core.robots import Robot
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import Method, StepProblem
@@ -108,11 +113,15 @@ def bounds_clash(x: np.ndarray, data: LoopData) -> StepFailure:
     n, e = data.n, data.edges
     q, qd = x[:n], x[n:]
     families: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    if data.use_limits:
+    if data.physical.viability is not None:
+        families.update(data.physical.viability.rows(q, qd))
+    elif data.use_limits:
         families["position law (8)"] = (e[0] - data.mu * q, e[1] - data.mu * q)
     families.update(data.physical.bound_rows(q, qd))
     lo = np.max([v[0] for v in families.values()], axis=0)
     hi = np.min([v[1] for v in families.values()], axis=0)
+    if data.physical.viability is not None:  # as `formulas.assemble`: rounding is no clash
+        lo, hi = resolve_viability(lo, hi, families[VIABILITY_POSITION][1])
     j = int(np.flatnonzero(lo > hi)[0])
     return StepFailure(
         Status.INFEASIBLE,
