@@ -1,5 +1,5 @@
-"""The paper reproduction (`paper/`: claims, experiments, reproduce): the line experiment
-against the paper, the claims table, reproduce."""
+"""The paper reproduction (`paper/`: experiments, reproduce): the line experiment against
+the paper, reproduce (the claims table's verdicts are tests/paper/test_claims.py's)."""
 
 from __future__ import annotations
 
@@ -76,105 +76,6 @@ def test_line_limits_margin_and_errors(line_limits):
     # The paper's bounds, taken literally (no tolerance: they are upper bounds).
     assert res.row["max_position_error_m"] < 0.127e-3
     assert res.row["max_acceleration_error_m_s2"] < 0.124e-3
-
-
-# --------------------------------------------------------------------------- claims table
-
-# Every claim of the paper's Section V, with the paper figures it must carry.
-CLAIM_ROWS = {
-    "circle_10cm": ["< 0.09 mm", "< 0.021 mm/s²", "no limit exceeded"],
-    "circle_20cm": ["< 0.13 mm"],
-    "line_no_limits": ["< 0.13 mm", "< 0.013 mm/s²", "min θ4 < −1.919 rad"],
-    "line_limits": [
-        "7.37 s",
-        "7.73 s",
-        "8.13 s",
-        "< 0.127 mm",
-        "< 0.124 mm/s²",
-        "no limit exceeded",
-    ],  # fmt: skip
-    "line_mu200": ["sooner than μ = 20"],
-    "line_mu2_eta08": ["limit avoided"],
-}
-
-
-def _measurement(experiment, dt=1e-3, status="ok", events=None, **row):
-    base = {
-        "status": status,
-        "failure_time_s": float("nan") if status == "ok" else 5.0,
-        "dt_s": dt,
-        "max_position_error_m": 5e-5,
-        "max_acceleration_error_m_s2": 1e-9,
-        "limit_violation_rad": 0.0,
-        "min_limit_margin_rad": 0.09,
-    }
-    base.update(row)
-    if events is None:
-        events = [
-            {"joint": 4, "side": "lower", "enter_s": 7.37, "reverse_s": 7.73, "leave_s": 8.13,
-             "deepest_rad": -1.83, "margin_rad": 0.09},
-        ]  # fmt: skip
-    return paper_claims.Measurement(experiment, dt, base, events)
-
-
-def _runs(dt=1e-3):
-    runs = {e: _measurement(e, dt) for e in paper_experiments.EXPERIMENTS}
-    runs["line_no_limits"] = _measurement(
-        "line_no_limits",
-        dt,
-        limit_violation_rad=0.417,
-        events=[{"joint": 4, "side": "lower", "enter_s": 7.37, "reverse_s": 9.5,
-                 "leave_s": float("nan"), "deepest_rad": -2.336, "margin_rad": -0.417}],
-    )  # fmt: skip
-    runs["line_mu200"] = _measurement(
-        "line_mu200",
-        dt,
-        events=[{"joint": 4, "side": "lower", "enter_s": 7.37, "reverse_s": 7.48,
-                 "leave_s": 7.59, "deepest_rad": -1.76, "margin_rad": 0.16}],
-    )  # fmt: skip
-    return runs
-
-
-def test_claims_table_has_every_spec_row():
-    claims = paper_claims.claims_frame(_runs(), _runs(5e-4), "dual_network")
-    assert list(claims.columns) == list(paper_claims.CLAIM_COLUMNS)
-    for experiment, figures in CLAIM_ROWS.items():
-        rows = claims[claims["experiment"] == experiment]
-        assert sorted(rows["paper"]) == sorted(figures), experiment
-    assert claims["claim_id"].is_unique
-    assert list(dict.fromkeys(claims["experiment"])) == list(paper_experiments.EXPERIMENTS)
-    # The synthetic runs state exactly what the paper states: every claim holds.
-    assert (claims["reproduced"] == "yes").all(), claims[["claim_id", "measured_dt"]]
-    assert (claims["dt2_s"] == 5e-4).all()
-    md = paper_claims.claims_markdown(claims)
-    for figure in sum(CLAIM_ROWS.values(), []):
-        assert figure in md
-    assert "15 of 15 claims reproduced" in md
-
-
-def test_claims_verdicts_not_reproduced_and_not_run():
-    at_dt, at_half = _runs(), _runs(5e-4)
-    # Holds at dt/2 only: not reproduced, and the note says so.
-    at_dt["circle_10cm"] = _measurement("circle_10cm", max_position_error_m=0.124e-3)
-    # A run that stopped early reproduces none of its claims.
-    at_dt["circle_20cm"] = at_half["circle_20cm"] = _measurement("circle_20cm", status="infeasible")
-    # An exit 0.06 s late is outside the 0.05 s tolerance; the signed difference is shown.
-    late = [{"joint": 4, "side": "lower", "enter_s": 7.37, "reverse_s": 7.73, "leave_s": 8.19,
-             "deepest_rad": -1.83, "margin_rad": 0.09}]  # fmt: skip
-    at_dt["line_limits"] = _measurement("line_limits", events=late)
-    del at_half["line_mu2_eta08"]
-    claims = paper_claims.claims_frame(at_dt, at_half, "dual_network").set_index("claim_id")
-    assert claims.loc["circle10_position", "reproduced"] == "no"
-    assert claims.loc["circle10_position", "note"] == "holds at dt/2 only"
-    assert claims.loc["circle10_position", "measured_dt"] == "0.124 mm"
-    assert claims.loc["circle20_position", "reproduced"] == "no"
-    assert "run stopped at 5.00 s (infeasible)" in claims.loc["circle20_position", "measured_dt"]
-    assert claims.loc["line_leave", "reproduced"] == "no"
-    assert "Δ +0.060 s" in claims.loc["line_leave", "measured_dt"]
-    assert claims.loc["line_enter", "reproduced"] == "yes"
-    assert claims.loc["mu2_avoids", "reproduced"] == "not run"
-    none = paper_claims.claims_frame({}, {}, "dual_network")
-    assert set(none["reproduced"]) == {"not run"}
 
 
 def test_unknown_experiment_is_a_config_error():

@@ -16,23 +16,32 @@ from torqueopt_cli.cli.streams import err, out
 
 
 def print_claims(claims, console=out) -> None:
-    """The claims table: paper vs measured (Euler and rk4, dt and dt/2), reproduced or not."""
+    """The claims table: paper vs measured (the paper's own ZOH run and rk4, dt and dt/2;
+    the reference and the rk4 runs' distance to it), reproduced or not."""
     dt = claims["dt_s"].dropna()
     dt2 = claims["dt2_s"].dropna()
     d1 = f"{float(dt.iloc[0]) * 1e3:g} ms" if len(dt) else "dt"
     d2 = f"{float(dt2.iloc[0]) * 1e3:g} ms" if len(dt2) else "dt/2"
     method = claims["method"].iloc[0] if len(claims) else ""
-    table = Table(title=f"Zhang & Wang claims, measured with {method}", show_lines=True)
-    for col, kw in [
+    refs = [r for r in claims.get("reference", []) if isinstance(r, str) and r]
+    title = f"Zhang & Wang claims, measured with {method}"
+    if refs:
+        title += f"; reference {refs[0].replace('`', '')}"
+    table = Table(title=title, show_lines=True)
+    columns = [
         ("experiment", {}),
         ("claim", {"overflow": "fold"}),
         ("paper", {}),
-        (f"Euler, {d1}", {"overflow": "fold"}),
-        (f"Euler, {d2}", {"overflow": "fold"}),
+        (f"ZOH (euler), {d1}", {"overflow": "fold"}),
+        (f"ZOH (euler), {d2}", {"overflow": "fold"}),
+        ("ZOH verdict", {"overflow": "fold"}),
         (f"rk4, {d1}", {"overflow": "fold"}),
         (f"rk4, {d2}", {"overflow": "fold"}),
-        ("reproduced (rk4)", {}),
-    ]:
+    ]
+    if refs:
+        columns += [("reference", {"overflow": "fold"}), ("rk4 − ref.", {"overflow": "fold"})]
+    columns.append(("reproduced (rk4)", {}))
+    for col, kw in columns:
         table.add_column(col, **kw)
     colours = {"yes": "green", "no": "red"}
     for r in claims.to_dict("records"):
@@ -40,13 +49,19 @@ def print_claims(claims, console=out) -> None:
         shown = f"[{colours.get(verdict, 'yellow')}]{verdict}[/]"
         if r["note"]:
             shown += f"\n{r['note']}"
-        table.add_row(
-            r["experiment"], r["claim"], r["paper"], r["measured_dt"], r["measured_dt2"],
-            r["measured_rk4"], r["measured_rk4_dt2"], shown,
-        )  # fmt: skip
+        cells = [r["experiment"], r["claim"], r["paper"], r["measured_dt"], r["measured_dt2"],
+                 r["zoh_verdict"], r["measured_rk4"], r["measured_rk4_dt2"]]  # fmt: skip
+        if refs:
+            cells += [r["measured_ref"], r["ref_distance"]]
+        table.add_row(*[str(c) for c in cells], shown)
     console.print(table)
     n_yes = int((claims["reproduced"] == "yes").sum())
-    console.print(f"{n_yes} of {len(claims)} claims reproduced", markup=False, highlight=False)
+    n_zoh = int((claims["zoh_verdict"] == "holds").sum())
+    console.print(
+        f"{n_yes} of {len(claims)} claims reproduced; the paper's own run (ZOH) holds {n_zoh}",
+        markup=False,
+        highlight=False,
+    )
 
 
 @app.command(cls=HelpCommand)

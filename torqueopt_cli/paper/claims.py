@@ -6,23 +6,35 @@ When is a claim reproduced
 
 The paper simulates a continuous-time system (robot and network) and does
 not state its integrator or step. Its claims are about that system, so the
-verdict is taken on a **converged** simulation of it: the claim method with
-the rk4 integrator at dt and at dt/2, and a claim is reproduced when it
-holds at both. The configs' own runs (explicit Euler at dt = 1 ms, every
-method) and their dt/2 rerun are shown beside it, with their own verdict in
-the note: where Euler's figure halves with dt it is the integrator's error,
-not the scheme's, and the table makes that visible instead of hiding it.
+verdict is taken with the rk4 integrator: the claim method with rk4 at dt and
+at dt/2, and a claim is reproduced when it holds at both. Beside it:
+
+* The paper's own run: the configs' integrator (``integrator = "euler"``: θ̈
+  held over the control period and integrated exactly, a zero-order hold on
+  θ̈) at dt = 1 ms, and at dt/2; its verdict is its own column (``zoh_verdict``).
+  Where its figure halves with dt it is the integration's error, not the
+  scheme's, and the table makes that visible instead of hiding it.
+* A named reference (`REFERENCE_METHOD` with rk4 at dt/2): the step QP solved
+  exactly at every stage (the scheme with a network that settles at once,
+  c → 0; a QP backend has no state, so rk4 converges as h⁴ on it: 1.8e-13 m →
+  1.0e-14 m on the 10 cm circle). The distance of the rk4 runs to it is shown:
+  it is the network's finite-c lag (docs/paper.md, "rk4 at dt/2 and the
+  network's lag"), not integration error.
+
 A run that stops early (infeasible step, divergence, …) reproduces none of
-its experiment's claims: every claim is about the whole 10 s task.
+its experiment's claims: every claim is about the whole 10 s task. A run that
+completed (`exceptions.COMPLETED`: ``ok``, or ``inaccurate``/``violated`` by
+its verdict) is measured; its status is shown beside the figure when not ``ok``.
 
 * Bounds ("max position error < 0.09 mm"): the measured maximum is strictly
-  below the paper's bound.
+  below the paper's bound; the figure shows its margin (the share of the bound,
+  or the factor above it).
 * Event times ("θ4 enters its critical area at 7.37 s"):
   ``|measured − paper| ≤ EVENT_TOLERANCE_S = 0.05 s``. The paper prints two
   decimals, so a strict reading would be ±0.005 s, but that is finer than
   what its unstated numerics determine: the same events move by ≈ 0.016 s
-  when dt is halved, and by ≈ 0.03 s between explicit Euler at 1 ms and the
-  converged (rk4, or Richardson-extrapolated) solution. A tolerance below
+  when dt is halved, and by ≈ 0.03 s between the configs' ZOH update at 1 ms
+  and rk4. A tolerance below
   that spread would test the paper's unknown integrator, not the scheme.
   0.05 s is 0.5 % of the 10 s task and ~7 % of the 0.76 s episode, still
   ten times finer than the effect the μ claims are about (μ = 200 leaves the
@@ -46,7 +58,7 @@ from typing import Any
 import pandas as pd
 
 from torqueopt_cli import methods
-from torqueopt_cli.exceptions import ConfigError
+from torqueopt_cli.exceptions import COMPLETED, ConfigError, Status
 from torqueopt_cli.report.numbers import format_sig
 from torqueopt_cli.store.provenance import git_commit
 
@@ -56,6 +68,11 @@ CLAIM_METHOD = "dual_network"
 FALLBACK_METHOD = "qp:proxqp"
 #: Tolerance on event times for "reproduced", in [s] (see the module docstring).
 EVENT_TOLERANCE_S = 0.05
+#: The reference the rk4 runs are checked against: the step QP solved exactly (no network
+#: state: rk4 converges on it as h⁴), with rk4 at dt·`REFERENCE_DT_FACTOR`. The first of
+#: these installed is used.
+REFERENCE_METHODS: tuple[str, ...] = ("qp:daqp", "qp:quadprog", "qp:proxqp")
+REFERENCE_DT_FACTOR = 0.5
 
 
 #: The joint the line experiments are about, 1-based.
@@ -66,17 +83,33 @@ CLAIM_COLUMNS: dict[str, tuple[str, str]] = {
     "claim_id": ("", "stable identifier of the claim"),
     "claim": ("", "what the paper reports (Section V)"),
     "paper": ("", "the paper's figure"),
-    "measured_dt": ("", "measured figure at the configs' control period dt"),
-    "measured_dt2": ("", "measured figure at dt/2"),
-    "measured_rk4": ("", "measured figure with rk4 at dt (the converged simulation)"),
+    "measured_dt": (
+        "",
+        "measured figure of the paper's own run: the configs' integrator "
+        "('euler': θ̈ held over dt and integrated exactly, a ZOH) at dt",
+    ),
+    "measured_dt2": ("", "the same at dt/2"),
+    "zoh_verdict": (
+        "",
+        "the paper's own run's verdict: holds (at dt and dt/2), fails, "
+        "holds at dt only, holds at dt/2 only, not run",
+    ),
+    "measured_rk4": ("", "measured figure with rk4 at dt"),
     "measured_rk4_dt2": ("", "measured figure with rk4 at dt/2"),
-    "reproduced": ("", "yes: holds with rk4 at dt and dt/2 (Euler's verdict in the note); no"),
-    "note": ("", "why a verdict differs between the two step sizes, or which method measured"),
+    "measured_ref": ("", "the reference's figure (`reference`: the step QP solved exactly, rk4)"),
+    "ref_distance": ("", "rk4 at dt and at dt/2 minus the reference, in the figure's unit"),
+    "reproduced": ("", "yes: holds with rk4 at dt and dt/2; no; not run"),
+    "note": (
+        "",
+        "why the rk4 verdict differs between the two step sizes, or which method measured",
+    ),
     "value_dt": ("SI", "the measured number at dt (m, m/s², rad or s)"),
     "value_dt2": ("SI", "the measured number at dt/2"),
     "value_rk4": ("SI", "the measured number with rk4 at dt"),
     "value_rk4_dt2": ("SI", "the measured number with rk4 at dt/2"),
+    "value_ref": ("SI", "the reference's number"),
     "method": ("", "method the claim was measured with"),
+    "reference": ("", "the reference run: method, integrator and control period"),
     "dt_s": ("s", "control period of the main run"),
     "dt2_s": ("s", "control period of the rerun"),
 }
@@ -99,9 +132,16 @@ class Measurement:
     events: list[dict[str, Any]] = field(default_factory=list)
 
     @property
+    def status(self) -> str:
+        """The run's status (`exceptions.Status`)."""
+        return str(self.row.get("status"))
+
+    @property
     def ok(self) -> bool:
-        """True when the run completed the whole task."""
-        return self.row.get("status") == "ok"
+        """True when the run completed the whole task (`exceptions.COMPLETED`: ``ok``, or a
+        verdict such as ``inaccurate`` on a run that ran to the end): its figures are
+        measured; any other status stopped the run early."""
+        return self.status in COMPLETED
 
     def joint_events(self, joint: int = JOINT, side: str = "lower") -> list[dict[str, Any]]:
         """Episodes of one joint's critical area, in time order."""
@@ -138,6 +178,8 @@ class Verdict:
     text: str
     value: float
     ok: bool | None
+    scale: float = 1.0
+    unit: str = ""
 
 
 NOT_RUN = Verdict("not run", float("nan"), None)
@@ -159,9 +201,10 @@ def _guard(func: Callable[[Measurement, Mapping[str, Measurement]], Verdict]) ->
             return NOT_RUN
         v = func(meas, runs)
         if not meas.ok:
-            return Verdict(
-                f"{v.text}; {_stopped(meas)}", v.value, False if v.ok is not None else None
-            )
+            return Verdict(f"{v.text}; {_stopped(meas)}", v.value,
+                           False if v.ok is not None else None, v.scale, v.unit)  # fmt: skip
+        if meas.status != Status.OK:  # completed, with a verdict of its own: shown beside
+            return Verdict(f"{v.text}; run {meas.status}", v.value, v.ok, v.scale, v.unit)
         return v
 
     return evaluate
@@ -172,9 +215,25 @@ def _below(metric: str, bound: float, scale: float, unit: str) -> Evaluator:
 
     def f(meas: Measurement, _runs) -> Verdict:
         value = float(meas.row[metric])
-        return Verdict(f"{value * scale:.3g} {unit}", value, bool(value < bound))
+        text = f"{value * scale:.3g} {unit} ({margin_text(value, bound)})"
+        return Verdict(text, value, bool(value < bound), scale, unit)
 
     return _guard(f)
+
+
+def margin_text(value: float, bound: float) -> str:
+    """How a measured maximum stands against its bound: ``52 % of the bound`` (from 1 %),
+    ``1/1.2e+06 of the bound`` (below 1 %) or ``1.4× the bound`` (at or above it)."""
+    if not (math.isfinite(value) and bound > 0):
+        return "no margin"
+    ratio = value / bound
+    if ratio >= 1:
+        return f"{ratio:.2g}× the bound"
+    if ratio >= 0.01:
+        return f"{100 * ratio:.2g} % of the bound"
+    if ratio <= 0:
+        return "0 % of the bound"
+    return f"1/{1 / ratio:.2g} of the bound"
 
 
 def _within_limits() -> Evaluator:
@@ -184,8 +243,8 @@ def _within_limits() -> Evaluator:
         viol = float(meas.row["limit_violation_rad"])
         margin = float(meas.row["min_limit_margin_rad"])
         if viol > 0:
-            return Verdict(f"limit exceeded by {viol:.3g} rad", viol, False)
-        return Verdict(f"none exceeded (min margin {margin:.3g} rad)", viol, True)
+            return Verdict(f"limit exceeded by {viol:.3g} rad", viol, False, 1.0, "rad")
+        return Verdict(f"none exceeded (min margin {margin:.3g} rad)", viol, True, 1.0, "rad")
 
     return _guard(f)
 
@@ -202,7 +261,7 @@ def _event_time(key: str, paper_s: float, what: str) -> Evaluator:
             return Verdict(f"no {what} in the episode", value, False)
         delta = value - paper_s
         ok = abs(delta) <= EVENT_TOLERANCE_S
-        return Verdict(f"{value:.3f} s (Δ {delta:+.3f} s)", value, bool(ok))
+        return Verdict(f"{value:.3f} s (Δ {delta:+.3f} s)", value, bool(ok), 1.0, "s")
 
     return _guard(f)
 
@@ -217,7 +276,8 @@ def _beyond_limit() -> Evaluator:
         deepest = min(float(e["deepest_rad"]) for e in evs)
         margin = min(float(e["margin_rad"]) for e in evs)
         past = f"{-margin:.3g} rad past θ{JOINT}⁻" if margin < 0 else f"{margin:.3g} rad short"
-        return Verdict(f"min θ{JOINT} = {deepest:.3f} rad ({past})", deepest, bool(margin < 0))
+        text = f"min θ{JOINT} = {deepest:.3f} rad ({past})"
+        return Verdict(text, deepest, bool(margin < 0), 1.0, "rad")
 
     return _guard(f)
 
@@ -237,7 +297,7 @@ def _leaves_sooner(reference: str) -> Evaluator:
             return Verdict("never leaves", a, False)
         text = f"leaves at {a:.3f} s vs {b:.3f} s ({reference})"
         ok = math.isfinite(b) and a < b and ref.ok
-        return Verdict(text, a, bool(ok))
+        return Verdict(text, a, bool(ok), 1.0, "s")
 
     return _guard(f)
 
@@ -259,7 +319,7 @@ def _avoids_limit() -> Evaluator:
             text += f"; a limit is exceeded by {viol:.3g} rad"
         else:
             text += "; no limit exceeded"
-        return Verdict(text, deepest, bool(viol <= 0 and margin > 0))
+        return Verdict(text, deepest, bool(viol <= 0 and margin > 0), 1.0, "rad")
 
     return _guard(f)
 
@@ -330,6 +390,28 @@ def _pair_verdict(v1: Verdict, v2: Verdict) -> tuple[str, str]:
     return "no", ""
 
 
+def _zoh_verdict(v1: Verdict, v2: Verdict) -> str:
+    """The paper's own run's verdict at dt and dt/2, as one cell."""
+    verdict, why = _pair_verdict(v1, v2)
+    if verdict == "yes":
+        return "holds"
+    if verdict == "no":
+        return why or "fails"
+    return verdict
+
+
+def _distance(ref: Verdict, *runs: tuple[str, Verdict]) -> str:
+    """Each run's figure minus the reference's, in the figure's unit (empty without one)."""
+    if not math.isfinite(ref.value):
+        return ""
+    parts = [f"{label}: {(v.value - ref.value) * ref.scale:+.2g} {ref.unit}".rstrip()
+             for label, v in runs if math.isfinite(v.value)]  # fmt: skip
+    return "; ".join(parts)
+
+
+_NONE = Verdict("—", float("nan"), None)
+
+
 def claims_frame(
     at_dt: Mapping[str, Measurement],
     at_half: Mapping[str, Measurement],
@@ -337,37 +419,37 @@ def claims_frame(
     note: str = "",
     at_rk4: Mapping[str, Measurement] | None = None,
     at_rk4_half: Mapping[str, Measurement] | None = None,
+    at_ref: Mapping[str, Measurement] | None = None,
+    reference: str = "",
 ) -> pd.DataFrame:
     """The claims table (`CLAIM_COLUMNS`) from the measurements.
 
     Args:
-        at_dt: Claim-method measurements at the configs' dt (Euler), by experiment.
+        at_dt: Claim-method measurements of the paper's own run (the configs' integrator,
+            a ZOH on θ̈) at the configs' dt, by experiment.
         at_half: The same at dt/2.
         method: The method the measurements come from.
         note: Added to every row's note (e.g. that a fallback method was used).
-        at_rk4: Measurements with rk4 at dt; with `at_rk4_half`, the verdict is
-            taken on them (the converged simulation) and Euler's goes in the note.
+        at_rk4: Measurements with rk4 at dt; with `at_rk4_half`, the verdict is taken on
+            them; without, on the paper's own run (at dt and dt/2).
         at_rk4_half: Measurements with rk4 at dt/2.
+        at_ref: The reference's measurements (`reference_method`, rk4), by experiment.
+        reference: What the reference is (method, integrator, dt), for the table.
     """
     rows = []
-    converged = at_rk4 is not None and at_rk4_half is not None
+    with_rk4 = at_rk4 is not None and at_rk4_half is not None
     for c in CLAIMS:
         v1 = c.evaluate(at_dt, c.experiment)
         v2 = c.evaluate(at_half, c.experiment)
-        euler, euler_why = _pair_verdict(v1, v2)
-        if converged:
+        if with_rk4:
             r1 = c.evaluate(at_rk4, c.experiment)
             r2 = c.evaluate(at_rk4_half, c.experiment)
             verdict, why = _pair_verdict(r1, r2)
             why = "rk4 " + why if why else ""
-            if euler != "not run":
-                shown = (
-                    "holds" if euler == "yes" else f"fails ({euler_why})" if euler_why else "fails"
-                )
-                why = "; ".join(x for x in (why, f"Euler: {shown}") if x)
         else:
-            r1 = r2 = Verdict("—", float("nan"), None)
-            verdict, why = euler, euler_why
+            r1 = r2 = _NONE
+            verdict, why = _pair_verdict(v1, v2)
+        ref = c.evaluate(at_ref, c.experiment) if at_ref is not None else _NONE
         why = "; ".join(x for x in (why, note) if x)
         m1, m2 = at_dt.get(c.experiment), at_half.get(c.experiment)
         rows.append(
@@ -378,15 +460,20 @@ def claims_frame(
                 "paper": c.paper,
                 "measured_dt": v1.text,
                 "measured_dt2": v2.text,
+                "zoh_verdict": _zoh_verdict(v1, v2),
                 "measured_rk4": r1.text,
                 "measured_rk4_dt2": r2.text,
+                "measured_ref": ref.text,
+                "ref_distance": _distance(ref, ("dt", r1), ("dt/2", r2)),
                 "reproduced": verdict,
                 "note": why,
                 "value_dt": v1.value,
                 "value_dt2": v2.value,
                 "value_rk4": r1.value,
                 "value_rk4_dt2": r2.value,
+                "value_ref": ref.value,
                 "method": method,
+                "reference": reference if at_ref is not None else "",
                 "dt_s": m1.dt if m1 else float("nan"),
                 "dt2_s": m2.dt if m2 else float("nan"),
             }
@@ -398,6 +485,13 @@ def _dt_label(dt: float) -> str:
     if not math.isfinite(dt):
         return "—"
     return f"{dt * 1e3:g} ms"
+
+
+#: What the configs' integrator (``integrator = "euler"``) does, for the table's header.
+ZOH_UPDATE = (
+    "θ̈ held over the control period and integrated exactly, θ += dt·θ̇ + ½dt²θ̈, "
+    "θ̇ += dt·θ̈ (a zero-order hold on θ̈)"
+)
 
 
 def claims_markdown(
@@ -417,6 +511,8 @@ def claims_markdown(
     d1 = _dt_label(float(dt.iloc[0])) if len(dt) else "dt"
     d2 = _dt_label(float(dt2.iloc[0])) if len(dt2) else "dt/2"
     method = claims["method"].iloc[0] if len(claims) else CLAIM_METHOD
+    refs = [r for r in claims.get("reference", pd.Series(dtype=str)) if r]
+    reference = refs[0] if refs else ""
     lines = []
     if header:
         lines += [
@@ -424,14 +520,22 @@ def claims_markdown(
             "",
             f"Generated by `torqueopt reproduce` on "
             f"{datetime.now(UTC).isoformat(timespec='seconds')} (commit {git_commit()}).",
-            f"Claims measured with `{method}`; {ran}. The configs run every "
-            f"method with explicit Euler at dt = {d1}; the claim method is rerun at dt/2 and "
-            "with rk4 at dt and dt/2.",
-            f"**Reproduced** = the claim holds in the converged simulation (rk4 at both {d1} and "
-            f"{d2}); Euler's verdict is in parentheses. Event times within "
-            f"±{EVENT_TOLERANCE_S:g} s of the paper's (see `torqueopt_cli/paper/claims.py`).",
-            "",
+            f"Claims measured with `{method}`; {ran}. **The paper's own run** is the configs' "
+            f'integrator (`integrator = "euler"`: {ZOH_UPDATE}) at dt = {d1}, every method; '
+            f"the claim method is rerun with it at dt/2 (**ZOH** columns, their verdict in "
+            "**ZOH verdict**) and with rk4 at dt and dt/2.",
+            f"**Reproduced** = the claim holds with rk4 at both {d1} and {d2}. Event times "
+            f"within ±{EVENT_TOLERANCE_S:g} s of the paper's; a bound's figure shows its "
+            "margin (see `torqueopt_cli/paper/claims.py`).",
         ]
+        if reference:
+            lines += [
+                f"**Reference**: {reference}, the step QP solved exactly at every stage (the "
+                "scheme with a network that settles at once); **rk4 − ref.** is each rk4 "
+                "run's figure minus the reference's: the network's finite-c lag, which grows "
+                'as the step shrinks (docs/paper.md, "rk4 at dt/2 and the network\'s lag").',
+            ]
+        lines.append("")
         if changed:
             lines += [
                 f"**Not the paper's setup:** the configs of {', '.join(changed)} differ from "
@@ -439,20 +543,30 @@ def claims_markdown(
                 "paper's figures and do not reproduce the paper.",
                 "",
             ]
-    lines += [
-        f"| experiment | claim | paper | Euler, {d1} | Euler, {d2} | rk4, {d1} | rk4, {d2} "
-        "| reproduced |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+    cols = ["experiment", "claim", "paper", f"ZOH, {d1}", f"ZOH, {d2}", "ZOH verdict",
+            f"rk4, {d1}", f"rk4, {d2}"]  # fmt: skip
+    if reference:
+        cols += ["reference", "rk4 − ref."]
+    cols.append("reproduced")
+    lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in claims.to_dict("records"):
         verdict = r["reproduced"]
         if r["note"]:
             verdict = f"{verdict} ({r['note']})"
         cells = [r["experiment"], r["claim"], r["paper"], r["measured_dt"], r["measured_dt2"],
-                 r["measured_rk4"], r["measured_rk4_dt2"], verdict]  # fmt: skip
+                 r["zoh_verdict"], r["measured_rk4"], r["measured_rk4_dt2"]]  # fmt: skip
+        if reference:
+            cells += [r["measured_ref"], r["ref_distance"]]
+        cells.append(verdict)
         lines.append("| " + " | ".join(str(c).replace("|", "\\|") for c in cells) + " |")
     n_yes = int((claims["reproduced"] == "yes").sum())
-    lines += ["", f"{n_yes} of {len(claims)} claims reproduced.", ""]
+    n_zoh = int((claims["zoh_verdict"] == "holds").sum())
+    lines += [
+        "",
+        f"{n_yes} of {len(claims)} claims reproduced; the paper's own run (ZOH at {d1} and "
+        f"{d2}) holds {n_zoh} of them.",
+        "",
+    ]
     if summaries:
         lines += [
             f"## Every method on the same tasks (dt = {d1})",
@@ -464,7 +578,7 @@ def claims_markdown(
         for exp, frame in summaries.items():
             for r in frame.to_dict("records"):
                 status = r["status"]
-                if status != "ok":
+                if status not in COMPLETED:
                     status = f"{status} at {float(r['failure_time_s']):.2f} s"
                 cells = [
                     exp,
@@ -489,14 +603,23 @@ def claim_method() -> tuple[str, str]:
     return FALLBACK_METHOD, f"{CLAIM_METHOD} not installed: measured with {FALLBACK_METHOD}"
 
 
+def reference_method() -> str | None:
+    """The first installed of `REFERENCE_METHODS` (None: no reference run)."""
+    return next((m for m in REFERENCE_METHODS if m in methods.METHODS), None)
+
+
 __all__ = [
     "CLAIMS",
     "CLAIM_COLUMNS",
     "CLAIM_METHOD",
     "EVENT_TOLERANCE_S",
+    "REFERENCE_DT_FACTOR",
+    "REFERENCE_METHODS",
     "Claim",
     "Measurement",
     "Verdict",
     "claims_frame",
     "claims_markdown",
+    "margin_text",
+    "reference_method",
 ]

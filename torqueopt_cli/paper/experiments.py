@@ -1,6 +1,6 @@
 """The paper's experiments planned: the configs of ``configs/paper/``, each checked and
-turned into its runs (every method at dt, the claim method's reruns at dt/2 and with rk4)
-before anything runs."""
+turned into its runs (every method at dt, the claim method's reruns at dt/2 and with rk4,
+and the reference: the step QP solved exactly, with rk4) before anything runs."""
 
 from __future__ import annotations
 
@@ -12,7 +12,12 @@ from typing import Any
 
 from torqueopt_cli.core.config import LoadedConfig, load_config, parse_config
 from torqueopt_cli.exceptions import ConfigError
-from torqueopt_cli.paper.claims import CLAIM_METHOD, claim_method
+from torqueopt_cli.paper.claims import (
+    CLAIM_METHOD,
+    REFERENCE_DT_FACTOR,
+    claim_method,
+    reference_method,
+)
 from torqueopt_cli.runner.plan import Plan, make_plan
 
 #: Where the experiment configs live (``configs/paper`` of the source tree).
@@ -37,6 +42,8 @@ HALF_DT_DIR = "half_dt"
 #: Sub-directories of the claim method's converged reruns (rk4 at dt and dt/2).
 RK4_DIR = "rk4"
 RK4_HALF_DIR = "rk4_half_dt"
+#: Sub-directory of the reference run (`claims.reference_method` with rk4).
+REF_DIR = "reference"
 
 
 def _with_methods(loaded: LoadedConfig, raw: dict[str, Any], keep: Callable[[dict], bool]):
@@ -51,13 +58,16 @@ def _method_label(entry: dict[str, Any]) -> str:
 
 @dataclass
 class ExperimentPlans:
-    """The two runs of one experiment: every (or the quick) method at dt, the claim at dt/2."""
+    """The runs of one experiment: every (or the quick) method at dt, the claim method's
+    reruns (dt/2; rk4 at dt and dt/2) and the reference (`reference_label` says what)."""
 
     name: str
     main: Plan
     half: Plan
     rk4: Plan | None = None
     rk4_half: Plan | None = None
+    reference: Plan | None = None
+    reference_label: str = ""
 
 
 def _rerun(
@@ -126,6 +136,8 @@ def plan_experiments(
         if quick:
             main = _with_methods(loaded, {**raw, "methods": entries}, lambda m: True)
 
+        ref = reference_method()
+        ref_dt = loaded.scenarios[0].simulation.dt * REFERENCE_DT_FACTOR
         plans.append(
             ExperimentPlans(
                 name,
@@ -133,6 +145,10 @@ def plan_experiments(
                 _rerun(raw, loaded, entries, HALF_DT_DIR, 0.5, None),
                 _rerun(raw, loaded, entries, RK4_DIR, 1.0, "rk4"),
                 _rerun(raw, loaded, entries, RK4_HALF_DIR, 0.5, "rk4"),
+                _rerun(raw, loaded, [{"name": ref}], REF_DIR, REFERENCE_DT_FACTOR, "rk4")
+                if ref
+                else None,
+                f"`{ref}` with rk4 at {ref_dt * 1e3:g} ms" if ref else "",
             )
         )
     return plans, method, note
@@ -164,5 +180,6 @@ def setup_of(exp_plans: list[ExperimentPlans]) -> tuple[str, list[str]]:
 __all__ = [
     "CONFIG_DIR",
     "EXPERIMENTS",
+    "REF_DIR",
     "plan_experiments",
 ]

@@ -2,9 +2,10 @@
 
 `reproduce` runs the six experiment configs of ``configs/paper/`` (every
 method on identical tasks), reruns the paper's scheme — the dual network —
-at half the control period, and turns both into a claims table: each claim
-the paper's Section V makes, the paper's figure, the measured figure at dt and at dt/2, and
-whether the claim is reproduced.
+at half the control period and with rk4 at dt and dt/2, runs the reference (the step
+QP solved exactly, rk4), and turns them into a claims table: each claim the paper's
+Section V makes, the paper's figure, the measured figures, and whether the claim is
+reproduced.
 
 The experiments are planned in `paper.experiments`, the claims judged in `paper.claims`;
 here they run (in this process or in worker processes) and the folder is written.
@@ -33,6 +34,7 @@ from torqueopt_cli.paper.claims import (
 from torqueopt_cli.paper.experiments import (
     CONFIG_DIR,
     HALF_DT_DIR,
+    REF_DIR,
     RK4_DIR,
     RK4_HALF_DIR,
     ExperimentPlans,
@@ -68,13 +70,14 @@ class Reproduction:
 
 
 #: The runs of one experiment: "main" (every method at dt) and the claim method's reruns.
-RUN_KINDS = ("main", HALF_DT_DIR, RK4_DIR, RK4_HALF_DIR)
+RUN_KINDS = ("main", HALF_DT_DIR, RK4_DIR, RK4_HALF_DIR, REF_DIR)
 #: Reruns are written here inside the staging tree, then moved under their experiment.
 _RERUN_STAGE = ".reruns"
 
 
 def _plan_of(ep: ExperimentPlans, kind: str) -> Plan | None:
-    return {"main": ep.main, HALF_DT_DIR: ep.half, RK4_DIR: ep.rk4, RK4_HALF_DIR: ep.rk4_half}[kind]
+    return {"main": ep.main, HALF_DT_DIR: ep.half, RK4_DIR: ep.rk4, RK4_HALF_DIR: ep.rk4_half,
+            REF_DIR: ep.reference}[kind]  # fmt: skip
 
 
 def case_count(plans: list[ExperimentPlans]) -> int:
@@ -86,9 +89,10 @@ def _tasks(exp_plans: list[ExperimentPlans]) -> list[tuple[ExperimentPlans, str]
     """(experiment, run kind) pairs, the costliest first, so that the short ones fill the end.
 
     Measured on 2 cores: a main run (every method, its time series and figures) ~25 s; the
-    claim method's reruns at dt/2, rk4 and rk4 at dt/2 ~0.6, 1.3 and 2.5 s.
+    claim method's reruns at dt/2, rk4 and rk4 at dt/2 ~0.6, 1.3 and 2.5 s; the reference
+    (a QP backend with rk4 at dt/2, on the Python loop) ~11 s.
     """
-    cost = {"main": 40, HALF_DT_DIR: 1, RK4_DIR: 2, RK4_HALF_DIR: 4}
+    cost = {"main": 40, HALF_DT_DIR: 1, RK4_DIR: 2, RK4_HALF_DIR: 4, REF_DIR: 15}
     tasks = [(ep, kind) for ep in exp_plans for kind in RUN_KINDS if _plan_of(ep, kind)]
     return sorted(tasks, key=lambda task: -cost[task[1]])
 
@@ -114,6 +118,8 @@ def _run_task(
         where = stage / _RERUN_STAGE / ep.name / kind
         where.parent.mkdir(parents=True, exist_ok=True)
         summary, events = run_plan(plan, where, on_case=tick, timeseries=False)
+    if kind == REF_DIR:  # the reference's own (single) method, not the claim method
+        method = str(summary["method"].iloc[0])
     return ep.name, kind, summary, measurement_from_frames(ep.name, summary, events, method)
 
 
@@ -140,9 +146,11 @@ def reproduce(
     """Run the experiments and write the results, the claims table and the figures.
 
     Layout: ``out/<experiment>/`` (a results directory with every method at
-    dt), ``out/<experiment>/half_dt/`` (the claim method at dt/2, without time
-    series), ``out/claims.md``, ``out/claims.csv``, ``out/figures/``. The tree
-    is built in a hidden sibling and renamed into place at the end.
+    dt), ``out/<experiment>/half_dt/``, ``rk4/``, ``rk4_half_dt/`` (the claim method at
+    dt/2, with rk4 at dt and dt/2, without time series), ``out/<experiment>/reference/``
+    (the reference: `claims.reference_method` with rk4), ``out/claims.md``,
+    ``out/claims.csv``, ``out/figures/``. The tree is built in a hidden sibling and renamed
+    into place at the end.
 
     Args:
         out: Results directory.
@@ -166,13 +174,14 @@ def reproduce(
     at_half: dict[str, Measurement] = {}
     at_rk4: dict[str, Measurement] = {}
     at_rk4_half: dict[str, Measurement] = {}
+    at_ref: dict[str, Measurement] = {}
     summaries: dict[str, pd.DataFrame] = {}
     written: list[Path] = []
 
     def collect(name: str, summary: pd.DataFrame, measured: dict[str, Measurement]) -> None:
         summaries[name] = summary
         for key, into in (("main", at_dt), (HALF_DT_DIR, at_half), (RK4_DIR, at_rk4),
-                          (RK4_HALF_DIR, at_rk4_half)):  # fmt: skip
+                          (RK4_HALF_DIR, at_rk4_half), (REF_DIR, at_ref)):  # fmt: skip
             if key in measured:
                 into[name] = measured[key]
 
@@ -235,7 +244,9 @@ def reproduce(
             if (stage / ep.name / MARKER).is_file():  # its reruns are its files too (--force)
                 write_marker(stage / ep.name, "run", tree_files(stage / ep.name))
         shutil.rmtree(reruns, ignore_errors=True)
-        claims = claims_frame(at_dt, at_half, method, note, at_rk4, at_rk4_half)
+        reference = next((ep.reference_label for ep in exp_plans if ep.reference), "")
+        claims = claims_frame(at_dt, at_half, method, note, at_rk4, at_rk4_half,
+                              at_ref if reference else None, reference)  # fmt: skip
         write_csv(stage / "claims.csv", claims)
         setup = setup_of(exp_plans)
         atomic_write_text(stage / "claims.md", claims_markdown(claims, summaries, setup=setup))
