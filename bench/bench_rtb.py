@@ -1,7 +1,7 @@
 """The paper's line task written the obvious way on Robotics Toolbox for Python + quadprog.
 
 A reference point for `torqueopt bench` (issue 6): the same control loop
-(robot terms, QP (9) with the joint-limit bounds, explicit Euler) on RTB's
+(robot terms, QP (9) with the joint-limit bounds, θ̈ held over dt: ZOH) on RTB's
 DH PUMA 560 dynamics (`inertia`, `rne`, `jacob0`, `jacob0_dot`) and quadprog.
 It is not a dependency of torqueopt; run it in a separate environment:
 

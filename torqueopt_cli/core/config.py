@@ -100,7 +100,13 @@ class RobotConfig(Strict):
 class SimulationConfig(Strict):
     dt: PositiveFinite = 1e-3
     duration: PositiveFinite | None = Field(None, description="[s]; default: trajectory duration")
-    integrator: Literal["euler", "rk4"] = "euler"
+    integrator: Literal["euler", "rk4"] = Field(
+        "euler",
+        description="'euler': θ̈ held over each control period and integrated exactly, "
+        "θ += dt·θ̇ + ½dt²θ̈, θ̇ += dt·θ̈ (a zero-order hold on θ̈; named 'euler' since the "
+        "first results, not the explicit Euler θ += dt·θ̇); 'rk4': classical RK4, the method "
+        "evaluated at each stage",
+    )
     q0: list[Finite] | None = Field(None, description="Initial joint positions [rad]; default 0")
     qd0: list[Finite] | None = Field(
         None, description="Initial joint velocities [rad/s]; default 0"
@@ -157,7 +163,7 @@ class VelocityLimitsConfig(Strict):
     kappa: PositiveFinite = Field(
         20.0,
         description="Gain κ in [1/s] of ξ = κ(θ̇± − θ̇): θ̇ approaches its limit with time "
-        "constant 1/κ (κ·dt ≤ 1 keeps the explicit Euler step inside it)",
+        "constant 1/κ (κ·dt ≤ 1 keeps θ̇ₖ₊₁ = θ̇ₖ + dt·θ̈ₖ inside it)",
     )
 
 

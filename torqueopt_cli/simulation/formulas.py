@@ -138,7 +138,8 @@ def prepare_rows(k, X, J6, jd, pos, path, edges, scalars, tmax, b, rdd, lo, hi, 
 
 
 def euler_advance(k, X, qdd, dt):
-    """X[k + 1] = X[k] + dt [θ̇; θ̈] + ½dt² [θ̈; 0] (explicit Euler on θ, θ̇).
+    """X[k + 1] = X[k] + dt [θ̇; θ̈] + ½dt² [θ̈; 0] (θ̈ held over dt and integrated
+    exactly: a zero-order hold on θ̈, the ``integrator = "euler"`` update; not explicit Euler).
 
     Returns:
         0, or `NONFINITE_QDD` (θ̈ not finite; nothing written) or `NONFINITE_STATE`.

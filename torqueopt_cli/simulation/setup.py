@@ -26,7 +26,7 @@ class LoopData:
         steps: Control steps; the records have N = steps + 1 rows.
         dt: Control period in [s].
         t: Step times in [s], (N,); `t_list` the same as floats.
-        euler: Explicit Euler (else classical RK4).
+        euler: The ZOH update, θ̈ held over dt (``integrator = "euler"``; else classical RK4).
         pos_d, vel_d, acc_d: Desired task position, velocity, acceleration (N, m)
             (zero rotation rows for a pose task: orientation held at `rot0`).
         path: The three stacked, (N, 3, m); `mid`/`mid_path` the same at the half

@@ -286,10 +286,11 @@ class PythonStepper:
 
 
 class HybridStepper(PythonStepper):
-    """Compiled rank check, assembly, records and Euler update around the method's `solve`.
+    """Compiled rank check, assembly, records and ZOH update around the method's `solve`.
 
-    For a position task with explicit Euler. A kernel that fails to run turns the
-    stepper off (`off`): the run goes on with the Python stepper.
+    For a position task with the ZOH update (``integrator = "euler"``: θ̈ held over dt). A
+    kernel that fails to run turns the stepper off (`off`): the run goes on with the Python
+    stepper.
     """
 
     loop = "hybrid"
