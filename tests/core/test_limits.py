@@ -91,7 +91,9 @@ def test_every_constrained_method_keeps_the_torque_rows_and_stops_where_they_can
     assert abs(net["failure_time_s"] - qp["failure_time_s"]) <= 2e-3  # within two steps
     assert qp["torque_ratio"] <= 1 + 1e-6 and qp["torque_violation_Nm"] == 0
     assert net["torque_ratio"] <= 1.01  # a network lags its constraints a little
-    assert pinv["status"] == "ok" and pinv["torque_ratio"] > 1.2
+    # It ignores the rows by design: it runs through past τmax, judged like the others.
+    assert pinv["status"] == "violated" and pinv["torque_ratio"] > 1.2
+    assert "torque" in pinv["violated_limits"].split(", ")
 
 
 def test_simulation_bounds_are_the_formula_of_the_spec(puma):
@@ -195,9 +197,11 @@ if given is not None:
         if amax * dt > vmax:
             return
         qmin, qmax = -span[0], span[1]
-        q = qmin + frac * (qmax - qmin)
-        hi = min(vmax, np.sqrt(2 * amax * (qmax - q)))
-        lo = max(-vmax, -np.sqrt(2 * amax * (q - qmin)))
+        # Within the limits (qmin + 1·(qmax − qmin) may round one ulp past qmax, where the
+        # square roots below would be NaN and the state not viable).
+        q = min(max(qmin + frac * (qmax - qmin), qmin), qmax)
+        hi = min(vmax, np.sqrt(2 * amax * max(qmax - q, 0.0)))
+        lo = max(-vmax, -np.sqrt(2 * amax * max(q - qmin, 0.0)))
         dq = lo + speed * (hi - lo)
         phys = _law_limits(1, qmin, qmax, vmax, amax, dt)
         xi = run_bounds(np.array([[q]]), np.array([[dq]]), None, 0.0, phys)

@@ -45,7 +45,9 @@ def _ratios(res, robot):
 @pytest.mark.parametrize("method", ["qp:daqp", "dual_network"])
 def test_the_paper_law_lets_a_joint_pass_its_limit_at_speed(runs, method):
     row = runs["paper"][method].row
-    assert row["status"] == "ok", row["message"]
+    # It runs through, past a position limit it was meant to hold: not a success.
+    assert row["status"] == "violated", row["message"]
+    assert "position" in row["violated_limits"].split(", ")
     assert row["limit_violation_rad"] > 0.01
 
 
@@ -54,8 +56,12 @@ def test_the_viability_law_holds_position_velocity_and_acceleration_limits(runs,
     from torqueopt_cli.core.robots import load_robot
 
     res = runs["viability"][method]
-    assert res.row["status"] == "ok", res.row["message"]
     assert res.row["limit_violation_rad"] == 0
+    if method.startswith("qp:"):
+        assert res.row["status"] == "ok", res.row["message"]
+    else:  # ran through; its lag beyond θ̇max and θ̈max is judged (no position among them)
+        assert res.row["status"] == "violated", res.row["message"]
+        assert "position" not in res.row["violated_limits"]
     pos, vel, acc = _ratios(res, load_robot("panda"))
     assert pos <= 1e-9
     if method.startswith("qp:"):  # the QP meets its bounds to rounding

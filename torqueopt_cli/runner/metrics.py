@@ -150,7 +150,9 @@ class Violation:
             how = f"{self.amount:.3g} rad past θ±"
         else:
             sym = {"velocity": "θ̇max", "acceleration": "θ̈max", "torque": "τmax"}[self.family]
-            how = f"{self.ratio:.4g}× {sym}"
+            # Just past the limit (a network's lag): the excess, not a ratio that reads 1.
+            factor = f"{self.ratio:.4g}" if self.ratio >= 1.001 else f"(1 + {self.ratio - 1:.2g})"
+            how = f"{factor}× {sym}"
         return (f"{self.family} limit: {how} (joint {self.joint}) from t = {self.first:.4g} s "
                 f"for {self.duration:.3g} s")  # fmt: skip
 
