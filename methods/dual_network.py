@@ -59,7 +59,8 @@ class DualNetworkSettings(NetworkAccuracySettings):
     u0: list[float] | None = Field(
         None,
         description="Initial state u(0), m+n values ([N] task rows, [N·m] joint rows; the "
-        "neurons of general rows start at 0); default zeros.",
+        "neurons of general rows start at 0); default zeros. With warm_start: where the "
+        "flow to the first equilibrium starts.",
     )
     tol: float = Field(
         1e-12,
@@ -70,7 +71,11 @@ class DualNetworkSettings(NetworkAccuracySettings):
         "δ = tol·step scale).",
     )
     warm_start: bool = Field(
-        False, description="Start the run from the equilibrium of the first problem, not u0."
+        True,
+        description="Start the run at the equilibrium of its first problem (the flow from "
+        "u0 to t = ∞ before the first step: settled before the motion starts, as the "
+        "paper's configs assume). False: the cold start from u0, whose first control "
+        "periods apply an unconverged θ̈ (u0 = 0: a free fall, a task error of millimetres).",
     )
     null_rtol: float = Field(
         1e-10,

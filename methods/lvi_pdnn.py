@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 from pydantic import Field
@@ -36,12 +37,15 @@ from torqueopt_cli.methods.criterion import criterion
 from torqueopt_cli.methods.dual_network_kernel import EQ, FREE, HIGH, KIND_SWITCH, LOW
 from torqueopt_cli.methods.lvi_pdnn_kernel import OK as _KERNEL_OK
 from torqueopt_cli.methods.network_common import (
+    Scaling,
     _compiled_kernels,
     _quad_root,
     _rows,
     initial_state,
+    jacobi_scaled,
     sized_state,
 )
+from torqueopt_cli.methods.qp.rows import LP_SAYS, lp_verdict
 
 _INF = math.inf
 
@@ -59,7 +63,8 @@ class LviPdnnSettings(NetworkAccuracySettings):
     u0: list[float] | None = Field(
         None,
         description="Initial state u(0) = [x; λ], n+m values ([rad/s²], [N]; the rows' μ "
-        "start at 0); default zeros.",
+        "start at 0); default zeros. With warm_start: where the flow to the first "
+        "equilibrium starts.",
     )
     tol: float = Field(
         1e-12, gt=0, lt=1e-3, allow_inf_nan=False,
@@ -67,16 +72,54 @@ class LviPdnnSettings(NetworkAccuracySettings):
         "δ = tol·step scale).",
     )  # fmt: skip
     warm_start: bool = Field(
-        False, description="Start the run from the equilibrium of the first problem, not u0."
+        True,
+        description="Start the run at the equilibrium of its first problem (the flow from "
+        "u0 to t = ∞ before the first step: settled before the motion starts, as the "
+        "paper's configs assume). False: the cold start from u0, whose first control "
+        "periods apply an unconverged θ̈ (u0 = 0: a free fall, a task error of millimetres).",
     )
     max_pieces: int = Field(
         10000, ge=1, description="Safety cap on linear pieces per call (exceeded: error)."
+    )
+    scaling: Scaling = Field(
+        "auto",
+        description="Solve the step QP in Jacobi-scaled variables x/s, s = diag(W)^(-1/2) "
+        "(the same optimum; `network_common.jacobi_scaled`): 'auto' under a criterion other "
+        "than the paper's (whose runs stay as published), 'jacobi' always, 'none' never.",
     )
     compiled: bool = Field(
         True,
         description="Run steps whose pattern is proven final as one numba kernel (also on "
         "the compiled loop); other steps run the Python march. False: Python only.",
     )
+
+
+#: A θ̈ this far outside the task or its bounds (relative to 1 + |bound|) makes `solve` ask
+#: an LP whether the step has a solution at all (the loop's ROW_CHECK_RTOL for the rows).
+FEASIBLE_RTOL = 1e-3
+
+
+def constraint_excess(problem: StepProblem, x: np.ndarray) -> float:
+    """The largest relative excess of x over Jx = d, ξ⁻ ≤ x ≤ ξ⁺ and l ≤ Rx ≤ h: each
+    constraint's violation over 1 + |its bound| (dimensionless; 0 when x meets them all)."""
+    d = np.asarray(problem.rdd, dtype=float)
+    worst = float((np.abs(problem.jacobian @ x - d) / (1.0 + np.abs(d))).max())
+    sides = []
+    if problem.lower is not None:
+        sides.append((x, problem.lower, problem.upper))
+    if problem.has_rows:
+        sides.append((problem.rows @ x, problem.rows_lower, problem.rows_upper))
+    for v, lo, hi in sides:
+        with np.errstate(invalid="ignore"):  # ±∞ sides: no excess
+            if lo is not None:
+                lo = np.asarray(lo, dtype=float)
+                ex = np.where(np.isfinite(lo), (lo - v) / (1.0 + np.abs(lo)), -np.inf)
+                worst = max(worst, float(ex.max()))
+            if hi is not None:
+                hi = np.asarray(hi, dtype=float)
+                ex = np.where(np.isfinite(hi), (v - hi) / (1.0 + np.abs(hi)), -np.inf)
+                worst = max(worst, float(ex.max()))
+    return worst
 
 
 #: Coefficients of the [6/6] Padé approximant of e^X (Golub & Van Loan, Alg. 11.3.1).
@@ -311,11 +354,11 @@ class LviPdnn(Method):
     def compiled_step(self) -> CompiledStep | None:
         """The settled step for the simulation's compiled loop (state = u, istate = [has, mode]).
 
-        None with ``compiled = false``. The first call of a warm start (the flow to
-        equilibrium) is handed to `solve` (`_pattern_into`).
+        None with ``compiled = false`` or ``scaling = "jacobi"``. The first call of a warm
+        start (the flow to equilibrium) is handed to `solve` (`_pattern_into`).
         """
-        if self._kernels is None or self._u is None:
-            return None
+        if self._kernels is None or self._u is None or self.settings.scaling == "jacobi":
+            return None  # the loop's kernel solves the unscaled problem
         N = self._u.size
         state, istate = np.empty(N), np.zeros(N + 1, dtype=np.int64)
 
@@ -526,6 +569,15 @@ class LviPdnn(Method):
         return u
 
     def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
+        """Evolve the state for `problem.dt` (the flow to equilibrium first on a warm start).
+
+        Raises:
+            StepFailure: ``infeasible`` where the step's constraints admit no θ̈ (an LP says
+                so): before the flow of a warm start's first call, or when the flow leaves
+                θ̈ beyond `FEASIBLE_RTOL` of them (its duals drift towards ϖ instead of
+                settling, a step that could take minutes); ``no_equilibrium``, ``error``,
+                ``diverged`` as `_flow` and `_check_duals` say.
+        """
         start = time.perf_counter_ns()
         st = self.settings
         n, m = problem.n, problem.m
@@ -540,17 +592,29 @@ class LviPdnn(Method):
         if u.size != N:  # rows appeared or went: the rows' μ start at 0
             u = sized_state(u, N)
             mode = None
+        warm = self._first and st.warm_start
+        if warm and lp_verdict(problem) is False:  # the flow to t = ∞ would drift to ϖ
+            raise StepFailure(Status.INFEASIBLE, f"lvi_pdnn: first step: {LP_SAYS[False]}")
+        work, s = jacobi_scaled(problem, st.scaling)
+        if s is not None:  # the state in the scaled variables: x' = x / s, λ' = rλ
+            # task rows of unit norm too: JS alone has columns ~1/√W_ii (fast, stiff modes)
+            r = np.linalg.norm(work.jacobian, axis=1)
+            r[~(r > 0.0)] = 1.0  # a zero row: left as it is
+            work = replace(work, jacobian=work.jacobian / r[:, None], rdd=work.rdd / r)
+            u = u.copy()
+            u[:n] /= s
+            u[n : n + m] *= r
         fast = None
-        if self._kernels is not None and not (self._first and st.warm_start):
-            fast = self._compiled_solve(problem, u, mode, dt * st.gamma)
+        if self._kernels is not None and not warm:
+            fast = self._compiled_solve(work, u, mode, dt * st.gamma)
         if fast is not None:
             u, mode, pieces, residual = fast
             if pieces:
                 self.path_counts["settled"] += 1
         else:
-            d = network_data(problem, st.varpi)
+            d = network_data(work, st.varpi)
             pieces = 0
-            if self._first and st.warm_start:
+            if warm:
                 u, mode, pieces = self._flow(d, u, None, _INF, st.tol * self._scale(d, u))
             u, mode, p = self._flow(d, u, mode, dt * st.gamma, st.tol * self._scale(d, u))
             pieces += p
@@ -558,6 +622,11 @@ class LviPdnn(Method):
             residual = self._residual(d, u)
         if not (math.isfinite(residual) and np.isfinite(u).all()):
             raise StepFailure(Status.DIVERGED, "lvi_pdnn state became non-finite")
+        if s is not None:
+            u = u.copy()
+            u[:n] *= s
+            u[n : n + m] /= r
+        self._check_settled(problem, u[:n])
         if commit:
             self._u, self._mode, self._first = u, mode, False
         return StepSolution(
@@ -567,6 +636,23 @@ class LviPdnn(Method):
             residual=residual,
             state=u[: n + m].copy(),
         )
+
+    @staticmethod
+    def _check_settled(problem: StepProblem, x: np.ndarray) -> None:
+        """θ̈ far outside its constraints (`constraint_excess` > `FEASIBLE_RTOL`): an LP
+        tells a transient (the QP is feasible: carry on, as the network's lag) from a step
+        with no solution.
+
+        Raises:
+            StepFailure: ``infeasible`` where the LP proves the constraints inconsistent.
+        """
+        excess = constraint_excess(problem, x)
+        if excess > FEASIBLE_RTOL and lp_verdict(problem) is False:
+            raise StepFailure(
+                Status.INFEASIBLE,
+                f"lvi_pdnn: θ̈ leaves the step's constraints by {excess:.3g} (relative) and "
+                f"does not settle: {LP_SAYS[False]}",
+            )
 
 
 __all__ = ["LviPdnn", "LviPdnnSettings", "network_data"]

@@ -3,6 +3,7 @@ and the discrete iteration `dual_network_discrete`).
 
 The state helpers (`sized_state`, `initial_state`), a step's general rows as the formulas
 take them (`_rows`, `row_count`), the step's data of the flow (`_StepData`, `_prepare`),
+the Jacobi scaling of a criterion's QP (`jacobi_scaled`),
 the root of the rigorous step bound (`_quad_root`), and the numba kernels, imported on
 first use (`_compiled_kernels`).
 """
@@ -10,6 +11,8 @@ first use (`_compiled_kernels`).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 from scipy.linalg import lapack
@@ -161,3 +164,47 @@ def _compiled_kernels():
     except ImportError:  # pragma: no cover - numba is a dependency
         return None
     return compiled
+
+
+#: The `scaling` setting of `lvi_pdnn` and `simplified_dual_network` (`jacobi_scaled`).
+Scaling = Literal["auto", "jacobi", "none"]
+
+
+def jacobi_scaled(problem: StepProblem, scaling: str) -> tuple[StepProblem, np.ndarray | None]:
+    """The step QP in the Jacobi-scaled variables x' = x / s, s_i = W_ii^(−1/2), and s.
+
+    min ½x'ᵀ(SWS)x' + (Sq)ᵀx' s.t. (JS)x' = d, ξ±/s, l ≤ (RS)x' ≤ h (S = diag(s)) has the
+    minimiser x = Sx', the same task and row multipliers and the box multipliers times s.
+    The networks' rates are the spectrum of their problem matrix: under an uneven criterion
+    (the torque criterion's W = HWτH with ranges [1, 100, …], eigenvalues 3·10⁻⁶…16 on the
+    PUMA) the unscaled LVI-PDNN's slowest rate is 4·10⁻⁶ in τ (0.3 s at γ = 10⁶: it lags
+    the optimum) and the simplified network's A has eigenvalues up to 3·10⁵ (a stiff march);
+    scaled, 0.011 and 0.7…3.3, as under the paper's criterion (0.043, resp. 3.8…5.2).
+
+    Args:
+        problem: The step's problem.
+        scaling: ``none`` (never), ``jacobi`` (always), ``auto``: only a problem with a
+            criterion's own cost (`StepProblem.cost_matrix` set); the paper's W = H is left
+            as it is, so that its runs stay as published.
+
+    Returns:
+        (the problem to solve, s in [1/√(units of W)]), or (problem, None) unscaled (also for
+        a W whose diagonal is not positive and finite: the network then reports it).
+    """
+    if scaling == "none" or (scaling == "auto" and problem.cost_matrix is None):
+        return problem, None
+    W = np.asarray(problem.W, dtype=float)
+    diag = np.diagonal(W)
+    if not (diag.size and np.isfinite(diag).all() and (diag > 0.0).all()):
+        return problem, None
+    s = 1.0 / np.sqrt(diag)
+    rows = problem.rows
+    return replace(
+        problem,
+        cost_matrix=s[:, None] * W * s[None, :],
+        cost_vector=s * np.asarray(problem.c, dtype=float),
+        jacobian=np.asarray(problem.jacobian, dtype=float) * s[None, :],
+        lower=None if problem.lower is None else np.asarray(problem.lower, float) / s,
+        upper=None if problem.upper is None else np.asarray(problem.upper, float) / s,
+        rows=None if rows is None else np.asarray(rows, dtype=float) * s[None, :],
+    ), s

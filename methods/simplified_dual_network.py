@@ -18,6 +18,7 @@ equations and error statement: `docs/networks.md`.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from pydantic import Field
@@ -26,12 +27,17 @@ from scipy.linalg import lapack
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import dual_network_kernel as formulas
 from torqueopt_cli.methods.accuracy import NetworkAccuracySettings
-from torqueopt_cli.methods.base import SIMPLIFIED_DUAL_NETWORK, StepProblem
+from torqueopt_cli.methods.base import (
+    SIMPLIFIED_DUAL_NETWORK,
+    CompiledStep,
+    StepProblem,
+    StepSolution,
+)
 from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
 from torqueopt_cli.methods.criterion import criterion
 from torqueopt_cli.methods.dual_network import DualNeuralNetwork
 from torqueopt_cli.methods.dual_network_kernel import KIND_SWITCH
-from torqueopt_cli.methods.network_common import _rows, _StepData
+from torqueopt_cli.methods.network_common import Scaling, _rows, _StepData, jacobi_scaled
 
 _INF = math.inf
 
@@ -44,14 +50,19 @@ class SimplifiedDualNetworkSettings(NetworkAccuracySettings):
     u0: list[float] | None = Field(
         None,
         description="Initial state u(0), n values (the joint-bound neurons, [N·m]; those of "
-        "general rows start at 0); default zeros.",
+        "general rows start at 0); default zeros. With warm_start: where the flow to the "
+        "first equilibrium starts.",
     )
     tol: float = Field(
         1e-12, gt=0, lt=1e-3, allow_inf_nan=False,
         description="Relative tolerance of event location / hysteresis (dimensionless).",
     )  # fmt: skip
     warm_start: bool = Field(
-        False, description="Start the run from the equilibrium of the first problem, not u0."
+        True,
+        description="Start the run at the equilibrium of its first problem (the flow from "
+        "u0 to t = ∞ before the first step: settled before the motion starts, as the "
+        "paper's configs assume). False: the cold start from u0, whose first control "
+        "periods apply an unconverged θ̈ (u0 = 0: a free fall, a task error of millimetres).",
     )
     null_rtol: float = Field(
         1e-10, gt=0, lt=1e-3, allow_inf_nan=False,
@@ -60,6 +71,12 @@ class SimplifiedDualNetworkSettings(NetworkAccuracySettings):
     )  # fmt: skip
     max_pieces: int = Field(
         10000, ge=1, description="Safety cap on linear pieces per call (exceeded: error)."
+    )
+    scaling: Scaling = Field(
+        "auto",
+        description="Solve the step QP in Jacobi-scaled variables x/s, s = diag(W)^(-1/2) "
+        "(the same optimum; `network_common.jacobi_scaled`): 'auto' under a criterion other "
+        "than the paper's (whose runs stay as published), 'jacobi' always, 'none' never.",
     )
     compiled: bool = Field(
         True,
@@ -172,6 +189,42 @@ class SimplifiedDualNetwork(DualNeuralNetwork):
         super()._pattern_into(istate)
         if self._first and self.settings.warm_start:
             istate[0] = 2
+
+    def solve(self, problem: StepProblem, commit: bool = True) -> StepSolution:
+        """The dual network's `solve` on the Jacobi-scaled problem when `scaling` says so.
+
+        The state is kept in the original variables between calls: the joint-bound neurons
+        are the box multipliers, s times theirs in the scaled problem (`jacobi_scaled`).
+        """
+        work, s = jacobi_scaled(problem, self.settings.scaling)
+        if s is None:
+            return super().solve(problem, commit)
+        n = problem.n
+        self._size_state(problem)
+        kept = self._u
+        self._u = kept.copy()
+        self._u[:n] *= s
+        try:
+            sol = super().solve(work, commit)
+        except BaseException:
+            self._u = kept
+            raise
+        if commit:  # `_finish` committed the scaled state
+            self._u = self._u.copy()
+            self._u[:n] /= s
+        else:
+            self._u = kept
+        state = None if sol.state is None else sol.state / s
+        sol = replace(sol, qdd=sol.qdd * s, state=state)
+        return sol
+
+    def compiled_step(self) -> CompiledStep | None:
+        """None with ``scaling = "jacobi"`` (the loop's kernel solves the unscaled problem)."""
+        return None if self.settings.scaling == "jacobi" else super().compiled_step()
+
+    def compiled_rows_step(self, p: int) -> CompiledStep | None:
+        """None with ``scaling = "jacobi"`` (as `compiled_step`)."""
+        return None if self.settings.scaling == "jacobi" else super().compiled_rows_step(p)
 
     #: The settled step (`simplified_dual_network_kernel`) for the compiled loop, with or
     #: without rows (`DualNeuralNetwork.compiled_step`, `compiled_rows_step`).

@@ -11,6 +11,7 @@ from pydantic import ValidationError
 from scipy.integrate import solve_ivp
 from scipy.optimize import linprog
 
+from torqueopt_cli.api import simulate_one
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import StepProblem
@@ -129,6 +130,8 @@ def torque_problems(robot, count, seed, one_sided=False, dt=0.0):
 
 
 def network(**kw) -> DualNeuralNetwork:
+    # These tests follow the flow from u0 (the cold start) unless they say warm_start=True.
+    kw.setdefault("warm_start", False)
     net = DualNeuralNetwork(DualNetworkSettings(**kw))
     net.reset(N_JOINTS, M_TASK)
     return net
@@ -666,3 +669,14 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
     assert np.all(np.diff(network[above]) < 0), err
     assert network[-1] == pytest.approx(floor, rel=0.1), err  # c = 1e-6 meets the floor
     assert network[0] > 100 * floor  # and c = 1e-2 visibly lags
+
+
+def test_the_readme_line_is_warm_started_by_default_and_the_cold_start_measurable():
+    """Issue 23: the README's example ended `ok` beside a 52 mm error (the network started
+    cold: warm_start defaulted to false). The cold start stays one setting away."""
+    line = {"kind": "line", "length": 0.1}
+    warm = simulate_one(trajectory=line, method="dual_network").summary
+    cold = simulate_one(trajectory=line, method="dual_network", settings={"warm_start": False})
+    assert DualNetworkSettings().warm_start is True
+    assert warm["max_position_error_m"] < 1e-4, warm["max_position_error_m"]  # 0.024 mm
+    assert cold.summary["max_position_error_m"] > 1e-2  # the free fall of the first step

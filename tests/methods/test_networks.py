@@ -7,6 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import (
+    _plan,
+    _rows,
+    _solve_reference,
     kkt_residual,
     kkt_residual_rows,
     reference,
@@ -18,6 +21,7 @@ from scipy.integrate import solve_ivp
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
+from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError, StepFailure
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import StepProblem
@@ -33,12 +37,14 @@ N, M = 6, 3
 
 
 def lvi(**kw) -> LviPdnn:
+    kw.setdefault("warm_start", False)  # the flow from u0 (the cold start) unless told
     net = LviPdnn(LviPdnnSettings(**kw))
     net.reset(N, M)
     return net
 
 
 def sdnn(**kw) -> SimplifiedDualNetwork:
+    kw.setdefault("warm_start", False)  # the flow from u0 (the cold start) unless told
     net = SimplifiedDualNetwork(SimplifiedDualNetworkSettings(**kw))
     net.reset(N, M)
     return net
@@ -339,17 +345,20 @@ def test_compiled_settled_step_agrees_with_the_python_path(puma, name):
     assert answered >= 6  # most of the 12 moving steps
 
 
-def test_compiled_march_agrees_with_the_python_march(puma):
+def test_compiled_march_agrees_with_the_python_march(puma, monkeypatch):
     """Steps whose target jumps (switches of the bounds and of the torque rows): the
     LVI-PDNN's compiled march crosses the same pieces to the same state as the Python one."""
     problems = step_problems(puma, 4, bounded=True, seed=210, tight=True) + torque_problems(puma, 3)
     marches = 0
+    jump = np.array([3.0, -2.0, 1.0])
+    # most jumped steps have no solution (an LP says so): `solve` stops those `infeasible`
+    # (`_check_settled`); the march itself is what is compared here
+    monkeypatch.setattr(LviPdnn, "_check_settled", staticmethod(lambda problem, x: None))
     for p in problems:
         out = []
         for compiled in (True, False):
             net = lvi(warm_start=True, compiled=compiled)
             net.solve(replace(p, dt=1e-3))
-            jump = np.array([3.0, -2.0, 1.0])
             steps = [net.solve(replace(p, dt=1e-3, rdd=p.rdd + k * jump)) for k in (1, 2)]
             out.append((np.array([s.state for s in steps]), [s.iterations for s in steps]))
             if compiled:
@@ -389,3 +398,76 @@ def test_compiled_loop_agrees_with_the_python_loop(name):
     np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.state, b.state, rtol=0, atol=1e-6 * (1 + np.abs(b.state).max()))
     assert a.lower[np.argmin(a.q[:, 3])].min() < 0  # the limit episode is in the run
+
+
+# ----------------------------------------------------------------------------- issue 23
+
+
+def test_warm_start_is_every_networks_default():
+    """The networks start at their first problem's equilibrium unless told (a cold start from
+    u0 = 0 applies a free fall first: the README's line ended `ok` with a 52 mm error)."""
+    for cls in (LviPdnnSettings, SimplifiedDualNetworkSettings):
+        assert cls().warm_start is True
+    assert lvi(warm_start=False).settings.warm_start is False  # the cold start stays
+
+
+def test_lvi_pdnn_stops_infeasible_where_no_theta_meets_the_task():
+    """An infeasible step (θ̈ boxed at 0 misses r̈_d): the LVI-PDNN's duals drift towards ϖ
+    instead of settling; it used to return the drifting θ̈ as a solution."""
+    from conftest import step_problems as problems
+
+    p = problems(load_robot("puma560"), 1, bounded=True, seed=200)[0]
+    stuck = replace(p, lower=np.zeros(N), upper=np.zeros(N), dt=1e-3)
+    for warm in (False, True):
+        with pytest.raises(StepFailure) as info:
+            lvi(warm_start=warm, compiled=False).solve(stuck)
+        assert info.value.status == "infeasible", info.value.message
+        assert "infeasible (checked by an LP)" in info.value.message
+
+
+#: The PUMA line that its velocity limits make infeasible at ~0.2 s (qp:daqp: `infeasible`).
+INFEASIBLE_LINE = {
+    "name": "infeasible_line",
+    "robot": {"name": "puma560", "rotor_inertia": True},
+    "simulation": {"dt": 1e-3, "duration": 0.25},
+    "joint_limits": {"enabled": True},
+    "velocity_limits": {"enabled": True, "max": [1.4] * 6},
+    "scenarios": [{"name": "line", "trajectory": {
+        "kind": "line", "length": 0.3, "direction": [1.0, 1.0, 1.0], "duration": 0.6}}],
+    "methods": [{"name": "qp:daqp"}, {"name": "lvi_pdnn"}],
+}  # fmt: skip
+
+
+def test_lvi_pdnn_fails_on_the_line_its_velocity_limits_make_infeasible():
+    """Issue 23: lvi_pdnn ended `ok` there (velocity limit broken, 730 s of wall time for
+    600 steps); it now stops `infeasible` when the QP backend does."""
+    rows = _rows(_plan(INFEASIBLE_LINE))
+    qp, net = rows["qp:daqp"].row, rows["lvi_pdnn"].row
+    assert qp["status"] == "infeasible"
+    assert net["status"] == "infeasible", net["message"]
+    assert qp["failure_time_s"] <= net["failure_time_s"] <= qp["failure_time_s"] + 0.01
+
+
+@pytest.mark.parametrize("name", NETWORKS)
+def test_networks_reach_the_optimum_under_an_uneven_torque_criterion(puma, name):
+    """W = HWτH with ranges [1, 100, …] (eigenvalues 3e-6…16): unscaled the LVI-PDNN lags the
+    optimum by 4e-2 after each 1 ms step (slowest rate 4e-6 in τ); Jacobi-scaled (the default
+    under a criterion) both networks meet it to the reference's accuracy."""
+    w = np.array([1.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4])
+    p = step_problems(puma, 1, bounded=True, seed=7)[0]
+    H, b = p.inertia, p.bias
+    p = replace(p, cost_matrix=H @ (w[:, None] * H), cost_vector=H @ (w * b), dt=1e-3)
+    jump = np.array([0.3, -0.2, 0.1])
+
+    def errors(**kw):
+        net = NETWORKS[name](warm_start=True, compiled=False, **kw)
+        out = []
+        for k in range(4):
+            pk = replace(p, rdd=p.rdd + k * jump)
+            ref = _solve_reference(pk)
+            out.append(float(np.abs(net.solve(pk).qdd - ref).max() / (1 + np.abs(ref).max())))
+        return out
+
+    assert max(errors()) < 1e-6
+    if name == "lvi_pdnn":  # the cause, measured: the unscaled network lags
+        assert max(errors(scaling="none")) > 1e-3
