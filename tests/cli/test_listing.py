@@ -32,7 +32,7 @@ def test_list_shows_each_methods_settings_with_defaults_and_origin():
     result = runner.invoke(app, ["list"])
     assert result.exit_code == 0
     text = result.stdout
-    for setting in ("c = 1e-06", "warm_start = false", 'formula = "closed_form"', 'api = "native"'):
+    for setting in ("c = 1e-06", "warm_start = true", 'formula = "closed_form"', 'api = "native"'):
         assert setting in text, setting
     assert "built-in" in text
 
