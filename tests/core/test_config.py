@@ -271,3 +271,119 @@ def test_safe_names_still_accepted():
     data["scenarios"][0]["name"] = "line.v2"
     data["methods"][0]["label"] = "pinv:fast.1"
     assert parse_config(data, "c.toml").name == "a.b-c_1"
+
+
+def _with_scenario(data: dict, **tables) -> dict:
+    """`data` with its first scenario given `tables` (e.g. ``plant={...}``)."""
+    data = copy.deepcopy(data)
+    data["scenarios"][0].update(tables)
+    return data
+
+
+@pytest.mark.parametrize(
+    ("top", "scenario", "at"),
+    [
+        (None, {"payload_mass": 2.0}, "scenarios[0].plant.payload_mass"),
+        ({"friction": 0.5}, None, "plant.friction"),
+        ({"noise_q": 1e-4}, {"seed": 3}, "scenarios[0].plant.seed"),
+    ],
+)
+def test_a_plant_setting_without_enabled_is_refused(tmp_path, top, scenario, at):
+    """docs/limits.md showed ``plant = { payload_mass = 2.0 }``: accepted, and the run had no
+    plant (bit for bit the run without one). Now a one-line error naming the key."""
+    data = tiny(plant=top)
+    if scenario is not None:
+        data = _with_scenario(data, plant=scenario)
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, data))])
+    one_error_line(result, at, "without `enabled = true`", "add `enabled = true`")
+
+
+@pytest.mark.parametrize(
+    ("top", "scenario"),
+    [
+        ({"enabled": True}, {"payload_mass": 2.0}),  # enabled at the top, set per scenario
+        (None, {"enabled": True, "payload_mass": 2.0}),
+        ({"payload_mass": 2.0}, {"enabled": True}),
+        ({"enabled": True, "payload_mass": 2.0}, {"enabled": False}),  # off on purpose
+        ({"enabled": False, "payload_mass": 2.0}, None),
+    ],
+)
+def test_a_plant_setting_with_enabled_written_is_accepted(top, scenario):
+    data = tiny(plant=top)
+    if scenario is not None:
+        data = _with_scenario(data, plant=scenario)
+    (sc,) = parse_config(data, "t").scenarios
+    assert sc.plant.payload_mass == 2.0
+    assert sc.plant.enabled == {**(top or {}), **(scenario or {})}["enabled"]
+
+
+@pytest.mark.parametrize(
+    ("top", "scenario", "fragments"),
+    [
+        ({"name": "torque", "lambda1": 2.0}, None,
+         ("criterion.lambda1", "criterion 'torque' does not use lambda1", "'repetitive'")),
+        (None, {"torque_ranges": [1.0] * 6},
+         ("scenarios[0].criterion.torque_ranges", "criterion 'paper' does not use")),
+        ({"name": "repetitive", "lambda1": 2.0}, {"k": 3.0},
+         ("scenarios[0].criterion.k", "criterion 'repetitive' does not use k", "'damped'")),
+        ({"k": 2.0}, {"name": "damped"}, ("scenarios[0].criterion.k",)),  # override's name
+    ],
+)  # fmt: skip
+def test_a_criterion_key_the_criterion_does_not_use_is_refused(tmp_path, top, scenario,
+                                                               fragments):  # fmt: skip
+    data = tiny(criterion=top)
+    if scenario is not None:
+        data = _with_scenario(data, criterion=scenario)
+    if fragments == ("scenarios[0].criterion.k",):  # k in the top table, used by the override
+        (sc,) = parse_config(data, "t").scenarios
+        assert (sc.criterion.name, sc.criterion.k) == ("damped", 2.0)
+        data["criterion"] = {"name": "paper", "k": 2.0}  # read by nothing: refused
+        data["scenarios"][0].pop("criterion")
+        fragments = ("criterion.k", "criterion 'paper' does not use k")
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, data))])
+    one_error_line(result, *fragments)
+
+
+def test_criterion_keys_at_their_defaults_and_resolved_configs_are_accepted():
+    """A key at its default is accepted: the resolved config (config.toml, a sweep's cases)
+    spells every key out, and must load again; a scenario naming another criterion leaves
+    the top-level keys to the scenarios that keep the top-level one."""
+    data = tiny(criterion={"name": "repetitive", "lambda1": 2.0})
+    data["scenarios"].append({**copy.deepcopy(data["scenarios"][0]), "name": "other",
+                              "criterion": {"name": "torque"}})  # fmt: skip
+    loaded = parse_config(data, "t")
+    assert [s.criterion.name for s in loaded.scenarios] == ["repetitive", "torque"]
+    assert loaded.scenarios[1].criterion.lambda1 == 1.0  # not inherited: torque's are its own
+    again = parse_config(loaded.resolved(), "config.toml")
+    assert [s.criterion for s in again.scenarios] == [s.criterion for s in loaded.scenarios]
+    parse_config(tiny(criterion={"name": "torque", "lambda1": 1.0, "k": 1.0}), "t")
+
+
+@pytest.mark.parametrize(
+    ("inertia", "ok"),
+    [([0.0, 0.0, 0.0], True), ([0.2, 0.1, 0.1], True), ([0.1, 0.2, 0.3], True),
+     ([1.0, 0.1, 0.1], False), ([0.1, 0.1, 0.3], False), ([0.0, 0.0, 1e-3], False)],
+)  # fmt: skip
+def test_a_payload_inertia_must_meet_the_triangle_inequality(tmp_path, inertia, ok):
+    data = tiny(plant={"enabled": True, "payload_mass": 1.0, "payload_inertia": inertia})
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, data))])
+    if ok:
+        assert result.exit_code == 0, result.output
+    else:
+        one_error_line(result, "plant.payload_inertia", "exceeds the sum of the other two")
+    # the same per scenario
+    data = _with_scenario(tiny(plant={"enabled": True}), plant={"payload_inertia": inertia})
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, data))])
+    assert (result.exit_code == 0) == ok, result.output
+
+
+def test_velocity_gain_times_dt_above_one_is_refused(tmp_path):
+    """κ·dt > 1 breaks the velocity law's exactness (docs/limits.md): refused when enforced."""
+    vel = {"enabled": True, "max": [1.0] * 6, "kappa": 30.0}  # TINY's dt = 0.05 s: κ·dt = 1.5
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, tiny(velocity_limits=vel)))])
+    one_error_line(result, "scenarios[0].velocity_limits.kappa", "κ·dt", "= 1.5 > 1", "20 1/s")
+    parse_config(tiny(velocity_limits={**vel, "kappa": 20.0}), "t")  # κ·dt = 1: exact
+    parse_config(tiny(velocity_limits={**vel, "enabled": False}), "t")  # not enforced
+    # the scenario's dt counts
+    data = _with_scenario(tiny(velocity_limits=vel), simulation={"dt": 0.01})
+    parse_config(data, "t")

@@ -157,7 +157,7 @@ class VelocityLimitsConfig(Strict):
     kappa: PositiveFinite = Field(
         20.0,
         description="Gain κ in [1/s] of ξ = κ(θ̇± − θ̇): θ̇ approaches its limit with time "
-        "constant 1/κ (κ·dt ≤ 1 keeps the explicit Euler step inside it)",
+        "constant 1/κ (κ·dt ≤ 1 keeps the velocity update inside it; κ·dt > 1 is refused)",
     )
 
 
@@ -182,6 +182,16 @@ class TorqueLimitsConfig(Strict):
 
 #: The step criteria every QP-type method solves (`criteria`; the default: the paper's).
 CRITERIA = ("paper", "torque", "acceleration", "repetitive", "damped")
+
+#: The `CriterionConfig` keys each criterion reads (beside `name`); any other key given a
+#: value is an error (`check_criterion_keys`).
+CRITERION_KEYS: dict[str, tuple[str, ...]] = {
+    "paper": (),
+    "torque": ("torque_ranges",),
+    "acceleration": (),
+    "repetitive": ("lambda1", "lambda2"),
+    "damped": ("k",),
+}
 
 
 class CriterionConfig(Strict):
@@ -228,7 +238,7 @@ class PlantConfig(Strict):
     payload_inertia: NonNegative3 = Field(
         (0.0, 0.0, 0.0),
         description="Principal moments of inertia of the payload about its centre of mass, "
-        "tip-frame axes [kg·m²] (0: a point mass)",
+        "tip-frame axes [kg·m²] (0: a point mass; each at most the sum of the other two)",
     )
     mass_scale: PositiveFinite = Field(
         1.0, description="Factor on every link's mass and rotational inertia"
@@ -256,6 +266,22 @@ class PlantConfig(Strict):
     seed: Annotated[int, Field(ge=0, strict=True)] = Field(
         0, description="Seed of the measurement noise (numpy default_rng)"
     )
+
+    @field_validator("payload_inertia")
+    @classmethod
+    def _triangle(cls, v):
+        # Principal moments of a rigid body: each at most the sum of the other two (a body
+        # with I₁ > I₂ + I₃ would need negative mass somewhere); Pinocchio accepts it.
+        total = sum(v)
+        for axis, moment in enumerate(v):
+            if moment > total - moment + 1e-12 * total:
+                others = " + ".join(f"{v[j]:g}" for j in range(3) if j != axis)
+                raise ValueError(
+                    f"principal moment {axis + 1} ({moment:g} kg·m²) exceeds the sum of the "
+                    f"other two ({others}): no rigid body has these moments (each must be "
+                    "at most the sum of the other two)"
+                )
+        return v
 
     @property
     def noisy(self) -> bool:
@@ -573,6 +599,9 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
         fb = _merge(FeedbackConfig, cfg.feedback, sc.feedback, f"{where}.feedback")
         plant = _merge(PlantConfig, cfg.plant, sc.plant, f"{where}.plant")
         crit = _merge(CriterionConfig, cfg.criterion, sc.criterion, f"{where}.criterion")
+        check_plant_keys(cfg.plant, sc.plant, plant, source, where)
+        check_criterion_keys(cfg.criterion, sc.criterion, crit, source, where)
+        crit = used_keys_only(crit)
         families = {
             key: _merge(model, getattr(cfg, key), getattr(sc, key), f"{where}.{key}")
             for key, model in LIMIT_FAMILIES.items()
@@ -582,6 +611,7 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
             plant=plant, criterion=crit, **families,
         )  # fmt: skip
         _check_steps(scenario, where)
+        _check_velocity_gain(scenario, where)
         scenarios.append(scenario)
     name = cfg.name or (path.stem if path else "benchmark")
     if cfg.name is None:
@@ -599,6 +629,107 @@ def parse_config(raw: dict[str, Any], source: str, path: Path | None = None) -> 
     return LoadedConfig(
         name=name, path=path, raw=raw, config=cfg, scenarios=scenarios, source=source
     )
+
+
+def check_plant_keys(top: PlantConfig, override: dict[str, Any], plant: PlantConfig,
+                     source: str, where: str) -> None:  # fmt: skip
+    """Refuse a plant setting that does nothing: given while the plant stays off and
+    `enabled` was never written.
+
+    Only the keys the user wrote count (the top-level table's `model_fields_set`, the
+    scenario's own ``plant = {...}``). Writing ``enabled = false`` says the plant is off on
+    purpose (a scenario beside others with a plant, a sweep over ``plant.enabled``).
+
+    Args:
+        top: The top-level ``[plant]`` table as validated.
+        override: The scenario's ``plant`` table as written.
+        plant: The scenario's merged plant.
+        source: The config's name in messages.
+        where: The scenario's location, e.g. ``cfg.toml: scenarios[0]``.
+
+    Raises:
+        ConfigError: Naming the first such key and saying to add ``enabled = true``.
+    """
+    if plant.enabled or "enabled" in override or "enabled" in top.model_fields_set:
+        return
+    own = [k for k in override if k != "enabled"]
+    inherited = [k for k in PlantConfig.model_fields if k in top.model_fields_set]
+    if not own and not inherited:
+        return
+    key, at = (own[0], f"{where}.plant") if own else (inherited[0], f"{source}: plant")
+    raise ConfigError(
+        f"{at}.{key}",
+        "a plant setting without `enabled = true` does nothing (the run would integrate θ̈ "
+        "directly); add `enabled = true` to the plant table (or `enabled = false` to keep "
+        "it off on purpose)",
+    )
+
+
+def check_criterion_keys(top: CriterionConfig, override: dict[str, Any],
+                         crit: CriterionConfig, source: str, where: str) -> None:  # fmt: skip
+    """Refuse a criterion key that the scenario's criterion does not read.
+
+    A key of the scenario's own ``criterion = {...}`` must be one its criterion reads
+    (`CRITERION_KEYS`); a key of the top-level ``[criterion]`` one that the top-level
+    criterion reads, unless the scenario names another criterion (then the top-level
+    keys are for the scenarios that keep the top-level one). A key at its default value is
+    accepted: the resolved config (``config.toml``, a sweep's cases) spells every key out.
+
+    Args:
+        top: The top-level ``[criterion]`` table as validated.
+        override: The scenario's ``criterion`` table as written.
+        crit: The scenario's merged criterion.
+        source: The config's name in messages.
+        where: The scenario's location.
+
+    Raises:
+        ConfigError: Naming the key and the criterion.
+    """
+    defaults = CriterionConfig()
+    checks = [(k, crit.name, f"{where}.criterion") for k in override]
+    if "name" not in override:
+        checks += [(k, top.name, f"{source}: criterion") for k in top.model_fields_set]
+    for key, name, at in checks:
+        if key == "name" or key in CRITERION_KEYS[name] or key not in CriterionConfig.model_fields:
+            continue
+        if getattr(crit if at.startswith(where) else top, key) == getattr(defaults, key):
+            continue
+        reader = next(c for c, keys in CRITERION_KEYS.items() if key in keys)
+        raise ConfigError(
+            f"{at}.{key}",
+            f"criterion '{name}' does not use {key} (only '{reader}' does): it would change "
+            f"nothing; remove it, or set name = '{reader}'",
+        )
+
+
+def used_keys_only(crit: CriterionConfig) -> CriterionConfig:
+    """`crit` with the keys its criterion does not read at their defaults: a scenario that
+    names another criterion than the top-level table does not inherit the top-level one's
+    settings (its resolved config loads again and shows what the run used)."""
+    defaults = CriterionConfig()
+    unused = {k: getattr(defaults, k) for k in CriterionConfig.model_fields
+              if k != "name" and k not in CRITERION_KEYS[crit.name]}  # fmt: skip
+    if all(getattr(crit, k) == v for k, v in unused.items()):
+        return crit
+    return CriterionConfig.model_validate({**crit.model_dump(), **unused})
+
+
+def _check_velocity_gain(scenario: Scenario, where: str) -> None:
+    """κ·dt ≤ 1 for an enforced velocity limit: beyond it the step κ·dt·(θ̇max − θ̇) overshoots
+    θ̇max and the limit is no longer kept at the control instants (docs/limits.md).
+
+    Raises:
+        ConfigError: Naming ``velocity_limits.kappa`` with both values.
+    """
+    vel, dt = scenario.velocity_limits, scenario.simulation.dt
+    if vel.enabled and vel.kappa * dt > 1.0:
+        raise ConfigError(
+            f"{where}.velocity_limits.kappa",
+            f"κ·dt = {vel.kappa:g} 1/s × {dt:g} s = {vel.kappa * dt:g} > 1: the velocity law "
+            "would step θ̇ past its limit; lower kappa to at most 1/dt "
+            f"= {1.0 / dt:g} 1/s (or dt)",
+            vel.kappa,
+        )
 
 
 def _check_steps(scenario: Scenario, where: str) -> None:
