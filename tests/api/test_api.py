@@ -598,6 +598,32 @@ def test_timeseries_format_with_no_timeseries_is_refused(tmp_path):
     assert not out.exists()
 
 
+def test_timeseries_format_for_a_config_without_timeseries_is_refused(tmp_path):
+    """``--timeseries parquet`` with every scenario's ``simulation.timeseries = false`` wrote
+    nothing and said nothing; now a one-line error naming the field, before anything runs."""
+    off = tiny(simulation={**tiny()["simulation"], "timeseries": False})
+    out = tmp_path / "r"
+    for fmt in ("parquet", "csv"):
+        result = runner.invoke(app, ["run", str(_write(tmp_path, off)), "-o", str(out), "-q",
+                                     "--timeseries", fmt])  # fmt: skip
+        one_error_line(result, ": simulation.timeseries", f"--timeseries {fmt} would do nothing")
+        assert not out.exists()
+    # a scenario's own override is named; the API's argument is refused the same way
+    data = tiny()
+    data["scenarios"][0]["simulation"] = {"timeseries": False}
+    with pytest.raises(ConfigError, match=r"scenarios\[0\]\.simulation\.timeseries: .*"
+                       "timeseries_format csv would do nothing"):  # fmt: skip
+        api.run(data, out=out, timeseries_format="csv")
+    assert not out.exists()
+    # time series on in one scenario of two: the format applies to its runs
+    data["scenarios"].append({**tiny()["scenarios"][0], "name": "other"})
+    api.run(data, out=out, timeseries_format="csv")
+    assert [f.name for f in (out / "timeseries").iterdir()] == ["other__pseudoinverse.csv"]
+    # --timeseries given explicitly on (api: timeseries=True) overrides the config
+    api.run(off, out=out, force=True, timeseries=True, timeseries_format="csv")
+    assert (out / "timeseries" / "line__pseudoinverse.csv").is_file()
+
+
 def test_sweep_holds_the_lock_until_its_summary(tmp_path, configs, start_paused):
     out = tmp_path / "sw"
     proc = start_paused(

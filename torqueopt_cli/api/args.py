@@ -159,6 +159,39 @@ def timeseries_format(timeseries: bool | None, fmt: str | None, cli: bool = Fals
                           "of the two")  # fmt: skip
 
 
+def timeseries_written(loaded, timeseries: bool | None, fmt: str | None,
+                       cli: bool = False) -> None:  # fmt: skip
+    """Refuse a time-series format for a config none of whose runs writes time series.
+
+    With `timeseries` None each scenario's ``simulation.timeseries`` decides; when every
+    scenario says false, a format (``--timeseries csv``) would be a silent no-op.
+
+    Args:
+        loaded: The config (`core.config.LoadedConfig`).
+        timeseries: Make each run's time series (None: each scenario's choice).
+        fmt: ``"parquet"``, ``"csv"`` or None.
+        cli: Name ``torqueopt run``'s options in the error, not the API's arguments.
+
+    Raises:
+        ConfigError: Naming the ``simulation.timeseries`` that turns them off.
+    """
+    if fmt is None or timeseries is not None:
+        return
+    if any(sc.simulation.timeseries for sc in loaded.scenarios):
+        return
+    field = "simulation.timeseries"  # the top-level table's, unless a scenario sets it
+    for i, sc in enumerate(loaded.config.scenarios):
+        if "timeseries" in sc.simulation:
+            field = f"scenarios[{i}].{field}"
+            break
+    given, on = ("--timeseries", "") if cli else ("timeseries_format", "timeseries=True, ")
+    raise ConfigError(
+        f"{loaded.where}: {field}",
+        f"false in every scenario: no run writes time series, so {given} {fmt} would do "
+        f"nothing; leave out {given}, or {on}set simulation.timeseries = true",
+    )
+
+
 __all__ = [
     "figure_kind",
     "formats",
@@ -171,4 +204,5 @@ __all__ = [
     "table",
     "text",
     "timeseries_format",
+    "timeseries_written",
 ]

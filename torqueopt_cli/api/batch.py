@@ -120,6 +120,8 @@ def plan_runs(
     """
     args.timeseries_format(timeseries, timeseries_format, cli=True)
     plans = [make_plan(load_config(c)) for c in configs]  # validate all before running any
+    for plan in plans:
+        args.timeseries_written(plan.loaded, timeseries, timeseries_format, cli=True)
     fmt = timeseries_format
     workers = [
         jobs if jobs is not None else auto_jobs(p, timeseries, max_memory, fmt) for p in plans

@@ -81,6 +81,8 @@ def run(
     config = load_config(config)
     plan = config.plan
     config.check_registered()
+    if out is not None:  # in memory no file is written: a format changes nothing there anyway
+        args.timeseries_written(config.loaded, timeseries, timeseries_format)
     if jobs is None:
         jobs = auto_jobs(
             plan, timeseries if out is not None else False, max_memory, timeseries_format
