@@ -81,6 +81,67 @@ def test_a_misspelt_solver_option_is_a_configone_error_line(tmp_path, name):
     assert f"methods ({name}).solver_options" in line and "eps_absolute_typo" in line
 
 
+#: Per backend: an option it has with a value of the wrong type, and one that is right.
+WRONG_AND_RIGHT = {
+    "osqp": ({"eps_abs": "x"}, {"eps_abs": 1e-8, "polishing": True, "max_iter": 1000}),
+    "proxqp": ({"eps_abs": "x"}, {"eps_abs": 1e-9, "check_duality_gap": True}),
+    "piqp": ({"eps_abs": "x"}, {"eps_abs": 1e-9, "max_iter": 200}),
+    "clarabel": ({"tol_feas": "x"}, {"tol_feas": 1e-9, "max_iter": 100}),
+    "highs": ({"time_limit": "x"}, {"time_limit": 10.0}),
+    "daqp": ({"primal_tol": "x"}, {"primal_tol": 1e-8}),
+    "quadprog": (None, None),  # no options at all
+}
+
+
+@pytest.mark.parametrize("api", ["native", "qpsolvers"])
+@pytest.mark.parametrize("backend", sorted(WRONG_AND_RIGHT))
+def test_bad_solver_options_are_one_line_naming_the_option_and_the_backend(tmp_path, backend,
+                                                                           api):  # fmt: skip
+    """OSQP said ``TypeError: (): incompatible function arguments. The following argument
+    types are supported:``, proxsuite ``AttributeError: 'Settings' object has no attribute``;
+    piqp and HiGHS on qpsolvers' path ignored an unknown option. Every backend now names
+    the option and itself, in one line, on either path."""
+    name = f"qp:{backend}"
+
+    def line(options):
+        data = tiny(methods=[{"name": name, "api": api, "solver_options": options}])
+        return one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+
+    got = line({"nonsense": 1})
+    assert f"methods ({name}).solver_options.nonsense: {backend} has no option 'nonsense'" in got
+    wrong, right = WRONG_AND_RIGHT[backend]
+    if wrong is None:
+        return
+    (key,) = wrong
+    got = line(wrong)
+    assert f"solver_options.{key}: {backend} " in got and "(got 'x')" in got, got
+    assert "incompatible function arguments" not in got and "Error:" not in got, got
+    data = tiny(methods=[{"name": name, "api": api, "solver_options": right}])
+    result = runner.invoke(app, ["validate", str(_write(tmp_path, data))])
+    assert result.exit_code == 0, result.output
+
+
+def test_a_boolean_for_a_number_option_is_refused(tmp_path):
+    # pybind took eps_abs = true as a tolerance of 1.0
+    data = tiny(methods=[{"name": "qp:proxqp", "solver_options": {"eps_abs": True}}])
+    got = one_error_line(runner.invoke(app, ["validate", str(_write(tmp_path, data))]))
+    assert "solver_options.eps_abs: proxqp takes a number for eps_abs, not a boolean" in got
+
+
+def test_every_profile_s_options_pass_the_option_check():
+    """The options torqueopt sets itself (each accuracy profile's, the row defaults) pass:
+    a resolved config.toml spells them out and must run again."""
+    from torqueopt_cli.methods.accuracy import PROFILES, qp_options
+    from torqueopt_cli.methods.qp import DEFAULT_OPTIONS, ROW_OPTIONS
+    from torqueopt_cli.methods.qp.options import option_problem
+
+    for backend in WRONG_AND_RIGHT:
+        for profile in PROFILES:
+            options, rows = qp_options(backend, profile, DEFAULT_OPTIONS, ROW_OPTIONS)
+            for key, value in {**options, **rows}.items():
+                assert option_problem(backend, key, value) is None, (backend, profile, key)
+
+
 @pytest.mark.parametrize("method", ["dual_network", "lvi_pdnn", "simplified_dual_network"])
 def test_an_initial_state_of_the_wrong_size_names_the_file_and_the_entry(tmp_path, method):
     # It said "methods.dual_network.u0: …", without the config file, unlike every other error.

@@ -14,6 +14,7 @@ from torqueopt_cli.core.plant import build_plant
 from torqueopt_cli.core.robots import Robot
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods import StepProblem
+from torqueopt_cli.methods.qp.options import option_problem, refusal
 from torqueopt_cli.runner.build import (
     MethodSpec,
     build_methods,
@@ -91,30 +92,52 @@ def make_plan(loaded: LoadedConfig) -> Plan:
 
 
 def check_solver_options(spec: MethodSpec, n: int, m: int, source: str) -> None:
-    """Try a QP backend's `solver_options` on a trivial problem before anything runs.
+    """Check a QP backend's `solver_options` before anything runs: each by name and type
+    against the backend's settings (`qp.options.option_problem`), then all together on a
+    trivial problem, and each alone when that fails (the one to name).
 
     A misspelt or invalid option would otherwise fail every run of the method at its first
-    step (or, for a backend that ignores unknown options, change nothing silently).
+    step with the backend's raw message (or, for a backend that ignores unknown options,
+    change nothing silently).
 
     Raises:
-        ConfigError: The backend refused the options (naming the method and the reason).
+        ConfigError: ``<config>: methods (<label>).solver_options.<option>``: the backend
+            and why (no such option, with a did-you-mean; a value of the wrong type; what
+            the backend said).
     """
     options = getattr(spec.settings, "solver_options", None)
     if not options:
         return
-    method = spec.instantiate()
-    method.reset(n, m)
+    backend = getattr(spec.cls, "backend", "") or spec.label
+    where = f"{source}: methods ({spec.label}).solver_options"
+    for key, value in options.items():
+        reason = option_problem(backend, key, value)
+        if reason is not None:
+            raise ConfigError(f"{where}.{key}", reason, value)
+    failure = _trivial_solve(spec, options, n, m)
+    if failure is None:
+        return
+    for key, value in options.items():  # the one the backend refuses
+        alone = _trivial_solve(spec, {key: value}, n, m)
+        if alone is not None:
+            raise ConfigError(f"{where}.{key}", refusal(backend, key, alone), value) from None
+    raise ConfigError(where, refusal(backend, "", failure) + " (these options together)",
+                      options)  # fmt: skip
+
+
+def _trivial_solve(spec: MethodSpec, options: dict, n: int, m: int) -> Exception | None:
+    """The exception of the method with these `solver_options` on a trivially feasible QP
+    (None: it solved it)."""
+    settings = spec.settings.model_copy(update={"solver_options": options})
+    method = spec.cls(settings)
     problem = StepProblem(np.eye(n), np.zeros(n), np.eye(m, n), np.ones(m), -10.0 * np.ones(n),
                           10.0 * np.ones(n))  # fmt: skip
     try:
+        method.reset(n, m)
         method.solve(problem, True)
     except Exception as exc:  # StepFailure included: this problem is trivially feasible
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(
-            f"{source}: methods ({spec.label}).solver_options",
-            f"the backend refused them on a trivial QP: {type(exc).__name__}: {reason}",
-            options,
-        ) from None
+        return exc
+    return None
 
 
 def check_file_names(loaded: LoadedConfig, methods: list[MethodSpec], source: str) -> None:
