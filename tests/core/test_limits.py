@@ -109,3 +109,52 @@ def test_simulation_bounds_are_the_formula_of_the_spec(puma):
     np.testing.assert_allclose(rec.lower, 20.0 * (0.9 * puma.lower - rec.q), rtol=1e-15)
     np.testing.assert_allclose(rec.upper, 20.0 * (0.9 * puma.upper - rec.q), rtol=1e-15)
     assert np.all(rec.qdd >= rec.lower - 1e-9) and np.all(rec.qdd <= rec.upper + 1e-9)
+
+
+def _task(lo, hi):
+    """θ̈₁ + θ̈₂ = 3 with the box [lo, hi]: a step problem of two joints and one task row."""
+    from torqueopt_cli.methods import StepProblem
+
+    return StepProblem(np.eye(2), np.zeros(2), np.ones((1, 2)), np.array([3.0]),
+                       np.array(lo, dtype=float), np.array(hi, dtype=float))  # fmt: skip
+
+
+def test_box_cause_names_the_family_the_task_cannot_meet():
+    from torqueopt_cli.core.limits import box_cause
+
+    wide = (np.full(2, -10.0), np.full(2, 10.0))
+    tight = (np.full(2, -1.0), np.full(2, 1.0))  # θ̈₁ + θ̈₂ ≤ 2 < 3
+    assert box_cause(_task(*tight), {"position law (8)": wide, "acceleration limit": tight}) == (
+        "the task and the acceleration limit alone already admit no θ̈"
+    )
+    one = (np.array([-10.0, -10.0]), np.array([1.0, 10.0]))  # θ̈₁ ≤ 1
+    two = (np.array([-10.0, -10.0]), np.array([10.0, 1.0]))  # θ̈₂ ≤ 1: only both bind
+    cause = box_cause(_task([-10, -10], [1, 1]), {"position law (8)": one, "velocity limit": two})
+    assert cause == "the position law (8) and the velocity limit together admit no θ̈ for the task"
+    assert box_cause(_task(*wide), {"position law (8)": wide}) == ""  # feasible: nothing to say
+
+
+#: The PUMA at joint 5 near its upper edge (ξ⁺ = μ(ηθ⁺ − θ) < 0) with |θ̈| ≤ 5 rad/s², and a
+#: 1 cm line in 50 ms: the box is not empty but the first step's task is beyond it.
+INFEASIBLE_AT_0 = tiny(
+    simulation={"dt": 0.01, "duration": 0.05, "q0": [0, 0, 0, 0, 1.7, 0], "compiled": False,
+                "timeseries": False},
+    joint_limits={"enabled": True},
+    acceleration_limits={"enabled": True, "max": [5.0] * 6},
+    scenarios=[{"name": "line", "trajectory": {"kind": "line", "length": 0.01,
+                                               "duration": 0.05}}],
+    methods=[{"name": "qp:daqp"}, {"name": "qp:osqp"}, {"name": "dual_network",
+                                                      "warm_start": True}],
+)  # fmt: skip
+
+
+def test_a_step_infeasible_at_t0_says_which_family_binds():
+    """It said 'daqp exit flag -1', 'osqp: primal infeasible' and, for the network, 'state
+    grows without bound': now, as the torque rows' message does, which family."""
+    rows = _rows(_plan(INFEASIBLE_AT_0))
+    for label, res in rows.items():
+        row = res.row
+        assert row["status"] in ("infeasible", "no_equilibrium") and row["steps"] == 0, label
+        assert row["message"].endswith(
+            ": the task and the acceleration limit alone already admit no θ̈"
+        ), row["message"]

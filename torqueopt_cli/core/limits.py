@@ -8,7 +8,7 @@ simulation (bounds per step), the metrics and plots (critical-area events) and t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -220,6 +220,28 @@ def infeasibility_cause(problem) -> str:
     if not _feasible(problem, False, True):
         return "the task and the torque limits alone already admit no θ̈"
     return "the joint-acceleration bounds and the torque limits together admit no θ̈ for the task"
+
+
+def box_cause(problem, families: dict[str, tuple[np.ndarray, np.ndarray]]) -> str:
+    """Which families of an infeasible step's box admit no θ̈ for the task (LP checks), as
+    `infeasibility_cause` says it for the torque rows.
+
+    Args:
+        problem: The step's problem (its box ξ± nonempty at every joint, no rows).
+        families: Each enforced family's (ξ⁻, ξ⁺) at the step's state in [rad/s²]
+            (``position law (8)``, ``velocity limit``, ``acceleration limit``).
+
+    Returns:
+        A clause for the failure message ("" when the task meets the box after all, or
+        no family is known).
+    """
+    if not families or problem.lower is None or _feasible(problem, True, False):
+        return ""
+    for name, (lo, hi) in families.items():
+        alone = replace(problem, lower=lo, upper=hi, rows=None)
+        if not _feasible(alone, True, False):
+            return f"the task and the {name} alone already admit no θ̈"
+    return f"the {' and the '.join(families)} together admit no θ̈ for the task"
 
 
 #: A θ̈ this far outside its rows or bounds (relative to 1 + |bound|) makes the loop check by LP

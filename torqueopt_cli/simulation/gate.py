@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from torqueopt_cli.core.limits import ROW_CHECK_RTOL, infeasibility_cause
+from torqueopt_cli.core.limits import ROW_CHECK_RTOL, box_cause, infeasibility_cause
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods import Method, StepProblem, StepSolution
 from torqueopt_cli.simulation import formulas
@@ -210,8 +210,8 @@ class Gate:
             the step's rows (default: `formulas`, as Python).
     """
 
-    __slots__ = ("f", "guard", "k_mult", "k_state", "multipliers", "n", "solve", "t_solved",
-                 "who")  # fmt: skip
+    __slots__ = ("f", "families", "guard", "k_mult", "k_state", "multipliers", "n", "solve",
+                 "t_solved", "who")  # fmt: skip
 
     def __init__(self, method: Method, n: int, k_state: int, who: str, f=None, k_mult: int = 0):
         self.solve, self.n, self.k_state, self.who = method.solve, n, k_state, who
@@ -223,6 +223,9 @@ class Gate:
         #: k_mult of them, else None; ones of another size or type are not recorded (the
         #: optimality conditions then recover the best multipliers for that step).
         self.k_mult, self.multipliers = k_mult, None
+        #: (θ, θ̇) → each enforced family's (ξ⁻, ξ⁺) (`steppers.box_families`), for the
+        #: cause of an infeasible step without rows; None: not known (no box).
+        self.families = None
 
     def __call__(self, problem: StepProblem, commit: bool, finite: bool = True,
                  rows: bool = True) -> Checked:  # fmt: skip
@@ -234,6 +237,12 @@ class Gate:
         except StepFailure as exc:
             if exc.status == Status.INFEASIBLE and problem.has_rows:  # say which families
                 cause = infeasibility_cause(problem)
+                if cause:
+                    raise StepFailure(exc.status, f"{exc.message}: {cause}") from None
+            elif (exc.status in (Status.INFEASIBLE, Status.NO_EQUILIBRIUM)
+                  and self.families is not None and problem.q is not None):  # fmt: skip
+                # A box-only step: which of the box's families the task cannot meet.
+                cause = box_cause(problem, self.families(problem.q, problem.qd))
                 if cause:
                     raise StepFailure(exc.status, f"{exc.message}: {cause}") from None
             raise

@@ -22,6 +22,7 @@ A method's own `StepSolution.solve_time_ns` is not used.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 
@@ -100,17 +101,23 @@ def with_rows(problem: StepProblem, data: LoopData) -> StepProblem:
     return problem
 
 
+def box_families(q: np.ndarray, qd: np.ndarray, data: LoopData) -> dict[str, tuple]:
+    """Each enforced family's (ξ⁻, ξ⁺) in [rad/s²] at the state (θ, θ̇): the position law (8)
+    and the physical limits, as `formulas.assemble` unifies them."""
+    e = data.edges
+    families: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    if data.use_limits:
+        families["position law (8)"] = (e[0] - data.mu * q, e[1] - data.mu * q)
+    families.update(data.physical.bound_rows(q, qd))
+    return families
+
+
 def bounds_clash(x: np.ndarray, data: LoopData) -> StepFailure:
     """`StepFailure(Status.INFEASIBLE)` naming the families whose bounds contradict at x.
 
     Called when the assembly found ξ⁻ > ξ⁺ for some joint (`formulas.assemble`).
     """
-    n, e = data.n, data.edges
-    q, qd = x[:n], x[n:]
-    families: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    if data.use_limits:
-        families["position law (8)"] = (e[0] - data.mu * q, e[1] - data.mu * q)
-    families.update(data.physical.bound_rows(q, qd))
+    families = box_families(x[: data.n], x[data.n :], data)
     lo = np.max([v[0] for v in families.values()], axis=0)
     hi = np.min([v[1] for v in families.values()], axis=0)
     j = int(np.flatnonzero(lo > hi)[0])
@@ -173,6 +180,8 @@ class PythonStepper:
         self.robot_terms = robot.terms
         # The method's solve through the gate: a checked (θ̈, ns, iterations, residual, state).
         self.solve = Gate(method, data.n, rec.k_state, who, f, rec.k_mult)
+        if data.bounded:  # an infeasible box-only step then says which families bind
+            self.solve.families = functools.partial(box_families, data=data)
         self.data, self.rec, self.profile = data, rec, profile
         n, m = data.n, data.m
         self._no_err = np.zeros(m)
