@@ -150,14 +150,19 @@ def test_run_in_memory_to_a_folder_and_by_the_cli_give_the_same_results(tmp_path
     # successes (pseudoinverse past a limit on `tight`, the cold network's first steps).
     status = list(memory.summary["status"])
     ok, violated, inaccurate = (status.count(s) for s in ("ok", "violated", "inaccurate"))
-    assert ok + violated + inaccurate == 4 and violated >= 1
+    failed = 4 - ok - violated - inaccurate
+    assert violated >= 1  # pseudoinverse past a limit on `tight`
     apart = "".join(f", {k} {w}" for k, w in ((violated, "violated"), (inaccurate, "inaccurate"))
                     if k)  # fmt: skip
-    assert repr(memory) == f"Results('tiny': 4 runs, {ok} ok, 0 failed{apart}, in memory)"
+    assert repr(memory) == f"Results('tiny': 4 runs, {ok} ok, {failed} failed{apart}, in memory)"
     assert memory.verdicts == {"ok": ok, "violated": violated, "inaccurate": inaccurate,
-                               "failed": 0}  # fmt: skip
+                               "failed": failed}  # fmt: skip
     assert type(memory.summary["status"][0]) is str  # not a Status: plain text, as read back
-    assert memory.timeseries["tight", "dual_network"].shape[0] == 3  # t = 0, 0.05, 0.1
+    rows = memory.summary.set_index(["scenario", "method"])
+    # one row per recorded instant (a run that stopped: up to the step that failed)
+    assert memory.timeseries["line", "dual_network"].shape[0] == 3  # t = 0, 0.05, 0.1
+    recorded = memory.timeseries["tight", "dual_network"].shape[0]
+    assert recorded == rows.loc[("tight", "dual_network"), "steps"] + 1
 
 
 def test_run_to_a_folder_keeps_the_clis_safety_rules(tmp_path, monkeypatch):

@@ -153,7 +153,8 @@ def test_saturation_time_on_a_case_built_to_saturate():
     assert np.all(np.abs(rec.tau_applied) <= np.array(limit) + 1e-12)
     clipped = np.any(np.abs(rec.tau) > np.array(limit), axis=1)
     assert clipped.any()
-    assert row["saturation_time_s"] == pytest.approx(rec.dt * clipped.sum())
+    # The applied steps only: the last row (the state at t = T) applies nothing.
+    assert row["saturation_time_s"] == pytest.approx(rec.dt * clipped[:-1].sum())
     assert row["saturation_time_s"] > 0.05
     np.testing.assert_array_equal(rec.tau_applied[~clipped], rec.tau[~clipped])
     # Saturation lets the arm sag: the error is larger than the free plant's.

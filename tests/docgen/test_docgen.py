@@ -25,8 +25,12 @@ def test_the_criteria_table_groups_agreeing_methods_and_shows_the_summarys_figur
     # the closed forms ignore the criterion: one row each for the task
     assert ("own law (ignored)", "pseudoinverse") in by
     assert ("own law (ignored)", "ns (k_d = 1 1/s)") in by
-    assert len(rows) == 4 and all(r[3] == "ok" for r in rows)
     summary = pd.read_csv(tmp_path / "res" / "summary.csv").set_index(["scenario", "method"])
+    # the table shows each run's verdict: the QPs' ok, a closed form's own (it may run past
+    # a limit it ignores: 'violated')
+    assert len(rows) == 4 and all(r[3] == "ok" for r in rows if r[2].startswith("qp:"))
+    assert by["own law (ignored)", "pseudoinverse"][3] == summary.loc[("paper", "pseudoinverse"),
+                                                                       "status"]  # fmt: skip
     row = by["repetitive (λ₁ = 2, λ₂ = 1 1/s)", "qp:daqp, qp:quadprog"]
     heads = [c.strip() for c in lines[0].split("|")[1:-1]]
     drift = float(row[heads.index("joint drift [rad]")])

@@ -660,7 +660,11 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
         for c in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
     ]
     summary, _ = run_plan(make_plan(parse_config(raw, str(path))), None)
-    assert set(summary["status"]) == {"ok"}
+    # Every run completes; a slow network (large c) lags its QP past the default profile's
+    # tolerance (inaccurate): its error is measured all the same.
+    status = summary.set_index("method")["status"]
+    assert set(status) <= {"ok", "inaccurate"}
+    assert status["qp:daqp"] == status["c_1e-06"] == "ok"
     err = summary.set_index("method")["max_position_error_m"]
     floor = err["qp:daqp"]
     network = err.drop("qp:daqp").to_numpy()

@@ -160,7 +160,7 @@ def solves_step_qp(frame: pd.DataFrame) -> np.ndarray:
     (the summary's ``honours``; results written before that column: every row)."""
     if "honours" not in frame:
         return np.ones(len(frame), dtype=bool)
-    return np.array([isinstance(v, str) and bool(v.strip()) for v in frame["honours"]])
+    return np.array([isinstance(v, str) and bool(v.strip()) for v in frame["honours"]], dtype=bool)
 
 
 def violation_aggregates(frame: pd.DataFrame) -> dict[str, float | int]:
