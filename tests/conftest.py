@@ -28,9 +28,10 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import methods as registry
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import CriterionConfig, JointLimitsConfig, parse_config
+from torqueopt_cli.core.config import CriterionConfig, JointLimitsConfig
 from torqueopt_cli.core.criteria import resolve
 from torqueopt_cli.core.limits import acceleration_bounds
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.methods import METHODS, StepProblem
 from torqueopt_cli.methods.base import CompiledStep, Method, StepSolution

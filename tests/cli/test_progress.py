@@ -12,7 +12,7 @@ from rich.console import Console
 
 from torqueopt_cli.cli import app
 from torqueopt_cli.cli.progress import RunProgress, shown
-from torqueopt_cli.core.config import parse_config, read_toml
+from torqueopt_cli.core.loading import parse_config, read_toml
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
 

@@ -6,7 +6,7 @@ import tomli_w
 from conftest import LABEL, run, runner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import read_toml
+from torqueopt_cli.core.loading import read_toml
 
 
 def whole_labels(lines: list[str]) -> int:

@@ -23,7 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import load_config, parse_config
+from torqueopt_cli.core.loading import load_config, parse_config
 from torqueopt_cli.exceptions import ConfigError
 
 BASE = {
@@ -119,7 +119,7 @@ def test_every_shipped_config_validates():
     """The example configs and sweeps docs/configuration.md points to are valid as shipped."""
     from pathlib import Path
 
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
     from torqueopt_cli.runner.plan import make_plan
 
     root = Path(__file__).resolve().parents[2] / "configs"

@@ -75,7 +75,7 @@ def test_every_constrained_method_keeps_the_torque_rows_and_stops_where_they_can
     free run's peaks): the QP and the network keep |τ| ≤ τmax while the step QP has a
     solution and stop 'infeasible' at the step where it has none (found by the QP; the
     network's θ̈ leaves the rows there and an LP confirms); the pseudoinverse exceeds them."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
 
     loaded = load_config("configs/paper/line_limits.toml")
     raw = dict(loaded.raw)

@@ -10,7 +10,8 @@ from conftest import _plant_config, _runs, one_error_line
 from typer.testing import CliRunner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import PlantConfig, parse_config
+from torqueopt_cli.core.config import PlantConfig
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.core.plant import build_plant, plant_model, rotor_of
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError

@@ -540,7 +540,7 @@ def test_formulas_run_the_same_as_python_and_compiled(puma):
 
 def test_compiled_path_in_the_closed_loop():
     """A paper run with bound activations: the compiled run equals the Python run."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
     from torqueopt_cli.runner.build import build_trajectory
     from torqueopt_cli.runner.plan import make_plan
     from torqueopt_cli.simulation import simulate
@@ -649,7 +649,7 @@ def test_line_task_error_falls_with_c_to_the_integration_floor():
     import tomllib
     from pathlib import Path
 
-    from torqueopt_cli.core.config import parse_config
+    from torqueopt_cli.core.loading import parse_config
     from torqueopt_cli.runner.execute import run_plan
     from torqueopt_cli.runner.plan import make_plan
 

@@ -374,7 +374,7 @@ def test_compiled_march_agrees_with_the_python_march(puma, monkeypatch):
 @pytest.mark.parametrize("name", NETWORKS)
 def test_compiled_loop_agrees_with_the_python_loop(name):
     """A paper run with a bound episode (μ = 200): the compiled loop equals the Python run."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
     from torqueopt_cli.runner.build import build_trajectory
     from torqueopt_cli.runner.plan import make_plan
     from torqueopt_cli.simulation import simulate

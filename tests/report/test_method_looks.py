@@ -15,7 +15,8 @@ from matplotlib.figure import Figure
 from matplotlib.text import Text
 
 from torqueopt_cli import api
-from torqueopt_cli.core.config import PRESENTATION_FIELDS, parse_config
+from torqueopt_cli.core.config import PRESENTATION_FIELDS
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.figures.palette import BUILTIN_COLOURS, palette
 from torqueopt_cli.figures.style import MIN_PRINT_PT, TWO_COLUMNS_IN

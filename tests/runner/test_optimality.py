@@ -24,7 +24,7 @@ from typer.testing import CliRunner
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli.common import app
-from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.accuracy import eps_options
 from torqueopt_cli.methods.base import Method, StepSolution
@@ -266,7 +266,7 @@ def test_a_joint_without_limits_leaves_the_others_bounds_measured():
 def _line(methods, torque=True, duration=1.0):
     """The paper's line with limits (and torque limits that bind: 0.9 × the free run's
     peaks, feasible for the first 3 s) for `duration` [s]: its cases by method."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     tmax = [1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2]
@@ -348,7 +348,7 @@ def test_conditions_with_own_multipliers_see_a_wrong_one(puma):
 def test_every_backend_is_measured_with_its_own_duals_in_a_run(tmp_path):
     """`torqueopt run` on the paper's line with binding torque limits: every backend's dual
     residual, measured with its own duals, is at its tolerance."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     raw["torque_limits"] = {"enabled": True, "max": [1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2]}

@@ -31,7 +31,7 @@ from conftest import (
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.runner.execute import run_plan
 from torqueopt_cli.runner.plan import make_plan
@@ -57,7 +57,7 @@ def test_parallel_run_gives_the_serial_results(small_config, tmp_path):
 
 
 def test_automatic_jobs_only_for_large_runs(small_config):
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
     from torqueopt_cli.runner.execute import PARALLEL_MIN_STEPS, auto_jobs, total_steps
     from torqueopt_cli.runner.plan import make_plan
 
@@ -194,7 +194,7 @@ def test_a_run_too_large_for_memory_is_refused_before_it_starts(tmp_path, no_sim
 
 def test_runs_at_once_count_together(tmp_path, monkeypatch, no_simulation):
     """-j N holds N runs' records at once: refused past the limit; the default -j fits it."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
     from torqueopt_cli.runner import execute as execute_module
     from torqueopt_cli.runner import memory as memory_module
 

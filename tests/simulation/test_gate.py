@@ -22,7 +22,7 @@ from conftest import (
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.exceptions import StepFailure
 from torqueopt_cli.methods.base import Method, StepProblem, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse

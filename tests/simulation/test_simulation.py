@@ -9,7 +9,7 @@ import pytest
 from conftest import CLI_SMALL, FAST_PANDA, _plan, runner
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import load_config
+from torqueopt_cli.core.loading import load_config
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.methods.base import Method, StepSolution
 from torqueopt_cli.methods.pseudoinverse import InertiaWeightedPseudoinverse

@@ -20,7 +20,8 @@ from conftest import (
 )
 
 import torqueopt_cli as to
-from torqueopt_cli.core.config import FeedbackConfig, load_config, parse_config
+from torqueopt_cli.core.config import FeedbackConfig
+from torqueopt_cli.core.loading import load_config, parse_config
 from torqueopt_cli.methods import METHODS, Method, StepSolution
 from torqueopt_cli.methods.base import CompiledStep
 from torqueopt_cli.methods.compiled import kkt_solve
@@ -247,7 +248,7 @@ def test_the_networks_keep_the_torque_rows_on_the_compiled_loop(name):
     [J; I; H]) and gives the Python stepper's θ̈ (the same kernel: to rounding), its own
     Python formulas' (LAPACK, not the kernel's Cholesky) and proxqp's on the same states
     (at c = 1e-6 s the network has settled within each 1 ms step: its θ̈ is the KKT point)."""
-    from torqueopt_cli.core.config import load_config
+    from torqueopt_cli.core.loading import load_config
 
     raw = dict(load_config("configs/paper/line_limits.toml").raw)
     tmax = np.array([1.386, 38.42136, 2.745, 0.3411, 0.32436, 0.2])

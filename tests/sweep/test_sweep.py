@@ -30,7 +30,8 @@ from conftest import (
 
 from torqueopt_cli import methods
 from torqueopt_cli.cli import app
-from torqueopt_cli.core.config import JointLimitsConfig, parse_config
+from torqueopt_cli.core.config import JointLimitsConfig
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.core.robots import load_robot
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.store.outdir import MARKER, read_marker

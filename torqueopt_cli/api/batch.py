@@ -15,7 +15,7 @@ from pathlib import Path
 import pandas as pd
 
 from torqueopt_cli.api import args
-from torqueopt_cli.core.config import load_config, parse_config, read_toml
+from torqueopt_cli.core.loading import load_config, parse_config, read_toml
 from torqueopt_cli.exceptions import ResultsError
 from torqueopt_cli.runner.execute import auto_jobs, run_plan
 from torqueopt_cli.runner.memory import check_memory, check_plan_memory

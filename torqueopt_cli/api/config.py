@@ -1,7 +1,7 @@
 """Configs for the Python API: loaded from a file or a dict, overridden, validated as the CLI.
 
 A `Config` is immutable: `Config.override` returns a new one. Every config, loaded or
-overridden, goes through the CLI's own checks (`config.parse_config`, then
+overridden, goes through the CLI's own checks (`loading.parse_config`, then
 `runner.plan.make_plan`: robot, methods, initial states), so a bad value raises the
 `ConfigError` that ``torqueopt run`` would print, naming the field.
 
@@ -21,8 +21,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from torqueopt_cli.core.config import LoadedConfig, parse_config
-from torqueopt_cli.core.config import load_config as load_config_file
+from torqueopt_cli.core.config import LoadedConfig
+from torqueopt_cli.core.loading import load_config as load_config_file
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.exceptions import ConfigError, UnknownMethodError
 from torqueopt_cli.methods import METHODS
 from torqueopt_cli.runner.plan import Plan, make_plan, resolved_config
@@ -184,7 +185,7 @@ class Config:
 
 
 def _parse(raw: dict[str, Any], source: str, path: Path | None) -> LoadedConfig:
-    """`config.parse_config`, refusing a sweep config as ``torqueopt run`` does."""
+    """`loading.parse_config`, refusing a sweep config as ``torqueopt run`` does."""
     if "sweep" in raw:
         raise ConfigError(
             f"{source}: sweep", "a config with a [sweep] table is run by `torqueopt sweep`"

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torqueopt_cli.core.config import load_config
+from torqueopt_cli.core.loading import load_config
 from torqueopt_cli.exceptions import ConfigError, ResultsError
 from torqueopt_cli.runner.export_qps import (
     TEST_SET_MODULE,

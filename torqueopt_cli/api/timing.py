@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from torqueopt_cli.core.config import load_config
+from torqueopt_cli.core.loading import load_config
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.paper.experiments import CONFIG_DIR
 from torqueopt_cli.runner.bench import PARTS, TABLE_COLUMNS, WARMUP_STEPS, bench_plan

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torqueopt_cli.core.config import LoadedConfig, load_config, parse_config
+from torqueopt_cli.core.config import LoadedConfig
+from torqueopt_cli.core.loading import load_config, parse_config
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.paper.claims import (
     CLAIM_METHOD,

@@ -14,7 +14,7 @@ from pathlib import Path
 import pandas as pd
 import tomli_w
 
-from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.core.robots import input_hashes
 from torqueopt_cli.exceptions import ConfigError, failed_count, inaccurate_count, violated_count
 from torqueopt_cli.methods import RUNTIME_METHODS

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from torqueopt_cli.core.config import parse_config
+from torqueopt_cli.core.loading import parse_config
 from torqueopt_cli.core.robots import Robot, file_sha256, load_robot
 from torqueopt_cli.exceptions import Status, SweepError, TorqueoptError
 from torqueopt_cli.runner.build import build_methods, initial_state

@@ -32,11 +32,10 @@ from torqueopt_cli.core.config import (
     LIMIT_FAMILIES,
     JointLimitsConfig,
     RobotConfig,
-    parse_config,
-    read_toml,
     validation_to_config_error,
     without_presentation,
 )
+from torqueopt_cli.core.loading import parse_config, read_toml
 from torqueopt_cli.core.robots import BUILTIN_ROBOTS, Robot, input_hashes, load_robot
 from torqueopt_cli.exceptions import ConfigError
 from torqueopt_cli.methods import METHODS
