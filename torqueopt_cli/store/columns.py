@@ -379,6 +379,28 @@ REPORT: dict[str, Column] = {
     "runs": Column("", "cases", "runs", kind="int"),
     "ok": Column("", "cases with status ok", "ok", kind="int"),
     "success_rate": Column("", "ok / runs", "success", "higher"),
+    "violated": Column(
+        "",
+        "cases that ran through beyond an enabled limit (not successes)",
+        "violated",
+        kind="int",
+    ),
+    "inaccurate": Column(
+        "",
+        "cases that ran through past their accuracy profile (not successes)",
+        "inaccurate",
+        kind="int",
+    ),
+    "worst_limit_ratio": Column(
+        "",
+        "largest |value|/limit of the violated cases' broken velocity, acceleration and "
+        "torque limits",
+        "worst limit ratio",
+        "lower",
+    ),
+    "longest_violation_s": Column(
+        "s", "longest time one case spent beyond an enabled limit", "longest violation", "lower"
+    ),
     "max_position_error_median_m": Column(
         "m", "median over ok cases of max_position_error_m", "max pos err median", "lower"
     ),  # fmt: skip
@@ -391,7 +413,7 @@ REPORT: dict[str, Column] = {
     "solve_time_p90_us": Column(
         "µs", "90th percentile over ok cases of solve_time_median_us", "solve med: p90", "lower"
     ),  # fmt: skip
-    "failures": _text("count of each failure status"),
+    "failures": _text("count of each failure status (the runs that stopped)"),
 }
 
 #: The columns of `torqueopt run`'s end-of-run table, after scenario, method and status.

@@ -31,12 +31,14 @@ import pandas as pd
 import tomli_w
 
 from torqueopt_cli.exceptions import (
+    COMPLETED,
     ConfigError,
     ResultsError,
     failed_count,
     inaccurate_count,
     violated_count,
 )
+from torqueopt_cli.report.aggregates import violation_aggregates
 from torqueopt_cli.store import columns
 from torqueopt_cli.store.atomic import atomic_write_bytes, atomic_write_text, write_csv
 from torqueopt_cli.store.checks import row_problem
@@ -397,7 +399,9 @@ def report_frame(summary: pd.DataFrame, by: list[str] | None = None) -> pd.DataF
     Returns:
         One row per method (× `by` values), in order of first appearance, with
         the `REPORT_COLUMNS`. Error and solve-time statistics are over the ok
-        cases (a failed run's values stop at its failure); percentiles
+        cases (a failed run's values stop at its failure; a violated or inaccurate one is
+        not a success: counted apart, with the worst limit ratio and the longest time
+        beyond a limit of the violated ones); percentiles
         interpolate linearly (numpy's default).
     """
     keys = ["method", *(by or [])]
@@ -407,13 +411,18 @@ def report_frame(summary: pd.DataFrame, by: list[str] | None = None) -> pd.DataF
         ok = frame[frame["status"] == "ok"]
         err = pd.to_numeric(ok["max_position_error_m"], errors="coerce").dropna().to_numpy()
         solve = pd.to_numeric(ok["solve_time_median_us"], errors="coerce").dropna().to_numpy()
-        failed = frame.loc[frame["status"] != "ok", "status"].value_counts()
+        failed = frame.loc[~frame["status"].isin(COMPLETED), "status"].value_counts()
+        broken = violation_aggregates(frame)
         rows.append(
             {
                 **dict(zip(keys, group, strict=True)),
                 "runs": len(frame),
                 "ok": len(ok),
                 "success_rate": len(ok) / len(frame),
+                "violated": broken["violated"],
+                "inaccurate": inaccurate_count(frame["status"]),
+                "worst_limit_ratio": broken["worst_limit_ratio"],
+                "longest_violation_s": broken["longest_violation_s"],
                 "max_position_error_median_m": _quantile(err, 50),
                 "max_position_error_worst_m": float(err.max()) if err.size else float("nan"),
                 "solve_time_median_us": _quantile(solve, 50),
