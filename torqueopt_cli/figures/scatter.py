@@ -155,8 +155,9 @@ def scatter_figure(frame: pd.DataFrame, look=None):
         notes.append(f"not shown: {shown}")
     if notes:
         note_pt = 7 if style.narrow_in is None else style.note_pt
-        # Wrapped to the axes' width (≈ 0.5 em per character), never running off the figure.
-        chars = max(20, int(0.8 * width * 72 / (0.5 * note_pt)))
+        # Wrapped to the axes' width (≈ 62 % of the figure beside the legends; ≈ 0.5 em per
+        # character), never running under a legend or off the figure.
+        chars = max(20, int(0.62 * width * 72 / (0.5 * note_pt)))
         text = "\n".join(textwrap.fill(n, chars) for n in notes)
         ax.set_title(plain_text(text), fontsize=note_pt, loc="left")
     return fig
