@@ -286,6 +286,8 @@ def _with_scenario(data: dict, **tables) -> dict:
         (None, {"payload_mass": 2.0}, "scenarios[0].plant.payload_mass"),
         ({"friction": 0.5}, None, "plant.friction"),
         ({"noise_q": 1e-4}, {"seed": 3}, "scenarios[0].plant.seed"),
+        # a top-level `enabled = false` says nothing of the scenario's own payload
+        ({"enabled": False}, {"payload_mass": 2.0}, "scenarios[0].plant.payload_mass"),
     ],
 )
 def test_a_plant_setting_without_enabled_is_refused(tmp_path, top, scenario, at):
@@ -383,6 +385,10 @@ def test_velocity_gain_times_dt_above_one_is_refused(tmp_path):
     result = runner.invoke(app, ["validate", str(_write(tmp_path, tiny(velocity_limits=vel)))])
     one_error_line(result, "scenarios[0].velocity_limits.kappa", "κ·dt", "= 1.5 > 1", "20 1/s")
     parse_config(tiny(velocity_limits={**vel, "kappa": 20.0}), "t")  # κ·dt = 1: exact
+    # the viability law does not use κ (its velocity bound is (±θ̇max − θ̇)/dt): not refused
+    viable = tiny(velocity_limits=vel, joint_limits={"law": "viability"},
+                  acceleration_limits={"max": [10.0] * 6})  # fmt: skip
+    assert parse_config(viable, "t").scenarios[0].velocity_limits.kappa == 30.0
     parse_config(tiny(velocity_limits={**vel, "enabled": False}), "t")  # not enforced
     # the scenario's dt counts
     data = _with_scenario(tiny(velocity_limits=vel), simulation={"dt": 0.01})

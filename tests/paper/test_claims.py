@@ -220,7 +220,7 @@ def test_the_reference_is_an_installed_qp_backend_with_rk4(tmp_path):
 # --------------------------------------------------------------------------- statuses
 
 
-def test_a_completed_run_is_measured_with_its_status_shown():
+def test_a_completed_run_is_measured_with_its_status_shown_and_reproduces_nothing():
     # Before: any status but "ok" was "run stopped", though an `inaccurate` run ran the task.
     for status in [s for s in COMPLETED if s != Status.OK]:
         at_dt, at_half, rk4, rk4_half = _four()
@@ -231,10 +231,13 @@ def test_a_completed_run_is_measured_with_its_status_shown():
         claims = paper_claims.claims_frame(at_dt, at_half, "dual_network", "", rk4, rk4_half)
         by_id = claims.set_index("claim_id")
         text = by_id.loc["line_position", "measured_rk4"]
-        assert text == f"0.05 mm (39 % of the bound); run {status}"
+        assert text == f"0.05 mm (39 % of the bound); run {status}, not a success"
         assert "stopped" not in text
-        assert by_id.loc["line_position", "reproduced"] == "yes"
-        assert by_id.loc["line_enter", "measured_rk4"] == f"7.370 s (Δ +0.000 s); run {status}"
+        # measured, but a run that is not a success reproduces nothing
+        assert by_id.loc["line_position", "reproduced"] == "no"
+        assert by_id.loc["line_enter", "measured_rk4"] == (
+            f"7.370 s (Δ +0.000 s); run {status}, not a success"
+        )
         # line_mu200's claim compares with line_limits: a completed reference run counts.
         assert by_id.loc["mu200_sooner", "reproduced"] == "yes"
 

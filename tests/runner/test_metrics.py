@@ -103,13 +103,16 @@ def test_limit_violations_against_a_hand_built_record():
     t = np.arange(5) * 0.1
     q = np.array([[0.0, 0.0], [0.5, 0.0], [1.2, 0.0], [1.0 + POSITION_ATOL / 2, 0.0], [0.0, -1.3]])
     qd = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 0.0], [0.0, -2.5], [0.0, 0.0]])
-    rec = SimpleNamespace(t=t, q=q, qd=qd, qdd=np.zeros((5, 2)), tau=np.zeros((5, 2)), dt=0.1)
+    rec = SimpleNamespace(
+        t=t, q=q, qd=qd, qdd=np.zeros((5, 2)), tau=np.zeros((5, 2)), dt=0.1, status="ok"
+    )  # completed: 4 applied steps, the last row t = T
     lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     physical = PhysicalLimits(velocity=np.array([np.inf, 2.0]), acceleration=np.full(2, np.inf),
                               torque=np.full(2, np.inf), velocity_on=True)  # fmt: skip
     pos, vel = limit_violations(rec, lower, upper, physical, position_on=True)
     # θ₁ = 1.2 at t = 0.2 (0.2 past θ⁺; t = 0.3 is within the tolerance), θ₂ = −1.3 at 0.4
-    assert (pos.family, pos.first, pos.duration) == ("position", 0.2, 0.2)
+    # beyond at t = 0.2 and at t = T = 0.4: one applied step (the state at T is judged, not timed)
+    assert (pos.family, pos.first, pos.duration) == ("position", 0.2, 0.1)
     assert (pos.joint, pos.amount) == (2, pytest.approx(0.3))  # the larger: θ₂ 0.3 below θ⁻
     # |θ̇₂| = 2.5 > 2.0 once (joint 1 has no limit: its 3.0 is not judged)
     assert (vel.family, vel.joint, vel.first, vel.duration) == ("velocity", 2, t[3], 0.1)
@@ -157,11 +160,12 @@ def test_a_run_past_an_enabled_limit_is_violated_and_the_same_run_without_it_is_
     k, j = np.unravel_index(np.argmax(excess), excess.shape)
     assert row["message"].startswith(
         f"position limit: {excess[k, j]:.3g} rad past θ± (joint {j + 1}) from "
-        f"t = {rec.t[np.argmax(beyond)]:.4g} s for {rec.dt * beyond.sum():.3g} s"
+        f"t = {rec.t[np.argmax(beyond)]:.4g} s for {rec.dt * beyond[:-1].sum():.3g} s"
     )
     assert row["limit_violation_rad"] == pytest.approx(excess.max())
-    assert row["limit_violation_time_s"] == rec.t[np.argmax(excess.max(axis=1) > 0)]
-    assert row["violation_duration_s"] == pytest.approx(rec.dt * beyond.sum())
+    assert row["limit_violation_time_s"] == rec.t[np.argmax(beyond)]
+    # the applied steps only: the last row (the state at t = T) is judged, not timed
+    assert row["violation_duration_s"] == pytest.approx(rec.dt * beyond[:-1].sum())
     # With the position limits off (neither enforced by (8) nor judged) the run that passes
     # them further is a success: measured, not judged.
     assert free.row["status"] == "ok" and free.row["violated_limits"] == ""
@@ -200,3 +204,26 @@ def test_saturation_time_counts_the_applied_steps_only():
                 torque_limits={"max": [1e-3] * 6})  # fmt: skip
     row = _rows(_plan(data))["pseudoinverse"].row
     assert row["steps"] == 300 and row["saturation_time_s"] == pytest.approx(0.3, rel=1e-12)
+
+
+def test_time_in_violation_counts_control_periods_not_instants():
+    # pseudoinverse ignores τmax: beyond it at every step of a 50-step run, 0.05 s, not 0.051 s
+    data = tiny(simulation={"dt": 1e-3, "duration": 0.05, "compiled": False},
+                torque_limits={"enabled": True, "max": [1e-3] * 6})  # fmt: skip
+    row = _rows(_plan(data))["pseudoinverse"].row
+    assert row["status"] == "violated" and row["steps"] == 50
+    assert row["violation_duration_s"] == pytest.approx(0.05, rel=1e-12)
+    assert row["message"].endswith("from t = 0 s for 0.05 s")
+
+
+def test_a_residual_that_overflowed_is_the_max_not_dropped():
+    from types import SimpleNamespace
+
+    from torqueopt_cli.runner.optimality import condition_summary
+
+    nan, inf = np.nan, np.inf
+    cond = SimpleNamespace(primal=np.array([1e-12, inf]), dual=np.array([nan, 0.0]),
+                           gap=np.zeros(2), cost_error=np.array([nan, 1e-9]))  # fmt: skip
+    out = condition_summary(cond)
+    assert out["max_primal_residual"] == np.inf and out["max_dual_residual"] == np.inf
+    assert out["max_cost_error"] == 1e-9  # NaN there: a step without a reference

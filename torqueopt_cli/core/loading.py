@@ -105,10 +105,16 @@ def check_plant_keys(top: PlantConfig, override: dict[str, Any], plant: PlantCon
     Raises:
         ConfigError: Naming the first such key and saying to add ``enabled = true``.
     """
-    if plant.enabled or "enabled" in override or "enabled" in top.model_fields_set:
+    if plant.enabled or "enabled" in override:
         return
+    # The scenario's own keys are excused by its own `enabled` only (a top-level
+    # `enabled = false` says nothing of a payload written in the scenario).
     own = [k for k in override if k != "enabled"]
-    inherited = [k for k in PlantConfig.model_fields if k in top.model_fields_set]
+    inherited = (
+        []
+        if "enabled" in top.model_fields_set
+        else [k for k in PlantConfig.model_fields if k in top.model_fields_set]
+    )
     if not own and not inherited:
         return
     key, at = (own[0], f"{where}.plant") if own else (inherited[0], f"{source}: plant")
@@ -177,6 +183,8 @@ def _check_velocity_gain(scenario: Scenario, where: str) -> None:
         ConfigError: Naming ``velocity_limits.kappa`` with both values.
     """
     vel, dt = scenario.velocity_limits, scenario.simulation.dt
+    if scenario.joint_limits.enabled and scenario.joint_limits.law == "viability":
+        return  # κ unused: the viability law bounds θ̇ by (±θ̇max − θ̇)/dt
     if vel.enabled and vel.kappa * dt > 1.0:
         raise ConfigError(
             f"{where}.velocity_limits.kappa",

@@ -193,7 +193,9 @@ def _stopped(meas: Measurement) -> str:
 
 
 def _guard(func: Callable[[Measurement, Mapping[str, Measurement]], Verdict]) -> Evaluator:
-    """Wrap an evaluator: experiment missing → not run; failed run → never reproduced."""
+    """Wrap an evaluator: experiment missing → not run; a run that is not a success (stopped,
+    or completed ``violated``/``inaccurate``: its figure shown with its status) → the claim
+    does not hold on it."""
 
     def evaluate(runs: Mapping[str, Measurement], experiment: str) -> Verdict:
         meas = runs.get(experiment)
@@ -203,8 +205,9 @@ def _guard(func: Callable[[Measurement, Mapping[str, Measurement]], Verdict]) ->
         if not meas.ok:
             return Verdict(f"{v.text}; {_stopped(meas)}", v.value,
                            False if v.ok is not None else None, v.scale, v.unit)  # fmt: skip
-        if meas.status != Status.OK:  # completed, with a verdict of its own: shown beside
-            return Verdict(f"{v.text}; run {meas.status}", v.value, v.ok, v.scale, v.unit)
+        if meas.status != Status.OK:  # completed, not a success: measured, never reproducing
+            return Verdict(f"{v.text}; run {meas.status}, not a success", v.value,
+                           False if v.ok is not None else None, v.scale, v.unit)  # fmt: skip
         return v
 
     return evaluate

@@ -133,7 +133,8 @@ class Violation:
         ratio: Largest |value|/limit (NaN for positions, whose limits are not magnitudes).
         joint: The joint of the largest excess, 1-based.
         first: First instant beyond the limit in [s].
-        duration: dt × the recorded instants beyond the limit, in [s].
+        duration: dt × the applied control steps whose instant is beyond the limit, in [s]
+            (`applied_rows`: the state at t = T of a completed run is judged, not timed).
     """
 
     family: str
@@ -158,15 +159,18 @@ class Violation:
 
 
 def _violation(family: str, excess: np.ndarray, beyond: np.ndarray, ratio: float,
-               t: np.ndarray, dt: float) -> Violation | None:  # fmt: skip
+               t: np.ndarray, dt: float, applied: int) -> Violation | None:  # fmt: skip
     """The `Violation` of one family from its per-step excess and whether it counts, (L, n)."""
     rows = np.flatnonzero(beyond.any(axis=1))
     if not rows.size:
         return None
     masked = np.where(beyond, excess, -np.inf)
     k, j = np.unravel_index(int(np.argmax(masked)), masked.shape)
+    # Each applied row stands for the control period after it; the last row of a completed
+    # run (the state at t = T) for none (`applied_rows`).
+    periods = int(np.count_nonzero(rows < applied))
     return Violation(family, float(masked[k, j]), ratio, int(j) + 1, float(t[rows[0]]),
-                     float(dt * rows.size))  # fmt: skip
+                     float(dt * periods))  # fmt: skip
 
 
 def limit_violations(
@@ -191,11 +195,12 @@ def limit_violations(
     out: list[Violation] = []
     if not len(rec.t):
         return out
+    applied = applied_rows(rec)
     with np.errstate(invalid="ignore", over="ignore"):
         if position_on:
             excess = np.maximum(lower - rec.q, rec.q - upper)
             v = _violation("position", excess, excess > POSITION_ATOL, float("nan"), rec.t,
-                           rec.dt)  # fmt: skip
+                           rec.dt, applied)  # fmt: skip
             out += [v] if v else []
         if physical is None:
             return out
@@ -211,7 +216,7 @@ def limit_violations(
             excess = mag - limit[known]
             ratio = float(np.max(mag / limit[known]))
             v = _violation(family, excess, excess > VIOLATION_RTOL * limit[known], ratio,
-                           rec.t, rec.dt)  # fmt: skip
+                           rec.t, rec.dt, applied)  # fmt: skip
             if v is not None:  # its joint among all joints, not among those with a limit
                 joint = int(np.flatnonzero(known)[v.joint - 1]) + 1
                 out.append(Violation(family, v.amount, ratio, joint, v.first, v.duration))
@@ -226,8 +231,8 @@ def limit_verdict(violations: list[Violation]) -> str:
 def violation_duration(
     rec: RunRecord, lower, upper, physical: PhysicalLimits | None, position_on: bool
 ) -> float:
-    """dt × the recorded instants at which some enabled limit was broken, in [s] (NaN: no
-    limit enabled)."""
+    """Time in [s] some enabled limit was broken: dt × the applied control steps (`applied_rows`)
+    whose instant is beyond one (NaN: no limit enabled)."""
     if not (position_on or (physical is not None and (physical.velocity_on or
             physical.acceleration_on or physical.torque_on))):  # fmt: skip
         return float("nan")
@@ -248,7 +253,7 @@ def violation_duration(
                 if on and known.any():
                     lim = limit[known]
                     beyond |= (np.abs(values[:, known]) - lim > VIOLATION_RTOL * lim).any(axis=1)
-    return float(rec.dt * np.count_nonzero(beyond))
+    return float(rec.dt * np.count_nonzero(beyond[: applied_rows(rec)]))
 
 
 def _rms(x: np.ndarray) -> float:
@@ -316,7 +321,10 @@ def summarize(
     effort = limit_usage(tau, none if physical is None else physical.torque, rec.t)
     accel = limit_usage(rec.qdd, none if physical is None else physical.acceleration, rec.t)
     broken = limit_violations(rec, lower, upper, physical, position_on)
-    beyond = np.flatnonzero((excess > 0).any(axis=1)) if excess.size else np.zeros(0, int)
+    # As the verdict: beyond by more than POSITION_ATOL (limit_violation_rad is the excess).
+    beyond = (
+        np.flatnonzero((excess > POSITION_ATOL).any(axis=1)) if excess.size else np.zeros(0, int)
+    )
     return {
         "status": rec.status,
         "failure_time_s": rec.failure_time,

@@ -413,7 +413,10 @@ def condition_summary(cond: StepConditions | None) -> dict[str, float]:
         ("cost_error", "cost_error"),
     ):
         v = np.zeros(0) if cond is None else getattr(cond, key)
-        v = v[np.isfinite(v)]
+        if key == "cost_error":
+            v = v[np.isfinite(v)]  # NaN: a step without a reference
+        else:  # a residual that overflowed (inf, or NaN from inf − inf) is the max, not dropped
+            v = np.where(np.isnan(v), np.inf, v)
         out[f"max_{name}"] = float(v.max()) if v.size else float("nan")
         out[f"median_{name}"] = float(np.median(v)) if v.size else float("nan")
     return out

@@ -122,7 +122,7 @@ SUMMARY: dict[str, Column] = {
     ),  # fmt: skip
     "limit_violation_time_s": Column(
         "s",
-        "first instant beyond [θ⁻, θ⁺] (empty if none)",
+        "first instant beyond [θ⁻, θ⁺] by more than 1e-6 rad (empty if none)",
         "first limit violation",
         relative="difference",
         optional=True,
@@ -209,8 +209,8 @@ SUMMARY: dict[str, Column] = {
     ),
     "violation_duration_s": Column(
         "s",
-        "time some enabled limit was broken: dt × the recorded instants beyond it (empty: "
-        "the scenario enables no limit)",
+        "time some enabled limit was broken: dt × the applied control steps whose instant is "
+        "beyond it (empty: the scenario enables no limit)",
         "time in violation",
         "lower",
         "difference",
