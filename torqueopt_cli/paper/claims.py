@@ -70,9 +70,11 @@ FALLBACK_METHOD = "qp:proxqp"
 EVENT_TOLERANCE_S = 0.05
 #: The reference the rk4 runs are checked against: the step QP solved exactly (no network
 #: state: rk4 converges on it as h⁴), with rk4 at dt·`REFERENCE_DT_FACTOR`. The first of
-#: these installed is used.
+#: these installed is used. At the configs' dt it is converged already (qp:daqp, circle_10cm:
+#: max position error 1.8e-13 m at 1 ms, 1.0e-14 m at 0.5 ms), at half the cost of dt/2
+#: (it runs on the Python loop: ~6 s an experiment at 1 ms here).
 REFERENCE_METHODS: tuple[str, ...] = ("qp:daqp", "qp:quadprog", "qp:proxqp")
-REFERENCE_DT_FACTOR = 0.5
+REFERENCE_DT_FACTOR = 1.0
 
 
 #: The joint the line experiments are about, 1-based.
