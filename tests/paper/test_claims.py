@@ -214,7 +214,7 @@ def test_the_reference_is_an_installed_qp_backend_with_rk4(tmp_path):
     sim = ep.reference.loaded.scenarios[0].simulation
     assert sim.integrator == "rk4"
     assert sim.dt == ep.main.loaded.scenarios[0].simulation.dt * paper_claims.REFERENCE_DT_FACTOR
-    assert ep.reference_label == f"`{ref}` with rk4 at 0.5 ms"
+    assert ep.reference_label == f"`{ref}` with rk4 at {1e3 * sim.dt:g} ms"
 
 
 # --------------------------------------------------------------------------- statuses
