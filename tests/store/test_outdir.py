@@ -175,7 +175,8 @@ def test_committed_paper_results_carry_the_marker():
     root = ROOT / "results" / "paper"
     assert read_marker(root)["kind"] == "reproduce"
     experiments = [p.parent for p in root.rglob("summary.csv")]
-    assert len(experiments) == 4 * len(paper.EXPERIMENTS)
+    # main, half_dt, rk4, rk4_half_dt and the claims' reference, per experiment
+    assert len(experiments) == 5 * len(paper.EXPERIMENTS)
     for d in experiments:
         assert read_marker(d)["kind"] == "run", d
     assert check_target(root, force=True) is True

@@ -467,8 +467,9 @@ def test_committed_reference_results_read_back():
     for path in expand_results(["results/paper"]):
         frame, meta = read_summary(path)
         assert len(frame) and meta["schema_version"] in schema.READABLE_SCHEMA_VERSIONS
-        assert set(frame["status"]) <= {"ok", "infeasible", "singular", "unreachable",
-                                        "no_equilibrium", "diverged", "error"}  # fmt: skip
+        assert set(frame["status"]) <= {"ok", "violated", "inaccurate", "infeasible",
+                                        "singular", "unreachable", "no_equilibrium",
+                                        "diverged", "error"}  # fmt: skip
 
 
 ROOT = Path(__file__).resolve().parents[2]
