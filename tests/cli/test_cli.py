@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from torqueopt_cli.cli import app
-from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS
+from torqueopt_cli.store.schema import EVENT_COLUMNS, SUMMARY_COLUMNS, TIMING_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,8 +46,7 @@ def test_run_writes_every_file(small_config, tmp_path):
     result = runner.invoke(app, ["run", str(out / "config.toml"), "--out", str(again), "-q"])
     assert result.exit_code == 0, result.output
     second = pd.read_csv(again / "summary.csv")
-    cols = [c for c in SUMMARY_COLUMNS if c not in ("solve_time_median_us", "solve_time_p99_us",
-                                                     "wall_time_s")]  # fmt: skip
+    cols = [c for c in SUMMARY_COLUMNS if c not in TIMING_COLUMNS]
     pd.testing.assert_frame_equal(summary[cols], second[cols])
 
 

@@ -227,3 +227,25 @@ def test_a_residual_that_overflowed_is_the_max_not_dropped():
     out = condition_summary(cond)
     assert out["max_primal_residual"] == np.inf and out["max_dual_residual"] == np.inf
     assert out["max_cost_error"] == 1e-9  # NaN there: a step without a reference
+
+
+def test_tail_latency_and_deadline_misses_by_hand():
+    from torqueopt_cli.runner.metrics import tail_latency
+
+    ns = np.array([100_000] * 997 + [900_000, 1_200_000, 5_000_000], dtype=np.int64)  # 1000
+    out = tail_latency(ns, 1e-3)
+    assert out["solve_time_max_us"] == 5000.0 and out["deadline_s"] == 1e-3
+    assert out["deadline_misses"] == 2  # 1.2 ms and 5 ms exceed 1 ms; 0.9 ms does not
+    assert out["solve_time_p999_us"] == pytest.approx(np.percentile(ns, 99.9) / 1e3)
+    assert tail_latency(ns, 1e-4)["deadline_misses"] == 3  # 0.1 ms itself is not over
+
+
+def test_the_deadline_defaults_to_the_control_period_and_is_a_config_key():
+    data = tiny(simulation={"dt": 0.05, "duration": 0.5, "compiled": False})
+    row = _rows(_plan(data))["pseudoinverse"].row
+    assert row["deadline_s"] == 0.05 and row["deadline_misses"] == 0  # µs steps, 50 ms budget
+    assert row["solve_time_max_us"] >= row["solve_time_p999_us"] >= row["solve_time_p99_us"]
+    tight = tiny(simulation={"dt": 0.05, "duration": 0.5, "compiled": False, "deadline": 1e-9})
+    row = _rows(_plan(tight))["pseudoinverse"].row
+    assert row["deadline_s"] == 1e-9
+    assert row["deadline_misses"] == row["steps"] + 1 - 10  # every step after the warm-up

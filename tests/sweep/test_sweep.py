@@ -210,9 +210,8 @@ def test_executors_give_the_serial_rows(tmp_path):
     for name, args in outs.items():
         sweep(cfg, "--out", tmp_path / name, "-q", *args)
     ref = summary_rows(tmp_path / "serial")
-    assert len(ref) == 12 and list(ref.columns[: len(SUMMARY_COLUMNS) - 3]) == [
-        c for c in SUMMARY_COLUMNS if c not in TIMING_COLUMNS
-    ]
+    kept = [c for c in SUMMARY_COLUMNS if c not in TIMING_COLUMNS]  # summary_rows drops timings
+    assert len(ref) == 12 and list(ref.columns[: len(kept)]) == kept
     assert list(ref.columns[-3:]) == [
         "joint_limits.mu",
         "scenarios.line.trajectory.length",

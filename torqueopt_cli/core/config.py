@@ -127,6 +127,12 @@ class SimulationConfig(Strict):
         "numba kernel, and compiled assembly/update around the QP backends with euler); "
         "false: every step on the Python path",
     )
+    deadline: PositiveFinite | None = Field(
+        None,
+        description="Per-step deadline in [s] that `deadline_misses` counts against: the steps "
+        "whose solve time (the summary's solve-time span) exceeds it; default: the control "
+        "period dt",
+    )
     optimality: bool = Field(
         True,
         description="Measure every step's optimality conditions after the run (primal and "

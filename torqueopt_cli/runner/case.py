@@ -106,7 +106,7 @@ def run_case(
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's huge values
         physical, position_on = plan.limits_of(sc), sc.joint_limits.enabled
         metrics = summarize(rec, robot.lower, robot.upper, physical=physical,
-                            position_on=position_on)  # fmt: skip
+                            position_on=position_on, deadline=sc.simulation.deadline)  # fmt: skip
         metrics.update(accuracy_metrics(plan, sc, spec, rec, metrics["status"]))
         if metrics["status"] in COMPLETED:
             broken = limit_violations(rec, robot.lower, robot.upper, physical, position_on)

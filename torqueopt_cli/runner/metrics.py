@@ -288,6 +288,7 @@ def summarize(
     warmup: int = 10,
     physical: PhysicalLimits | None = None,
     position_on: bool = False,
+    deadline: float | None = None,
 ) -> dict[str, float | int | str]:
     """The metrics of one run (the columns of `schema.SUMMARY_COLUMNS` after the keys).
 
@@ -300,6 +301,8 @@ def summarize(
             and which its scenario enables (None: none).
         position_on: Whether the scenario enables the position limits θ± (for
             ``violated_limits`` and ``violation_duration_s``).
+        deadline: Per-step deadline in [s] for ``deadline_misses`` (None: the control
+            period `rec.dt`).
     """
     pos = np.linalg.norm(rec.position_error[:, :3], axis=1)
     acc = np.linalg.norm(rec.acceleration_error[:, :3], axis=1)
@@ -360,7 +363,32 @@ def summarize(
         "loop": rec.loop,
         "solve_time_median_us": float(np.median(solve) / 1e3) if solve.size else float("nan"),
         "solve_time_p99_us": float(np.percentile(solve, 99) / 1e3) if solve.size else float("nan"),
+        **tail_latency(solve, rec.dt if deadline is None else deadline),
         "wall_time_s": rec.wall_time,
+    }
+
+
+def tail_latency(solve_ns: np.ndarray, deadline: float) -> dict[str, float | int]:
+    """The worst steps' solve times and the steps over a deadline (a controller's view).
+
+    Args:
+        solve_ns: Per-step solve times in [ns], after warm-up (the span of the summary's
+            solve-time columns).
+        deadline: The per-step deadline in [s].
+
+    Returns:
+        ``solve_time_p999_us`` (99.9th percentile), ``solve_time_max_us`` [µs],
+        ``deadline_s`` and ``deadline_misses`` (steps whose solve time exceeds it).
+    """
+    if not solve_ns.size:
+        nan = float("nan")
+        return {"solve_time_p999_us": nan, "solve_time_max_us": nan, "deadline_s": deadline,
+                "deadline_misses": 0}  # fmt: skip
+    return {
+        "solve_time_p999_us": float(np.percentile(solve_ns, 99.9) / 1e3),
+        "solve_time_max_us": float(np.max(solve_ns) / 1e3),
+        "deadline_s": float(deadline),
+        "deadline_misses": int(np.count_nonzero(solve_ns > deadline * 1e9)),
     }
 
 

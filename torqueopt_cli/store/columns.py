@@ -302,6 +302,38 @@ SUMMARY: dict[str, Column] = {
     "solve_time_p99_us": Column(
         "µs", "99th percentile of the per-step solve time", "solve time (p99)", "lower"
     ),  # fmt: skip
+    "solve_time_p999_us": Column(
+        "µs",
+        "99.9th percentile of the per-step solve time (a 1 kHz controller's worst step "
+        "in a second)",
+        "solve time (p99.9)",
+        "lower",
+        optional=True,
+    ),
+    "solve_time_max_us": Column(
+        "µs",
+        "largest per-step solve time after warm-up",
+        "solve time (max)",
+        "lower",
+        optional=True,
+    ),
+    "deadline_s": Column(
+        "s",
+        "the per-step deadline deadline_misses counts against (simulation.deadline, "
+        "default the control period dt)",
+        "deadline",
+        relative="difference",
+        optional=True,
+    ),
+    "deadline_misses": Column(
+        "",
+        "steps after warm-up whose solve time exceeds deadline_s",
+        "deadline misses",
+        "lower",
+        "difference",
+        kind="int",
+        optional=True,
+    ),
     "wall_time_s": Column("s", "wall-clock time of the whole run", "wall time", "lower"),
 }
 

@@ -26,7 +26,10 @@ READABLE_SCHEMA_VERSIONS = (1, 2)
 #: Summary and event columns, their unit and meaning (declared in `columns`).
 SUMMARY_COLUMNS: dict[str, tuple[str, str]] = columns.units(columns.SUMMARY)
 EVENT_COLUMNS: dict[str, tuple[str, str]] = columns.units(columns.EVENTS)
-TIMING_COLUMNS = ("solve_time_median_us", "solve_time_p99_us", "wall_time_s")
+TIMING_COLUMNS = (
+    "solve_time_median_us", "solve_time_p99_us", "solve_time_p999_us", "solve_time_max_us",
+    "deadline_misses", "wall_time_s",
+)  # fmt: skip
 #: Summary columns that hold text.
 TEXT_COLUMNS = columns.of_kind(columns.SUMMARY, "text")
 #: Columns that results written by earlier versions may lack.
