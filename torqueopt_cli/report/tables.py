@@ -21,6 +21,7 @@ from torqueopt_cli.report.metrics import METRICS, TEXT_METRICS, TIE_RTOL, displa
 from torqueopt_cli.report.numbers import format_number
 from torqueopt_cli.report.ranking import _best_flags, _relative
 from torqueopt_cli.report.status import failure_note, status_text
+from torqueopt_cli.store.columns import SUMMARY
 
 
 @dataclass
@@ -110,6 +111,14 @@ def _text_value(row: dict[str, Any], metric: str) -> str:
     return "—" if value is None or str(value) in ("", "nan") else str(value)
 
 
+def _number_cell(metric: str, value: float, bold: bool) -> Cell:
+    """A run's figure: a count (an ``int`` column: steps, deadline misses) as a whole number,
+    any other value to the tables' significant figures."""
+    if SUMMARY[metric].kind == "int" and math.isfinite(value) and float(value).is_integer():
+        return Cell(text=str(int(value)), bold=bold)
+    return Cell(value=value, bold=bold)
+
+
 def _completed(r: dict) -> bool:
     """Whether the run ran the whole task (ok, violated, inaccurate): its figures are measured."""
     return str(r["status"]) in COMPLETED
@@ -162,7 +171,7 @@ def scenario_table(
             elif v is None:
                 cells.append(_unsuccessful_cell(r, metric, scale))
             else:
-                cells.append(Cell(value=v, bold=bold))
+                cells.append(_number_cell(metric, v, bold))
         base = runs.get((sc, baseline)) if baseline else None
         for m in others:
             r = runs.get((sc, m))
@@ -267,7 +276,7 @@ def method_table(
             if r["status"] != "ok":  # completed, not a success: measured, never the best
                 cells.append(_unsuccessful_cell(r, metric, scale))
                 continue
-            cells.append(Cell(value=float(r[metric]) * scale, bold=flags[metric][i]))
+            cells.append(_number_cell(metric, float(r[metric]) * scale, flags[metric][i]))
         if baseline:
             for metric in ranked:
                 spec = METRICS[metric]
