@@ -105,11 +105,12 @@ def run_case(
     rec = simulate_scenario(plan, sc, spec, on_step=on_step)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's huge values
         physical, position_on = plan.limits_of(sc), sc.joint_limits.enabled
+        broken = limit_violations(rec, robot.lower, robot.upper, physical, position_on)
         metrics = summarize(rec, robot.lower, robot.upper, physical=physical,
-                            position_on=position_on, deadline=sc.simulation.deadline)  # fmt: skip
+                            position_on=position_on, deadline=sc.simulation.deadline,
+                            violations=broken)  # fmt: skip
         metrics.update(accuracy_metrics(plan, sc, spec, rec, metrics["status"]))
         if metrics["status"] in COMPLETED:
-            broken = limit_violations(rec, robot.lower, robot.upper, physical, position_on)
             metrics.update(violation_verdict(broken, metrics))
     metrics["honours"] = ", ".join(k for k in ("bounds", "rows") if k in spec.cls.constraints)
     row = {"scenario": sc.name, "method": spec.label, **metrics}

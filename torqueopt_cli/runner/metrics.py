@@ -33,6 +33,16 @@ def _integral(y: np.ndarray, dt: float) -> float:
 VIOLATION_RTOL = 1e-6
 
 
+def _over_limit(values: np.ndarray, limit: np.ndarray):
+    """|values| against per-joint limits, over the joints with one: (known joints (n,) bool,
+    |values| (L, k), their excess |value| − limit (L, k), and whether each is beyond the
+    limit by more than `VIOLATION_RTOL` of it (L, k))."""
+    known = np.isfinite(limit)
+    mag, lim = np.abs(values[:, known]), limit[known]
+    excess = mag - lim
+    return known, mag, excess, excess > VIOLATION_RTOL * lim
+
+
 def limit_usage(values: np.ndarray, limit: np.ndarray, t: np.ndarray) -> dict[str, float]:
     """How a run's |values| use per-joint limits (∞: none known for that joint).
 
@@ -46,15 +56,12 @@ def limit_usage(values: np.ndarray, limit: np.ndarray, t: np.ndarray) -> dict[st
         |value| − limit beyond `VIOLATION_RTOL`, 0 if none) and ``first`` (the first time of
         a violation in [s], NaN if none).
     """
-    known = np.isfinite(limit)
-    if not known.any() or not len(values):
+    if not np.isfinite(limit).any() or not len(values):
         return {"ratio": float("nan"), "violation": float("nan"), "first": float("nan")}
-    mag, lim = np.abs(values[:, known]), limit[known]
-    excess = mag - lim
-    beyond = excess > VIOLATION_RTOL * lim
+    known, mag, excess, beyond = _over_limit(values, limit)
     rows = np.flatnonzero(beyond.any(axis=1))
     return {
-        "ratio": float(np.max(mag / lim)),
+        "ratio": float(np.max(mag / limit[known])),
         "violation": float(np.max(np.where(beyond, excess, 0.0))),
         "first": float(t[rows[0]]) if rows.size else float("nan"),
     }
@@ -158,19 +165,24 @@ class Violation:
                 f"for {self.duration:.3g} s")  # fmt: skip
 
 
-def _violation(family: str, excess: np.ndarray, beyond: np.ndarray, ratio: float,
-               t: np.ndarray, dt: float, applied: int) -> Violation | None:  # fmt: skip
-    """The `Violation` of one family from its per-step excess and whether it counts, (L, n)."""
-    rows = np.flatnonzero(beyond.any(axis=1))
-    if not rows.size:
-        return None
-    masked = np.where(beyond, excess, -np.inf)
-    k, j = np.unravel_index(int(np.argmax(masked)), masked.shape)
-    # Each applied row stands for the control period after it; the last row of a completed
-    # run (the state at t = T) for none (`applied_rows`).
-    periods = int(np.count_nonzero(rows < applied))
-    return Violation(family, float(masked[k, j]), ratio, int(j) + 1, float(t[rows[0]]),
-                     float(dt * periods))  # fmt: skip
+def _broken_families(rec: RunRecord, lower, upper, physical: PhysicalLimits | None,
+                     position_on: bool):  # fmt: skip
+    """Each limit family the scenario enables, as it stands in the records: (family, excess
+    (L, k), beyond (L, k), ratio, joints (k,): the columns' joint indices). Positions: beyond
+    θ± by more than `POSITION_ATOL`; the others: `_over_limit` (joints with a limit only)."""
+    if position_on:
+        excess = np.maximum(lower - rec.q, rec.q - upper)
+        yield "position", excess, excess > POSITION_ATOL, float("nan"), np.arange(rec.q.shape[1])
+    if physical is None:
+        return
+    for family, values, limit, on in (
+        ("velocity", rec.qd, physical.velocity, physical.velocity_on),
+        ("acceleration", rec.qdd, physical.acceleration, physical.acceleration_on),
+        ("torque", rec.tau, physical.torque, physical.torque_on),
+    ):
+        if on and np.isfinite(limit).any():
+            known, mag, excess, beyond = _over_limit(values, limit)
+            yield family, excess, beyond, float(np.max(mag / limit[known])), np.flatnonzero(known)
 
 
 def limit_violations(
@@ -195,31 +207,21 @@ def limit_violations(
     out: list[Violation] = []
     if not len(rec.t):
         return out
+    # Each applied row stands for the control period after it; the last row of a completed
+    # run (the state at t = T) for none (`applied_rows`).
     applied = applied_rows(rec)
     with np.errstate(invalid="ignore", over="ignore"):
-        if position_on:
-            excess = np.maximum(lower - rec.q, rec.q - upper)
-            v = _violation("position", excess, excess > POSITION_ATOL, float("nan"), rec.t,
-                           rec.dt, applied)  # fmt: skip
-            out += [v] if v else []
-        if physical is None:
-            return out
-        for family, values, limit, on in (
-            ("velocity", rec.qd, physical.velocity, physical.velocity_on),
-            ("acceleration", rec.qdd, physical.acceleration, physical.acceleration_on),
-            ("torque", rec.tau, physical.torque, physical.torque_on),
+        for family, excess, beyond, ratio, joints in _broken_families(
+            rec, lower, upper, physical, position_on
         ):
-            known = np.isfinite(limit)
-            if not on or not known.any():
+            rows = np.flatnonzero(beyond.any(axis=1))
+            if not rows.size:
                 continue
-            mag = np.abs(values[:, known])
-            excess = mag - limit[known]
-            ratio = float(np.max(mag / limit[known]))
-            v = _violation(family, excess, excess > VIOLATION_RTOL * limit[known], ratio,
-                           rec.t, rec.dt, applied)  # fmt: skip
-            if v is not None:  # its joint among all joints, not among those with a limit
-                joint = int(np.flatnonzero(known)[v.joint - 1]) + 1
-                out.append(Violation(family, v.amount, ratio, joint, v.first, v.duration))
+            masked = np.where(beyond, excess, -np.inf)
+            k, j = np.unravel_index(int(np.argmax(masked)), masked.shape)
+            periods = int(np.count_nonzero(rows < applied))
+            out.append(Violation(family, float(masked[k, j]), ratio, int(joints[j]) + 1,
+                                 float(rec.t[rows[0]]), float(rec.dt * periods)))  # fmt: skip
     return out
 
 
@@ -241,18 +243,10 @@ def violation_duration(
         return 0.0
     beyond = np.zeros(L, dtype=bool)
     with np.errstate(invalid="ignore", over="ignore"):
-        if position_on:
-            beyond |= (np.maximum(lower - rec.q, rec.q - upper) > POSITION_ATOL).any(axis=1)
-        if physical is not None:
-            for values, limit, on in (
-                (rec.qd, physical.velocity, physical.velocity_on),
-                (rec.qdd, physical.acceleration, physical.acceleration_on),
-                (rec.tau, physical.torque, physical.torque_on),
-            ):
-                known = np.isfinite(limit)
-                if on and known.any():
-                    lim = limit[known]
-                    beyond |= (np.abs(values[:, known]) - lim > VIOLATION_RTOL * lim).any(axis=1)
+        for _family, _excess, over, _ratio, _joints in _broken_families(
+            rec, lower, upper, physical, position_on
+        ):
+            beyond |= over.any(axis=1)
     return float(rec.dt * np.count_nonzero(beyond[: applied_rows(rec)]))
 
 
@@ -289,6 +283,7 @@ def summarize(
     physical: PhysicalLimits | None = None,
     position_on: bool = False,
     deadline: float | None = None,
+    violations: list[Violation] | None = None,
 ) -> dict[str, float | int | str]:
     """The metrics of one run (the columns of `schema.SUMMARY_COLUMNS` after the keys).
 
@@ -303,6 +298,8 @@ def summarize(
             ``violated_limits`` and ``violation_duration_s``).
         deadline: Per-step deadline in [s] for ``deadline_misses`` (None: the control
             period `rec.dt`).
+        violations: `limit_violations` of these arguments, when the caller has them already
+            (None: computed here).
     """
     pos = np.linalg.norm(rec.position_error[:, :3], axis=1)
     acc = np.linalg.norm(rec.acceleration_error[:, :3], axis=1)
@@ -323,7 +320,8 @@ def summarize(
     speed = limit_usage(rec.qd, none if physical is None else physical.velocity, rec.t)
     effort = limit_usage(tau, none if physical is None else physical.torque, rec.t)
     accel = limit_usage(rec.qdd, none if physical is None else physical.acceleration, rec.t)
-    broken = limit_violations(rec, lower, upper, physical, position_on)
+    if violations is None:
+        violations = limit_violations(rec, lower, upper, physical, position_on)
     # As the verdict: beyond by more than POSITION_ATOL (limit_violation_rad is the excess).
     beyond = (
         np.flatnonzero((excess > POSITION_ATOL).any(axis=1)) if excess.size else np.zeros(0, int)
@@ -355,7 +353,7 @@ def summarize(
         "acceleration_ratio": accel["ratio"],
         "acceleration_violation_rad_s2": accel["violation"],
         "acceleration_violation_time_s": accel["first"],
-        "violated_limits": ", ".join(v.family for v in broken),
+        "violated_limits": ", ".join(v.family for v in violations),
         "violation_duration_s": violation_duration(rec, lower, upper, physical, position_on),
         "self_motion_speed_rad_s": self_motion_speed(rec.qd, rec.jacobian),
         "joint_drift_rad": joint_drift(rec),
