@@ -431,6 +431,10 @@ def test_latex(results, tmp_path):
         r"\textbackslash{} \$}" in tex
     )
     assert r"null\_space" in tex and r"\mathbf{" in tex
+    # every symbol through a macro, the messages' too (the violated null_space's "θ±", the
+    # infeasible steps' "θ̈"): pdflatex stops at the first raw non-ASCII character
+    assert tex.isascii(), sorted({c for c in tex if not c.isascii()})
+    assert r"$\theta$$\pm$" in tex
     body = re.sub(r"\$[^$]*\$", "", tex.replace(r"\$", ""))  # outside math mode
     assert not re.search(r"(?<!\\)_", body.replace(r"\label{tab:errors}", ""))
     assert not re.search(r"(?<!\\)[%&#]", "\n".join(

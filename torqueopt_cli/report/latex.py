@@ -37,11 +37,34 @@ _LATEX_SPECIAL = {
     "—": "---",
     "–": "--",
     "∫": r"$\int$",
+    # The symbols of the messages (a violated run's limit, an infeasible step's bounds): a
+    # dotted letter first (θ̈ is θ and U+0308), so that the longest form matches.
+    "θ̈": r"$\ddot{\theta}$",
+    "θ̇": r"$\dot{\theta}$",
     "τ": r"$\tau$",
+    "θ": r"$\theta$",
+    "ξ": r"$\xi$",
+    "λ": r"$\lambda$",
+    "μ": r"$\mu$",
+    "η": r"$\eta$",
+    "κ": r"$\kappa$",
+    "σ": r"$\sigma$",
+    "γ": r"$\gamma$",
+    "ε": r"$\varepsilon$",
+    "ϖ": r"$\varpi$",
+    "±": r"$\pm$",
+    "≤": r"$\leq$",
+    "≥": r"$\geq$",
+    "‖": r"$\|$",
+    "∞": r"$\infty$",
+    "→": r"$\to$",
+    "√": r"$\surd$",
+    "₁": r"\textsubscript{1}",
+    "₂": r"\textsubscript{2}",
 }
-_SUPERSCRIPT_RUN = "[⁻⁰¹²³⁴⁵⁶⁷⁸⁹]+"
+_SUPERSCRIPT_RUN = "[⁺⁻⁰¹²³⁴⁵⁶⁷⁸⁹]+"
 _LATEX_RE = re.compile("|".join([_SUPERSCRIPT_RUN, *(re.escape(k) for k in _LATEX_SPECIAL)]))
-_FROM_SUPERSCRIPT = str.maketrans("⁻⁰¹²³⁴⁵⁶⁷⁸⁹", "-0123456789")
+_FROM_SUPERSCRIPT = str.maketrans("⁺⁻⁰¹²³⁴⁵⁶⁷⁸⁹", "+-0123456789")
 
 
 def _latex_sub(match: re.Match[str]) -> str:
