@@ -131,7 +131,7 @@ def _no_sync(*_args) -> None:
     """A stateless method has nothing to move between itself and its kernel's arrays."""
 
 
-#: Ids of the built-in kernels of `torqueopt_cli.methods.compiled.method_step`
+#: Ids of the built-in kernels of `torqueopt_cli.methods.compiled.STEPS`
 #: (`CompiledStep.kernel`): here, without numba, for the methods to name their kernel.
 PSEUDOINVERSE, NULL_SPACE, DUAL_NETWORK, LVI_PDNN, SIMPLIFIED_DUAL_NETWORK = 0, 1, 2, 3, 4
 
@@ -141,7 +141,8 @@ class CompiledStep:
     """A method's step as a numba-compiled kernel, for the simulation's compiled loop.
 
     The loop calls, for a step with problem data (H, b, J, r̈_d, ξ⁻, ξ⁺) and elapsed
-    time T [s], the kernel `torqueopt_cli.methods.compiled.method_step` with this id,
+    time T [s], the built-in kernel with this id (`torqueopt_cli.methods.compiled.STEPS`,
+    called from Python as `method_step`),
 
         method_step(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate,
                     qdd, state_out, istate_out) -> (code, iterations, residual)
@@ -161,8 +162,8 @@ class CompiledStep:
         load: Copies the method's own state into `state`/`istate` (before compiled steps).
         store: Copies `state`/`istate` back into the method; its argument is the number
             of compiled steps since the last `load` (before a `solve`, and at the end).
-        rows: The kernel takes general rows: the loop calls
-            `torqueopt_cli.methods.compiled.method_rows_step` (built-in ids only) with
+        rows: The kernel takes general rows: the loop calls its rows step
+            (`torqueopt_cli.methods.compiled.STEPS`, built-in ids only) with
             (R, rlo, rhi) after (J, …, bounded) (`Method.compiled_rows_step`).
     """
 

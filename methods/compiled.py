@@ -5,9 +5,11 @@ Each step kernel has the signature
     kernel(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, state_out, istate_out)
         -> (code, iterations, residual)
 
-and an id; `method_step(id, ...)` is the one entry point the simulation's
-compiled loop calls (`base.CompiledStep.kernel` holds the id), so that the loop
-is compiled and cached once for every kernel.
+and an id (`base.CompiledStep.kernel` holds it); `STEPS` maps each id to its step
+(and its step with general rows), and the simulation's compiled loop has entries of its
+own per id with that step bound in (`simulation.kernels.loop_entries`), so that a run
+compiles only the kernels of the methods it uses. `method_step(id, ...)` calls one from
+Python.
 
 It writes θ̈ into `qdd` and the state after the step into `state_out`/`istate_out`
 (never into `state`/`istate`, so that a step the caller rejects leaves the method
@@ -16,9 +18,9 @@ method's Python path, which also raises the precise `StepFailure`.
 
 The dual network's `solve` calls `dual_network_rows_step` (the same step with the general
 rows R, rlo, rhi after J and `bounded`); `dual_network_step`, the loop's kernel, is it
-with no rows (p = 0). With rows (the torque limits) the compiled loop calls
-`method_rows_step(id, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, …)` instead, for a
-method whose `CompiledStep.rows` says its kernel takes them (the two dual networks).
+with no rows (p = 0). With rows (the torque limits) the compiled loop calls the rows step
+(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, …) instead, for a method whose
+`CompiledStep.rows` says its kernel takes them (the two dual networks).
 
 The formulas are those of the Python paths: `closed_form.EqualityQP` (the same KKT
 system), and the dual network's, which are written once (`dual_network_kernel`) and
@@ -53,6 +55,10 @@ kernel_cache.prepare()  # before the first kernel: its cache folder, found by it
 OK, FALLBACK = 0, 1
 
 _jit = numba.njit(cache=True, nogil=True)
+#: For the thin steps (a call of the settled step and a check): numba inlines them into their
+#: caller's IR, so that they add no library of their own to compile (numba links and optimizes
+#: a callee's whole tree again into every caller's library: each layer costs the tree again).
+_thin = numba.njit(cache=True, nogil=True, inline="always")
 
 
 def compile_module(module, names) -> _pytypes.SimpleNamespace:
@@ -143,7 +149,7 @@ def kkt_solve(Q, c, J, r, x_out) -> bool:
     return True
 
 
-@_jit
+@_thin
 def pseudoinverse_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
     """Inertia-weighted pseudoinverse: min ½θ̈ᵀHθ̈ + bᵀθ̈ s.t. Jθ̈ = r̈_d."""
     return (OK if kkt_solve(H, b, J, rdd, qdd) else FALLBACK), 0, 0.0
@@ -164,7 +170,7 @@ def null_space_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd
     return (OK if kkt_solve(Q, c, J, rdd, qdd) else FALLBACK), 0, 0.0
 
 
-@_jit
+@_thin
 def dual_network_rows_step(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
                            qdd, s_out, i_out):  # fmt: skip
     """The dual network's settled step with general rows rlo ≤ Rθ̈ ≤ rhi (R (p, n), p ≥ 0).
@@ -182,7 +188,7 @@ def dual_network_rows_step(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params
     return OK, pieces, residual
 
 
-@_jit
+@_thin
 def dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
     """The dual network's settled step without general rows (the loop's kernel signature).
 
@@ -197,7 +203,7 @@ def dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, q
     )  # fmt: skip
 
 
-@_jit
+@_thin
 def lvi_pdnn_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
     """The LVI-PDNN's settled step without general rows (the loop's kernel signature).
 
@@ -217,7 +223,7 @@ def lvi_pdnn_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, 
     return OK, pieces, residual
 
 
-@_jit
+@_thin
 def simplified_dual_network_rows_step(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params,
                                       state, istate, qdd, s_out, i_out):  # fmt: skip
     """The simplified dual network's settled step with general rows rlo ≤ Rθ̈ ≤ rhi (p ≥ 0).
@@ -237,7 +243,7 @@ def simplified_dual_network_rows_step(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi
     return OK, pieces, residual
 
 
-@_jit
+@_thin
 def simplified_dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd,
                                  s_out, i_out):  # fmt: skip
     """The simplified dual network's settled step without general rows (the loop's kernel):
@@ -250,46 +256,41 @@ def simplified_dual_network_step(H, b, J, rdd, lo, hi, bounded, T, params, state
     )  # fmt: skip
 
 
-@_jit
+#: The built-in kernels' names (in the names of their loop entries and cache files).
+KERNEL_NAMES = {
+    PSEUDOINVERSE: "pseudoinverse",
+    NULL_SPACE: "null_space",
+    DUAL_NETWORK: "dual_network",
+    LVI_PDNN: "lvi_pdnn",
+    SIMPLIFIED_DUAL_NETWORK: "simplified_dual_network",
+}
+
+#: The built-in step kernels by id: (the step, the step with general rows or None). The
+#: compiled loop has an entry of its own per id (`simulation.kernels.loop_entries`), compiled
+#: only for the methods a run uses.
+STEPS = {
+    PSEUDOINVERSE: (pseudoinverse_step, None),
+    NULL_SPACE: (null_space_step, None),
+    DUAL_NETWORK: (dual_network_step, dual_network_rows_step),
+    LVI_PDNN: (lvi_pdnn_step, None),
+    SIMPLIFIED_DUAL_NETWORK: (simplified_dual_network_step, simplified_dual_network_rows_step),
+}
+
+
 def method_step(kind, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out):
-    """The step kernel with id `kind` (one compiled entry point for the simulation's loop)."""
-    if kind == PSEUDOINVERSE:
-        return pseudoinverse_step(
-            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-        )
-    if kind == NULL_SPACE:
-        return null_space_step(
-            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-        )
-    if kind == DUAL_NETWORK:
-        return dual_network_step(
-            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-        )
-    if kind == LVI_PDNN:
-        return lvi_pdnn_step(
-            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-        )
-    if kind == SIMPLIFIED_DUAL_NETWORK:
-        return simplified_dual_network_step(
-            H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-        )
-    return FALLBACK, 0, 0.0
+    """The step kernel with id `kind`, called from Python (`FALLBACK` for an unknown id)."""
+    step = STEPS.get(int(kind), (None, None))[0]
+    if step is None:
+        return FALLBACK, 0, 0.0
+    return step(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out)
 
 
-@_jit
 def method_rows_step(kind, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
                      qdd, s_out, i_out):  # fmt: skip
-    """The step kernel with id `kind` for a problem with general rows rlo ≤ Rθ̈ ≤ rhi (the
-    compiled loop's entry point with rows; `CompiledStep.rows`). The kernels that take rows:
-    the dual network's and the simplified dual network's; any other id: `FALLBACK`."""
-    if kind == DUAL_NETWORK:
-        return dual_network_rows_step(
-            H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd, s_out,
-            i_out,
-        )  # fmt: skip
-    if kind == SIMPLIFIED_DUAL_NETWORK:
-        return simplified_dual_network_rows_step(
-            H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd, s_out,
-            i_out,
-        )  # fmt: skip
-    return FALLBACK, 0, 0.0
+    """The step kernel with id `kind` for a problem with general rows rlo ≤ Rθ̈ ≤ rhi, called
+    from Python; `FALLBACK` for a kernel that takes no rows (`CompiledStep.rows`)."""
+    rows = STEPS.get(int(kind), (None, None))[1]
+    if rows is None:
+        return FALLBACK, 0, 0.0
+    return rows(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd, s_out,
+                i_out)  # fmt: skip

@@ -636,7 +636,7 @@ class DualNeuralNetwork(Method):
 
     def compiled_rows_step(self, p: int) -> CompiledStep | None:
         """The settled step with p general rows (J_E = [J; I; R], the closed forms unchanged):
-        u has a neuron per row too; `compiled.method_rows_step` runs it."""
+        u has a neuron per row too; `compiled.dual_network_rows_step` runs it."""
         return self._compiled(p)
 
     def _compiled(self, p: int) -> CompiledStep | None:

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import types
+
 import numba
 import numpy as np
 import pytest
@@ -146,7 +148,9 @@ def test_a_failing_kernel_leaves_the_run_to_python(line_limits, method, monkeypa
     def broken(*args):
         raise RuntimeError("no kernel here")
 
-    for name in ("fused_step", "prepare", "commit"):
+    entries = types.SimpleNamespace(fused=broken, rk4=broken, plant=broken)
+    monkeypatch.setattr(kernels, "loop_entries", lambda kind: entries)
+    for name in ("prepare", "commit"):
         monkeypatch.setattr(kernels, name, broken)
     plan, sc = line_limits
     with pytest.warns(RuntimeWarning, match="compiled loop unavailable"):

@@ -2,25 +2,34 @@
 
 Every function of `formulas` is compiled here from its own source (`compile_module`: the
 same code object with these compiled functions as its globals), so the Python
-stepper and the kernels run one formula each. `fused_step` (an Euler step, with or without
-the torque rows) and `rk4_stage` (one stage of a classical RK4 step, no rows) add the
-method's kernel to them.
+stepper and the kernels run one formula each. `_fused_step` (an Euler step, with or without
+the torque rows), `_rk4_stage` (one stage of a classical RK4 step, no rows) and
+`_plant_solve` (the controller's half of a plant step) add the method's kernel to them.
 
 A method's kernel (`CompiledStep.kernel`) is either the id of a built-in kernel of
-`torqueopt_cli.methods.compiled.method_step` or a numba-jitted function of a plug-in
-with the same signature. numba's on-disk cache cannot key a specialisation on a
-function passed as an argument (the key holds the dispatcher object), so the
-built-ins go through ids (compiled once, cached across processes) and a plug-in's
-kernel through `fused_step_any`/`rk4_stage_any` (the same source, compiled once per
-process).
+`torqueopt_cli.methods.compiled.STEPS` or a numba-jitted function of a plug-in with the
+same signature. A built-in has entries of its own (`loop_entries`): copies of the three
+with its step bound in, compiled on first use and cached across processes, so a run
+compiles only the methods it uses and worker processes compile different methods at once.
+numba's on-disk cache cannot key a specialisation on a function passed as an argument
+(the key holds the dispatcher object), so a plug-in's kernel goes through
+`fused_step_any`/`rk4_stage_any` (the same source, compiled once per process).
+
+Why an entry per method rather than one entry dispatching on the id: numba links a
+callee's optimized module into each caller's and optimizes and emits the whole tree
+again there, so every layer between the loop and the method's settled step cost the
+compile of every method's tree once more (a dispatch layer, its overload, the rows
+variants: ~40 % of a cold start). The thin layers left are inlined (``inline="always"``).
 
 numba is imported with this module, i.e. only when a run uses a compiled stepper.
 """
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
+import types as _pytypes
 
 import numba
 import numpy as np
@@ -31,9 +40,9 @@ from numba.extending import intrinsic, overload
 
 from torqueopt_cli.core.limits import ROW_CHECK_RTOL
 from torqueopt_cli.methods.compiled import (  # sets up numba's cache first
+    KERNEL_NAMES,
+    STEPS,
     compile_module,
-    method_rows_step,
-    method_step,
 )
 from torqueopt_cli.simulation import formulas
 from torqueopt_cli.simulation.formulas import BOUNDED, DT, RCOND2
@@ -110,23 +119,14 @@ outside = _compiled.outside
 
 def call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
                 i_out):  # fmt: skip
-    """A method's step kernel: a built-in id (`method_step`) or a jitted function."""
+    """The method's step kernel: in a built-in's entry (`loop_entries`) its step, bound at
+    compile time; in the plug-ins' entries (``*_any``) the jitted function `kernel`."""
     raise NotImplementedError("compiled only")  # pragma: no cover
 
 
 @overload(call_kernel)
 def _call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
                  i_out):  # fmt: skip
-    if isinstance(kernel, types.Integer):
-
-        def by_id(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
-                  i_out):  # fmt: skip
-            return method_step(
-                kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
-            )
-
-        return by_id
-
     def by_function(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd,
                     s_out, i_out):  # fmt: skip
         return kernel(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out)
@@ -136,28 +136,39 @@ def _call_kernel(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate
 
 def call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
                      istate, qdd, s_out, i_out):  # fmt: skip
-    """A method's step kernel with general rows: a built-in id (`method_rows_step`); a
-    plug-in's jitted function takes no rows (code 1: the step runs on its `solve`)."""
+    """The method's step kernel with general rows: in a built-in's entry its rows step (or
+    `_no_rows`); a plug-in's jitted function takes no rows (code 1: the step runs on its
+    `solve`)."""
     raise NotImplementedError("compiled only")  # pragma: no cover
 
 
 @overload(call_rows_kernel)
 def _call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
                       istate, qdd, s_out, i_out):  # fmt: skip
-    if isinstance(kernel, types.Integer):
-
-        def by_id(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
-                  qdd, s_out, i_out):  # fmt: skip
-            return method_rows_step(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T,
-                                    params, state, istate, qdd, s_out, i_out)  # fmt: skip
-
-        return by_id
-
     def no_rows(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
                 qdd, s_out, i_out):  # fmt: skip
         return 1, 0, 0.0
 
     return no_rows
+
+
+def _call_step(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+               i_out):  # fmt: skip
+    """`call_kernel` of a built-in's entry: its step `STEP` (bound per entry; the id unused)."""
+    return STEP(H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out)  # noqa: F821
+
+
+def _call_rows_step(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
+                    istate, qdd, s_out, i_out):  # fmt: skip
+    """`call_rows_kernel` of a built-in's entry: its rows step `ROWS_STEP` (bound per entry)."""
+    return ROWS_STEP(H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd,  # noqa: F821
+                     s_out, i_out)  # fmt: skip
+
+
+def _no_rows(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate, qdd,
+             s_out, i_out):  # fmt: skip
+    """`call_rows_kernel` of a built-in that takes no rows: code 1 (the step runs on `solve`)."""
+    return 1, 0, 0.0
 
 
 def _fused_step(kernel, k, X, HT, nle, J6, jd, pos, path, edges, scalars, tmax, params, state,
@@ -307,8 +318,7 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
     return 0
 
 
-@numba.njit(cache=True, nogil=True)
-def plant_solve(kernel, k, x, HT, nle, J6, jd, pos, path, edges, scalars, tmax, params, state,
+def _plant_solve(kernel, k, x, HT, nle, J6, jd, pos, path, edges, scalars, tmax, params, state,
                 istate, qdd, tau, s_out, i_out, stamps):  # fmt: skip
     """The controller's half of a plant step k (`plant_step.CompiledPlantStepper`): rank check
     and assembly at the measured state x, the method's kernel (a built-in id; with torque
@@ -340,12 +350,12 @@ def plant_solve(kernel, k, x, HT, nle, J6, jd, pos, path, edges, scalars, tmax, 
     bounded = scalars[BOUNDED] != 0.0
     T = 0.0 if k == 0 else scalars[DT]
     if p:
-        code, iterations, residual = method_rows_step(
+        code, iterations, residual = call_rows_kernel(
             kernel, HT, nle, J, HT, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
             qdd, s_out, i_out,
         )  # fmt: skip
     else:
-        code, iterations, residual = method_step(
+        code, iterations, residual = call_kernel(
             kernel, HT, nle, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out, i_out
         )
     stamps[1] = now_ns()
@@ -383,9 +393,68 @@ def plant_commit(k, X, HT, nle, J6, jd, pos, qdd, tau, applied, acc, dt, solve_n
     return 0
 
 
-#: For built-in kernels (an integer id): cached on disk.
-fused_step = numba.njit(cache=True, nogil=True)(_fused_step)
-rk4_stage = numba.njit(cache=True, nogil=True)(_rk4_stage)
-#: For a plug-in's jitted kernel: compiled in each process (see the module docstring).
+def _bind(fn, name: str, jit, **names):
+    """`jit` of a copy of `fn` (its own code object) whose globals are this module's with
+    `names` bound: one source, an entry per method. `name` is the copy's qualified name,
+    which names its file in numba's cache (copies of one function must not share it)."""
+    scope = dict(globals())
+    scope.update(names)
+    clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
+    clone.__qualname__, clone.__doc__, clone.__module__ = name, fn.__doc__, __name__
+    return jit(clone)
+
+
+_cached = numba.njit(cache=True, nogil=True)
+_inline = numba.njit(cache=True, nogil=True, inline="always")
+_no_rows_inline = _inline(_no_rows)
+
+
+def _unknown(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
+             i_out):  # fmt: skip
+    """`call_kernel` for an id no built-in kernel has: code 1 (the step runs on `solve`)."""
+    return 1, 0, 0.0
+
+
+_unknown_inline = _inline(_unknown)
+
+
+def loop_entries(kind: int) -> _pytypes.SimpleNamespace:
+    """The compiled loop's entries for the built-in kernel `kind` (an id of
+    `methods.compiled.STEPS`): ``fused`` (`_fused_step`), ``rk4`` (`_rk4_stage`) and ``plant``
+    (`_plant_solve`), each with the method's step inlined in place of `call_kernel` (and its
+    rows step, or `_no_rows`, of `call_rows_kernel`).
+
+    An entry per method, not one for every method: a run compiles only the kernels of the
+    methods it uses, and workers compile different methods' at once. Each is compiled on its
+    first call and cached on disk (see `runtime.kernel_cache`). An id no built-in kernel has
+    gets entries whose every step falls back to the method's `solve`.
+    """
+    return _entries(kind if kind in STEPS else None)
+
+
+@functools.cache
+def _entries(kind: int | None) -> _pytypes.SimpleNamespace:
+    if kind is not None:
+        step, rows = STEPS[kind]
+        call = _bind(_call_step, f"_call_step_{KERNEL_NAMES[kind]}", _inline, STEP=step)
+        tag = KERNEL_NAMES[kind]
+    else:  # an id no built-in has: every step falls back to the method's `solve`
+        call, rows, tag = _unknown_inline, None, "unknown"
+    bound = {
+        "call_kernel": call,
+        "call_rows_kernel": (
+            _no_rows_inline if rows is None
+            else _bind(_call_rows_step, f"_call_rows_step_{tag}", _inline, ROWS_STEP=rows)
+        ),
+    }  # fmt: skip
+    return _pytypes.SimpleNamespace(
+        fused=_bind(_fused_step, f"fused_step_{tag}", _cached, **bound),
+        rk4=_bind(_rk4_stage, f"rk4_stage_{tag}", _cached, **bound),
+        plant=_bind(_plant_solve, f"plant_solve_{tag}", _cached, **bound),
+    )
+
+
+#: For a plug-in's jitted kernel (an argument): compiled in each process (see the module
+#: docstring).
 fused_step_any = numba.njit(nogil=True)(_fused_step)
 rk4_stage_any = numba.njit(nogil=True)(_rk4_stage)

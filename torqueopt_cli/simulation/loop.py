@@ -227,7 +227,11 @@ def _plant_stepper(robot, method, data: LoopData, rec: Recorder, profile, who, p
     except ImportError as exc:  # numba missing or broken: the Python path alone
         compiled_loop_off(exc)
         return None
-    return CompiledPlantStepper(robot, data, rec, profile, compiled, kernels, who, plant)
+    try:
+        return CompiledPlantStepper(robot, data, rec, profile, compiled, kernels, who, plant)
+    except Exception as exc:  # a plug-in's malformed CompiledStep: its Python path
+        compiled_loop_off(exc, who)
+        return None
 
 
 def _compiled_step(method: Method, data: LoopData, who):
@@ -273,6 +277,6 @@ def _fast_stepper(robot: Robot, method: Method, data: LoopData, rec: Recorder, p
 
 def _takes_rows(compiled, data: LoopData) -> bool:
     """Whether a `CompiledStep` runs the steps with torque rows on the compiled loop: a
-    built-in kernel (an id of `method_rows_step`) that says it takes rows, with Euler."""
+    built-in kernel (an id of `methods.compiled.STEPS`) that says it takes rows, with Euler."""
     return (compiled is not None and compiled.rows is True and data.euler
             and isinstance(compiled.kernel, int | np.integer))  # fmt: skip

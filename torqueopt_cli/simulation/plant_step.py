@@ -9,7 +9,7 @@ keeps its stepper unchanged.
 
 `CompiledPlantStepper`: the same step for a method with a built-in kernel (Euler, a
 position task): the Pinocchio pass at the measured state, one kernel call for the assembly,
-the method and the command (`kernels.plant_solve`), the plant's forward dynamics through
+the method and the command (`kernels.loop_entries(id).plant`), the plant's forward dynamics through
 Pinocchio's ABA from Python (`Plant.acceleration`), one kernel call for the records and the
 update (`kernels.plant_commit`); any step it declines runs on `PlantStepper`.
 """
@@ -121,7 +121,8 @@ class CompiledPlantStepper(CompiledStepper):
                  who: str, plant: Plant):  # fmt: skip
         super().__init__(robot, data, rec, profile, compiled, kernels, who)
         self.plant = plant
-        self.solve_k, self.commit_k = kernels.plant_solve, kernels.plant_commit
+        self.solve_k = kernels.loop_entries(int(compiled.kernel)).plant
+        self.commit_k = kernels.plant_commit
         n = data.n
         self.qdd, self.tau = np.empty(n), np.empty(n)
         self.s_out, self.i_out = np.empty_like(compiled.state), np.empty_like(compiled.istate)

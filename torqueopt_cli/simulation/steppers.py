@@ -10,7 +10,7 @@ returns True, returns False when this step must be run by the Python stepper
 * `HybridStepper`: the same step with the compiled formulas (rank check and
   assembly, records and Euler update) around the method's Python `solve`.
 * `CompiledStepper`: the Pinocchio pass from Python and one kernel call
-  (`kernels.fused_step`; with rk4, `kernels.rk4_stage` per stage) running the
+  (`kernels.loop_entries(id).fused`; with rk4, its ``rk4`` per stage) running the
   method's compiled kernel; it owns the hand-over of the method's state.
 
 Every stepper measures a step's solve time over the same span, `SOLVE_SPAN`: from
@@ -461,8 +461,9 @@ class CompiledStepper:
         self.data, self.rec, self.profile, self.c, self.who = data, rec, profile, compiled, who
         self.robot_data, self.pinocchio_pass = robot.data, robot.pinocchio_pass
         by_id = isinstance(compiled.kernel, int | np.integer)
-        self.fused = kernels.fused_step if by_id else kernels.fused_step_any
-        self.stage = kernels.rk4_stage if by_id else kernels.rk4_stage_any
+        entries = kernels.loop_entries(int(compiled.kernel)) if by_id else None
+        self.fused = entries.fused if by_id else kernels.fused_step_any
+        self.stage = entries.rk4 if by_id else kernels.rk4_stage_any
         self.kernel = int(compiled.kernel) if by_id else compiled.kernel
         if not data.euler:
             n = data.n
