@@ -215,6 +215,16 @@ class Method(ABC):
     #: the loop records them and the optimality conditions use them instead of recovering
     #: the best ones for θ̈ (the QP backends' own duals).
     records_multipliers: ClassVar[bool] = False
+    #: What the method's first run compiles (its numba kernels and their Python paths'), in
+    #: CPU-seconds with an empty kernel cache on the project's 2-core machine: worker
+    #: processes take the costliest cases first, so that they compile different methods at
+    #: once (`runner.execute`). 0: nothing of its own (the QP backends).
+    compile_seconds: ClassVar[float] = 0.0
+    #: What `StepSolution.iterations` counts: ``"iterations"`` (a solver's) or ``"pieces"``
+    #: (a network's linear pieces within the step: more than one is a transient, the
+    #: network settling across switching thresholds; `torqueopt bench` splits the solve
+    #: time by it).
+    iterations_are: ClassVar[str] = "iterations"
     #: True when the method honours the joint-acceleration bounds ("bounds" in
     #: `constraints`; a subclass may set either, the other follows).
     uses_bounds: ClassVar[bool] = True

@@ -319,6 +319,8 @@ class DualNeuralNetwork(Method):
     """Continuous-time dual neural network (12), integrated exactly piece by piece."""
 
     name = "dual_network"
+    iterations_are = "pieces"  # linear pieces of the exact flow per step
+    compile_seconds = 16.0  # measured, see `Method.compile_seconds`
     Settings = DualNetworkSettings
     stateful = True
     constraints = frozenset({"bounds", "rows"})

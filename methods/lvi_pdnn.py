@@ -301,6 +301,8 @@ class LviPdnn(Method):
     """LVI-based primal–dual neural network, continuous time, exact piecewise integration."""
 
     name = "lvi_pdnn"
+    iterations_are = "pieces"  # linear pieces of the exact flow per step
+    compile_seconds = 23.0  # measured, see `Method.compile_seconds`
     follows_criterion = True
     Settings = LviPdnnSettings
     stateful = True

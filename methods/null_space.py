@@ -54,6 +54,7 @@ class NullSpaceSettings(NullSpaceDampingSettings):
 
 class NullSpace(Method):
     name = "null_space"
+    compile_seconds = 4.0  # measured, see `Method.compile_seconds`
     Settings = NullSpaceSettings
     uses_bounds = False
     description = "null-space torque minimisation (Hollerbach-Suh), ignores joint limits"

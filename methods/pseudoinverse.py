@@ -28,6 +28,7 @@ from torqueopt_cli.methods.closed_form import EqualityQP, NullSpaceDampingSettin
 
 class InertiaWeightedPseudoinverse(Method):
     name = "pseudoinverse"
+    compile_seconds = 3.0  # measured, see `Method.compile_seconds`
     Settings = NullSpaceDampingSettings
     uses_bounds = False
     description = "inertia-weighted pseudoinverse (Nedungadi-Kazerounian), ignores joint limits"

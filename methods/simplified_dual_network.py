@@ -162,6 +162,7 @@ class SimplifiedDualNetwork(DualNeuralNetwork):
     """Liu–Wang simplified dual network: n + p neurons, equality eliminated in closed form."""
 
     name = "simplified_dual_network"
+    compile_seconds = 10.0  # measured, see `Method.compile_seconds`
     Settings = SimplifiedDualNetworkSettings
     description = (
         "Liu-Wang simplified dual neural network (2006): neurons only for the bound and row "

@@ -73,6 +73,20 @@ def bench(
             f"{r['real_time_factor']:.1f}",
         )  # fmt: skip
     out.print(table)
+    timed = [r for r in rows if "step_p99_us" in r]
+    if timed:  # a controller's view: the worst full steps and those over the deadline
+        tail = Table(title=f"the full step's tail in µs; deadline misses: full steps over "
+                           f"{_deadline_text(timed)}")  # fmt: skip
+        for col in ("method", "median", "p99", "p99.9", "max", "deadline misses"):
+            tail.add_column(col, justify="left" if col == "method" else "right")
+        for r in timed:
+            tail.add_row(r["method"], f"{r['step_median_us']:.1f}", f"{r['step_p99_us']:.1f}",
+                         f"{r['step_p999_us']:.1f}", f"{r['step_max_us']:.1f}",
+                         f"{r['deadline_misses']}")  # fmt: skip
+        out.print(tail)
+    for r in rows:
+        if "settling_steps" in r:  # a network's solve time: settled steps vs settling ones
+            out.print(settling_text(r), markup=False, highlight=False, soft_wrap=True)
     out.print(f"measured on {result.measured_on()}", markup=False, highlight=False, soft_wrap=True)
     timed_conditions = [r for r in rows if "conditions_us" in r]
     if timed_conditions:  # after the loop, on its records: outside every span above
@@ -87,3 +101,22 @@ def bench(
                 f"= {r['plant_over_pass']:.2f}× the Pinocchio pass ({r['pass_median_us']:.1f} µs)"
             )
     timing.write_bench(rows, csv, json_out)
+
+
+def _deadline_text(rows: list[dict]) -> str:
+    """The deadline(s) of the timed rows, e.g. ``1 ms``."""
+    values = sorted({r["deadline_s"] for r in rows})
+    return ", ".join(f"{v * 1e3:g} ms" for v in values)
+
+
+def settling_text(r: dict) -> str:
+    """A network's solve time split into its settling work (`runner.bench.settling_split`)."""
+    if not r["settling_steps"]:
+        return (f"{r['method']}: every timed step on one linear piece (median solve "
+                f"{r['settled_median_us']:.1f} µs): no settling")  # fmt: skip
+    return (
+        f"{r['method']}: {r['settling_steps']} settling steps (more than one linear piece, up to "
+        f"{r['max_pieces']}) take {100 * r['settling_share']:.1f} % of the solve time; median "
+        f"solve {r['settled_median_us']:.1f} µs on one piece, {r['settling_median_us']:.1f} µs "
+        "settling"
+    )

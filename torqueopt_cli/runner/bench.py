@@ -53,6 +53,48 @@ def _plant_ns(plant, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarr
     return out
 
 
+def step_tail(step_us: np.ndarray, deadline: float) -> dict[str, float | int]:
+    """The worst full steps (what a controller at the control rate sees) and those over the
+    deadline: ``step_p99_us``, ``step_p999_us``, ``step_max_us`` [µs], ``deadline_s`` and
+    ``deadline_misses`` (full steps longer than `deadline` [s])."""
+    return {
+        "step_p99_us": float(np.percentile(step_us, 99)),
+        "step_p999_us": float(np.percentile(step_us, 99.9)),
+        "step_max_us": float(np.max(step_us)),
+        "deadline_s": float(deadline),
+        "deadline_misses": int(np.count_nonzero(step_us > deadline * 1e6)),
+    }
+
+
+def settling_split(solve_us: np.ndarray, pieces: np.ndarray) -> dict[str, float | int]:
+    """A network's solve time split into its settling work.
+
+    A step whose exact flow stays on one linear piece (or none: the first, warm-started
+    step) costs one closed-form piece; one that crosses switching thresholds (more than one
+    piece: the network settling into a new pattern) marches piece by piece, which is where
+    its tail comes from.
+
+    Args:
+        solve_us: Per-step solve times (assembly + solve) in [µs].
+        pieces: The network's linear pieces per step (`StepSolution.iterations`).
+
+    Returns:
+        ``settling_steps`` (steps of more than one piece), ``settling_share`` (their part of
+        the solve time, 0–1), ``settled_median_us`` and ``settling_median_us`` (the median
+        solve time of each kind; NaN when there is none), ``max_pieces``.
+    """
+    settling = pieces > 1
+    total = float(solve_us.sum())
+    nan = float("nan")
+    return {
+        "settling_steps": int(np.count_nonzero(settling)),
+        "settling_share": float(solve_us[settling].sum() / total) if total > 0 else nan,
+        "settled_median_us": float(np.median(solve_us[~settling])) if (~settling).any() else nan,
+        "settling_median_us": float(np.median(solve_us[settling])) if settling.any() else nan,
+        "max_pieces": int(pieces.max()) if pieces.size else 0,
+    }
+
+
 #: Steps left out at the start of each timed repetition (caches, branch predictors).
 WARMUP_STEPS = 50
 
@@ -69,7 +111,9 @@ def bench_plan(
         warmup: Steps left out at the start of each repetition.
 
     Returns:
-        One dict per method: medians and p90s in [µs], floor, ratio, real-time factor; with
+        One dict per method: medians and p90s in [µs], floor, ratio, real-time factor, the
+        full step's tail and deadline misses (`step_tail`), for a network the split of its
+        solve time into settling work (`settling_split`); with
         a ``[plant]``, the plant's forward dynamics (``plant_median_us``) and its cost over
         the bare Pinocchio pass's (``plant_over_pass``), on the same states; the optimality
         conditions computed after the loop (``conditions_us``, per step, min over the
@@ -78,6 +122,7 @@ def bench_plan(
     sc = plan.loaded.scenarios[0]
     robot = plan.robot
     dt = sc.simulation.dt
+    deadline = dt if sc.simulation.deadline is None else sc.simulation.deadline
     full = sc.duration
     duration = full if steps is None else min(full, steps * dt)
     rows = []
@@ -85,6 +130,7 @@ def bench_plan(
         # Untimed warm-up run: loads compiled kernels and the backend's code before timing.
         simulate_scenario(plan, sc, spec, duration=min(duration, 20 * dt))
         parts = {p: [] for p in PARTS}
+        solves, pieces = [], []
         full_step, floor, walls, simulated, status = [], [], [], 0.0, "ok"
         passes, plants, conds = [], [], []
         loop = "python"
@@ -109,6 +155,8 @@ def bench_plan(
             for i, name in enumerate(PARTS):
                 parts[name].append(d[:, i])
             full_step.append(p[:, 4] - p[:, 0])
+            solves.append(p[:, 3] - p[:, 1])  # assembly + solve: the summary's span
+            pieces.append(rec.iterations[warmup:k])
             bare = _floor_terms_ns(robot, rec.q[warmup:k], rec.qd[warmup:k])
             floor.append(bare + rec.solve_time_ns[warmup:k])
             if sc.plant.enabled:
@@ -126,6 +174,9 @@ def bench_plan(
                 row[f"{name}_p90_us"] = float(np.percentile(v, 90))
             row["step_median_us"] = float(np.median(fs))
             row["step_p90_us"] = float(np.percentile(fs, 90))
+            row.update(step_tail(fs, deadline))
+            if getattr(spec.cls, "iterations_are", "") == "pieces":
+                row.update(settling_split(np.concatenate(solves) / 1e3, np.concatenate(pieces)))
             row["floor_median_us"] = float(np.median(fl))
             row["step_over_floor"] = row["step_median_us"] / row["floor_median_us"]
         if conds:

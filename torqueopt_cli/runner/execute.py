@@ -148,6 +148,16 @@ def auto_jobs(
     return jobs
 
 
+def submission_order(plan: Plan) -> list[int]:
+    """The order in which worker processes take the plan's cases: the methods whose first run
+    compiles the most first (`Method.compile_seconds`), ties in the plan's order. With an empty kernel cache the workers then compile different methods'
+    kernels at once instead of the same ones side by side (the quick start's first run:
+    dual network, LVI-PDNN and simplified network at once, then the rest); with a warm cache
+    the order changes nothing but which worker runs what."""
+    cost = {spec.label: float(getattr(spec.cls, "compile_seconds", 0.0)) for spec in plan.methods}
+    return sorted(range(len(plan.cases)), key=lambda i: -cost.get(plan.cases[i][1].label, 0.0))
+
+
 @dataclass
 class PlanOutput:
     """What `execute_plan` returns.
@@ -267,7 +277,7 @@ def execute_plan(
                             _case_in_worker, loaded.raw, source, loaded.path, index, stage,
                             keep, in_memory, timeseries_format,
                         ): index
-                        for index in range(count)
+                        for index in submission_order(plan)
                     }  # fmt: skip
                 for future in as_completed(futures):
                     res = done[futures[future]] = future.result()
