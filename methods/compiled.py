@@ -34,12 +34,14 @@ import types as _pytypes
 
 import numba
 import numpy as np
+from numba.extending import overload
 
 from torqueopt_cli.methods import (
     dual_network_kernel,
     lvi_pdnn_kernel,
     simplified_dual_network_kernel,
 )
+from torqueopt_cli.methods.arrays import copy_into
 from torqueopt_cli.methods.base import (  # the kernel ids of `method_step`
     DUAL_NETWORK,
     LVI_PDNN,
@@ -51,6 +53,32 @@ from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
 from torqueopt_cli.runtime import kernel_cache
 
 kernel_cache.prepare()  # before the first kernel: its cache folder, found by its sources
+
+
+@overload(copy_into, jit_options={"cache": True, "nogil": True})
+def _copy_into(dst, src):
+    """`arrays.copy_into` compiled: a loop over equal shapes, a plain error otherwise."""
+    if dst.ndim == 1 and src.ndim == 1:
+
+        def copy_1d(dst, src):
+            if dst.shape[0] != src.shape[0]:
+                raise ValueError("copy_into: the arrays' shapes differ")
+            for i in range(dst.shape[0]):
+                dst[i] = src[i]
+
+        return copy_1d
+    if dst.ndim == 2 and src.ndim == 2:
+
+        def copy_2d(dst, src):
+            if dst.shape[0] != src.shape[0] or dst.shape[1] != src.shape[1]:
+                raise ValueError("copy_into: the arrays' shapes differ")
+            for i in range(dst.shape[0]):
+                for j in range(dst.shape[1]):
+                    dst[i, j] = src[i, j]
+
+        return copy_2d
+    return None
+
 
 OK, FALLBACK = 0, 1
 

@@ -25,6 +25,8 @@ import math
 
 import numpy as np
 
+from torqueopt_cli.methods.arrays import copy_into
+
 #: Return codes of `cholesky_solve`, `network_matrices` and `settled_step`.
 OK, FALLBACK, SINGULAR_H, NONFINITE = 0, 1, 2, 3
 #: Saturation of a component in a pattern.
@@ -454,7 +456,7 @@ def settled_step(H, b, J, R, rdd, lower, upper, bounded, rlo, rhi, u, hint, has_
             return FALLBACK, 0.0, 0
         pieces = 1
     else:
-        u_out[:] = u
+        copy_into(u_out, u)
     return OK, output(X, A, q, lo, hi, u_out, qdd), pieces
 
 

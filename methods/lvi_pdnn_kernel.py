@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from torqueopt_cli.methods.arrays import copy_into
 from torqueopt_cli.methods.dual_network_kernel import (  # noqa: F401 - used by the compiled copies
     EQ,
     FREE,
@@ -123,7 +124,7 @@ def expm_into(X, out):
         return False
     for _ in range(sq):
         num = num @ num
-    out[:, :] = num
+    copy_into(out, num)
     return True
 
 
@@ -234,7 +235,7 @@ def settled_step(W, q, J, A, b, rdd, lower, upper, bounded, varpi, u, hint, has_
             return FALLBACK, 0.0, 0
     pieces = 0
     if T == 0.0:
-        u_out[:] = u
+        copy_into(u_out, u)
     else:
         pieces = 1
         # B = G(D(I − M) − I), e = G(−Dp + (I − D)c)
@@ -368,11 +369,11 @@ def piece_into(ImM, G, p, lo, hi, mode, sw, delta, B, e, aug, us, rho2, lo_thr, 
             w[i] = hi[i]
         else:
             w[i] = lo[i]
-    B[:, :] = G @ K
-    e[:] = G @ w
+    copy_into(B, G @ K)
+    copy_into(e, G @ w)
     aug[:, :] = 0.0
-    aug[:N, :N] = B
-    aug[:N, N] = e
+    copy_into(aug[:N, :N], B)
+    copy_into(aug[:N, N], e)
     mu = np.linalg.eigvalsh(0.5 * (B + B.T))[-1]
     Bc = B.copy()
     rhs = np.empty((N, 1))
@@ -422,7 +423,7 @@ def final_into(B, mu, us, has_star, Csw, psw, rho, lo_thr, hi_thr, u, T, out):
     E = np.empty((N, N))
     if not expm_into(B * T, E):
         return -1
-    out[:] = us + E @ d0
+    copy_into(out, us + E @ d0)
     return 1
 
 
@@ -430,7 +431,7 @@ def advance(aug, u, s, out):
     """u after τ = s in the piece (`_Piece.at`), into `out`; False: the exponential failed."""
     N = u.shape[0]
     if s == 0.0:
-        out[:] = u
+        copy_into(out, u)
         return True
     E = np.empty((N + 1, N + 1))
     if not expm_into(aug * s, E):
@@ -487,10 +488,10 @@ def march_piece(B, e, aug, mu, us, has_star, Csw, psw, rho, rho2, lo_thr, hi_thr
                 break
         if inside:
             a = b
-            ua[:] = ub
+            copy_into(ua, ub)
             va = vb
             if a >= T:
-                out[:] = ua
+                copy_into(out, ua)
                 return END, T, it, 0
             f = final_into(B, mu, us, has_star, Csw, psw, rho, lo_thr, hi_thr, ua, T - a, out)
             if f != 0:
@@ -510,16 +511,16 @@ def march_piece(B, e, aug, mu, us, has_star, Csw, psw, rho, rho2, lo_thr, hi_thr
         a += step
         if not advance(aug, ua, step, ub):
             return FALLBACK, a, it, 0
-        ua[:] = ub
+        copy_into(ua, ub)
         va = v_sw(Csw, psw, ua)
         if a >= T:
-            out[:] = ua
+            copy_into(out, ua)
             return END, T, it, 0
         worst = -math.inf
         for k in range(ns):
             worst = max(worst, va[k] - hi_thr[k], lo_thr[k] - va[k])
         if worst > near:
-            out[:] = ua
+            copy_into(out, ua)
             return SWITCH, a, it, 0
 
 
@@ -548,7 +549,7 @@ def flow(ImM, G, p, lo, hi, kind, u, mode, T, delta, max_pieces, u_out):
     psw = np.empty(ns)
     rho = np.empty(ns)
     for k in range(ns):
-        Csw[k, :] = ImM[sw[k]]
+        copy_into(Csw[k, :], ImM[sw[k]])
         psw[k] = p[sw[k]]
         rho[k] = math.sqrt(np.sum(Csw[k] * Csw[k]))
     B = np.empty((N, N))
@@ -583,7 +584,7 @@ def flow(ImM, G, p, lo, hi, kind, u, mode, T, delta, max_pieces, u_out):
                 marched += 1
             return OK, pieces, settled, marched
         t += tau
-        cur[:] = u_out
+        copy_into(cur, u_out)
         v = ImM @ cur - p
         reclassify(v, lo, hi, kind, mode, delta)
         if t >= T:

@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from torqueopt_cli.methods.arrays import copy_into
 from torqueopt_cli.methods.closed_form import RCOND_SINGULAR
 from torqueopt_cli.methods.dual_network_kernel import (  # noqa: F401 - used by the compiled copies
     EQ,
@@ -200,5 +201,5 @@ def settled_step(W, q, J, R, lower, upper, bounded, rlo, rhi, rdd, u, hint, has_
             return FALLBACK, 0.0, 0
         pieces = 1
     else:
-        u_out[:] = u
+        copy_into(u_out, u)
     return OK, output(X, A, qE, lo, hi, u_out, qdd), pieces

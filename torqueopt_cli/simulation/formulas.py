@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from torqueopt_cli.core.limits import VIABILITY_RTOL
+from torqueopt_cli.methods.arrays import copy_into
 
 #: Layout of the `scalars` argument (KAPPA: κ of the velocity bounds, 0 when off; LAW: 0 the
 #: paper's position law (8), 1 the viability bounds, `joint_viability`).
@@ -169,9 +170,9 @@ def assemble(x, J, jd, err, vel, acc, edges, scalars, rdd, lo, hi):
     n = lo.shape[0]
     kp, kd = scalars[KP], scalars[KD]
     if kp != 0.0 or kd != 0.0:
-        rdd[:] = ((acc - jd) + kp * err) + kd * (vel - J @ x[n:])
+        copy_into(rdd, ((acc - jd) + kp * err) + kd * (vel - J @ x[n:]))
     else:
-        rdd[:] = acc - jd
+        copy_into(rdd, acc - jd)
     if scalars[BOUNDED] == 0.0:
         return True
     mu, kappa = scalars[MU], scalars[KAPPA]
@@ -261,8 +262,8 @@ def euler_advance(k, X, qdd, dt):
         return 0
     xk = X[k]
     xn = X[k + 1]
-    xn[:n] = xk[:n] + dt * xk[n:] + (0.5 * dt * dt) * qdd
-    xn[n:] = xk[n:] + dt * qdd
+    copy_into(xn[:n], xk[:n] + dt * xk[n:] + (0.5 * dt * dt) * qdd)
+    copy_into(xn[n:], xk[n:] + dt * qdd)
     return 0 if finite(xn) else NONFINITE_STATE
 
 
@@ -274,16 +275,16 @@ def rk4_stage_state(s, XS, ACC, h):
     n = ACC.shape[1]
     f = h if s == 2 else 0.5 * h
     x0 = XS[0]
-    XS[s + 1, :n] = x0[:n] + f * XS[s, n:]
-    XS[s + 1, n:] = x0[n:] + f * ACC[s]
+    copy_into(XS[s + 1, :n], x0[:n] + f * XS[s, n:])
+    copy_into(XS[s + 1, n:], x0[n:] + f * ACC[s])
 
 
 def rk4_combine(XS, ACC, h, out):
     """out = x₀ + h/6 (k₁ + 2k₂ + 2k₃ + k₄); whether it is finite."""
     n = ACC.shape[1]
     x0 = XS[0]
-    out[:n] = x0[:n] + h / 6.0 * (XS[0, n:] + 2 * XS[1, n:] + 2 * XS[2, n:] + XS[3, n:])
-    out[n:] = x0[n:] + h / 6.0 * (ACC[0] + 2 * ACC[1] + 2 * ACC[2] + ACC[3])
+    copy_into(out[:n], x0[:n] + h / 6.0 * (XS[0, n:] + 2 * XS[1, n:] + 2 * XS[2, n:] + XS[3, n:]))
+    copy_into(out[n:], x0[n:] + h / 6.0 * (ACC[0] + 2 * ACC[1] + 2 * ACC[2] + ACC[3]))
     return finite(out)
 
 
@@ -298,12 +299,12 @@ def rk4_stage_row(s, k):
 
 def record(k, HT, nle, J, jd, pos, qdd, QDD, HH, BB, JJ, JD, POS):
     """Row k of the per-step records (H given transposed: it is symmetric)."""
-    QDD[k] = qdd
-    HH[k] = HT
-    BB[k] = nle
-    JJ[k] = J
-    JD[k] = jd
-    POS[k] = pos
+    copy_into(QDD[k], qdd)
+    copy_into(HH[k], HT)
+    copy_into(BB[k], nle)
+    copy_into(JJ[k], J)
+    copy_into(JD[k], jd)
+    copy_into(POS[k], pos)
 
 
 def commit(k, X, HT, nle, J6, jd, pos, qdd, dt, QDD, HH, BB, JJ, JD, POS, solve_ns, iterations,
@@ -342,9 +343,9 @@ def commit_state(k, state, istate, s_out, i_out, STATE, unrecorded):
     its last `unrecorded` entries: the general rows' neurons of a network, as `solve`'s)."""
     if STATE.shape[1]:  # first: a state longer than its record raises before any commit
         w = s_out.size - unrecorded
-        STATE[k, :w] = s_out[:w]
-    state[:] = s_out
-    istate[:] = i_out
+        copy_into(STATE[k, :w], s_out[:w])
+    copy_into(state, s_out)
+    copy_into(istate, i_out)
 
 
 def torque_rows(tmax, b, rlo, rhi):

@@ -39,6 +39,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
 from torqueopt_cli.core.limits import ROW_CHECK_RTOL
+from torqueopt_cli.methods.arrays import copy_into
 from torqueopt_cli.methods.compiled import (  # sets up numba's cache first
     KERNEL_NAMES,
     STEPS,
@@ -267,7 +268,7 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
     J = J6[:m]
     h = scalars[DT]
     if s == 0:
-        XS[0] = X[k]
+        copy_into(XS[0], X[k])
         rcond2 = scalars[RCOND2]
         if rcond2 > 0.0 and not rank_ratio(J, rcond2)[0]:
             return 1
@@ -313,7 +314,7 @@ def _rk4_stage(kernel, s, k, X, XS, HT, nle, J6, jd, pos, path, mid, edges, scal
         out = np.empty(2 * n)
         if not rk4_combine(XS, ACC, h, out):
             return 1
-        X[k + 1] = out
+        copy_into(X[k + 1], out)
     commit_state(k, state, istate, CS, CI, STATE, 0)  # the method's state after stage 0
     return 0
 
@@ -383,9 +384,9 @@ def plant_commit(k, X, HT, nle, J6, jd, pos, qdd, tau, applied, acc, dt, solve_n
     if code != 0:
         return code
     record(k, HT, nle, J6[: jd.shape[0]], jd, pos, qdd, QDD, HH, BB, JJ, JD, POS)
-    TAU[k] = tau
-    TAU_APPLIED[k] = applied
-    QDD_PLANT[k] = acc
+    copy_into(TAU[k], tau)
+    copy_into(TAU_APPLIED[k], applied)
+    copy_into(QDD_PLANT[k], acc)
     SOLVE[k] = solve_ns
     ITERS[k] = iterations
     RESID[k] = residual
