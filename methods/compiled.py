@@ -89,11 +89,15 @@ _jit = numba.njit(cache=True, nogil=True)
 _thin = numba.njit(cache=True, nogil=True, inline="always")
 
 
-def compile_module(module, names) -> _pytypes.SimpleNamespace:
+def compile_module(module, names, inline=()) -> _pytypes.SimpleNamespace:
     """njit-compiled copies of `module`'s functions `names` that call each other's copies.
 
     Each copy is the function's own code object with a shared globals dict in which the
-    names are the compiled copies, so one source runs both as Python and compiled.
+    names are the compiled copies, so one source runs both as Python and compiled. The
+    names in `inline` are inlined into their compiled callers (numba's
+    ``inline="always"``): for a function with one caller and no Python one, so that it is
+    compiled once, in its caller, and not as a library of its own whose whole tree numba
+    optimizes again in the caller's.
     """
     scope = dict(vars(module))
     for name in names:
@@ -101,7 +105,7 @@ def compile_module(module, names) -> _pytypes.SimpleNamespace:
         clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
         clone.__qualname__, clone.__doc__ = fn.__qualname__, fn.__doc__
         clone.__module__ = module.__name__
-        scope[name] = _jit(clone)
+        scope[name] = (_thin if name in inline else _jit)(clone)
     return _pytypes.SimpleNamespace(**{name: scope[name] for name in names})
 
 
@@ -110,7 +114,7 @@ network = compile_module(dual_network_kernel, dual_network_kernel.COMPILED)
 _settled_step = network.settled_step  # a global numba can resolve
 _NET_OK = dual_network_kernel.OK
 #: The LVI-PDNN's settled step (`lvi_pdnn_kernel`), compiled.
-lvi = compile_module(lvi_pdnn_kernel, lvi_pdnn_kernel.COMPILED)
+lvi = compile_module(lvi_pdnn_kernel, lvi_pdnn_kernel.COMPILED, lvi_pdnn_kernel.INLINED)
 _lvi_settled = lvi.settled_step
 _LVI_OK = lvi_pdnn_kernel.OK
 #: The simplified dual network's settled step (`simplified_dual_network_kernel`), compiled.

@@ -46,6 +46,10 @@ END, SWITCH = 0, 1
 COMPILED = ("reclassify", "initial_mode", "lu_solve", "expm_into", "network_data",
             "settled_step", "quad_root", "v_sw", "piece_into", "final_into", "advance",
             "march_piece", "flow")  # fmt: skip
+#: The ones inlined into their compiled callers (`compile_module`): each has one compiled
+#: caller (final_into and advance two, in one function) and none in Python. Measured, cold:
+#: the flow's compile 19.3 → 13.9 CPU-s, the settled step's ~1 s less.
+INLINED = ("network_data", "piece_into", "final_into", "advance", "march_piece")
 
 _PADE6 = (1.0, 1 / 2, 5 / 44, 1 / 66, 1 / 792, 1 / 15840, 1 / 665280)
 
