@@ -89,7 +89,7 @@ _jit = numba.njit(cache=True, nogil=True)
 _thin = numba.njit(cache=True, nogil=True, inline="always")
 
 
-def compile_module(module, names, inline=()) -> _pytypes.SimpleNamespace:
+def compile_module(module, names, inline=(), reuse=None) -> _pytypes.SimpleNamespace:
     """njit-compiled copies of `module`'s functions `names` that call each other's copies.
 
     Each copy is the function's own code object with a shared globals dict in which the
@@ -97,11 +97,17 @@ def compile_module(module, names, inline=()) -> _pytypes.SimpleNamespace:
     names in `inline` are inlined into their compiled callers (numba's
     ``inline="always"``): for a function with one caller and no Python one, so that it is
     compiled once, in its caller, and not as a library of its own whose whole tree numba
-    optimizes again in the caller's.
+    optimizes again in the caller's. A name whose function is one of `reuse`'s (an earlier
+    `compile_module`'s namespace, of the module it was imported from) takes that compiled
+    copy instead of compiling its own: one library, one cache file.
     """
     scope = dict(vars(module))
     for name in names:
         fn = getattr(module, name)
+        if reuse is not None and getattr(getattr(reuse, name, None), "py_func", None) is not None:
+            if getattr(reuse, name).py_func.__code__ is fn.__code__:
+                scope[name] = getattr(reuse, name)
+                continue
         clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
         clone.__qualname__, clone.__doc__ = fn.__qualname__, fn.__doc__
         clone.__module__ = module.__name__
@@ -118,7 +124,9 @@ lvi = compile_module(lvi_pdnn_kernel, lvi_pdnn_kernel.COMPILED, lvi_pdnn_kernel.
 _lvi_settled = lvi.settled_step
 _LVI_OK = lvi_pdnn_kernel.OK
 #: The simplified dual network's settled step (`simplified_dual_network_kernel`), compiled.
-simplified = compile_module(simplified_dual_network_kernel, simplified_dual_network_kernel.COMPILED)
+simplified = compile_module(
+    simplified_dual_network_kernel, simplified_dual_network_kernel.COMPILED, reuse=network
+)
 _sdnn_settled = simplified.settled_step
 
 
