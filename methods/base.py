@@ -111,7 +111,11 @@ class StepSolution:
             order is daqp's, whose λ is then recorded as it comes.) Either the array or a
             function of no argument returning it, which the loop calls after the solve's
             clock has stopped, so a conversion from the backend's layout is not timed as
-            the solve; `multiplier_values` gives the array either way.
+            the solve; `multiplier_values` gives the array either way. A built-in QP
+            backend hands instead a pair (`DualLayout`, raw): its duals as it returned them
+            (an array, or a tuple of arrays, read before its next solve), which the loop
+            copies once into the run's records and converts after the run, all steps at once
+            (`DualLayout.convert`).
     """
 
     qdd: np.ndarray
@@ -122,9 +126,87 @@ class StepSolution:
     multipliers: np.ndarray | Callable[[], np.ndarray] | None = None
 
     def multiplier_values(self) -> np.ndarray | None:
-        """`multipliers` as an array (calling it when the method handed a function)."""
+        """`multipliers` as an array (calling it when the method handed a function, converting
+        a built-in backend's raw duals (`DualLayout`) when it handed those)."""
         m = self.multipliers
+        if type(m) is tuple and len(m) == 2 and isinstance(m[0], DualLayout):
+            layout, raw = m
+            return layout.convert(layout.rows([raw]))[0]
         return m() if callable(m) else m
+
+
+class DualLayout:
+    """Where a built-in QP backend's raw duals of a step hold its multipliers.
+
+    The raw duals R (one row per step, `width` values: the backend's arrays end to end, as
+    `spans` place them) give the multipliers [z_box (n), y (m), z_rows (p)] by slices:
+    y = ±R[y:y + m]; z_box = R[box_plus:+n] (− R[box_minus:+n]), zeros without a box;
+    z_rows = R[rows_plus:+p] (− R[rows_minus:+p]). The same floating-point operations as the
+    backend's per-step conversion, on all steps at once (the same numbers, bit for bit).
+
+    Args:
+        n, m, p: Joints, task coordinates, general rows (0: none).
+        width: Raw duals per step.
+        y: Where y starts; `negate_y`: y is −R (quadprog's λ on J's columns).
+        box_plus, box_minus: Where z_box's + and − parts start (None: no such part; both
+            None: no box, z_box zeros).
+        rows_plus, rows_minus: The same for z_rows (only with p rows).
+        spans: The pieces' (start, stop) in a row, for a raw given as a tuple of arrays.
+    """
+
+    __slots__ = ("box_minus", "box_plus", "m", "n", "negate_y", "p", "rows_minus", "rows_plus",
+                 "spans", "width", "y")  # fmt: skip
+
+    def __init__(self, n: int, m: int, p: int, width: int, y: int, *, negate_y: bool = False,
+                 box_plus: int | None = None, box_minus: int | None = None,
+                 rows_plus: int | None = None, rows_minus: int | None = None,
+                 pieces: tuple[int, ...] = ()):  # fmt: skip
+        self.n, self.m, self.p, self.width, self.y, self.negate_y = n, m, p, width, y, negate_y
+        self.box_plus, self.box_minus = box_plus, box_minus
+        self.rows_plus, self.rows_minus = rows_plus, rows_minus
+        stops = np.cumsum(pieces, dtype=int).tolist()
+        self.spans = tuple(zip([0, *stops[:-1]], stops, strict=False))
+
+    def store(self, row: np.ndarray, raw) -> None:
+        """Copy one step's raw duals into `row` (a row of the run's buffer, ≥ `width` long)."""
+        if type(raw) is tuple:
+            for (a, b), piece in zip(self.spans, raw, strict=True):
+                row[a:b] = piece
+        else:
+            row[: self.width] = raw
+
+    def rows(self, raws) -> np.ndarray:
+        """Raw duals (each as `store` takes it) as an array of rows (steps, `width`)."""
+        out = np.empty((len(raws), self.width))
+        for row, raw in zip(out, raws, strict=True):
+            self.store(row, raw)
+        return out
+
+    def convert(self, R: np.ndarray) -> np.ndarray:
+        """The multipliers [z_box, y, z_rows] of raw rows R (steps, ≥ `width`)."""
+        n, m, p = self.n, self.m, self.p
+        out = np.empty((R.shape[0], n + m + p))
+        y = R[:, self.y : self.y + m]
+        if self.negate_y:
+            np.negative(y, out=out[:, n : n + m])
+        else:
+            out[:, n : n + m] = y
+        _part(out[:, :n], R, self.box_plus, self.box_minus, n)
+        if p:
+            _part(out[:, n + m :], R, self.rows_plus, self.rows_minus, p)
+        return out
+
+
+def _part(out: np.ndarray, R: np.ndarray, plus: int | None, minus: int | None, k: int) -> None:
+    """out = R[:, plus:+k] − R[:, minus:+k] (either alone: that one, − for minus; none: 0)."""
+    if plus is None and minus is None:
+        out[:] = 0.0
+    elif minus is None:
+        out[:] = R[:, plus : plus + k]
+    elif plus is None:
+        np.negative(R[:, minus : minus + k], out=out)
+    else:
+        np.subtract(R[:, plus : plus + k], R[:, minus : minus + k], out=out)
 
 
 def _no_sync(*_args) -> None:

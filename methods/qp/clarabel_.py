@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.base import DualLayout, StepProblem
 from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_sides, rows_from_sides
 from torqueopt_cli.methods.qp.sparse import _SparseNative
 
@@ -62,6 +62,18 @@ class _ClarabelNative(_SparseNative):
             kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
             raise StepFailure(kind, f"clarabel: {status}")
         return np.array(sol.x), int(sol.iterations), sol.z
+
+    def _layout(self, p: StepProblem, k: int, sides) -> DualLayout | None:
+        # As `_kkt` reads z, where every row has both sides (k = 2p: D = [R; −R]) and every
+        # joint both sides of its box; else None (`_kkt` at each step).
+        n, m = self.n, self.m
+        rows = p.rows.shape[0] if p.has_rows else 0
+        if k != 2 * rows or not all(side.all() for side in sides):
+            return None
+        nb = 2 * n if sides else 0
+        box = {"box_plus": m + k, "box_minus": m + k + n} if sides else {}
+        both = {"rows_plus": m, "rows_minus": m + rows} if rows else {}
+        return DualLayout(n, m, rows, m + k + nb, 0, **box, **both)
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,

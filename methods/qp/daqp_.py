@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import Any
 
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem, StepSolution
-from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_bounds
+from torqueopt_cli.methods.base import DualLayout, StepProblem, StepSolution
+from torqueopt_cli.methods.qp.rows import row_bounds
 
 
 class _DaqpNative:
@@ -32,6 +31,19 @@ class _DaqpNative:
         self.sense_bounded[n:] = 5  # equality rows
         self.sense_eq = np.full(m, 5, dtype=np.intc)
         self.rows_key = None  # (box, p) of the arrays below
+        self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, p)
+
+    def layout(self, box: bool, p: int) -> DualLayout:
+        """Where λ ([the box,] J's rows, the general rows) holds the multipliers."""
+        found = self.layouts.get((box, p))
+        if found is None:
+            n, m = self.n, self.m
+            nb = n if box else 0
+            found = self.layouts[(box, p)] = DualLayout(
+                n, m, p, nb + m + p, nb, box_plus=0 if box else None,
+                rows_plus=nb + m if p else None,
+            )  # fmt: skip
+        return found
 
     def _with_rows(self, p: StepProblem):
         """(A, upper, lower, sense) for a step with rows, in arrays kept while (box, p) holds."""
@@ -72,12 +84,7 @@ class _DaqpNative:
             status = Status.INFEASIBLE if exitflag in (-1, -2) else Status.ERROR
             raise StepFailure(status, f"daqp exit flag {exitflag}")
         # λ in daqp's order: the box (when there is one), J's rows, the general rows; with
-        # a box that is the multipliers' order (`StepSolution`), recorded as it comes.
-        lam = info["lam"]
-        mult = lam if p.lower is not None else partial(_daqp_no_box, p, lam, self.m)
+        # a box that is the multipliers' order (`StepSolution`). Recorded as it comes.
+        k = p.rows.shape[0] if p.has_rows else 0
+        mult = (self.layout(p.lower is not None, k), info["lam"])
         return StepSolution(x, elapsed, iterations=int(info["iterations"]), multipliers=mult)
-
-
-def _daqp_no_box(p: StepProblem, lam: np.ndarray, m: int) -> np.ndarray:
-    """daqp's λ of a step without a box ([J's rows, the general rows]) as multipliers."""
-    return kkt_multipliers(p, lam[:m], None, lam[m:])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem
+from torqueopt_cli.methods.base import DualLayout, StepProblem
 from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_bounds
 from torqueopt_cli.methods.qp.sparse import _SparseNative
 
@@ -53,6 +53,12 @@ class _OsqpNative(_SparseNative):
                 Status.INFEASIBLE if infeasible else Status.ERROR, f"osqp: {res.info.status}"
             )
         return np.array(res.x), int(res.info.iter), res.y
+
+    def _layout(self, p: StepProblem, k: int, sides) -> DualLayout:
+        # y of [J; rows; I], as `_kkt` reads it
+        n, m, box = self.n, self.m, p.lower is not None
+        return DualLayout(n, m, k, m + k + (n if box else 0), 0,
+                          box_plus=m + k if box else None, rows_plus=m if k else None)  # fmt: skip
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         m = self.m  # y of [J; rows; I], + at an upper side (qpsolvers' signs)

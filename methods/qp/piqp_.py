@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import Any
 
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem, StepSolution
-from torqueopt_cli.methods.qp.rows import all_finite, kkt_multipliers, row_bounds
+from torqueopt_cli.methods.base import DualLayout, StepProblem, StepSolution
+from torqueopt_cli.methods.qp.rows import all_finite, row_bounds
 
 
 class _PiqpNative:
@@ -26,6 +25,23 @@ class _PiqpNative:
         self._piqp = piqp
         self.n, self.m, self.options = n, m, options
         self.solver, self.key = None, None
+        self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, k)
+
+    def layout(self, key: tuple[bool, int]) -> DualLayout:
+        """Where (y, z_bl, z_bu[, z_l, z_u]) hold the multipliers: z_box = z_bu − z_bl,
+        z_rows = z_u − z_l."""
+        found = self.layouts.get(key)
+        if found is None:
+            box, k = key
+            n, m = self.n, self.m
+            nb = n if box else 0
+            parts = {"box_plus": m + nb, "box_minus": m} if box else {}
+            if k:
+                parts.update(rows_plus=m + 2 * nb + k, rows_minus=m + 2 * nb)
+            pieces = (m, *((n, n) if box else ()), *((k, k) if k else ()))
+            found = self.layouts[key] = DualLayout(n, m, k, m + 2 * nb + 2 * k, 0,
+                                                   pieces=pieces, **parts)  # fmt: skip
+        return found
 
     @staticmethod
     def _rows(p: StepProblem):
@@ -66,11 +82,8 @@ class _PiqpNative:
             kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
-        mult = partial(_piqp_multipliers, p, res, box, rows[0] is not None)
-        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter), multipliers=mult)
-
-
-def _piqp_multipliers(p: StepProblem, res, box: bool, rows: bool) -> np.ndarray:
-    """piqp's y and its lower/upper z of the box and the rows as multipliers."""
-    z_box = res.z_bu - res.z_bl if box else None
-    return kkt_multipliers(p, res.y, z_box, res.z_u - res.z_l if rows else None)
+        # Views of the solver's result: the loop copies them before the next solve.
+        raw = (res.y, *((res.z_bl, res.z_bu) if box else ()),
+               *((res.z_l, res.z_u) if key[1] else ()))  # fmt: skip
+        return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter),
+                            multipliers=(self.layout(key), raw))  # fmt: skip

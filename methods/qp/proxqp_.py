@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import Any
 
-import numpy as np
-
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem, StepSolution
-from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_bounds
+from torqueopt_cli.methods.base import DualLayout, StepProblem, StepSolution
+from torqueopt_cli.methods.qp.rows import row_bounds
 
 
 class _ProxqpNative:
@@ -29,6 +26,20 @@ class _ProxqpNative:
         self.row_options = options
         self.qp = None
         self.key = None
+        self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, k)
+
+    def layout(self, key: tuple[bool, int]) -> DualLayout:
+        """Where (y, z) hold the multipliers: z has the general rows' k, then the box's n."""
+        found = self.layouts.get(key)
+        if found is None:
+            box, k = key
+            n, m = self.n, self.m
+            nb = n if box else 0
+            found = self.layouts[key] = DualLayout(
+                n, m, k, m + k + nb, 0, box_plus=m + k if box else None,
+                rows_plus=m if k else None, pieces=(m, k + nb),
+            )  # fmt: skip
+        return found
 
     def _setup(self, key: tuple[bool, int]):
         proxqp = self._proxqp
@@ -83,11 +94,7 @@ class _ProxqpNative:
             self.ready = False  # the next step starts from a fresh setup
             raise StepFailure(status, f"proxqp: {info.status.name}")
         res = qp.results
-        # z: the general rows' multipliers, then the box's (proxsuite's order).
-        mult = partial(_proxqp_multipliers, p, res, key[1], box)
+        # z: the general rows' multipliers, then the box's (proxsuite's order). Views of the
+        # solver's results: the loop copies them before the next solve.
+        mult = (self.layout(key), (res.y, res.z))
         return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter), multipliers=mult)
-
-
-def _proxqp_multipliers(p: StepProblem, res, k: int, box: bool) -> np.ndarray:
-    """proxqp's y and z (the general rows' k multipliers, then the box's) as multipliers."""
-    return kkt_multipliers(p, res.y, res.z[k:] if box else None, res.z[:k])

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem, StepSolution
+from torqueopt_cli.methods.base import DualLayout, StepProblem, StepSolution
 from torqueopt_cli.methods.qp.rows import (
     all_finite,
     kkt_multipliers,
@@ -41,6 +41,22 @@ class _QuadprogNative:
         self.b_box = np.empty(m + 2 * n)
         self.C_eq = np.zeros((n, m))
         self.rows_key = None  # (box, k) of CT_rows, b_rows
+        self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, two-sided rows)
+
+    def layout(self, box: bool, q: int) -> DualLayout:
+        """Where λ holds the multipliers (see `_kkt`), with the box or not and q two-sided
+        rows (columns −R, then R)."""
+        key = (box, q)
+        found = self.layouts.get(key)
+        if found is None:
+            n, m = self.n, self.m
+            nb = 2 * n if box else 0
+            box_parts = {"box_plus": m + n, "box_minus": m} if box else {}
+            rows_parts = {"rows_plus": m + nb, "rows_minus": m + nb + q} if q else {}
+            found = self.layouts[key] = DualLayout(
+                n, m, q, m + nb + 2 * q, 0, negate_y=True, **box_parts, **rows_parts
+            )
+        return found
 
     def _with_rows(self, p: StepProblem):
         n, m = self.n, self.m
@@ -78,9 +94,14 @@ class _QuadprogNative:
 
     def solve(self, p: StepProblem) -> StepSolution:
         n, m = self.n, self.m
+        layout = None  # λ recorded as it comes where it has a layout, else converted now
         if p.has_rows:
             C, bvec = self._with_rows(p)  # J's columns written
+            q = p.rows.shape[0]
+            if C.shape[1] == m + (2 * n if p.lower is not None else 0) + 2 * q:  # two-sided
+                layout = self.layout(p.lower is not None, q)
         else:
+            layout = self.layout(p.lower is not None, 0)
             if p.lower is not None:
                 C, bvec = self.C_box, self.b_box
                 bvec[:m] = p.rdd
@@ -96,8 +117,8 @@ class _QuadprogNative:
             status = Status.INFEASIBLE if "inconsistent" in str(exc) else Status.ERROR
             raise StepFailure(status, f"quadprog: {exc}") from exc
         elapsed = time.perf_counter_ns() - start
-        return StepSolution(x, elapsed, iterations=int(iterations[0]),
-                            multipliers=partial(self._kkt, p, lam))  # fmt: skip
+        mult = (layout, lam) if layout is not None else partial(self._kkt, p, lam)
+        return StepSolution(x, elapsed, iterations=int(iterations[0]), multipliers=mult)
 
     def _kkt(self, p: StepProblem, lam: np.ndarray) -> np.ndarray:
         """Multipliers from quadprog's λ (Wθ̈ + c = Cλ, λ ≥ 0 on the inequalities): y = −λ

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from torqueopt_cli.methods.base import StepProblem, StepSolution
+from torqueopt_cli.methods.base import DualLayout, StepProblem, StepSolution
 
 
 class _SparseNative:
@@ -35,6 +35,7 @@ class _SparseNative:
         self.P = sp.csc_matrix(np.triu(np.ones((n, n))))
         self.solver, self.key = None, None
         self._sp = sp
+        self.layout: DualLayout | None = None  # that of `key`'s duals (None: `_kkt` per step)
 
     def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
         """Which joints' rows each identity block has (all: the backend takes ±∞ sides)."""
@@ -80,12 +81,21 @@ class _SparseNative:
             self.P.data[:] = self._p_values(p)
             self._setup(p, sides, rows)
             self.key = key
+            self.layout = self._layout(p, k, sides)
         else:
             self._update(p, a_values, sides, rows)
         x, iterations, duals = self._run()
         elapsed = time.perf_counter_ns() - start
-        mult = partial(self._kkt, p, duals, k, sides)
+        layout = self.layout  # the duals recorded as they come, else converted now
+        if layout is not None and layout.p != (0 if rows is None else p.rows.shape[0]):
+            layout = None  # the same pattern for other rows (k sides of another p)
+        mult = (layout, duals) if layout is not None else partial(self._kkt, p, duals, k, sides)
         return StepSolution(x, elapsed, iterations=iterations, multipliers=mult)
+
+    def _layout(self, p: StepProblem, k: int, sides) -> DualLayout | None:
+        """Where the duals of the rows [J; D; box] hold the multipliers, for the solver's
+        pattern (k rows of D, the box's sides), or None (`_kkt` converts them each step)."""
+        return None
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         """`StepSolution.multipliers` from the backend's duals of the rows [J; D; box]."""

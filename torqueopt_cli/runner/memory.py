@@ -13,7 +13,7 @@ from torqueopt_cli.runner.build import MethodSpec
 from torqueopt_cli.runner.case import timeseries_format_of
 from torqueopt_cli.runner.plan import Plan
 from torqueopt_cli.simulation import RunSize
-from torqueopt_cli.simulation.size import multiplier_count
+from torqueopt_cli.simulation.size import dual_width, multiplier_count
 
 #: The memory limit when the machine's RAM cannot be read, in [B].
 FALLBACK_MEMORY_LIMIT = 8e9
@@ -75,7 +75,9 @@ def run_size(plan: Plan, sc: Scenario, spec: MethodSpec) -> RunSize:
     rows = "rows" in spec.cls.constraints and plan.limits_of(sc).torque_on
     records = bool(getattr(spec.cls, "records_multipliers", False))
     k_mult = multiplier_count(records, n, m, rows, sc.plant.enabled)
-    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled, sc.plant.enabled, k_mult)
+    duals = dual_width(k_mult, n, m, rows)
+    return RunSize(n, m, k_state, sc.steps, rk4, sc.joint_limits.enabled, sc.plant.enabled, k_mult,
+                   duals)  # fmt: skip
 
 
 def case_bytes(

@@ -221,7 +221,8 @@ class Gate:
         self.t_solved = 0
         #: The last solution's multipliers (`StepSolution.multipliers`) when the run records
         #: k_mult of them, else None; ones of another size or type are not recorded (the
-        #: optimality conditions then recover the best multipliers for that step).
+        #: optimality conditions then recover the best multipliers for that step). A built-in
+        #: backend's raw duals stay a (`DualLayout`, raw) pair, for the records to copy.
         self.k_mult, self.multipliers = k_mult, None
         #: (θ, θ̇) → each enforced family's (ξ⁻, ξ⁺) (`steppers.box_families`), for the
         #: cause of an infeasible step without rows; None: not known (no box).
@@ -251,22 +252,41 @@ class Gate:
                 Status.ERROR, f"{self.who} raised {type(exc).__name__}: {exc}"
             ) from exc
         self.t_solved = _clock()
-        checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
-        if self.k_mult:
-            try:  # after the clock: a conversion of the backend's duals is not its solve
-                mult = sol.multiplier_values()
-            except Exception:  # a plug-in's converter failed: its multipliers are recovered
-                mult = None
-            self.multipliers = (
-                mult
-                if type(mult) is np.ndarray and mult.dtype == _F64 and mult.shape == (self.k_mult,)
-                else None
-            )
+        if self.guard:
+            checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
+            if self.k_mult:
+                self.multipliers = self._multipliers(sol)
+        else:
+            # A built-in method's solution is well-formed (a StepSolution with θ̈ a contiguous
+            # float64 (n,), int iterations, a float residual: `test_gate` holds every built-in
+            # to it): the checks would cost every step and cannot fail. θ̈'s finiteness is
+            # still checked where the caller asks (the sum, as in `checked_solution`).
+            qdd = sol.qdd
+            if finite:
+                values = qdd.tolist()
+                if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+                    raise nonfinite_failure(qdd, problem, self.who)
+            checked = (qdd, 0, sol.iterations, sol.residual, sol.state if self.k_state else None)
+            if self.k_mult:
+                mult = sol.multipliers
+                # A backend's raw duals (DualLayout, raw): recorded as they come, converted
+                # after the run (`records.Recorder.multipliers_row`); else converted now.
+                self.multipliers = mult if type(mult) is tuple else self._multipliers(sol)
         if rows and problem.has_rows:  # a θ̈ outside the constraints of an infeasible step
             failure = self.row_failure(problem, checked[0])
             if failure is not None:
                 raise failure
         return checked
+
+    def _multipliers(self, sol: StepSolution) -> np.ndarray | None:
+        """The solution's multipliers as an array of the run's k_mult (converted now, after the
+        clock: a conversion of the backend's duals is not its solve), or None."""
+        try:
+            mult = sol.multiplier_values()
+        except Exception:  # a plug-in's converter failed: its multipliers are recovered
+            return None
+        ok = type(mult) is np.ndarray and mult.dtype == _F64 and mult.shape == (self.k_mult,)
+        return mult if ok else None
 
     def row_failure(self, problem: StepProblem, qdd: np.ndarray) -> StepFailure | None:
         """The failure of a θ̈ that leaves the step's rows or bounds when the step has no

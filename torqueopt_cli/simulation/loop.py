@@ -37,7 +37,7 @@ from torqueopt_cli.simulation.gate import kernel_is_its_own
 from torqueopt_cli.simulation.plant_step import CompiledPlantStepper, PlantStepper
 from torqueopt_cli.simulation.records import Recorder, RunRecord, failed_record
 from torqueopt_cli.simulation.setup import LoopData, prepare_loop
-from torqueopt_cli.simulation.size import multiplier_count
+from torqueopt_cli.simulation.size import dual_width, multiplier_count
 from torqueopt_cli.simulation.steppers import (
     CompiledStepper,
     HybridStepper,
@@ -115,7 +115,8 @@ def simulate(
         return failed_record(robot.n, robot.m, dt, failure.status, failure.message)
     records = bool(getattr(method, "records_multipliers", False))
     k_mult = multiplier_count(records, data.n, data.m, data.rows, plant is not None)
-    rec = Recorder(robot.n, robot.m, data.N, k_state, k_mult)
+    k_raw = dual_width(k_mult, data.n, data.m, data.rows)
+    rec = Recorder(robot.n, robot.m, data.N, k_state, k_mult, k_raw)
     rec.X[0, : robot.n], rec.X[0, robot.n :] = q0, qd0
     python, fast = _steppers(robot, method, data, rec, profile, who, use_compiled, plant)
     wall0 = time.perf_counter()

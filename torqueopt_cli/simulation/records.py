@@ -122,9 +122,11 @@ class Recorder:
         N: Steps + 1.
         k_state: Length of the method's recorded state (0: none).
         k_mult: Length of the method's recorded multipliers (0: none).
+        k_raw: Length of a built-in backend's raw duals per step (`size.dual_width`): the
+            buffer they are copied into as they come, converted by `finish`.
     """
 
-    def __init__(self, n: int, m: int, N: int, k_state: int, k_mult: int = 0):
+    def __init__(self, n: int, m: int, N: int, k_state: int, k_mult: int = 0, k_raw: int = 0):
         self.X = np.empty((N, 2 * n))  # X[k] = [θ; θ̇] at t_k
         self.QDD = np.empty((N, n))
         self.HH, self.BB = np.empty((N, n, n)), np.empty((N, n))
@@ -139,6 +141,10 @@ class Recorder:
         self.STATE = self.state if self.state is not None else np.zeros((N, 0))
         self.k_mult = k_mult
         self.MULT = np.full((N, k_mult), np.nan) if k_mult else None
+        #: A built-in backend's raw duals of step k (`multipliers_row`) and their layout
+        #: (`methods.base.DualLayout`; None: MULT[k] holds the step's multipliers, or NaN).
+        self.RAW = np.empty((N, k_raw)) if k_mult and k_raw else None
+        self.LAYOUT: list | None = [None] * N if self.RAW is not None else None
         #: With a plant (`with_plant`): commanded and applied τ, the plant's θ̈.
         self.TAU = self.TAU_APPLIED = self.QDD_PLANT = None
 
@@ -176,6 +182,34 @@ class Recorder:
         if state is not None and self.state is not None:
             self.state[k, : len(state)] = state
 
+    def multipliers_row(self, k: int, mult) -> None:
+        """Row k of the multipliers: an array (`gate.Gate.multipliers`), or a built-in
+        backend's (`DualLayout`, raw) duals, copied as they come (converted by `finish`)."""
+        if type(mult) is tuple:
+            layout, raw = mult
+            if type(raw) is tuple:
+                layout.store(self.RAW[k], raw)
+            else:
+                self.RAW[k, : layout.width] = raw
+            self.LAYOUT[k] = layout
+        else:
+            self.MULT[k] = mult
+            if self.LAYOUT is not None:
+                self.LAYOUT[k] = None
+
+    def _converted_multipliers(self, L: int) -> None:
+        """MULT's rows of the steps whose raw duals were recorded (`multipliers_row`), by
+        their layouts, all steps of a layout at once."""
+        if self.LAYOUT is None:
+            return
+        steps: dict[int, tuple] = {}
+        for k, layout in enumerate(self.LAYOUT[:L]):
+            if layout is not None:
+                steps.setdefault(id(layout), (layout, []))[1].append(k)
+        for layout, ks in steps.values():
+            rows = np.asarray(ks)
+            self.MULT[rows] = layout.convert(self.RAW[rows])
+
     def finish(self, data, last: int, **outcome) -> RunRecord:
         """The run's `RunRecord` from rows 0…`last`, derived quantities computed in bulk.
 
@@ -186,6 +220,7 @@ class Recorder:
         """
         n = self.QDD.shape[1]
         L = last + 1
+        self._converted_multipliers(L)
         Q, QD = self.X[:L, :n], self.X[:L, n:]
         QDD, HH, BB, JJ, JD = self.QDD[:L], self.HH[:L], self.BB[:L], self.JJ[:L], self.JD[:L]
         tau_applied = None

@@ -22,6 +22,14 @@ def multiplier_count(records: bool, n: int, m: int, rows: bool, plant: bool) -> 
     return 0 if not records or plant else n + m + (n if rows else 0)
 
 
+def dual_width(k_mult: int, n: int, m: int, rows: bool) -> int:
+    """Raw duals a run keeps per step for a built-in QP backend to convert after the run
+    (`records.Recorder.RAW`): the widest backend's, m + 2n + 2p (quadprog's λ, piqp's y and
+    lower and upper z of the box and the rows; p = n torque rows where the method gets
+    them); 0 for a run that records no multipliers (k_mult 0)."""
+    return m + 2 * n + (2 * n if rows else 0) if k_mult else 0
+
+
 @dataclass(frozen=True)
 class RunSize:
     """What sets the memory one run takes (see `bytes`).
@@ -35,6 +43,7 @@ class RunSize:
         limits: Joint limits on (ξ± columns in the time series).
         plant: A torque-level plant (commanded and applied τ, the plant's θ̈ recorded).
         multipliers: Recorded KKT multipliers per step (`multiplier_count`).
+        duals: Raw duals kept per step for their conversion after the run (`dual_width`).
     """
 
     n: int
@@ -45,6 +54,7 @@ class RunSize:
     limits: bool = True
     plant: bool = False
     multipliers: int = 0
+    duals: int = 0
 
     def floats_per_step(self) -> int:
         """8-byte values per record row that `simulate` and the metrics hold at their peak.
@@ -69,6 +79,7 @@ class RunSize:
             + 3  # solve time, iterations, residual
             + self.state
             + self.multipliers
+            + (self.duals + 1 if self.duals else 0)  # and the layout's reference
             + 1  # distance of the desired point from the base
         )
         if self.plant:

@@ -268,8 +268,8 @@ class PythonStepper:
         qdd = sol[0]
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
-        if rec.MULT is not None and self.solve.multipliers is not None:
-            rec.MULT[k] = self.solve.multipliers
+        if self.solve.multipliers is not None:  # only when the run records them
+            rec.multipliers_row(k, self.solve.multipliers)
         if d.euler or k == d.steps:
             code = self.f.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
         elif not self.f.finite(qdd):
@@ -374,8 +374,8 @@ class HybridStepper(PythonStepper):
             raise stop_of(nonfinite_failure(qdd, prob, gate.who), d.t_list[k], k - 1) from None
         if state is not None and rec.state is not None:
             rec.state[k, : len(state)] = state
-        if rec.MULT is not None and gate.multipliers is not None:
-            rec.MULT[k] = gate.multipliers
+        if gate.multipliers is not None:  # only when the run records them
+            rec.multipliers_row(k, gate.multipliers)
         if prof is not None:
             prof[k, 4] = _clock()
         self.steps += not self.off
