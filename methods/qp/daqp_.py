@@ -85,6 +85,6 @@ class _DaqpNative:
             raise StepFailure(status, f"daqp exit flag {exitflag}")
         # λ in daqp's order: the box (when there is one), J's rows, the general rows; with
         # a box that is the multipliers' order (`StepSolution`). Recorded as it comes.
-        k = p.rows.shape[0] if p.has_rows else 0
-        mult = (self.layout(p.lower is not None, k), info["lam"])
+        key = (p.lower is not None, p.rows.shape[0] if p.has_rows else 0)
+        mult = (self.layouts.get(key) or self.layout(*key), info["lam"])
         return StepSolution(x, elapsed, iterations=int(info["iterations"]), multipliers=mult)

@@ -38,9 +38,12 @@ class _PiqpNative:
             parts = {"box_plus": m + nb, "box_minus": m} if box else {}
             if k:
                 parts.update(rows_plus=m + 2 * nb + k, rows_minus=m + 2 * nb)
+            fields = ("y", *(("z_bl", "z_bu") if box else ()), *(("z_l", "z_u") if k else ()))
             pieces = (m, *((n, n) if box else ()), *((k, k) if k else ()))
-            found = self.layouts[key] = DualLayout(n, m, k, m + 2 * nb + 2 * k, 0,
-                                                   pieces=pieces, **parts)  # fmt: skip
+            width = m + 2 * nb + 2 * k
+            found = self.layouts[key] = DualLayout(
+                n, m, k, width, 0, fields=fields, pieces=pieces, **parts
+            )
         return found
 
     @staticmethod
@@ -82,8 +85,7 @@ class _PiqpNative:
             kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
-        # Views of the solver's result: the loop copies them before the next solve.
-        raw = (res.y, *((res.z_bl, res.z_bu) if box else ()),
-               *((res.z_l, res.z_u) if key[1] else ()))  # fmt: skip
+        # The solver's result, which the loop reads (copies) before the next solve.
+        layout = self.layouts.get(key) or self.layout(key)
         return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter),
-                            multipliers=(self.layout(key), raw))  # fmt: skip
+                            multipliers=(layout, res))  # fmt: skip

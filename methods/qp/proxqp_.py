@@ -37,7 +37,7 @@ class _ProxqpNative:
             nb = n if box else 0
             found = self.layouts[key] = DualLayout(
                 n, m, k, m + k + nb, 0, box_plus=m + k if box else None,
-                rows_plus=m if k else None, pieces=(m, k + nb),
+                rows_plus=m if k else None, fields=("y", "z"), pieces=(m, k + nb),
             )  # fmt: skip
         return found
 
@@ -94,7 +94,8 @@ class _ProxqpNative:
             self.ready = False  # the next step starts from a fresh setup
             raise StepFailure(status, f"proxqp: {info.status.name}")
         res = qp.results
-        # z: the general rows' multipliers, then the box's (proxsuite's order). Views of the
-        # solver's results: the loop copies them before the next solve.
-        mult = (self.layout(key), (res.y, res.z))
+        # z: the general rows' multipliers, then the box's (proxsuite's order). The solver's
+        # results, which the loop reads (copies) before the next solve.
+        layout = self.layouts.get(key) or self.layout(key)
+        mult = (layout, res)
         return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter), multipliers=mult)

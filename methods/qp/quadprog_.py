@@ -101,7 +101,9 @@ class _QuadprogNative:
             if C.shape[1] == m + (2 * n if p.lower is not None else 0) + 2 * q:  # two-sided
                 layout = self.layout(p.lower is not None, q)
         else:
-            layout = self.layout(p.lower is not None, 0)
+            layout = self.layouts.get((p.lower is not None, 0)) or self.layout(
+                p.lower is not None, 0
+            )
             if p.lower is not None:
                 C, bvec = self.C_box, self.b_box
                 bvec[:m] = p.rdd

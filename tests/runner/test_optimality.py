@@ -307,6 +307,42 @@ def test_a_qp_run_records_its_multipliers_and_measures_with_them():
     assert cases["pseudoinverse"].record.multipliers is None
 
 
+@pytest.mark.parametrize("backend", ["quadprog", "daqp", "proxqp", "piqp", "osqp", "clarabel"])
+def test_raw_duals_converted_after_the_run_are_the_per_step_multipliers(backend):
+    """A built-in backend's duals are recorded as they come and converted after the run
+    (`DualLayout`); a plug-in derived from it has each step's converted at once by the gate
+    (`StepSolution.multiplier_values`): the same multipliers, bit for bit, torque rows on."""
+    from torqueopt_cli.api import register_method, unregister_method
+    from torqueopt_cli.methods.base import DualLayout
+    from torqueopt_cli.methods.qp import make_variant
+
+    base = make_variant(backend)
+    seen = []
+
+    class PerStep(base):
+        name = "per_step_multipliers"
+
+        def solve(self, problem, commit=True):
+            sol = super().solve(problem, commit)
+            seen.append(
+                type(sol.multipliers) is tuple and isinstance(sol.multipliers[0], DualLayout)
+            )
+            return sol
+
+    register_method(PerStep)
+    try:
+        cases = _line([{"name": f"qp:{backend}"}, {"name": "per_step_multipliers"}], duration=0.5)
+    finally:
+        unregister_method("per_step_multipliers")
+    own, plug = cases[f"qp:{backend}"], cases["per_step_multipliers"]
+    assert own.row["status"] == plug.row["status"] == "ok"
+    assert all(seen)  # the raw duals' path, converted per step for the plug-in
+    M, P = own.record.multipliers, plug.record.multipliers
+    assert M.shape == (len(own.record.t), 15) and np.isfinite(M).all()
+    np.testing.assert_array_equal(M, P)
+    np.testing.assert_array_equal(own.record.qdd, plug.record.qdd)
+
+
 def test_a_plug_in_with_multipliers_of_the_wrong_size_is_measured_with_recovered_ones():
     from torqueopt_cli.api import register_method, unregister_method
     from torqueopt_cli.methods.qp import make_variant

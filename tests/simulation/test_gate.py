@@ -303,3 +303,31 @@ def test_unexpected_exception_is_an_error_row(monkeypatch):
     assert row["failure_time_s"] == pytest.approx(0.31)
     assert row["steps"] == 30  # the steps before the failure are kept and measured
     _complete(summary[summary["method"] == "pseudoinverse"].iloc[0])
+
+
+@pytest.mark.parametrize("name", sorted(methods.BUILTIN_METHODS))
+def test_a_built_in_method_returns_what_the_gate_does_not_check(puma, name):
+    """The gate trusts a built-in method's solution (no type checks; `Gate.__call__`): each
+    returns a StepSolution with θ̈ a contiguous float64 (n,), int iterations, a float
+    residual, a float64 state within its state_size, and multipliers that give an array of
+    n + m (+ p) values."""
+    from torqueopt_cli.methods import get_method_class
+
+    cls = get_method_class(name)
+    method = cls(cls.Settings())
+    method.reset(6, 3)
+    k_state = method.state_size(6, 3)
+    for p in step_problems(puma, 3, bounded=True, seed=7, tight=True):
+        sol = method.solve(p, True)
+        assert type(sol) is StepSolution
+        qdd = sol.qdd
+        assert type(qdd) is np.ndarray and qdd.dtype == np.float64 and qdd.shape == (6,)
+        assert qdd.flags.c_contiguous
+        assert type(sol.iterations) is int and sol.iterations >= 0
+        assert type(sol.residual) is float
+        if sol.state is not None and k_state:
+            assert sol.state.dtype == np.float64 and sol.state.ndim == 1
+            assert sol.state.shape[0] <= k_state
+        if cls.records_multipliers:
+            mult = sol.multiplier_values()
+            assert type(mult) is np.ndarray and mult.dtype == np.float64 and mult.shape == (9,)

@@ -187,8 +187,10 @@ class Recorder:
         backend's (`DualLayout`, raw) duals, copied as they come (converted by `finish`)."""
         if type(mult) is tuple:
             layout, raw = mult
-            if type(raw) is tuple:
-                layout.store(self.RAW[k], raw)
+            if layout.fields:  # the backend's result object: its pieces (`DualLayout.store`)
+                row = self.RAW[k]
+                for name, a, b in layout.fields:
+                    row[a:b] = getattr(raw, name)
             else:
                 self.RAW[k, : layout.width] = raw
             self.LAYOUT[k] = layout

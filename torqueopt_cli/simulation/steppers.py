@@ -336,7 +336,7 @@ class HybridStepper(PythonStepper):
                 raise unreachable(k, d)
             terms = self.robot_terms(q, qd, False)
             t0 = _clock()
-            assembled = self._assembled(k, terms)
+            assembled = self._assembled(k, terms, q, qd)
             if assembled is None:  # its kernel failed: the Python stepper from now
                 return False
             prob, rlo, rhi, box_lo, box_hi = assembled
@@ -383,10 +383,11 @@ class HybridStepper(PythonStepper):
             raise diverged(code, k, d)
         return True
 
-    def _assembled(self, k: int, terms):
+    def _assembled(self, k: int, terms, q: np.ndarray, qd: np.ndarray):
         """Step k's problem by the compiled assembly (with the torque rows' bounds τ± − b in
         the same call), and the loop's own rows' bounds and box for the update's check:
         (problem, rlo, rhi, box_lo, box_hi); None when the kernel fails (the stepper is off).
+        q, qd: views of X[k] (the problem's θ, θ̇).
 
         Raises:
             StepFailure: A singular Jacobian or contradicting bounds.
@@ -409,16 +410,17 @@ class HybridStepper(PythonStepper):
             compiled_loop_off(exc)
             self.off = True
             return None
-        xk = X[k]
         if not ok:  # a singular Jacobian (raised with its ratio), else the bounds clash
             if d.rcond2:
                 check_rank(J, d.rcond2, d.threshold)
-            raise bounds_clash(xk, d)
-        box_lo, box_hi = (lo, hi) if d.bounded else (self._none, self._none)
-        if not d.bounded:
+            raise bounds_clash(X[k], d)
+        if d.bounded:
+            box_lo, box_hi = lo, hi
+        else:
+            box_lo = box_hi = self._none
             lo = hi = None
         prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
-                           0.0 if k == 0 else d.dt, xk[:n], xk[n:])  # fmt: skip
+                           0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
         if d.rows:  # rows = H (`with_rows`), their bounds computed above
             prob.rows, prob.rows_lower, prob.rows_upper = terms.inertia, rlo, rhi
         if d.criterion is not None:
