@@ -113,7 +113,7 @@ class StepSolution:
             clock has stopped, so a conversion from the backend's layout is not timed as
             the solve; `multiplier_values` gives the array either way. A built-in QP
             backend hands instead a pair (`DualLayout`, raw): its duals as it returned them
-            (an array, or its result object, read before its next solve), which the loop
+            (an array, or a tuple of its arrays, read before its next solve), which the loop
             copies once into the run's records and converts after the run, all steps at once
             (`DualLayout.convert`).
     """
@@ -139,7 +139,7 @@ class DualLayout:
     """Where a built-in QP backend's raw duals of a step hold its multipliers.
 
     The raw duals R (one row per step, `width` values: the backend's arrays end to end, as
-    `fields` place them) give the multipliers [z_box (n), y (m), z_rows (p)] by slices:
+    `pieces` place them) give the multipliers [z_box (n), y (m), z_rows (p)] by slices:
     y = ±R[y:y + m]; z_box = R[box_plus:+n] (− R[box_minus:+n]), zeros without a box;
     z_rows = R[rows_plus:+p] (− R[rows_minus:+p]). The same floating-point operations as the
     backend's per-step conversion, on all steps at once (the same numbers, bit for bit).
@@ -151,30 +151,30 @@ class DualLayout:
         box_plus, box_minus: Where z_box's + and − parts start (None: no such part; both
             None: no box, z_box zeros).
         rows_plus, rows_minus: The same for z_rows (only with p rows).
-        fields: For a raw that is the backend's result object (read before its next solve):
-            the attributes holding the pieces, in order, and `pieces` their lengths; empty:
-            the raw is one array (or list) of `width` values.
+        pieces: For a raw given as a tuple of arrays (the backend's own, read before its
+            next solve), their lengths in order; empty: the raw is one array (or list) of
+            `width` values.
     """
 
-    __slots__ = ("box_minus", "box_plus", "fields", "m", "n", "negate_y", "p", "rows_minus",
-                 "rows_plus", "spans", "width", "y")  # fmt: skip
+    __slots__ = ("box_minus", "box_plus", "m", "n", "negate_y", "p", "rows_minus", "rows_plus",
+                 "spans", "width", "y")  # fmt: skip
 
     def __init__(self, n: int, m: int, p: int, width: int, y: int, *, negate_y: bool = False,
                  box_plus: int | None = None, box_minus: int | None = None,
                  rows_plus: int | None = None, rows_minus: int | None = None,
-                 fields: tuple[str, ...] = (), pieces: tuple[int, ...] = ()):  # fmt: skip
+                 pieces: tuple[int, ...] = ()):  # fmt: skip
         self.n, self.m, self.p, self.width, self.y, self.negate_y = n, m, p, width, y, negate_y
         self.box_plus, self.box_minus = box_plus, box_minus
         self.rows_plus, self.rows_minus = rows_plus, rows_minus
         stops = np.cumsum(pieces, dtype=int).tolist()
-        #: (attribute, start, stop) of each piece in a row (`fields`).
-        self.fields = tuple(zip(fields, [0, *stops[:-1]], stops, strict=False))
+        #: (start, stop) of each piece in a row (`pieces`).
+        self.spans = tuple(zip([0, *stops[:-1]], stops, strict=False))  # none: []
 
     def store(self, row: np.ndarray, raw) -> None:
         """Copy one step's raw duals into `row` (a row of the run's buffer, ≥ `width` long)."""
-        if self.fields:
-            for name, a, b in self.fields:
-                row[a:b] = getattr(raw, name)
+        if type(raw) is tuple:
+            for (a, b), piece in zip(self.spans, raw, strict=True):
+                row[a:b] = piece
         else:
             row[: self.width] = raw
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
 from torqueopt_cli.methods.base import DualLayout, StepProblem
-from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_sides, rows_from_sides
+from torqueopt_cli.methods.qp.rows import all_finite, kkt_multipliers, row_sides, rows_from_sides
 from torqueopt_cli.methods.qp.sparse import _SparseNative
 
 
@@ -22,12 +22,24 @@ class _ClarabelNative(_SparseNative):
     identity_blocks = (1.0, -1.0)  # ξ⁻ ≤ θ̈ ≤ ξ⁺ as θ̈ ≤ ξ⁺ and −θ̈ ≤ −ξ⁻
 
     def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        if all_finite(p.lower, p.upper):  # both sides of every joint (`every`)
+            return self.every
         return np.isfinite(p.upper), np.isfinite(p.lower)
 
     def _rows(self, p: StepProblem) -> tuple:
         return row_sides(p)
 
     def _rhs(self, p: StepProblem, sides, rows) -> np.ndarray:
+        if sides is self.every:  # [r̈_d; h; ξ⁺; −ξ⁻] written into one array
+            m, n = self.m, self.n
+            k = 0 if rows is None else rows[1].shape[0]
+            b = np.empty(m + k + 2 * n)
+            b[:m] = p.rdd
+            if k:
+                b[m : m + k] = rows[1]
+            b[m + k : m + k + n] = p.upper
+            np.negative(p.lower, out=b[m + k + n :])
+            return b
         parts = [p.rdd] + ([] if rows is None else [rows[1]])
         if sides:
             parts += [p.upper[sides[0]], -p.lower[sides[1]]]

@@ -23,7 +23,11 @@ class _OsqpNative(_SparseNative):
         if rows is None:
             if p.lower is None:
                 return p.rdd, p.rdd
-            return np.concatenate([p.rdd, p.lower]), np.concatenate([p.rdd, p.upper])
+            m, n = self.m, self.n  # [r̈_d; ξ⁻], [r̈_d; ξ⁺] written into fresh arrays
+            lo, up = np.empty(m + n), np.empty(m + n)
+            lo[:m] = up[:m] = p.rdd
+            lo[m:], up[m:] = p.lower, p.upper
+            return lo, up
         _, lower, upper = rows
         box_lo, box_up = ((p.lower,), (p.upper,)) if p.lower is not None else ((), ())
         return np.concatenate([p.rdd, lower, *box_lo]), np.concatenate([p.rdd, upper, *box_up])

@@ -26,6 +26,9 @@ class _PiqpNative:
         self.n, self.m, self.options = n, m, options
         self.solver, self.key = None, None
         self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, k)
+        #: The result object, its key and its duals: views of the solver's vectors, written
+        #: in place by each solve (read once per object: a view costs a microsecond to make).
+        self._result, self._duals = None, ((), ())
 
     def layout(self, key: tuple[bool, int]) -> DualLayout:
         """Where (y, z_bl, z_bu[, z_l, z_u]) hold the multipliers: z_box = z_bu − z_bl,
@@ -38,12 +41,9 @@ class _PiqpNative:
             parts = {"box_plus": m + nb, "box_minus": m} if box else {}
             if k:
                 parts.update(rows_plus=m + 2 * nb + k, rows_minus=m + 2 * nb)
-            fields = ("y", *(("z_bl", "z_bu") if box else ()), *(("z_l", "z_u") if k else ()))
             pieces = (m, *((n, n) if box else ()), *((k, k) if k else ()))
             width = m + 2 * nb + 2 * k
-            found = self.layouts[key] = DualLayout(
-                n, m, k, width, 0, fields=fields, pieces=pieces, **parts
-            )
+            found = self.layouts[key] = DualLayout(n, m, k, width, 0, pieces=pieces, **parts)
         return found
 
     @staticmethod
@@ -85,7 +85,11 @@ class _PiqpNative:
             kind = Status.INFEASIBLE if status == piqp.PIQP_PRIMAL_INFEASIBLE else Status.ERROR
             raise StepFailure(kind, f"piqp: {status.name}")
         res = self.solver.result
-        # The solver's result, which the loop reads (copies) before the next solve.
+        # Views of the solver's vectors, which the loop copies before the next solve.
+        if res is not self._result or self._duals[0] != key:
+            duals = (res.y, *((res.z_bl, res.z_bu) if box else ()),
+                     *((res.z_l, res.z_u) if key[1] else ()))  # fmt: skip
+            self._result, self._duals = res, (key, duals)
         layout = self.layouts.get(key) or self.layout(key)
         return StepSolution(res.x.copy(), elapsed, iterations=int(res.info.iter),
-                            multipliers=(layout, res))  # fmt: skip
+                            multipliers=(layout, self._duals[1]))  # fmt: skip

@@ -27,6 +27,9 @@ class _ProxqpNative:
         self.qp = None
         self.key = None
         self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, k)
+        #: The results object and its (y, z): views of the solver's vectors, written in place
+        #: by each solve (read once per object: a view costs a microsecond to make).
+        self._results, self._duals = None, ()
 
     def layout(self, key: tuple[bool, int]) -> DualLayout:
         """Where (y, z) hold the multipliers: z has the general rows' k, then the box's n."""
@@ -37,7 +40,7 @@ class _ProxqpNative:
             nb = n if box else 0
             found = self.layouts[key] = DualLayout(
                 n, m, k, m + k + nb, 0, box_plus=m + k if box else None,
-                rows_plus=m if k else None, fields=("y", "z"), pieces=(m, k + nb),
+                rows_plus=m if k else None, pieces=(m, k + nb),
             )  # fmt: skip
         return found
 
@@ -94,8 +97,9 @@ class _ProxqpNative:
             self.ready = False  # the next step starts from a fresh setup
             raise StepFailure(status, f"proxqp: {info.status.name}")
         res = qp.results
-        # z: the general rows' multipliers, then the box's (proxsuite's order). The solver's
-        # results, which the loop reads (copies) before the next solve.
-        layout = self.layouts.get(key) or self.layout(key)
-        mult = (layout, res)
+        # z: the general rows' multipliers, then the box's (proxsuite's order). Views of the
+        # solver's vectors, which the loop copies before the next solve.
+        if res is not self._results:
+            self._results, self._duals = res, (res.y, res.z)
+        mult = (self.layouts.get(key) or self.layout(key), self._duals)
         return StepSolution(res.x.copy(), elapsed, iterations=int(info.iter), multipliers=mult)

@@ -36,11 +36,16 @@ class _SparseNative:
         self.solver, self.key = None, None
         self._sp = sp
         self.layout: DualLayout | None = None  # that of `key`'s duals (None: `_kkt` per step)
+        every = np.ones(n, dtype=bool)
+        #: Every joint's row in each identity block (one tuple: `solve` knows it by identity).
+        self.every = tuple(every for _ in self.identity_blocks)
+        self._every_key = tuple(side.tobytes() for side in self.every)
+        self.values = None  # A's values as (m + k + blocks, n), F-ordered, with every side
 
     def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
-        """Which joints' rows each identity block has (all: the backend takes ±∞ sides)."""
-        every = np.ones(self.n, dtype=bool)
-        return tuple(every for _ in self.identity_blocks)
+        """Which joints' rows each identity block has (all, `every`: the backend takes ±∞
+        sides)."""
+        return self.every
 
     def _constraints(self, k: int, sides: tuple[np.ndarray, ...]):
         """The constraint matrix's CSC pattern, its dense values (J and D left to fill) and
@@ -52,6 +57,13 @@ class _SparseNative:
             s * np.eye(n)[mask] for s, mask in zip(self.identity_blocks, sides, strict=False)
         ]
         dense = np.vstack(blocks)
+        # With every side (or no box), column j's CSC data is [J; D][:, j] and one value per
+        # identity block: the columns of `values`, whose transpose is then A's data as it is.
+        values = None
+        if sides is self.every or not sides:
+            values = np.empty((m + k + len(sides), n), order="F")
+            values[m + k :] = np.asarray(self.identity_blocks[: len(sides)])[:, None]
+        self.values = values
         return self._sp.csc_matrix(dense), dense, (dense != 0.0).T
 
     def _p_values(self, p: StepProblem) -> np.ndarray:
@@ -68,14 +80,22 @@ class _SparseNative:
         m = self.m
         start = time.perf_counter_ns()
         sides = self._box_sides(p) if box else ()
-        key = (k, tuple(side.tobytes() for side in sides), box)
+        side_key = self._every_key if sides is self.every else tuple(s.tobytes() for s in sides)
+        key = (k, side_key, box)
         fresh = self.solver is None or key != self.key
         if fresh:
             self.A, self.dense, self.pattern = self._constraints(k, sides)
-        self.dense[:m] = p.jacobian
-        if k:
-            self.dense[m : m + k] = rows[0]
-        a_values = self.dense.T[self.pattern]
+        values = self.values
+        if values is not None:  # A's data without the mask (`_constraints`)
+            values[:m] = p.jacobian
+            if k:
+                values[m : m + k] = rows[0]
+            a_values = values.T.ravel()
+        else:
+            self.dense[:m] = p.jacobian
+            if k:
+                self.dense[m : m + k] = rows[0]
+            a_values = self.dense.T[self.pattern]
         if fresh:
             self.A.data[:] = a_values
             self.P.data[:] = self._p_values(p)

@@ -648,3 +648,30 @@ def test_multipliers_agree_with_proxqps_duals_where_they_are_unique(puma, name):
         sol_ref = np.linalg.lstsq(M, -g, rcond=None)[0]
         scale = 1.0 + np.abs(sol_ref).max()
         assert np.abs(y - sol_ref[:3]).max() <= tol * scale
+
+
+@pytest.mark.parametrize("backend", ["proxqp", "piqp"])
+@pytest.mark.parametrize("rows", [False, True])
+def test_the_duals_a_backend_hands_are_its_solvers_vectors_after_each_solve(puma, backend, rows):
+    """proxqp and piqp hand views of their solver's dual vectors, made once per results
+    object (`StepSolution.multipliers`' raw): after each of several solves (warm-started,
+    updated in place) they hold what a fresh read of the results gives."""
+    from torqueopt_cli.methods.qp import DEFAULT_OPTIONS
+
+    native = NATIVE[backend](6, 3, DEFAULT_OPTIONS[backend])
+    native.row_options = DEFAULT_OPTIONS[backend]
+    problems = step_problems(puma, 6, bounded=True, seed=11, tight=True)
+    for p in problems:
+        if rows:
+            p.rows, p.rows_lower, p.rows_upper = p.inertia, np.full(6, -1e3), np.full(6, 1e3)
+        layout, raw = native.solve(p).multipliers
+        if backend == "proxqp":
+            res = native.qp.results
+            fresh = (res.y, res.z)
+        else:
+            res = native.solver.result
+            fresh = (res.y, res.z_bl, res.z_bu, *((res.z_l, res.z_u) if rows else ()))
+        assert len(raw) == len(fresh)
+        for got, want in zip(raw, fresh, strict=True):
+            np.testing.assert_array_equal(got, want)
+        assert layout.width == sum(len(piece) for piece in raw)

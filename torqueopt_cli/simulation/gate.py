@@ -235,27 +235,16 @@ class Gate:
         rows itself, compiled, and calls `row_failure` when it leaves them)."""
         try:
             sol = self.solve(problem_copy(problem) if self.guard else problem, commit)
-        except StepFailure as exc:
-            if exc.status == Status.INFEASIBLE and problem.has_rows:  # say which families
-                cause = infeasibility_cause(problem)
-                if cause:
-                    raise StepFailure(exc.status, f"{exc.message}: {cause}") from None
-            elif (exc.status in (Status.INFEASIBLE, Status.NO_EQUILIBRIUM)
-                  and self.families is not None and problem.q is not None):  # fmt: skip
-                # A box-only step: which of the box's families the task cannot meet.
-                cause = box_cause(problem, self.families(problem.q, problem.qd))
-                if cause:
-                    raise StepFailure(exc.status, f"{exc.message}: {cause}") from None
-            raise
-        except Exception as exc:  # a plug-in's bug ends its own run only
-            raise StepFailure(
-                Status.ERROR, f"{self.who} raised {type(exc).__name__}: {exc}"
-            ) from exc
+        except Exception as exc:
+            failure = self.failure(exc, problem)
+            if failure is exc:
+                raise
+            raise failure from None if isinstance(exc, StepFailure) else exc
         self.t_solved = _clock()
         if self.guard:
             checked = checked_solution(sol, problem, self.n, self.k_state, self.who, finite)
             if self.k_mult:
-                self.multipliers = self._multipliers(sol)
+                self.multipliers = self.checked_multipliers(sol)
         else:
             # A built-in method's solution is well-formed (a StepSolution with θ̈ a contiguous
             # float64 (n,), int iterations, a float residual: `test_gate` holds every built-in
@@ -271,14 +260,32 @@ class Gate:
                 mult = sol.multipliers
                 # A backend's raw duals (DualLayout, raw): recorded as they come, converted
                 # after the run (`records.Recorder.multipliers_row`); else converted now.
-                self.multipliers = mult if type(mult) is tuple else self._multipliers(sol)
+                self.multipliers = mult if type(mult) is tuple else self.checked_multipliers(sol)
         if rows and problem.has_rows:  # a θ̈ outside the constraints of an infeasible step
             failure = self.row_failure(problem, checked[0])
             if failure is not None:
                 raise failure
         return checked
 
-    def _multipliers(self, sol: StepSolution) -> np.ndarray | None:
+    def failure(self, exc: Exception, problem: StepProblem) -> Exception:
+        """The failure a `solve` that raised `exc` ends its run with: a `StepFailure` as it
+        is, or naming the families an infeasible step cannot meet; anything else (a
+        plug-in's bug, which ends its own run only) an ``error`` naming the method."""
+        if not isinstance(exc, StepFailure):
+            return StepFailure(Status.ERROR, f"{self.who} raised {type(exc).__name__}: {exc}")
+        if exc.status == Status.INFEASIBLE and problem.has_rows:  # say which families
+            cause = infeasibility_cause(problem)
+            if cause:
+                return StepFailure(exc.status, f"{exc.message}: {cause}")
+        elif (exc.status in (Status.INFEASIBLE, Status.NO_EQUILIBRIUM)
+              and self.families is not None and problem.q is not None):  # fmt: skip
+            # A box-only step: which of the box's families the task cannot meet.
+            cause = box_cause(problem, self.families(problem.q, problem.qd))
+            if cause:
+                return StepFailure(exc.status, f"{exc.message}: {cause}")
+        return exc
+
+    def checked_multipliers(self, sol: StepSolution) -> np.ndarray | None:
         """The solution's multipliers as an array of the run's k_mult (converted now, after the
         clock: a conversion of the backend's duals is not its solve), or None."""
         try:

@@ -187,10 +187,10 @@ class Recorder:
         backend's (`DualLayout`, raw) duals, copied as they come (converted by `finish`)."""
         if type(mult) is tuple:
             layout, raw = mult
-            if layout.fields:  # the backend's result object: its pieces (`DualLayout.store`)
+            if type(raw) is tuple:  # the backend's arrays, end to end (`DualLayout.store`)
                 row = self.RAW[k]
-                for name, a, b in layout.fields:
-                    row[a:b] = getattr(raw, name)
+                for (a, b), piece in zip(layout.spans, raw):  # noqa: B905 - as many
+                    row[a:b] = piece
             else:
                 self.RAW[k, : layout.width] = raw
             self.LAYOUT[k] = layout

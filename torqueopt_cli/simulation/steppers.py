@@ -322,6 +322,10 @@ class HybridStepper(PythonStepper):
         # The torque rows' τmax (none: empty, and `commit` checks no rows).
         self.tmax = np.ascontiguousarray(data.physical.torque if data.rows else (), dtype=float)
         self._none = np.empty(0)
+        #: A built-in method's solve, called without the gate's layer (the gate's built-in
+        #: branch inline: `gate.Gate.__call__`); None: a plug-in, through the gate.
+        self._trusted = None if self.solve.guard else self.solve.solve
+        self._k_state, self._k_mult = rec.k_state, rec.k_mult
 
     def step(self, k: int) -> bool:
         d, rec, prof = self.data, self.rec, self.profile
@@ -343,8 +347,22 @@ class HybridStepper(PythonStepper):
             if prof is not None:
                 prof[k, 1], prof[k, 2] = t0, _clock()
             # θ̈'s finiteness and the rows are checked by the update kernel (below), not twice.
-            qdd, _, iterations, residual, state = gate(prob, True, False, False)
-            t1 = gate.t_solved  # when solve returned (the gate's checks not timed)
+            trusted = self._trusted
+            if trusted is not None:  # a built-in method: its solution is not checked
+                try:
+                    sol = trusted(prob, True)
+                except Exception as exc:
+                    raise gate.failure(exc, prob) from None
+                t1 = _clock()  # when solve returned
+                qdd, iterations, residual = sol.qdd, sol.iterations, sol.residual
+                state = sol.state if self._k_state else None
+                mult = sol.multipliers if self._k_mult else None
+                if mult is not None and type(mult) is not tuple:  # not a backend's raw duals
+                    mult = gate.checked_multipliers(sol)
+            else:
+                qdd, _, iterations, residual, state = gate(prob, True, False, False)
+                t1 = gate.t_solved  # when solve returned (the gate's checks not timed)
+                mult = gate.multipliers
         except Exception as exc:  # ends this run only
             raise stop_of(exc, d.t_list[k], k - 1) from None
         if prof is not None:
@@ -374,8 +392,8 @@ class HybridStepper(PythonStepper):
             raise stop_of(nonfinite_failure(qdd, prob, gate.who), d.t_list[k], k - 1) from None
         if state is not None and rec.state is not None:
             rec.state[k, : len(state)] = state
-        if gate.multipliers is not None:  # only when the run records them
-            rec.multipliers_row(k, gate.multipliers)
+        if mult is not None:  # only when the run records them
+            rec.multipliers_row(k, mult)
         if prof is not None:
             prof[k, 4] = _clock()
         self.steps += not self.off
