@@ -32,6 +32,7 @@ class _DaqpNative:
         self.sense_eq = np.full(m, 5, dtype=np.intc)
         self.rows_key = None  # (box, p) of the arrays below
         self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, p)
+        self.layout_box, self.layout_eq = self.layout(True, 0), self.layout(False, 0)
 
     def layout(self, box: bool, p: int) -> DualLayout:
         """Where λ ([the box,] J's rows, the general rows) holds the multipliers."""
@@ -70,13 +71,16 @@ class _DaqpNative:
         A = p.jacobian
         if p.has_rows:
             A, up, lo, sense = self._with_rows(p)
+            layout = self.layout(p.lower is not None, p.rows.shape[0])
         elif p.lower is not None:
             up, lo, sense = self.upper, self.lower, self.sense_bounded
             up[:n], lo[:n] = p.upper, p.lower
             up[n:], lo[n:] = p.rdd, p.rdd
+            layout = self.layout_box
         else:
             up = lo = np.ascontiguousarray(p.rdd, dtype=float)
             sense = self.sense_eq
+            layout = self.layout_eq
         start = time.perf_counter_ns()
         x, _, exitflag, info = self._solve(p.W, p.c, A, up, lo, sense, **self.options)
         elapsed = time.perf_counter_ns() - start
@@ -85,6 +89,5 @@ class _DaqpNative:
             raise StepFailure(status, f"daqp exit flag {exitflag}")
         # λ in daqp's order: the box (when there is one), J's rows, the general rows; with
         # a box that is the multipliers' order (`StepSolution`). Recorded as it comes.
-        key = (p.lower is not None, p.rows.shape[0] if p.has_rows else 0)
-        mult = (self.layouts.get(key) or self.layout(*key), info["lam"])
-        return StepSolution(x, elapsed, iterations=int(info["iterations"]), multipliers=mult)
+        return StepSolution(x, elapsed, iterations=int(info["iterations"]),
+                            multipliers=(layout, info["lam"]))  # fmt: skip

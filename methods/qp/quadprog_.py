@@ -42,6 +42,7 @@ class _QuadprogNative:
         self.C_eq = np.zeros((n, m))
         self.rows_key = None  # (box, k) of CT_rows, b_rows
         self.layouts: dict[tuple[bool, int], DualLayout] = {}  # by (box, two-sided rows)
+        self.layout_box, self.layout_eq = self.layout(True, 0), self.layout(False, 0)
 
     def layout(self, box: bool, q: int) -> DualLayout:
         """Where λ holds the multipliers (see `_kkt`), with the box or not and q two-sided
@@ -101,15 +102,14 @@ class _QuadprogNative:
             if C.shape[1] == m + (2 * n if p.lower is not None else 0) + 2 * q:  # two-sided
                 layout = self.layout(p.lower is not None, q)
         else:
-            layout = self.layouts.get((p.lower is not None, 0)) or self.layout(
-                p.lower is not None, 0
-            )
             if p.lower is not None:
+                layout = self.layout_box
                 C, bvec = self.C_box, self.b_box
                 bvec[:m] = p.rdd
                 bvec[m : m + n] = p.lower
                 np.negative(p.upper, out=bvec[m + n :])
             else:
+                layout = self.layout_eq
                 C, bvec = self.C_eq, np.asarray(p.rdd, dtype=float)
             C[:, :m] = p.jacobian.T
         start = time.perf_counter_ns()
