@@ -145,6 +145,8 @@ class Recorder:
         #: (`methods.base.DualLayout`; None: MULT[k] holds the step's multipliers, or NaN).
         self.RAW = np.empty((N, k_raw)) if k_mult and k_raw else None
         self.LAYOUT: list | None = [None] * N if self.RAW is not None else None
+        self._raw_width = k_raw
+        self._raw_flat = self.RAW.reshape(-1) if self.RAW is not None else None
         #: With a plant (`with_plant`): commanded and applied τ, the plant's θ̈.
         self.TAU = self.TAU_APPLIED = self.QDD_PLANT = None
 
@@ -187,12 +189,16 @@ class Recorder:
         backend's (`DualLayout`, raw) duals, copied as they come (converted by `finish`)."""
         if type(mult) is tuple:
             layout, raw = mult
+            # Into the flat buffer (a 1-D slice costs less than RAW[k, a:b]), or its whole row.
             if type(raw) is tuple:  # the backend's arrays, end to end (`DualLayout.store`)
-                row = self.RAW[k]
+                flat, o = self._raw_flat, k * self._raw_width
                 for (a, b), piece in zip(layout.spans, raw):  # noqa: B905 - as many
-                    row[a:b] = piece
+                    flat[o + a : o + b] = piece
+            elif layout.width == self._raw_width:
+                self.RAW[k] = raw
             else:
-                self.RAW[k, : layout.width] = raw
+                o = k * self._raw_width
+                self._raw_flat[o : o + layout.width] = raw
             self.LAYOUT[k] = layout
         else:
             self.MULT[k] = mult
