@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from torqueopt_cli.exceptions import Status, StepFailure
-from torqueopt_cli.methods.base import StepProblem
-from torqueopt_cli.methods.qp.rows import kkt_multipliers, row_sides, rows_from_sides
+from torqueopt_cli.methods.base import DualLayout, StepProblem
+from torqueopt_cli.methods.qp.rows import all_finite, kkt_multipliers, row_sides, rows_from_sides
 from torqueopt_cli.methods.qp.sparse import _SparseNative
 
 
@@ -22,12 +22,24 @@ class _ClarabelNative(_SparseNative):
     identity_blocks = (1.0, -1.0)  # ξ⁻ ≤ θ̈ ≤ ξ⁺ as θ̈ ≤ ξ⁺ and −θ̈ ≤ −ξ⁻
 
     def _box_sides(self, p: StepProblem) -> tuple[np.ndarray, ...]:
+        if all_finite(p.lower, p.upper):  # both sides of every joint (`every`)
+            return self.every
         return np.isfinite(p.upper), np.isfinite(p.lower)
 
     def _rows(self, p: StepProblem) -> tuple:
         return row_sides(p)
 
     def _rhs(self, p: StepProblem, sides, rows) -> np.ndarray:
+        if sides is self.every:  # [r̈_d; h; ξ⁺; −ξ⁻] written into one array
+            m, n = self.m, self.n
+            k = 0 if rows is None else rows[1].shape[0]
+            b = np.empty(m + k + 2 * n)
+            b[:m] = p.rdd
+            if k:
+                b[m : m + k] = rows[1]
+            b[m + k : m + k + n] = p.upper
+            np.negative(p.lower, out=b[m + k + n :])
+            return b
         parts = [p.rdd] + ([] if rows is None else [rows[1]])
         if sides:
             parts += [p.upper[sides[0]], -p.lower[sides[1]]]
@@ -62,6 +74,18 @@ class _ClarabelNative(_SparseNative):
             kind = Status.INFEASIBLE if "PrimalInfeasible" in status else Status.ERROR
             raise StepFailure(kind, f"clarabel: {status}")
         return np.array(sol.x), int(sol.iterations), sol.z
+
+    def _layout(self, p: StepProblem, k: int, sides) -> DualLayout | None:
+        # As `_kkt` reads z, where every row has both sides (k = 2p: D = [R; −R]) and every
+        # joint both sides of its box; else None (`_kkt` at each step).
+        n, m = self.n, self.m
+        rows = p.rows.shape[0] if p.has_rows else 0
+        if k != 2 * rows or not all(side.all() for side in sides):
+            return None
+        nb = 2 * n if sides else 0
+        box = {"box_plus": m + k, "box_minus": m + k + n} if sides else {}
+        both = {"rows_plus": m, "rows_minus": m + rows} if rows else {}
+        return DualLayout(n, m, rows, m + k + nb, 0, **box, **both)
 
     def _kkt(self, p: StepProblem, duals: np.ndarray, k: int, sides) -> np.ndarray:
         # Px + q + Aᵀz = 0 with z ≥ 0 on the cone s = h − Gθ̈: the zero cone's z is y,

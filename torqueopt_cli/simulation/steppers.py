@@ -268,8 +268,8 @@ class PythonStepper:
         qdd = sol[0]
         rec.store(k, terms, qdd)
         rec.diagnostics(k, sol, t1 - t0)
-        if rec.MULT is not None and self.solve.multipliers is not None:
-            rec.MULT[k] = self.solve.multipliers
+        if self.solve.multipliers is not None:  # only when the run records them
+            rec.multipliers_row(k, self.solve.multipliers)
         if d.euler or k == d.steps:
             code = self.f.euler_advance(k, rec.X, qdd, d.dt)  # at the last step: θ̈ checked
         elif not self.f.finite(qdd):
@@ -322,6 +322,10 @@ class HybridStepper(PythonStepper):
         # The torque rows' τmax (none: empty, and `commit` checks no rows).
         self.tmax = np.ascontiguousarray(data.physical.torque if data.rows else (), dtype=float)
         self._none = np.empty(0)
+        #: A built-in method's solve, called without the gate's layer (the gate's built-in
+        #: branch inline: `gate.Gate.__call__`); None: a plug-in, through the gate.
+        self._trusted = None if self.solve.guard else self.solve.solve
+        self._k_state, self._k_mult = rec.k_state, rec.k_mult
 
     def step(self, k: int) -> bool:
         d, rec, prof = self.data, self.rec, self.profile
@@ -336,15 +340,29 @@ class HybridStepper(PythonStepper):
                 raise unreachable(k, d)
             terms = self.robot_terms(q, qd, False)
             t0 = _clock()
-            assembled = self._assembled(k, terms)
+            assembled = self._assembled(k, terms, q, qd)
             if assembled is None:  # its kernel failed: the Python stepper from now
                 return False
             prob, rlo, rhi, box_lo, box_hi = assembled
             if prof is not None:
                 prof[k, 1], prof[k, 2] = t0, _clock()
             # θ̈'s finiteness and the rows are checked by the update kernel (below), not twice.
-            qdd, _, iterations, residual, state = gate(prob, True, False, False)
-            t1 = gate.t_solved  # when solve returned (the gate's checks not timed)
+            trusted = self._trusted
+            if trusted is not None:  # a built-in method: its solution is not checked
+                try:
+                    sol = trusted(prob, True)
+                except Exception as exc:
+                    raise gate.failure(exc, prob) from None
+                t1 = _clock()  # when solve returned
+                qdd, iterations, residual = sol.qdd, sol.iterations, sol.residual
+                state = sol.state if self._k_state else None
+                mult = sol.multipliers if self._k_mult else None
+                if mult is not None and type(mult) is not tuple:  # not a backend's raw duals
+                    mult = gate.checked_multipliers(sol)
+            else:
+                qdd, _, iterations, residual, state = gate(prob, True, False, False)
+                t1 = gate.t_solved  # when solve returned (the gate's checks not timed)
+                mult = gate.multipliers
         except Exception as exc:  # ends this run only
             raise stop_of(exc, d.t_list[k], k - 1) from None
         if prof is not None:
@@ -374,8 +392,8 @@ class HybridStepper(PythonStepper):
             raise stop_of(nonfinite_failure(qdd, prob, gate.who), d.t_list[k], k - 1) from None
         if state is not None and rec.state is not None:
             rec.state[k, : len(state)] = state
-        if rec.MULT is not None and gate.multipliers is not None:
-            rec.MULT[k] = gate.multipliers
+        if mult is not None:  # only when the run records them
+            rec.multipliers_row(k, mult)
         if prof is not None:
             prof[k, 4] = _clock()
         self.steps += not self.off
@@ -383,10 +401,11 @@ class HybridStepper(PythonStepper):
             raise diverged(code, k, d)
         return True
 
-    def _assembled(self, k: int, terms):
+    def _assembled(self, k: int, terms, q: np.ndarray, qd: np.ndarray):
         """Step k's problem by the compiled assembly (with the torque rows' bounds τ± − b in
         the same call), and the loop's own rows' bounds and box for the update's check:
         (problem, rlo, rhi, box_lo, box_hi); None when the kernel fails (the stepper is off).
+        q, qd: views of X[k] (the problem's θ, θ̇).
 
         Raises:
             StepFailure: A singular Jacobian or contradicting bounds.
@@ -409,16 +428,17 @@ class HybridStepper(PythonStepper):
             compiled_loop_off(exc)
             self.off = True
             return None
-        xk = X[k]
         if not ok:  # a singular Jacobian (raised with its ratio), else the bounds clash
             if d.rcond2:
                 check_rank(J, d.rcond2, d.threshold)
-            raise bounds_clash(xk, d)
-        box_lo, box_hi = (lo, hi) if d.bounded else (self._none, self._none)
-        if not d.bounded:
+            raise bounds_clash(X[k], d)
+        if d.bounded:
+            box_lo, box_hi = lo, hi
+        else:
+            box_lo = box_hi = self._none
             lo = hi = None
         prob = StepProblem(terms.inertia, terms.bias, J, rdd, lo, hi, d.t_list[k],
-                           0.0 if k == 0 else d.dt, xk[:n], xk[n:])  # fmt: skip
+                           0.0 if k == 0 else d.dt, q, qd)  # fmt: skip
         if d.rows:  # rows = H (`with_rows`), their bounds computed above
             prob.rows, prob.rows_lower, prob.rows_upper = terms.inertia, rlo, rhi
         if d.criterion is not None:
