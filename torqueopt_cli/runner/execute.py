@@ -150,10 +150,12 @@ def auto_jobs(
 
 def submission_order(plan: Plan) -> list[int]:
     """The order in which worker processes take the plan's cases: the methods whose first run
-    compiles the most first (`Method.compile_seconds`), ties in the plan's order. With an empty kernel cache the workers then compile different methods'
-    kernels at once instead of the same ones side by side (the quick start's first run:
-    dual network, LVI-PDNN and simplified network at once, then the rest); with a warm cache
-    the order changes nothing but which worker runs what."""
+    compiles the most first (`Method.compile_seconds`), ties in the plan's order.
+
+    With an empty kernel cache the workers then compile different methods' kernels at once
+    instead of the same ones side by side (the quick start's first run: the LVI-PDNN's and
+    the dual network's at once, then the rest); with a warm cache the order changes nothing
+    but which worker runs what."""
     cost = {spec.label: float(getattr(spec.cls, "compile_seconds", 0.0)) for spec in plan.methods}
     return sorted(range(len(plan.cases)), key=lambda i: -cost.get(plan.cases[i][1].label, 0.0))
 
