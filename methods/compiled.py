@@ -104,10 +104,10 @@ def compile_module(module, names, inline=(), reuse=None) -> _pytypes.SimpleNames
     scope = dict(vars(module))
     for name in names:
         fn = getattr(module, name)
-        if reuse is not None and getattr(getattr(reuse, name, None), "py_func", None) is not None:
-            if getattr(reuse, name).py_func.__code__ is fn.__code__:
-                scope[name] = getattr(reuse, name)
-                continue
+        shared = getattr(reuse, name, None)
+        if shared is not None and shared.py_func.__code__ is fn.__code__:
+            scope[name] = shared
+            continue
         clone = _pytypes.FunctionType(fn.__code__, scope, name, fn.__defaults__, fn.__closure__)
         clone.__qualname__, clone.__doc__ = fn.__qualname__, fn.__doc__
         clone.__module__ = module.__name__

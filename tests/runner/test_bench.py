@@ -16,13 +16,13 @@ from torqueopt_cli.runner.plan import make_plan
 
 def test_step_tail_by_hand():
     steps = np.array([10.0] * 997 + [900.0, 1001.0, 2500.0])  # µs
-    tail = step_tail(steps, 1e-3)
+    tail = step_tail(steps * 1e3, 1e-3)
     assert tail["step_max_us"] == 2500.0
     assert tail["deadline_misses"] == 2  # 1001 and 2500 µs exceed 1 ms; 900 µs does not
     assert tail["deadline_s"] == 1e-3
     assert tail["step_p99_us"] == np.percentile(steps, 99)
     assert 900.0 < tail["step_p999_us"] <= 2500.0
-    assert step_tail(steps, 5e-4)["deadline_misses"] == 3
+    assert step_tail(steps * 1e3, 5e-4)["deadline_misses"] == 3
 
 
 def test_settling_split_by_hand():

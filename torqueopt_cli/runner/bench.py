@@ -18,6 +18,7 @@ import numpy as np
 
 from torqueopt_cli.core.plant import build_plant
 from torqueopt_cli.runner.case import conditions_of, simulate_scenario
+from torqueopt_cli.runner.metrics import tail_latency
 from torqueopt_cli.runner.plan import Plan
 
 PARTS = ("terms", "assembly", "solve", "integration")
@@ -53,17 +54,13 @@ def _plant_ns(plant, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> np.ndarr
     return out
 
 
-def step_tail(step_us: np.ndarray, deadline: float) -> dict[str, float | int]:
+def step_tail(step_ns: np.ndarray, deadline: float) -> dict[str, float | int]:
     """The worst full steps (what a controller at the control rate sees) and those over the
-    deadline: ``step_p99_us``, ``step_p999_us``, ``step_max_us`` [µs], ``deadline_s`` and
-    ``deadline_misses`` (full steps longer than `deadline` [s])."""
-    return {
-        "step_p99_us": float(np.percentile(step_us, 99)),
-        "step_p999_us": float(np.percentile(step_us, 99.9)),
-        "step_max_us": float(np.max(step_us)),
-        "deadline_s": float(deadline),
-        "deadline_misses": int(np.count_nonzero(step_us > deadline * 1e6)),
-    }
+    deadline: ``step_p99_us``, with `metrics.tail_latency`'s ``step_p999_us``,
+    ``step_max_us`` [µs], ``deadline_s`` and ``deadline_misses`` (full steps longer than
+    `deadline` [s]); `step_ns` in [ns]."""
+    return {"step_p99_us": float(np.percentile(step_ns, 99) / 1e3),
+            **tail_latency(step_ns, deadline, "step")}  # fmt: skip
 
 
 def settling_split(solve_us: np.ndarray, pieces: np.ndarray) -> dict[str, float | int]:
@@ -174,7 +171,7 @@ def bench_plan(
                 row[f"{name}_p90_us"] = float(np.percentile(v, 90))
             row["step_median_us"] = float(np.median(fs))
             row["step_p90_us"] = float(np.percentile(fs, 90))
-            row.update(step_tail(fs, deadline))
+            row.update(step_tail(np.concatenate(full_step), deadline))
             if getattr(spec.cls, "iterations_are", "") == "pieces":
                 row.update(settling_split(np.concatenate(solves) / 1e3, np.concatenate(pieces)))
             row["floor_median_us"] = float(np.median(fl))

@@ -366,27 +366,30 @@ def summarize(
     }
 
 
-def tail_latency(solve_ns: np.ndarray, deadline: float) -> dict[str, float | int]:
-    """The worst steps' solve times and the steps over a deadline (a controller's view).
+def tail_latency(
+    times_ns: np.ndarray, deadline: float, name: str = "solve_time"
+) -> dict[str, float | int]:
+    """The worst steps' times and the steps over a deadline (a controller's view).
 
     Args:
-        solve_ns: Per-step solve times in [ns], after warm-up (the span of the summary's
-            solve-time columns).
+        times_ns: Per-step times in [ns], after warm-up (the summary: the span of its
+            solve-time columns; `torqueopt bench`: the full step).
         deadline: The per-step deadline in [s].
+        name: The keys' prefix.
 
     Returns:
-        ``solve_time_p999_us`` (99.9th percentile), ``solve_time_max_us`` [µs],
-        ``deadline_s`` and ``deadline_misses`` (steps whose solve time exceeds it).
+        ``<name>_p999_us`` (99.9th percentile), ``<name>_max_us`` [µs], ``deadline_s`` and
+        ``deadline_misses`` (steps whose time exceeds it).
     """
-    if not solve_ns.size:
+    if not times_ns.size:
         nan = float("nan")
-        return {"solve_time_p999_us": nan, "solve_time_max_us": nan, "deadline_s": deadline,
+        return {f"{name}_p999_us": nan, f"{name}_max_us": nan, "deadline_s": deadline,
                 "deadline_misses": 0}  # fmt: skip
     return {
-        "solve_time_p999_us": float(np.percentile(solve_ns, 99.9) / 1e3),
-        "solve_time_max_us": float(np.max(solve_ns) / 1e3),
+        f"{name}_p999_us": float(np.percentile(times_ns, 99.9) / 1e3),
+        f"{name}_max_us": float(np.max(times_ns) / 1e3),
         "deadline_s": float(deadline),
-        "deadline_misses": int(np.count_nonzero(solve_ns > deadline * 1e9)),
+        "deadline_misses": int(np.count_nonzero(times_ns > deadline * 1e9)),
     }
 
 

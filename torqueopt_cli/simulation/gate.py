@@ -65,12 +65,8 @@ def checked_solution(
         and qdd.flags.c_contiguous
     ):
         qdd = _vector(qdd, (n,), who, "θ̈")
-    # The sum of the entries is finite if they are (a plain sum is the cheapest test here);
-    # a finite sum that overflows is told apart entry by entry.
     if finite:
-        values = qdd.tolist()
-        if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
-            raise nonfinite_failure(qdd, problem, who)
+        check_finite(qdd, problem, who)
     # The method's own solve time is not used (the loop times every step): not checked.
     ns, iterations, residual = 0, sol.iterations, sol.residual
     if type(iterations) is not int or not 0 <= iterations < 2**63:
@@ -140,6 +136,17 @@ def _count(value: object, who: str, what: str) -> int:
             Status.ERROR, f"{who}: solve returned {what} {_kind(value)}, not a non-negative integer"
         )
     return number
+
+
+def check_finite(qdd: np.ndarray, problem: StepProblem, who: str) -> None:
+    """Raise `nonfinite_failure` unless every entry of θ̈ (a float64 vector) is finite.
+
+    The sum of the entries is finite if they are (a plain sum is the cheapest test here); a
+    finite sum that overflows is told apart entry by entry.
+    """
+    values = qdd.tolist()
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
+        raise nonfinite_failure(qdd, problem, who)
 
 
 def nonfinite_failure(qdd: np.ndarray, problem: StepProblem, who: str) -> StepFailure:
@@ -249,12 +256,10 @@ class Gate:
             # A built-in method's solution is well-formed (a StepSolution with θ̈ a contiguous
             # float64 (n,), int iterations, a float residual: `test_gate` holds every built-in
             # to it): the checks would cost every step and cannot fail. θ̈'s finiteness is
-            # still checked where the caller asks (the sum, as in `checked_solution`).
+            # still checked where the caller asks (`check_finite`, as in `checked_solution`).
             qdd = sol.qdd
             if finite:
-                values = qdd.tolist()
-                if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
-                    raise nonfinite_failure(qdd, problem, self.who)
+                check_finite(qdd, problem, self.who)
             checked = (qdd, 0, sol.iterations, sol.residual, sol.state if self.k_state else None)
             if self.k_mult:
                 mult = sol.multipliers

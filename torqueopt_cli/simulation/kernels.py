@@ -146,11 +146,7 @@ def call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, para
 @overload(call_rows_kernel)
 def _call_rows_kernel(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state,
                       istate, qdd, s_out, i_out):  # fmt: skip
-    def no_rows(kernel, H, b, J, R, rdd, lo, hi, bounded, rlo, rhi, T, params, state, istate,
-                qdd, s_out, i_out):  # fmt: skip
-        return 1, 0, 0.0
-
-    return no_rows
+    return _no_rows
 
 
 def _call_step(kernel, H, b, J, rdd, lo, hi, bounded, T, params, state, istate, qdd, s_out,
@@ -436,9 +432,8 @@ def loop_entries(kind: int) -> _pytypes.SimpleNamespace:
 @functools.cache
 def _entries(kind: int | None) -> _pytypes.SimpleNamespace:
     if kind is not None:
-        step, rows = STEPS[kind]
-        call = _bind(_call_step, f"_call_step_{KERNEL_NAMES[kind]}", _inline, STEP=step)
-        tag = KERNEL_NAMES[kind]
+        (step, rows), tag = STEPS[kind], KERNEL_NAMES[kind]
+        call = _bind(_call_step, f"_call_step_{tag}", _inline, STEP=step)
     else:  # an id no built-in has: every step falls back to the method's `solve`
         call, rows, tag = _unknown_inline, None, "unknown"
     bound = {
